@@ -1,0 +1,37 @@
+# Two entry points (see README): `make demo` and `make test`. Both install into .venv first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+RECORDING := recordings/tabletop_default
+
+.PHONY: install demo test lint recordings clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev,truth]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+# The main job on the bundled recording. Replay (track, render, composite) is not in this
+# version yet, so this runs the furthest stage that exists: calibrating both cameras.
+demo: install
+	@echo "ar-relight demo: replay is not in this version yet; running the furthest stage that exists, camera calibration of $(RECORDING)"
+	@mkdir -p out
+	$(BIN)/ar-relight calibrate $(RECORDING) --camera ar --out out/ar_camera.yml
+	$(BIN)/ar-relight calibrate $(RECORDING) --camera probe --dist-model k1k2 --out out/probe_camera.yml
+
+test: install
+	$(BIN)/python -m pytest -q
+
+lint: install
+	$(BIN)/ruff check ar_relight tests scripts
+
+# Re-render the bundled recording and its calibration (Mitsuba 3; about 15 minutes).
+recordings: install
+	$(BIN)/ar-relight -v make-recordings --out $(RECORDING) --calibration-dir calibration
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

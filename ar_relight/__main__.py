@@ -1,0 +1,3 @@
+from ar_relight.cli import main
+
+raise SystemExit(main())

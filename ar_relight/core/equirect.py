@@ -1,0 +1,89 @@
+"""Equirectangular environment maps: directions, pixels, solid angles, lookups.
+
+Convention
+----------
+An environment map is (H, W, 3) float32 with W = 2H, scene-linear RGB, directions in the
+world frame (Z up). For a unit direction d = (x, y, z)::
+
+    u = (atan2(y, x) / (2 pi)) mod 1      # u = 0 at +X, increasing towards +Y
+    v = acos(z) / pi                      # v = 0 at +Z (zenith), 1 at -Z
+
+Pixel (row i, column j) covers u in [j/W, (j+1)/W], v in [i/H, (i+1)/H]; its centre is at
+((j + 0.5)/W, (i + 0.5)/H). Continuous pixel coordinates are x = u W, y = v H (pixel centres at
+half-integers). Lookups wrap in u and clamp in v.
+"""
+
+import numpy as np
+
+from ar_relight.core.validate import check_array
+
+
+def check_envmap(env, name="env"):
+    """Validate an environment map's shape (H, 2H, 3); return it as float32."""
+    env = check_array(name, env, (None, None, 3))
+    h, w = env.shape[:2]
+    if w != 2 * h:
+        check_array(name, env, (h, 2 * h, 3))
+    return env.astype(np.float32, copy=False)
+
+
+def direction_to_uv(d):
+    """Unit directions (..., 3), world frame → (u, v) in [0, 1), each (...)."""
+    d = np.asarray(d, dtype=np.float64)
+    u = np.mod(np.arctan2(d[..., 1], d[..., 0]) / (2 * np.pi), 1.0)
+    v = np.arccos(np.clip(d[..., 2], -1.0, 1.0)) / np.pi
+    return u, v
+
+
+def uv_to_direction(u, v):
+    """(u, v) arrays → unit directions (..., 3) float64, world frame."""
+    phi, theta = np.broadcast_arrays(2 * np.pi * np.asarray(u, dtype=np.float64),
+                                     np.pi * np.asarray(v, dtype=np.float64))
+    s = np.sin(theta)
+    return np.stack([s * np.cos(phi), s * np.sin(phi), np.cos(theta)], axis=-1)
+
+
+def pixel_directions(h):
+    """Directions of the pixel centres of an (h, 2h) map: (h, 2h, 3) float64."""
+    w = 2 * h
+    u = (np.arange(w) + 0.5) / w
+    v = (np.arange(h) + 0.5) / h
+    return uv_to_direction(u[None, :], v[:, None])
+
+
+def pixel_solid_angles(h):
+    """Exact solid angle of each pixel of an (h, 2h) map: (h, 2h) float64, sums to 4 pi."""
+    w = 2 * h
+    theta = np.pi * np.arange(h + 1) / h
+    band = (np.cos(theta[:-1]) - np.cos(theta[1:])) * (2 * np.pi / w)
+    return np.repeat(band[:, None], w, axis=1)
+
+
+def sample_bilinear(env, d):
+    """Bilinear lookup of an environment map at unit directions.
+
+    Parameters
+    ----------
+    env : (H, 2H, 3) float32, scene-linear, world frame.
+    d : (..., 3) float, unit directions, world frame.
+
+    Returns
+    -------
+    (..., 3) float32 radiance.
+    """
+    env = check_envmap(env)
+    h, w = env.shape[:2]
+    u, v = direction_to_uv(d)
+    x = u * w - 0.5
+    y = np.clip(v * h - 0.5, 0.0, h - 1.0)
+    x0 = np.floor(x)
+    y0 = np.minimum(np.floor(y), h - 2) if h > 1 else np.zeros_like(y)
+    fx = (x - x0)[..., None]
+    fy = (y - y0)[..., None]
+    x0 = x0.astype(np.int64) % w
+    x1 = (x0 + 1) % w
+    y0 = y0.astype(np.int64)
+    y1 = np.minimum(y0 + 1, h - 1)
+    top = env[y0, x0] * (1 - fx) + env[y0, x1] * fx
+    bot = env[y1, x0] * (1 - fx) + env[y1, x1] * fx
+    return (top * (1 - fy) + bot * fy).astype(np.float32)

@@ -1,0 +1,27 @@
+"""Error types. Anything derived from :class:`ArRelightError` is a user-facing error: the CLI
+prints its message on one line and exits with status 2, without a traceback."""
+
+
+class ArRelightError(Exception):
+    """Base of the errors caused by input (files, arguments), not by a bug."""
+
+
+class InputError(ArRelightError):
+    """A file, field or argument is missing or wrong.
+
+    Parameters
+    ----------
+    what : str
+        The file path, manifest field or argument name at fault.
+    problem : str
+        What is wrong with it, quoting the actual value.
+    """
+
+    def __init__(self, what, problem):
+        self.what = str(what)
+        self.problem = problem
+        super().__init__(f"{self.what}: {problem}")
+
+
+class ShapeError(ArRelightError, ValueError):
+    """An array argument has the wrong shape or dtype."""

@@ -1,0 +1,31 @@
+"""The probe camera on its scanning bracket: yaw steps x pitch rows, bracketed exposures."""
+
+
+from ar_relight.core.equirect import sample_bilinear
+from ar_relight.world.geometry import pixel_rays, rig_rotation
+
+
+def rig_angles(yaw_steps, pitch_deg):
+    """(yaw_deg, pitch_deg) of every view, row by row; alternate rows offset by half a step
+    so that the views of neighbouring rows interleave."""
+    views = []
+    for r, pitch in enumerate(pitch_deg):
+        offset = 0.5 * (r % 2) * 360.0 / yaw_steps
+        views += [((offset + k * 360.0 / yaw_steps) % 360.0, float(pitch))
+                  for k in range(yaw_steps)]
+    return views
+
+
+def view_radiance(env, camera, yaw_deg, pitch_deg, supersample=2, rays=None):
+    """Radiance reaching each pixel of one probe view: (H, W, 3) float32, relative units.
+
+    The mean over ``supersample``^2 sub-pixel rays through the camera's true lens model
+    (intrinsics and distortion), each a bilinear lookup of the environment map. ``rays``
+    (from :func:`pixel_rays` with the same ``supersample``) saves recomputing the lens.
+    """
+    if rays is None:
+        rays = pixel_rays(camera.K, camera.dist, camera.width, camera.height, supersample)
+    d = rays @ rig_rotation(yaw_deg, pitch_deg).T
+    rad = sample_bilinear(env, d)
+    s = supersample
+    return rad.reshape(camera.height, s, camera.width, s, 3).mean(axis=(1, 3))

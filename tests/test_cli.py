@@ -1,0 +1,69 @@
+import subprocess
+import sys
+
+import pytest
+
+from conftest import RECORDING, ROOT
+
+PLANNED = ["capture", "precompute", "relight", "replay", "live", "bench"]
+
+
+def run(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "ar_relight", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("sub", [None, "calibrate", "make-recordings", *PLANNED])
+def test_help(sub):
+    r = run(*([sub] if sub else []), "--help")
+    assert r.returncode == 0 and "usage: ar-relight" in r.stdout
+
+
+def _one_line_error(r, *words):
+    assert r.returncode == 2, r
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_user_errors_are_one_line_exit_2(tmp_path):
+    _one_line_error(run("calibrate", str(tmp_path / "missing"), "--out", "x.yml"),
+                    "missing", "not a recording or a folder of images")
+    _one_line_error(run("calibrate", str(tmp_path)), "--out")
+    _one_line_error(run("calibrate", str(tmp_path), "--board", "charuco:9x6", "--out", "x.yml"),
+                    "--board", "KIND:DICTIONARY")
+    _one_line_error(run("calibrate", str(tmp_path), "--out", "x.yml"), "--board")
+    _one_line_error(run("nonsense"), "invalid choice")
+    (tmp_path / "rec").mkdir()
+    (tmp_path / "rec" / "manifest.json").write_text('{"schema": "ar-relight.recording", '
+                                                    '"schema_version": 99}')
+    _one_line_error(run("calibrate", str(tmp_path / "rec"), "--out", "x.yml"),
+                    "schema_version", "unknown version 99")
+
+
+@pytest.mark.parametrize("sub", PLANNED)
+def test_planned_stages_say_so(sub):
+    _one_line_error(run(sub), "is not in ar-relight", "yet")
+
+
+def test_import_has_no_side_effects():
+    code = ("import sys, ar_relight, ar_relight.core, ar_relight.world, ar_relight.objects; "
+            "print(sorted(m for m in ('moderngl', 'mitsuba', 'embreex', 'glcontext') "
+            "if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "[]"
+
+
+def test_calibrate_reproduces_the_committed_calibration(tmp_path, recording):
+    from ar_relight.core.calibration import read_calibration
+
+    out = tmp_path / "ar.yml"
+    r = run("calibrate", str(RECORDING), "--camera", "ar", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "RMS reprojection error" in r.stdout
+    mine, committed = read_calibration(out), read_calibration(recording.ar_calibration)
+    assert abs(mine.fx - committed.fx) < 1e-6 * committed.fx
+    _one_line_error(run("calibrate", str(RECORDING), "--camera", "thermal", "--out",
+                        str(out)), "--camera", "has: ar, probe")

@@ -1,0 +1,90 @@
+import os
+
+import numpy as np
+import pytest
+
+from ar_relight.core import ShapeError, check_array
+from ar_relight.core.atomic import atomic_path, write_text
+from ar_relight.core.board import BOARD_TO_WORLD, BoardSpec, board_to_world
+from ar_relight.core.equirect import (
+    direction_to_uv,
+    pixel_directions,
+    pixel_solid_angles,
+    sample_bilinear,
+    uv_to_direction,
+)
+from ar_relight.core.errors import InputError
+
+
+def test_check_array_names_expected_and_actual():
+    with pytest.raises(ShapeError, match=r"env: expected shape \(\*, \*, 3\), got \(4, 8\)"):
+        check_array("env", np.zeros((4, 8)), (None, None, 3))
+    with pytest.raises(ShapeError, match="2 of 6 values are NaN or Inf"):
+        check_array("x", np.array([1, np.nan, 2, np.inf, 3, 4.0]), (6,), finite=True)
+    a = np.zeros((2, 3), np.float32)
+    assert check_array("a", a, (2, None), dtype=np.float32) is a
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "out.txt"
+    write_text(target, "old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("interrupted")
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+    assert oct(os.stat(target).st_mode & 0o044) != "0o0"  # readable by others, not 0600
+
+
+def test_equirect_round_trip_and_convention():
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(2000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    u, v = direction_to_uv(d)
+    assert np.all((u >= 0) & (u < 1) & (v >= 0) & (v <= 1))
+    np.testing.assert_allclose(uv_to_direction(u, v), d, atol=1e-12)
+    # Pinned convention: +Z at v = 0, +X at u = 0, +Y at u = 1/4, -Z at v = 1.
+    u, v = direction_to_uv(np.array([[0, 0, 1.0], [1, 0, 0], [0, 1, 0], [0, 0, -1]]))
+    np.testing.assert_allclose(v, [0, 0.5, 0.5, 1])
+    np.testing.assert_allclose(u[1:3], [0, 0.25])
+
+
+def test_pixel_solid_angles_sum_to_sphere():
+    for h in (1, 8, 64, 512):
+        np.testing.assert_allclose(pixel_solid_angles(h).sum(), 4 * np.pi, rtol=1e-12)
+    d = pixel_directions(16)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1, atol=1e-12)
+
+
+def test_bilinear_lookup_wraps_and_is_exact_at_centres():
+    rng = np.random.default_rng(2)
+    env = rng.random((8, 16, 3)).astype(np.float32)
+    d = pixel_directions(8)
+    np.testing.assert_allclose(sample_bilinear(env, d), env, rtol=1e-5)
+    # Across the u seam, half way between the last and first column.
+    dseam = uv_to_direction(np.array([0.0]), np.array([(3 + 0.5) / 8]))
+    np.testing.assert_allclose(sample_bilinear(env, dseam)[0], (env[3, 0] + env[3, -1]) / 2,
+                               rtol=1e-5)
+    with pytest.raises(ShapeError, match=r"expected shape \(8, 16, 3\), got \(8, 8, 3\)"):
+        sample_bilinear(np.zeros((8, 8, 3)), d)
+
+
+def test_board_world_frame_is_right_handed_z_up():
+    assert np.linalg.det(BOARD_TO_WORLD) == pytest.approx(1.0)
+    spec = BoardSpec("charuco", "DICT_5X5_100", 7, 5, 0.04, 0.03)
+    pts = spec.corner_points_world()
+    assert pts.shape == (24, 3) and np.all(pts[:, 2] == 0)
+    # Printed image rows go down the board's y: in the world they go towards -Y.
+    assert pts[:, 1].max() < 0 and pts[:, 0].min() > 0
+    assert spec.image(1000).shape == (200, 280)
+    np.testing.assert_allclose(board_to_world([[0.1, 0.2, 0.3]]), [[0.1, -0.2, -0.3]])
+
+
+def test_board_spec_errors_name_the_field():
+    good = BoardSpec("charuco", "DICT_5X5_100", 7, 5, 0.04, 0.03).to_dict()
+    with pytest.raises(InputError, match=r"board.dictionary: 'DICT_NOPE'"):
+        BoardSpec.from_dict(dict(good, dictionary="DICT_NOPE"))
+    with pytest.raises(InputError, match=r"board.marker_length_m: 0.05 must be smaller"):
+        BoardSpec.from_dict(dict(good, marker_length_m=0.05))
+    with pytest.raises(InputError, match=r"board.squares_x: missing"):
+        BoardSpec.from_dict({k: v for k, v in good.items() if k != "squares_x"})

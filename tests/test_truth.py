@@ -1,0 +1,155 @@
+"""Invariants of the bundled recording against its ground truth (no rendering needed)."""
+
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+
+from ar_relight.core.board import board_to_world
+from ar_relight.core.calibration import read_calibration
+from ar_relight.core.imageio import read_exr, read_image8
+from ar_relight.world.geometry import project
+from ar_relight.world.probe import view_radiance
+
+
+def _camera(truth, name):
+    c = truth[f"{name}_camera"]
+    K = np.array(c["camera_matrix"])
+    return SimpleNamespace(K=K, dist=np.array(c["distortion_coefficients"]), width=c["width"],
+                           height=c["height"], fx=K[0, 0], fy=K[1, 1])
+
+
+def _response_table(recording, name):
+    rows = (recording.truth / f"response_{name}.csv").read_text().split()[1:]
+    return np.array([[float(v) for v in r.split(",")[1:]] for r in rows])
+
+
+def _video_frames(recording, indices):
+    cap = cv2.VideoCapture(str(recording.ar_video))
+    frames, i = {}, 0
+    want = set(indices)
+    while want:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        if i in want:
+            frames[i] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            want.discard(i)
+        i += 1
+    cap.release()
+    return frames
+
+
+def test_video_matches_manifest(recording, truth):
+    cap = cv2.VideoCapture(str(recording.ar_video))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    cap.release()
+    assert n == len(recording.ar_frames) >= 150
+    assert (w, h) == (640, 480) == (truth["ar_camera"]["width"], truth["ar_camera"]["height"])
+
+
+def test_probe_exposures_relinearise_to_true_radiance(recording, truth):
+    """f^-1(Z) / t with the true response agrees with the truth where not clipped.
+
+    What separates them is the camera itself: shot noise (sigma/X = 1/sqrt(X * 12000 e-),
+    about 1 % at mid exposure), read noise, 8-bit quantisation (half a level: up to ~1.5 %
+    in the shoulder) and JPEG coding (about one level). Their median absolute effect is
+    about 1-2 %; the mean signed error must vanish (no bias) to within 1 %.
+    """
+    cam = _camera(truth, "probe")
+    table = _response_table(recording, "probe")
+    ss = truth["render"]["probe_supersample"]
+    for s, seq in enumerate(recording.probe_sequences):
+        env = read_exr(recording.truth / truth["lighting_states"][s]["env"])
+        rel = []
+        for view in seq.views[::3]:
+            true = view_radiance(env, cam, view.yaw_deg, view.pitch_deg, ss)
+            for frame in view.frames:
+                z = read_image8(frame.file)
+                ok = np.all((z > 12) & (z < 243), axis=-1)
+                est = np.take_along_axis(table, z.reshape(-1, 3), 0).reshape(z.shape)
+                est = est / frame.exposure_s
+                rel.append(((est - true) / true)[ok].ravel())
+        rel = np.concatenate(rel)
+        assert rel.size > 1e5
+        assert np.median(np.abs(rel)) < 0.03, np.median(np.abs(rel))
+        assert abs(np.median(rel)) < 0.01, np.median(rel)
+
+
+def test_true_pose_reprojects_board_corners(recording, truth):
+    """Detected ChArUco corners in the rendered frames sit where the true pose puts them."""
+    cam = _camera(truth, "ar")
+    board = recording.board.cv2_board()
+    corners_world = board_to_world(np.asarray(board.getChessboardCorners()))
+    detector = cv2.aruco.CharucoDetector(board)
+    free = [i for i, o in enumerate(truth["occluder"]) if o is None]
+    frames = _video_frames(recording, free[::6])
+    errors = []
+    for i, img in frames.items():
+        grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        cc, ids, _, _ = detector.detectBoard(grey)
+        if ids is None:
+            continue
+        T = np.array(truth["ar_poses_T_cam_world"][i])
+        proj = project(corners_world[ids.ravel()], T, cam.K, cam.dist)
+        errors.append(np.linalg.norm(cc.reshape(-1, 2) - proj, axis=1))
+    errors = np.concatenate(errors)
+    assert len(errors) > 200
+    assert np.median(errors) < 0.5, np.median(errors)
+    assert np.percentile(errors, 95) < 1.0, np.percentile(errors, 95)
+
+
+def test_board_is_occluded_or_out_of_view_in_a_stretch(recording, truth):
+    detector = cv2.aruco.CharucoDetector(recording.board.cv2_board())
+    occluded = [i for i, o in enumerate(truth["occluder"]) if o is not None]
+    a0, a1 = truth["away_frames"]
+    mid_occ, mid_away = occluded[len(occluded) // 2], (a0 + a1) // 2
+    frames = _video_frames(recording, [5, mid_occ, mid_away])
+    n = {}
+    for i, img in frames.items():
+        _, ids, _, _ = detector.detectBoard(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY))
+        n[i] = 0 if ids is None else len(ids)
+    assert n[5] >= 20
+    assert n[mid_occ] < 0.8 * n[5] and n[mid_away] < 0.8 * n[5], n
+
+
+@pytest.mark.parametrize("name", ["ar", "probe"])
+def test_committed_calibration_matches_truth(recording, truth, name):
+    path = recording.ar_calibration if name == "ar" else recording.probe_calibration
+    est = read_calibration(path)
+    true = _camera(truth, name)
+    assert abs(est.fx / true.fx - 1) < 0.01 and abs(est.fy / true.fy - 1) < 0.01
+    cx, cy = est.principal_point
+    assert abs(cx - true.K[0, 2]) < 2 and abs(cy - true.K[1, 2]) < 2
+    assert est.extra["rms_reprojection_error_px"] < 0.5
+
+
+def test_composites_differ_only_around_the_object(recording, truth):
+    """The truth composite is the frame plus the object and its shadow: same sampler seed,
+    same sensor noise, so far from the object the pixels are the frame's own."""
+    comps = truth["composites"]
+    assert len(comps) >= 20
+    frames = _video_frames(recording, [c["frame"] for c in comps[::5]])
+    for c in comps[::5]:
+        comp = read_image8(recording.truth / c["file"]).astype(int)
+        cover = read_image8(recording.truth / c["object_coverage"]) / 255.0
+        frame = frames[c["frame"]].astype(int)
+        inside = cover > 0.99
+        assert inside.sum() > 500
+        assert np.abs(comp - frame)[inside].mean() > 8
+        ys, xs = np.nonzero(cover > 0)
+        far = np.ones(cover.shape, bool)
+        m = 120  # shadows reach about an object size from it
+        far[max(ys.min() - m, 0):ys.max() + m, max(xs.min() - m, 0):xs.max() + m] = False
+        # The frame went through Motion-JPEG, the composite did not: a few levels apart.
+        assert np.abs(comp - frame)[far].mean() < 3
+
+
+def test_truth_environment_maps(recording, truth):
+    for state in truth["lighting_states"]:
+        env = read_exr(recording.truth / state["env"])
+        assert env.shape[1] == 2 * env.shape[0] and np.isfinite(env).all()
+        lum = env @ [0.2126, 0.7152, 0.0722]
+        assert 1e3 <= lum.max() / np.median(lum) <= 1e5
