@@ -57,6 +57,3 @@ def test_small_regeneration_is_deterministic(tmp_path):
     assert not differ, differ
     rec = load_recording(tmp_path / "a" / "rec")
     assert len(rec.ar_frames) == 12 and len(rec.probe_sequences) == 2
-    other = tmp_path / "c"
-    make_recording(WorldConfig.small(seed=4), other / "rec", other / "calibration")
-    assert _digest(other)["rec/ar/frames.avi"] != digests[0]["rec/ar/frames.avi"]

@@ -1,5 +1,6 @@
-import shutil
+import importlib.util
 import subprocess
+import sys
 
 import pytest
 
@@ -7,9 +8,8 @@ from conftest import ROOT
 
 
 def test_ruff_clean():
-    ruff = shutil.which("ruff")
-    if ruff is None:
+    if importlib.util.find_spec("ruff") is None:
         pytest.fail("ruff is part of the 'dev' extra: pip install -e '.[dev]'")
-    r = subprocess.run([ruff, "check", "ar_relight", "tests", "scripts"], cwd=ROOT,
-                       capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "ruff", "check", "ar_relight", "tests", "scripts"],
+                       cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr

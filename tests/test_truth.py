@@ -128,23 +128,35 @@ def test_committed_calibration_matches_truth(recording, truth, name):
 
 def test_composites_differ_only_around_the_object(recording, truth):
     """The truth composite is the frame plus the object and its shadow: same sampler seed,
-    same sensor noise, so far from the object the pixels are the frame's own."""
+    same sensor noise. On the object it differs strongly (tens of levels); in the shadow it is
+    darker; where neither reaches, only the video's Motion-JPEG coding separates the two.
+    That coding (FFmpeg's, 4:2:0, limited-range YCbCr) costs about 2.7 levels mean absolute
+    and shifts the means by up to 2 levels per channel, measured on this recording; a
+    mismatch of the scene, exposure or response would show as far more."""
     comps = truth["composites"]
     assert len(comps) >= 20
-    frames = _video_frames(recording, [c["frame"] for c in comps[::5]])
-    for c in comps[::5]:
+    frames = _video_frames(recording, [c["frame"] for c in comps[::4]])
+    for c in comps[::4]:
+        x0, y0, w, h = c["crop_xywh"]
         comp = read_image8(recording.truth / c["file"]).astype(int)
+        assert comp.shape == (h, w, 3)
         cover = read_image8(recording.truth / c["object_coverage"]) / 255.0
-        frame = frames[c["frame"]].astype(int)
+        ratio = read_image8(recording.truth / c["shadow_ratio"]) / 255.0
+        crop = (slice(y0, y0 + h), slice(x0, x0 + w))
+        assert cover[crop].sum() == pytest.approx(cover.sum())  # the object is in the crop
+        frame, cover, ratio = frames[c["frame"]][crop].astype(int), cover[crop], ratio[crop]
+        diff = comp - frame
         inside = cover > 0.99
         assert inside.sum() > 500
-        assert np.abs(comp - frame)[inside].mean() > 8
-        ys, xs = np.nonzero(cover > 0)
-        far = np.ones(cover.shape, bool)
-        m = 120  # shadows reach about an object size from it
-        far[max(ys.min() - m, 0):ys.max() + m, max(xs.min() - m, 0):xs.max() + m] = False
-        # The frame went through Motion-JPEG, the composite did not: a few levels apart.
-        assert np.abs(comp - frame)[far].mean() < 3
+        assert np.abs(diff)[inside].mean() > 8
+        shadow = (ratio < 0.8) & (cover == 0)
+        assert shadow.sum() > 50
+        assert diff[shadow].mean() < -5
+        untouched = (ratio == 1) & (cover == 0)
+        assert untouched.sum() > 1000
+        assert np.all(np.abs(np.median(diff[untouched], axis=0)) <= 2)
+        assert np.all(np.abs(diff[untouched].mean(axis=0)) < 2.5), diff[untouched].mean(axis=0)
+        assert np.abs(diff[untouched]).mean() < 4
 
 
 def test_truth_environment_maps(recording, truth):

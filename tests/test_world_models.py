@@ -102,6 +102,7 @@ def test_trajectory_is_seeded_and_looks_at_the_board():
     cfg = WorldConfig()
     a = ar_trajectory(cfg, np.random.default_rng(5))
     np.testing.assert_array_equal(a, ar_trajectory(cfg, np.random.default_rng(5)))
+    assert np.abs(a - ar_trajectory(cfg, np.random.default_rng(6))).max() > 1e-3
     assert len(a) == cfg.n_frames >= 150
     centre = np.array([0.14, -0.1, 0.0, 1.0])
     cam_pts = a @ centre

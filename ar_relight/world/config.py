@@ -59,6 +59,8 @@ class WorldConfig:
 
     Sizes in pixels, times in seconds, lengths in metres. ``render_scale`` renders each frame
     at that many times the output resolution before distortion and area downsampling.
+    ``sampler`` is Mitsuba's: its low-discrepancy sampler needs ``spp`` a power of 4, and at
+    16 spp it leaves about a third of the per-pixel noise the independent sampler leaves.
     """
 
     name: str = "tabletop_default"
@@ -82,10 +84,10 @@ class WorldConfig:
     n_calibration_probe: int = 14
     calibration_distance_ar_m: tuple = (0.3, 0.55)
     calibration_distance_probe_m: tuple = (0.18, 0.3)
-    response_exposures_s: tuple = (1 / 2000, 1 / 1000, 1 / 500, 1 / 250, 1 / 125, 1 / 60,
-                                   1 / 30)
-    spp: int = 4
-    render_scale: int = 2
+    response_exposures_s: tuple = (1 / 2000, 1 / 500, 1 / 125, 1 / 60, 1 / 30)
+    spp: int = 16
+    sampler: str = "ldsampler"
+    render_scale: int = 1
     max_depth: int = 3
     board_px_per_m: float = 8000.0
     table_albedo: tuple = (0.5, 0.5, 0.5)
@@ -105,8 +107,8 @@ class WorldConfig:
         probe = PROBE_CAMERA  # wide lens: fewer pixels would not show enough board corners
         return cls(name="tabletop_small", seed=seed, env_height=64, env_supersample=2,
                    ar_camera=ar, probe_camera=probe, n_frames=12, change_frame=6,
-                   n_composites=2, n_calibration_ar=5, n_calibration_probe=5,
+                   n_composites=2, n_calibration_ar=8, n_calibration_probe=8,
                    response_exposures_s=(1 / 1000, 1 / 250, 1 / 60), spp=4, render_scale=1,
-                   calibration_distance_ar_m=(0.24, 0.32),
+                   calibration_distance_ar_m=(0.2, 0.28),
                    max_depth=2, board_px_per_m=3000.0, occluder_frames=(2, 4),
                    away_frames=(8, 9), probe_supersample=1)

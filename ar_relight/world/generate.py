@@ -16,13 +16,14 @@ from ar_relight import __version__
 from ar_relight.core.atomic import atomic_path, write_json
 from ar_relight.core.calibration import write_calibration
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
+from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_exr, write_image8
 from ar_relight.core.progress import progress
 from ar_relight.core.recording import MANIFEST, SCHEMA, SCHEMA_VERSION
 from ar_relight.objects import demo_object
 from ar_relight.tracking.calibrate import calibrate_charuco
-from ar_relight.world.geometry import look_at, pixel_rays
-from ar_relight.world.mitsuba_render import TabletopRenderer
+from ar_relight.world.geometry import look_at, pixel_rays, project
+from ar_relight.world.mitsuba_render import TABLE_EXTENT_M, TabletopRenderer
 from ar_relight.world.probe import rig_angles, view_radiance
 from ar_relight.world.room import default_states, render_room
 from ar_relight.world.trajectory import ar_trajectory, occluder_boxes
@@ -54,17 +55,27 @@ def _auto_exposure(config, env):
     return float(config.ar_target_exposure / table)
 
 
-def _calibration_poses(config, rng, n, board, distance):
+def _calibration_poses(rng, n, board, camera, distance, min_visible=0.85):
+    """Board views as a person calibrating takes them: varied tilt, roll and placement in the
+    image, with most of the board's corners inside the frame."""
     bw, bh = board.size_m
     centre = np.array([bw / 2, -bh / 2, 0.0])
+    corners = board.corner_points_world()
     poses = []
-    for _ in range(n):
+    for _ in range(200 * max(n, 1)):
+        if len(poses) == n:
+            break
         az = rng.uniform(0, 2 * np.pi)
         el = np.radians(rng.uniform(40, 80))
         r = rng.uniform(*distance)
         eye = centre + r * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         target = centre + np.r_[rng.uniform(-0.35, 0.35, 2) * [bw, bh], 0]
-        poses.append(look_at(eye, target, rng.uniform(-0.5, 0.5)))
+        pose = look_at(eye, target, rng.uniform(-0.5, 0.5))
+        px = project(corners, pose, camera.K, camera.dist)
+        inside = ((px[:, 0] > 8) & (px[:, 0] < camera.width - 8) & (px[:, 1] > 8)
+                  & (px[:, 1] < camera.height - 8))
+        if inside.mean() >= min_visible:
+            poses.append(pose)
     return poses
 
 
@@ -87,6 +98,33 @@ def _composite_frames(config, boxes):
     return [ok[i] for i in idx]
 
 
+def _shadow_ratio(rad, rad_o, cover):
+    """Radiance with the object over radiance without it, (H, W) in [0, 1]; 1 on the object.
+
+    Both renders share the sampler seed, so paths that never meet the object are identical
+    and the ratio is exactly 1 there: the shadow is where it is below 1."""
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(rad @ lum > 0, (rad_o @ lum) / (rad @ lum), 1.0)
+    return np.where(cover > 0, 1.0, np.clip(ratio, 0.0, 1.0))
+
+
+def _write_composite(truth_dir, i, comp, cover, ratio, margin=16):
+    """Write the truth composite cropped to the object and its shadow (plus ``margin`` px),
+    with full-frame object coverage and shadow ratio images; return its truth entry."""
+    h, w = cover.shape
+    ys, xs = np.nonzero((cover > 0) | (ratio < 0.98))
+    x0, y0 = max(int(xs.min()) - margin, 0), max(int(ys.min()) - margin, 0)
+    x1, y1 = min(int(xs.max()) + margin + 1, w), min(int(ys.max()) + margin + 1, h)
+    name = f"composites/frame_{i:04d}"
+    write_image8(truth_dir / f"{name}.png", np.ascontiguousarray(comp[y0:y1, x0:x1]))
+    for suffix, img in (("coverage", cover), ("shadow", ratio)):
+        write_image8(truth_dir / f"{name}_{suffix}.png",
+                     np.clip(np.rint(img * 255), 0, 255).astype(np.uint8))
+    return {"frame": i, "file": f"{name}.png", "crop_xywh": [x0, y0, x1 - x0, y1 - y0],
+            "object_coverage": f"{name}_coverage.png", "shadow_ratio": f"{name}_shadow.png"}
+
+
 def make_recording(config, out_dir, calibration_dir):
     """Render and write one recording (and its camera calibration files).
 
@@ -101,6 +139,9 @@ def make_recording(config, out_dir, calibration_dir):
     dict : a summary (counts, timings, sizes).
     """
     t_start = time.perf_counter()
+    if config.sampler == "ldsampler" and config.spp not in (1, 4, 16, 64, 256):
+        raise InputError("spp", f"the low-discrepancy sampler needs a power of 4, got "
+                                f"{config.spp}")
     out = Path(out_dir)
     staging = out.with_name(f".{out.name}.partial")
     if staging.exists():
@@ -168,11 +209,8 @@ def make_recording(config, out_dir, calibration_dir):
             rad_o = renderers[s].render(poses[i], cam, seed, with_object=True)
             comp = cam.sensor.expose(rad_o, exposures[s], _rng(config, _AR_NOISE, i))
             cover = renderers[s].render(poses[i], cam, seed, coverage_only=True)
-            write_image8(staging / "truth" / "composites" / f"frame_{i:04d}.png", comp)
-            write_image8(staging / "truth" / "composites" / f"frame_{i:04d}_mask.png",
-                         np.clip(np.rint(cover * 255), 0, 255).astype(np.uint8))
-            comp_meta.append({"frame": i, "file": f"composites/frame_{i:04d}.png",
-                              "object_coverage": f"composites/frame_{i:04d}_mask.png"})
+            comp_meta.append(_write_composite(staging / "truth", i, comp, cover,
+                                              _shadow_ratio(rad, rad_o, cover)))
     _write_video(staging / "ar" / "frames.avi", frames, config.fps, config.video_quality)
     timings["ar_s"] = time.perf_counter() - t0
 
@@ -185,14 +223,14 @@ def make_recording(config, out_dir, calibration_dir):
             (cam, config.n_calibration_ar, config.calibration_distance_ar_m),
             (cam_p, config.n_calibration_probe, config.calibration_distance_probe_m)]):
         rel_images = []
-        cposes = _calibration_poses(config, _rng(config, _CALIB_POSES, c), n, cboard, dist)
+        cposes = _calibration_poses(_rng(config, _CALIB_POSES, c), n, cboard, camera, dist)
         for k, pose in enumerate(progress(cposes, desc=f"calibration {camera.name}")):
             rad = calib_renderer.render(pose, camera, _mitsuba_seed(config, _CALIB_NOISE,
                                                                     100 * c + k))
             exposure = _auto_exposure(config, envs[0])
             img = camera.sensor.expose(rad, exposure, _rng(config, _CALIB_NOISE, 100 * c + k))
             rel = f"calibration/{camera.name}/img_{k:03d}.jpg"
-            write_image8(staging / rel, img)
+            write_image8(staging / rel, img, jpeg_quality=90)
             rel_images.append(rel)
         calib_seqs.append({"camera": camera.name, "board": cboard.to_dict(),
                            "images": rel_images, "_poses": [p.tolist() for p in cposes]})
@@ -236,8 +274,8 @@ def make_recording(config, out_dir, calibration_dir):
                    "translation_world_m": placement.tolist(),
                    "how_to_make": f"ar_relight.objects.demo_object({mesh.name!r})"},
         "composites": comp_meta,
-        "table": {"albedo": list(config.table_albedo), "extent_m": [[-0.5, 0.8], [-0.6, 0.4]],
-                  "height_m": 0.0},
+        "table": {"albedo": list(config.table_albedo),
+                  "extent_m": [list(r) for r in TABLE_EXTENT_M], "height_m": 0.0},
         "board_albedo": {"white": config.board_white, "black": config.board_black},
         "render": {"renderer": "Mitsuba 3 scalar_rgb, path tracer", "spp": config.spp,
                    "render_scale": config.render_scale, "max_depth": config.max_depth,

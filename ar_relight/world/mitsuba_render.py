@@ -145,7 +145,7 @@ class TabletopRenderer:
             "film": {"type": "hdrfilm", "width": 2 * half_w, "height": 2 * half_h,
                      "rfilter": {"type": "box"},
                      "pixel_format": "rgba" if coverage_only else "rgb"},
-            "sampler": {"type": "independent", "sample_count": c.spp}})
+            "sampler": {"type": c.sampler, "sample_count": c.spp}})
         if coverage_only:
             scene = self._scene(True, None, table=False, emitter=False)
         else:
