@@ -10,7 +10,7 @@ RECORDING := recordings/tabletop_default
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,truth]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,truth,cluster]'
 	touch $(STAMP)
 
 install: $(STAMP)

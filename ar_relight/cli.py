@@ -19,11 +19,9 @@ log = logging.getLogger("ar_relight")
 # documents them) and then say plainly that the stage is missing.
 _PLANNED = {
     "capture": "bracketed probe frames → HDR environment map",
-    "precompute": "per-vertex visibility transfer (Embree rays, 2D Haar, sparse cache)",
     "relight": "lighting wavelet grid and per-vertex shading",
     "replay": "track, render and composite a recorded session",
     "live": "live camera in, browser viewer out",
-    "bench": "benchmarks (median and p95, JSON and a table)",
 }
 
 
@@ -108,6 +106,54 @@ def _cmd_make_recordings(args):
     return 0
 
 
+def _cmd_precompute(args):
+    from ar_relight.prt.mesh import load_mesh
+    from ar_relight.prt.precompute import precompute
+
+    albedo = None
+    if args.albedo is not None:
+        try:
+            albedo = [float(v) for v in args.albedo.split(",")]
+        except ValueError:
+            albedo = []
+        if len(albedo) != 3 or not all(0 <= a <= 1 for a in albedo):
+            raise InputError("--albedo", f"expected R,G,B in [0, 1], got {args.albedo!r}")
+    from ar_relight.prt.hemisphere import check_resolution
+
+    check_resolution(args.res, "--res")
+    mesh = load_mesh(args.mesh, albedo=albedo, res=args.res)
+    rep = mesh.report
+    print(f"{mesh.name}: {rep['vertices']:,} vertices, {rep['faces']:,} faces "
+          f"(merged {rep['merged_vertices']} duplicate vertices, dropped {rep['dropped_faces']} "
+          f"degenerate faces and {rep['dropped_isolated_vertices']} isolated vertices, "
+          f"{rep['non_manifold_edges']} non-manifold edges; albedo: {rep['albedo_source']})")
+    result = precompute(mesh, res=args.res, topk=args.topk,
+                        out=Path(args.out) if args.out else None, use_cache=not args.no_cache,
+                        workers=args.workers, scheduler=args.scheduler)
+    st = result.stats
+    if result.from_cache:
+        print(f"cached transfer is valid, nothing computed: {result.path}")
+        return 0
+    if st.get("skipped"):
+        print(f"skipped rays: {st['skipped']}")
+    print(f"{st['rays']:,} rays in {st['seconds']:.2f} s ({st['rays_per_s'] / 1e6:.1f} M rays/s"
+          f"), {st['open_vertices']:,} fully open vertices, {st['coefficients']:,} coefficients, "
+          f"{st['bytes_per_vertex']:.0f} bytes/vertex → {result.path}")
+    return 0
+
+
+def _cmd_bench(args):
+    from ar_relight.bench import run_benchmark
+
+    out = Path(args.out)
+    if args.shared_data is None:
+        guess = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+        args.shared_data = guess if guess.is_dir() else None
+    print(run_benchmark(args.name, out, args), end="")
+    print(f"(JSON and Markdown in {out})")
+    return 0
+
+
 def _cmd_planned(args):
     raise ArRelightError(f"'{args.command}' ({_PLANNED[args.command]}) is not in ar-relight "
                          f"{__version__} yet")
@@ -140,6 +186,32 @@ def build_parser():
                    help="a few low-resolution frames, for tests of the generator")
     m.add_argument("--summary", help="also write the run's summary as JSON here")
     m.set_defaults(func=_cmd_make_recordings)
+
+    pc = sub.add_parser("precompute", help="per-vertex visibility transfer (Embree rays, 2D Haar, "
+                                           "sparse coefficients), cached")
+    pc.add_argument("mesh", help="mesh file (OBJ, PLY, STL, GLB/glTF) or a demo object name "
+                                 "(sphere_cluster, cup, torus_knot)")
+    pc.add_argument("--res", type=int, default=64, help="hemisphere map resolution (default 64)")
+    pc.add_argument("--topk", type=int, help="keep only the K largest coefficients per vertex")
+    pc.add_argument("--out", help="transfer file to write (default: the cache folder, "
+                                  "$AR_RELIGHT_CACHE or ~/.cache/ar-relight)")
+    pc.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
+    pc.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    pc.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786")
+    pc.add_argument("--no-cache", action="store_true", help="recompute even if a valid file "
+                                                            "exists")
+    pc.set_defaults(func=_cmd_precompute)
+
+    b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")
+    b.add_argument("name", help="which benchmark: precompute")
+    b.add_argument("--out", default="out/bench", help="folder for the results (default "
+                                                      "out/bench)")
+    b.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up")
+    b.add_argument("--res", type=int, default=64, help="hemisphere resolution (precompute)")
+    b.add_argument("--shared-data", help="folder of the shared real data (default: "
+                                         "../shared/data when present)")
+    b.add_argument("--quick", action="store_true", help="one small case, one run (smoke test)")
+    b.set_defaults(func=_cmd_bench)
 
     for name, what in _PLANNED.items():
         s = sub.add_parser(name, help=f"{what} (not in this version yet)")

@@ -5,7 +5,7 @@ import pytest
 
 from conftest import RECORDING, ROOT
 
-PLANNED = ["capture", "precompute", "relight", "replay", "live", "bench"]
+PLANNED = ["capture", "relight", "replay", "live"]
 
 
 def run(*args, cwd=ROOT):
@@ -13,7 +13,8 @@ def run(*args, cwd=ROOT):
                           capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("sub", [None, "calibrate", "make-recordings", *PLANNED])
+@pytest.mark.parametrize("sub", [None, "calibrate", "make-recordings", "precompute", "bench",
+                                 *PLANNED])
 def test_help(sub):
     r = run(*([sub] if sub else []), "--help")
     assert r.returncode == 0 and "usage: ar-relight" in r.stdout

@@ -1,0 +1,20 @@
+"""The benchmarks by name, and the dispatcher whose error lists the valid names."""
+
+from ar_relight.core.errors import InputError
+
+
+def _precompute(out_dir, args):
+    from ar_relight.bench import precompute
+
+    return precompute.run(out_dir, repeats=args.repeat, res=args.res,
+                          shared_data=args.shared_data, quick=args.quick)
+
+
+BENCHMARKS = {"precompute": _precompute}
+
+
+def run_benchmark(name, out_dir, args):
+    if name not in BENCHMARKS:
+        raise InputError("bench", f"unknown benchmark {name!r}; valid names: "
+                                  f"{', '.join(BENCHMARKS)}")
+    return BENCHMARKS[name](out_dir, args)

@@ -1,0 +1,51 @@
+"""Timing and reporting helpers shared by the benchmarks."""
+
+import platform
+import time
+
+import numpy as np
+
+from ar_relight.core.atomic import write_json, write_text
+
+
+def repeat(fn, repeats, warmup=1):
+    """Call ``fn`` ``warmup`` times untimed, then ``repeats`` times; return the seconds and the
+    last result."""
+    result = None
+    for _ in range(warmup):
+        result = fn()
+    seconds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = fn()
+        seconds.append(time.perf_counter() - t0)
+    return seconds, result
+
+
+def summary(seconds):
+    s = np.asarray(seconds, float)
+    return {"median_s": float(np.median(s)), "p95_s": float(np.percentile(s, 95)),
+            "min_s": float(s.min()), "runs": len(s)}
+
+
+def machine():
+    import os
+
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "cpus": os.cpu_count(), "processor": platform.processor() or "unknown"}
+
+
+def write_report(out_dir, name, rows, columns, meta, notes=()):
+    """Write ``out_dir/NAME.json`` and ``out_dir/NAME.md``; return the Markdown table.
+
+    ``columns``: (header, row key, format) triples; a missing value prints as a dash.
+    """
+    write_json(out_dir / f"{name}.json", {"benchmark": name, **meta, "rows": rows})
+    lines = ["| " + " | ".join(h for h, _, _ in columns) + " |",
+             "|" + "|".join("---" for _ in columns) + "|"]
+    for r in rows:
+        cells = [fmt.format(r[key]) if r.get(key) is not None else "–" for _, key, fmt in columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    text = "\n".join([*lines, "", *notes]) + "\n"
+    write_text(out_dir / f"{name}.md", text)
+    return text

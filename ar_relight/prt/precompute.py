@@ -1,0 +1,155 @@
+"""Precompute: per-vertex visibility → 2D Haar → sparse coefficients, over a process pool or
+a Dask cluster, cached on disk."""
+
+import logging
+import multiprocessing
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ar_relight.core.errors import InputError
+from ar_relight.core.progress import progress
+from ar_relight.prt.cache import (
+    TransferFileError,
+    cache_key,
+    default_cache_dir,
+    load_transfer,
+    save_transfer,
+)
+from ar_relight.prt.hemisphere import check_resolution
+from ar_relight.prt.sparse import assemble, sparsify
+from ar_relight.prt.visibility import EmbreeScene, origin_offset, visibility
+
+log = logging.getLogger(__name__)
+
+CHUNK_VERTICES = 64  # 64 x 4096 rays per Embree call: large enough to amortise the call
+
+# Per-process Embree scenes, keyed by mesh content hash (workers build their own: an Embree
+# scene cannot cross a process boundary).
+_SCENES = {}
+
+
+def _scene(key, vertices, faces):
+    if key not in _SCENES:
+        _SCENES.clear()
+        _SCENES[key] = EmbreeScene(vertices, faces)
+    return _SCENES[key]
+
+
+def _chunk_task(args):
+    key, vertices, faces, chunk_v, chunk_n, res, offset, topk = args
+    vis = visibility(_scene(key, vertices, faces), chunk_v, chunk_n, res, offset)
+    return sparsify(vis, topk)
+
+
+_POOL_MESH = {}
+
+
+def _pool_init(key, vertices, faces):
+    _POOL_MESH.update(key=key, vertices=vertices, faces=faces)
+
+
+def _pool_task(args):
+    chunk_v, chunk_n, res, offset, topk = args
+    m = _POOL_MESH
+    return _chunk_task((m["key"], m["vertices"], m["faces"], chunk_v, chunk_n, res, offset,
+                        topk))
+
+
+@dataclass
+class PrecomputeResult:
+    transfer: object
+    mesh: object
+    stats: dict
+    path: object
+    from_cache: bool
+
+
+def _run_local(mesh, key, chunks, res, offset, topk, workers):
+    tasks = [(mesh.vertices[c], mesh.normals[c], res, offset, topk) for c in chunks]
+    if workers <= 1:
+        _pool_init(key, mesh.vertices, mesh.faces)
+        return [_pool_task(t) for t in progress(tasks, desc="visibility", unit="chunk")]
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(workers, _pool_init, (key, mesh.vertices, mesh.faces)) as pool:
+        return list(progress(pool.imap(_pool_task, tasks), desc="visibility",
+                             total=len(tasks), unit="chunk"))
+
+
+def _run_dask(mesh, key, chunks, res, offset, topk, scheduler):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError("--scheduler", "needs Dask distributed: pip install "
+                                        "'ar-relight[cluster]'") from None
+    client = scheduler if hasattr(scheduler, "map") else Client(scheduler, timeout="20s")
+    try:
+        v, f = client.scatter([mesh.vertices, mesh.faces], broadcast=True)
+        futures = [client.submit(_chunk_task, (key, v, f, mesh.vertices[c], mesh.normals[c],
+                                               res, offset, topk), pure=False)
+                   for c in chunks]
+        return client.gather(futures)
+    finally:
+        if client is not scheduler:
+            client.close()
+
+
+def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
+               scheduler=None):
+    """Visibility transfer of a :class:`~ar_relight.prt.mesh.PreparedMesh`.
+
+    Parameters
+    ----------
+    res : hemisphere map resolution (power of two).
+    topk : keep only the k largest coefficients per vertex (None: every non-zero one).
+    out : transfer file to write (default: the cache folder, named by content hash).
+    use_cache : reuse a valid file at ``out`` made for the same inputs.
+    workers : local processes (default: all cores).
+    scheduler : Dask scheduler address (``tcp://host:port``) or a ``distributed.Client``.
+    """
+    res = check_resolution(res)
+    if topk is not None and not 1 <= topk <= res * res:
+        raise InputError("--topk", f"must be in 1..{res * res}, got {topk}")
+    params = {"res": res, "topk": topk, "origin_offset_rel": 1e-5}
+    key = cache_key(mesh, params)
+    path = out or default_cache_dir() / f"{mesh.name}-{key[:16]}.npz"
+    if use_cache and path.exists():
+        try:
+            transfer, _, meta = load_transfer(path, key)
+            log.info("transfer from cache %s", path)
+            return PrecomputeResult(transfer, mesh, meta["stats"], path, True)
+        except TransferFileError as e:
+            log.warning("%s; recomputing", e)
+
+    t0 = time.perf_counter()
+    n = len(mesh.vertices)
+    stats = {"vertices": n, "faces": len(mesh.faces), "res": res, "topk": topk}
+    import trimesh
+
+    convex = mesh.report.get("watertight", False) and trimesh.Trimesh(
+        mesh.vertices, mesh.faces, process=False).is_convex
+    if convex:
+        log.info("%s is convex: every hemisphere is open, no rays cast", mesh.name)
+        parts = [(np.zeros(n, np.int64), np.zeros(0, np.uint16), np.zeros(0, np.float32),
+                  np.ones(n, bool))]
+        stats.update(rays=0, skipped="convex mesh: no rays needed")
+    else:
+        offset = origin_offset(mesh.vertices)
+        chunks = [np.arange(i, min(i + CHUNK_VERTICES, n)) for i in range(0, n, CHUNK_VERTICES)]
+        if scheduler is not None:
+            parts = _run_dask(mesh, key, chunks, res, offset, topk, scheduler)
+            stats["backend"] = "dask"
+        else:
+            workers = workers or multiprocessing.cpu_count()
+            parts = _run_local(mesh, key, chunks, res, offset, topk, min(workers, len(chunks)))
+            stats["backend"] = f"local x{workers}"
+        stats["rays"] = n * res * res
+        stats["origin_offset"] = offset
+    transfer = assemble(parts, res)
+    seconds = time.perf_counter() - t0
+    stats.update(seconds=seconds, rays_per_s=stats["rays"] / seconds if seconds else 0.0,
+                 open_vertices=int(transfer.open.sum()), coefficients=len(transfer.value),
+                 bytes=int(transfer.nbytes), bytes_per_vertex=transfer.nbytes / max(n, 1))
+    save_transfer(path, transfer, mesh, params, key, stats)
+    return PrecomputeResult(transfer, mesh, stats, path, False)

@@ -1,0 +1,78 @@
+"""Sparse per-vertex Haar coefficients: exactly the non-zero ones, or the k largest.
+
+Layout (CSR): vertex i owns ``index[offsets[i]:offsets[i+1]]`` (uint16 positions in the
+flattened res x res Mallat layout) and the matching ``value`` (float32). ``open[i]`` marks a
+fully open hemisphere: it stores no coefficients, its transform being known (one DC term,
+value res, with the orthonormal transform).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ar_relight.prt.haar import haar2d, ihaar2d
+
+# A binary image's Haar coefficients are exact sums of +-1 * 2^(-level) terms; anything below
+# this is float32 rounding of what is exactly zero.
+ZERO_TOL = 1e-5
+
+
+@dataclass
+class SparseTransfer:
+    res: int
+    offsets: np.ndarray  # (V + 1,) int64
+    index: np.ndarray  # (nnz,) uint16
+    value: np.ndarray  # (nnz,) float32
+    open: np.ndarray  # (V,) bool
+
+    @property
+    def n_vertices(self):
+        return len(self.open)
+
+    @property
+    def nbytes(self):
+        return sum(a.nbytes for a in (self.offsets, self.index, self.value, self.open))
+
+    def dense(self, rows=None):
+        """Coefficients (V, res, res) float32 (open vertices: their DC term)."""
+        rows = np.arange(self.n_vertices) if rows is None else np.asarray(rows)
+        out = np.zeros((len(rows), self.res * self.res), np.float32)
+        for k, i in enumerate(rows):
+            a, b = self.offsets[i], self.offsets[i + 1]
+            out[k, self.index[a:b]] = self.value[a:b]
+        out[self.open[rows], 0] = self.res
+        return out.reshape(len(rows), self.res, self.res)
+
+    def visibility(self, rows=None):
+        """Reconstructed visibility images (V, res, res) float32."""
+        return ihaar2d(self.dense(rows))
+
+
+def sparsify(vis, topk=None):
+    """Visibility images (B, res, res) uint8 → per-vertex sparse coefficient lists.
+
+    Returns (counts (B,) int64, index (nnz,) uint16, value (nnz,) float32, open (B,) bool).
+    """
+    b, res, _ = vis.shape
+    is_open = vis.reshape(b, -1).min(axis=1) == 1
+    coef = haar2d(vis[~is_open].astype(np.float32)).reshape(-1, res * res)
+    mask = np.abs(coef) > ZERO_TOL
+    if topk is not None and topk < res * res:
+        order = np.argsort(-np.abs(coef), axis=1, kind="stable")[:, :topk]
+        top = np.zeros_like(mask)
+        np.put_along_axis(top, order, True, axis=1)
+        mask &= top
+    counts = np.zeros(b, np.int64)
+    counts[~is_open] = mask.sum(axis=1)
+    rows, cols = np.nonzero(mask)
+    return counts, cols.astype(np.uint16), coef[rows, cols].astype(np.float32), is_open
+
+
+def assemble(parts, res):
+    """Join per-chunk results of :func:`sparsify`, in order."""
+    counts = np.concatenate([p[0] for p in parts])
+    offsets = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    return SparseTransfer(res, offsets, np.concatenate([p[1] for p in parts]),
+                          np.concatenate([p[2] for p in parts]),
+                          np.concatenate([p[3] for p in parts]))

@@ -1,0 +1,147 @@
+"""Sparse coefficients, the transfer file, the pools and the mesh loader."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from ar_relight.core.errors import InputError
+from ar_relight.prt.cache import TransferFileError, load_transfer
+from ar_relight.prt.haar import haar2d
+from ar_relight.prt.mesh import load_mesh
+from ar_relight.prt.precompute import precompute
+from ar_relight.prt.sparse import assemble, sparsify
+
+from conftest import ROOT
+
+
+def test_sparse_keeps_exactly_the_nonzero_coefficients():
+    rng = np.random.default_rng(6)
+    vis = np.ones((5, 32, 32), np.uint8)
+    vis[1, :10, :] = 0
+    vis[2] = rng.integers(0, 2, (32, 32))
+    vis[3, 5:9, 20:31] = 0
+    t = assemble([sparsify(vis)], 32)
+    assert t.open.tolist() == [True, False, False, False, True]
+    dense = haar2d(vis.astype(np.float32))
+    np.testing.assert_allclose(t.dense(), dense, atol=1e-5)
+    np.testing.assert_allclose(t.visibility(), vis, atol=1e-5)
+    for i in (1, 3):  # blocky images have few coefficients
+        assert t.offsets[i + 1] - t.offsets[i] == np.count_nonzero(np.abs(dense[i]) > 1e-5)
+        assert t.offsets[i + 1] - t.offsets[i] < 60
+    top = assemble([sparsify(vis, topk=8)], 32)
+    assert np.all(np.diff(top.offsets)[~top.open] <= 8)
+    # The k largest: the error is the energy of what was dropped (Parseval).
+    err = ((top.visibility() - vis) ** 2).sum(axis=(1, 2))
+    kept = (top.dense() ** 2).sum(axis=(1, 2))
+    np.testing.assert_allclose(err, (dense**2).sum(axis=(1, 2)) - kept, rtol=1e-4, atol=1e-3)
+
+
+def test_transfer_file_cache_and_damage(tmp_path, caplog):
+    mesh = load_mesh("sphere_cluster")
+    out = tmp_path / "t.npz"
+    first = precompute(mesh, res=16, out=out)
+    assert not first.from_cache and first.stats["rays"] == len(mesh.vertices) * 256
+    again = precompute(mesh, res=16, out=out)
+    assert again.from_cache
+    np.testing.assert_array_equal(again.transfer.value, first.transfer.value)
+    with np.load(out, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+        assert meta["format"] == "ar-relight.transfer" and meta["version"] == 1
+    # Truncated: detected, recomputed, rewritten whole.
+    data = out.read_bytes()
+    out.write_bytes(data[: len(data) // 2])
+    with pytest.raises(TransferFileError, match="unreadable"):
+        load_transfer(out)
+    redo = precompute(mesh, res=16, out=out)
+    assert not redo.from_cache and "recomputing" in caplog.text
+    np.testing.assert_array_equal(redo.transfer.value, first.transfer.value)
+    # Tampered: one coefficient changed, the checksum catches it.
+    with np.load(out, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["value"][3] += 1
+    with open(out, "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.raises(TransferFileError, match="checksum mismatch"):
+        load_transfer(out)
+    assert not precompute(mesh, res=16, out=out).from_cache
+    # Other parameters: another key, not reused.
+    with pytest.raises(TransferFileError, match="other inputs"):
+        load_transfer(out, key="0" * 64)
+
+
+def test_local_pool_matches_single_process(tmp_path):
+    mesh = load_mesh("sphere_cluster")
+    one = precompute(mesh, res=16, out=tmp_path / "a.npz", workers=1, use_cache=False)
+    two = precompute(mesh, res=16, out=tmp_path / "b.npz", workers=2, use_cache=False)
+    for name in ("offsets", "index", "value", "open"):
+        np.testing.assert_array_equal(getattr(one.transfer, name), getattr(two.transfer, name))
+
+
+def test_dask_local_cluster_matches_local_run(tmp_path):
+    distributed = pytest.importorskip("distributed", reason="the 'cluster' extra")
+    mesh = load_mesh("sphere_cluster")
+    local = precompute(mesh, res=16, out=tmp_path / "a.npz", use_cache=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        remote = precompute(mesh, res=16, out=tmp_path / "b.npz", use_cache=False,
+                            scheduler=client)
+    assert remote.stats["backend"] == "dask"
+    for name in ("offsets", "index", "value", "open"):
+        np.testing.assert_array_equal(getattr(local.transfer, name),
+                                      getattr(remote.transfer, name))
+
+
+def test_loader_repairs_and_reports(tmp_path):
+    box = trimesh.creation.box(extents=(1, 1, 1))
+    v = np.concatenate([box.vertices, box.vertices[:2], [[5.0, 5.0, 5.0]]])  # dup + isolated
+    f = box.faces.copy()
+    f[:2] = np.where(f[:2] == 0, 8, f[:2])  # use the duplicates of vertices 0 and 1
+    f[4:6] = np.where(f[4:6] == 1, 9, f[4:6])
+    f = np.concatenate([f, [[0, 0, 1], box.faces[5]]])  # a degenerate and a duplicate face
+    f[[1, 3]] = f[[1, 3], ::-1]  # inconsistent winding
+    path = tmp_path / "messy.ply"
+    trimesh.Trimesh(v, f, process=False).export(path)
+    m = load_mesh(path)
+    r = m.report
+    assert r["merged_vertices"] == 2 and r["dropped_faces"] == 2
+    assert r["dropped_isolated_vertices"] == 1 and not r["winding_consistent_before"]
+    assert r["vertices"] == 8 and r["faces"] == 12 and r["watertight"]
+    t = trimesh.Trimesh(m.vertices, m.faces, process=False)
+    assert t.is_winding_consistent and t.volume > 0
+    np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1, atol=1e-6)
+
+
+def test_loader_errors_name_the_file(tmp_path):
+    with pytest.raises(InputError, match=r"nope\.obj: mesh file not found"):
+        load_mesh(tmp_path / "nope.obj")
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2")
+    with pytest.raises(InputError, match=r"bad\.ply"):
+        load_mesh(bad)
+
+
+def test_real_meshes_load_and_precompute(shared_data, tmp_path):
+    # The scanned bunny is open at the bottom: rays must cope with holes.
+    bunny = load_mesh(shared_data / "meshes" / "bun_zipper_res4.ply", res=16)
+    assert 400 < bunny.report["vertices"] < 460 and not bunny.report["watertight"]
+    r = precompute(bunny, res=16, use_cache=False, out=tmp_path / "bunny.npz")
+    assert r.stats["rays"] == bunny.report["vertices"] * 256
+    vis = r.transfer.visibility()
+    assert 0 < (vis < 0.5).mean() < 0.5  # some of every hemisphere blocked, most open
+
+
+def test_cli_precompute(tmp_path):
+    out = tmp_path / "t.npz"
+    r = subprocess.run([sys.executable, "-m", "ar_relight", "precompute", "sphere_cluster",
+                        "--res", "16", "--out", str(out)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "rays in" in r.stdout and "bytes/vertex" in r.stdout and out.is_file()
+    r = subprocess.run([sys.executable, "-m", "ar_relight", "precompute", "sphere_cluster",
+                        "--res", "48"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--res" in r.stderr and "Traceback" not in r.stderr
