@@ -31,11 +31,15 @@ def haar2d(x):
     s = out.shape[-1]
     while s > 1:
         h = s // 2
-        blk = out[..., :s, :s]
+        blk = out[..., :s, :s].copy()
         a, b = blk[..., :, 0::2], blk[..., :, 1::2]
-        blk[...] = np.concatenate([(a + b) * _S, (a - b) * _S], axis=-1)
+        np.add(a, b, out=out[..., :s, :h])
+        np.subtract(a, b, out=out[..., :s, h:s])
+        blk = out[..., :s, :s].copy()
         a, b = blk[..., 0::2, :], blk[..., 1::2, :]
-        blk[...] = np.concatenate([(a + b) * _S, (a - b) * _S], axis=-2)
+        np.add(a, b, out=out[..., :h, :s])
+        np.subtract(a, b, out=out[..., h:s, :s])
+        out[..., :s, :s] *= 0.5  # two steps of 1/sqrt(2)
         s = h
     return out
 
