@@ -49,6 +49,18 @@ def test_planned_stages_say_so(sub):
     _one_line_error(run(sub), "is not in ar-relight", "yet")
 
 
+def test_bench_precompute_smoke(tmp_path):
+    import json
+
+    r = run("bench", "precompute", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "precompute.json").read_text())["rows"]
+    assert rows[0]["mesh"] == "sphere_cluster" and rows[0]["median_s"] > 0
+    assert 0 < rows[0]["ratio_to_bare"] < 1.5
+    assert "| mesh |" in (tmp_path / "precompute.md").read_text()
+    _one_line_error(run("bench", "nope"), "unknown benchmark 'nope'", "valid names: precompute")
+
+
 def test_import_has_no_side_effects():
     code = ("import sys, ar_relight, ar_relight.core, ar_relight.world, ar_relight.objects; "
             "print(sorted(m for m in ('moderngl', 'mitsuba', 'embreex', 'glcontext') "

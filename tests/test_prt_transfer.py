@@ -86,10 +86,10 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
     mesh = load_mesh("sphere_cluster")
     local = precompute(mesh, res=16, out=tmp_path / "a.npz", use_cache=False)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+                                  dashboard_address=None) as cluster:
+        # By address, as `--scheduler tcp://...` passes it.
         remote = precompute(mesh, res=16, out=tmp_path / "b.npz", use_cache=False,
-                            scheduler=client)
+                            scheduler=cluster.scheduler_address)
     assert remote.stats["backend"] == "dask"
     for name in ("offsets", "index", "value", "open"):
         np.testing.assert_array_equal(getattr(local.transfer, name),
@@ -114,6 +114,25 @@ def test_loader_repairs_and_reports(tmp_path):
     t = trimesh.Trimesh(m.vertices, m.faces, process=False)
     assert t.is_winding_consistent and t.volume > 0
     np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1, atol=1e-6)
+
+
+def test_vertex_colours_become_linear_albedo(tmp_path):
+    s = trimesh.creation.icosphere(1)
+    colours = np.tile([[188, 128, 55, 255]], (len(s.vertices), 1)).astype(np.uint8)
+    path = tmp_path / "coloured.ply"
+    trimesh.Trimesh(s.vertices, s.faces, vertex_colors=colours, process=False).export(path)
+    m = load_mesh(path)
+    assert m.report["albedo_source"] == "vertex colours"
+    # sRGB 188, 128, 55 → linear 0.503, 0.216, 0.0382.
+    np.testing.assert_allclose(m.albedo[0], [0.5029, 0.2159, 0.0382], atol=2e-3)
+
+
+def test_memory_is_estimated_before_allocating():
+    from ar_relight.prt.mesh import check_memory
+
+    with pytest.raises(InputError, match=r"huge\.obj: 1000000000 vertices at 64x64 may need"):
+        check_memory(10**9, 64, "huge.obj")
+    assert check_memory(1000, 64, "small.obj") < 2**30
 
 
 def test_loader_errors_name_the_file(tmp_path):
