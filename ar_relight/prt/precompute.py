@@ -7,6 +7,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 
 from ar_relight.core.errors import InputError
 from ar_relight.core.progress import progress
@@ -19,7 +20,12 @@ from ar_relight.prt.cache import (
 )
 from ar_relight.prt.hemisphere import check_resolution
 from ar_relight.prt.sparse import assemble, sparsify
-from ar_relight.prt.visibility import EmbreeScene, origin_offset, visibility
+from ar_relight.prt.visibility import (
+    ORIGIN_OFFSET_REL,
+    EmbreeScene,
+    origin_offset,
+    visibility,
+)
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +117,7 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
     res = check_resolution(res)
     if topk is not None and not 1 <= topk <= res * res:
         raise InputError("--topk", f"must be in 1..{res * res}, got {topk}")
-    params = {"res": res, "topk": topk, "origin_offset_rel": 1e-5}
+    params = {"res": res, "topk": topk, "origin_offset_rel": ORIGIN_OFFSET_REL}
     key = cache_key(mesh, params)
     path = out or default_cache_dir() / f"{mesh.name}-{key[:16]}.npz"
     if use_cache and path.exists():
@@ -125,8 +131,6 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
     t0 = time.perf_counter()
     n = len(mesh.vertices)
     stats = {"vertices": n, "faces": len(mesh.faces), "res": res, "topk": topk}
-    import trimesh
-
     convex = mesh.report.get("watertight", False) and trimesh.Trimesh(
         mesh.vertices, mesh.faces, process=False).is_convex
     if convex:

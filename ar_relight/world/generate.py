@@ -5,6 +5,7 @@ index])``, and Mitsuba's sampler seeds are derived the same way.
 """
 
 import logging
+import os
 import shutil
 import time
 from pathlib import Path
@@ -319,6 +320,4 @@ def make_recording(config, out_dir, calibration_dir):
 
 
 def _relpath(target, start):
-    import os
-
     return os.path.relpath(Path(target).resolve(), Path(start).resolve())

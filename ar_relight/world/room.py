@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ar_relight.core.equirect import uv_to_direction
+from ar_relight.core.equirect import pixel_directions, uv_to_direction
 
 # Room box (metres, world frame): the table top is z = 0, the floor 0.75 m below.
 ROOM_MIN = np.array([-2.6, -2.1, -0.75])
@@ -149,8 +149,6 @@ def _irradiance(state, p, normal):
 
 def ambient_irradiance(state):
     """The interreflection term: a share of the room's mean direct irradiance, (3,)."""
-    from ar_relight.core.equirect import pixel_directions
-
     p, _, normal = _surface(pixel_directions(32).reshape(-1, 3))
     return AMBIENT_SHARE * _irradiance(state, p, normal).mean(axis=0)
 
