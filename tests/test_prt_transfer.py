@@ -127,6 +127,24 @@ def test_vertex_colours_become_linear_albedo(tmp_path):
     np.testing.assert_allclose(m.albedo[0], [0.5029, 0.2159, 0.0382], atol=2e-3)
 
 
+def test_textured_glb_gives_albedo_from_the_texture(tmp_path):
+    from PIL import Image
+
+    s = trimesh.creation.box(extents=(1, 1, 1))
+    tex = np.zeros((8, 8, 3), np.uint8)
+    tex[:, :4] = [255, 0, 0]  # left half red, right half blue
+    tex[:, 4:] = [0, 0, 255]
+    uv = np.where(s.vertices[:, :1] < 0, 0.2, 0.8) * [1.0, 0.0] + [0.0, 0.5]
+    s.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(tex))
+    path = tmp_path / "textured.glb"
+    s.export(path)
+    m = load_mesh(path)
+    assert m.report["albedo_source"] == "texture, sampled at the vertices"
+    left = m.vertices[:, 0] < 0
+    assert np.all(m.albedo[left, 0] > 0.9) and np.all(m.albedo[left, 2] < 0.1)
+    assert np.all(m.albedo[~left, 2] > 0.9) and np.all(m.albedo[~left, 0] < 0.1)
+
+
 def test_memory_is_estimated_before_allocating():
     from ar_relight.prt.mesh import check_memory
 

@@ -68,12 +68,13 @@ def _vertex_albedo(mesh, albedo):
     if albedo is not None:
         return np.broadcast_to(np.asarray(albedo, np.float32), (n, 3)).copy(), "given"
     visual = getattr(mesh, "visual", None)
+    source = "vertex colours"
     try:
         if visual is not None and visual.kind == "texture":
-            visual = visual.to_color()
+            visual, source = visual.to_color(), "texture, sampled at the vertices"
         if visual is not None and visual.kind == "vertex":
             rgb = np.asarray(visual.vertex_colors)[:, :3] / 255.0
-            return _srgb_to_linear(rgb).astype(np.float32), "vertex colours"
+            return _srgb_to_linear(rgb).astype(np.float32), source
     except (AttributeError, ValueError, IndexError) as e:  # a texture trimesh cannot sample
         log.warning("cannot read the mesh's colours (%s); using a constant albedo", e)
     return np.tile(np.asarray(DEFAULT_ALBEDO, np.float32), (n, 1)), "constant"
