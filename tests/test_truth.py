@@ -8,6 +8,7 @@ import pytest
 
 from ar_relight.core.board import board_to_world
 from ar_relight.core.calibration import read_calibration
+from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.imageio import read_exr, read_image8
 from ar_relight.world.geometry import project
 from ar_relight.world.probe import view_radiance
@@ -163,5 +164,5 @@ def test_truth_environment_maps(recording, truth):
     for state in truth["lighting_states"]:
         env = read_exr(recording.truth / state["env"])
         assert env.shape[1] == 2 * env.shape[0] and np.isfinite(env).all()
-        lum = env @ [0.2126, 0.7152, 0.0722]
+        lum = env @ REC709_LUMINANCE
         assert 1e3 <= lum.max() / np.median(lum) <= 1e5

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
+from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
 from ar_relight.world.config import AR_CAMERA, PROBE_CAMERA, WorldConfig
 from ar_relight.world.geometry import look_at, pixel_rays, project, rig_rotation
 from ar_relight.world.probe import rig_angles
@@ -42,7 +42,7 @@ def test_room_lamps_are_far_brighter_than_walls():
     for state in default_states():
         env = render_room(state, 128, 2)
         assert np.isfinite(env).all() and env.min() > 0
-        lum = env @ [0.2126, 0.7152, 0.0722]
+        lum = env @ REC709_LUMINANCE
         ratio = lum.max() / np.median(lum)
         assert 1e3 <= ratio <= 1e5, (state.name, ratio)
 

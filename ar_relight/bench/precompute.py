@@ -9,7 +9,7 @@ import numpy as np
 
 from ar_relight.bench.timing import machine, repeat, summary, write_report
 from ar_relight.prt.mesh import load_mesh
-from ar_relight.prt.precompute import CHUNK_VERTICES, precompute
+from ar_relight.prt.precompute import precompute, vertex_chunks
 from ar_relight.prt.visibility import EmbreeScene, origin_offset, ray_batch
 
 log = logging.getLogger(__name__)
@@ -37,7 +37,7 @@ def bare_embree_seconds(mesh, res, workers):
     """Wall seconds of the bare occlusion calls for the same rays, on ``workers`` processes
     (ray generation is outside the timed part)."""
     n = len(mesh.vertices)
-    chunks = [np.arange(i, min(i + CHUNK_VERTICES, n)) for i in range(0, n, CHUNK_VERTICES)]
+    chunks = vertex_chunks(n)
     args = (mesh.vertices, mesh.faces, mesh.normals, res, origin_offset(mesh.vertices))
     with multiprocessing.get_context("fork").Pool(workers, _bare_init, args) as pool:
         cast = sum(pool.map(_bare_chunk, chunks))

@@ -17,6 +17,9 @@ import numpy as np
 
 from ar_relight.core.validate import check_array
 
+# Relative luminance of scene-linear Rec.709 RGB.
+REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
 
 def check_envmap(env, name="env"):
     """Validate an environment map's shape (H, 2H, 3); return it as float32."""

@@ -63,6 +63,11 @@ def _pool_task(args):
                         topk))
 
 
+def vertex_chunks(n):
+    """Index arrays of consecutive chunks of ``CHUNK_VERTICES`` vertices covering 0..n-1."""
+    return [np.arange(i, min(i + CHUNK_VERTICES, n)) for i in range(0, n, CHUNK_VERTICES)]
+
+
 @dataclass
 class PrecomputeResult:
     transfer: object
@@ -140,7 +145,7 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
         stats.update(rays=0, skipped="convex mesh: no rays needed")
     else:
         offset = origin_offset(mesh.vertices)
-        chunks = [np.arange(i, min(i + CHUNK_VERTICES, n)) for i in range(0, n, CHUNK_VERTICES)]
+        chunks = vertex_chunks(n)
         if scheduler is not None:
             parts = _run_dask(mesh, key, chunks, res, offset, topk, scheduler)
             stats["backend"] = "dask"

@@ -16,7 +16,7 @@ import numpy as np
 from ar_relight import __version__
 from ar_relight.core.atomic import atomic_path, write_json
 from ar_relight.core.calibration import write_calibration
-from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
+from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_exr, write_image8
 from ar_relight.core.progress import progress
@@ -104,7 +104,7 @@ def _shadow_ratio(rad, rad_o, cover):
 
     Both renders share the sampler seed, so paths that never meet the object are identical
     and the ratio is exactly 1 there: the shadow is where it is below 1."""
-    lum = np.array([0.2126, 0.7152, 0.0722])
+    lum = REC709_LUMINANCE
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(rad @ lum > 0, (rad_o @ lum) / (rad @ lum), 1.0)
     return np.where(cover > 0, 1.0, np.clip(ratio, 0.0, 1.0))
@@ -228,8 +228,7 @@ def make_recording(config, out_dir, calibration_dir):
         for k, pose in enumerate(progress(cposes, desc=f"calibration {camera.name}")):
             rad = calib_renderer.render(pose, camera, _mitsuba_seed(config, _CALIB_NOISE,
                                                                     100 * c + k))
-            exposure = _auto_exposure(config, envs[0])
-            img = camera.sensor.expose(rad, exposure, _rng(config, _CALIB_NOISE, 100 * c + k))
+            img = camera.sensor.expose(rad, exposures[0], _rng(config, _CALIB_NOISE, 100 * c + k))
             rel = f"calibration/{camera.name}/img_{k:03d}.jpg"
             write_image8(staging / rel, img, jpeg_quality=90)
             rel_images.append(rel)
