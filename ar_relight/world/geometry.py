@@ -10,7 +10,10 @@ camera axes in world coordinates.
 import cv2
 import numpy as np
 
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+# The rig and lens geometry is shared with the pipeline; re-exported for the world's modules.
+from ar_relight.core.camera import pixel_rays, rig_rotation
+
+__all__ = ["look_at", "pixel_rays", "project", "rig_rotation"]
 
 
 def look_at(eye, target, roll_rad=0.0, up=(0.0, 0.0, 1.0)):
@@ -27,32 +30,6 @@ def look_at(eye, target, roll_rad=0.0, up=(0.0, 0.0, 1.0)):
     t[:3, :3] = np.stack([x, y, z])
     t[:3, 3] = -t[:3, :3] @ eye
     return t
-
-
-def rig_rotation(yaw_deg, pitch_deg):
-    """R_world_cam (3, 3) of the probe on its bracket: optical axis at azimuth ``yaw`` (about
-    +Z, from +X towards +Y) and elevation ``pitch`` above the horizon, image rows level."""
-    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
-    z = np.array([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)])
-    x = np.array([np.sin(y), -np.cos(y), 0.0])
-    return np.stack([x, np.cross(z, x), z], axis=1)
-
-
-def pixel_rays(K, dist, width, height, supersample=1):
-    """Unit ray directions (camera frame) through a grid of sub-pixel positions.
-
-    Returns (height * s, width * s, 3) float64 for s = ``supersample``, sub-pixels at the
-    centres of an s x s split of each pixel (OpenCV pixel centres at integers).
-    """
-    s = supersample
-    xs = (np.arange(width * s) + 0.5) / s - 0.5
-    ys = (np.arange(height * s) + 0.5) / s - 0.5
-    gx, gy = np.meshgrid(xs, ys)
-    pts = np.stack([gx.ravel(), gy.ravel()], -1).reshape(-1, 1, 2)
-    n = cv2.undistortPoints(pts, K, np.asarray(dist, float), None, None, None,
-                                _UNDISTORT_CRITERIA).reshape(height * s, width * s, 2)
-    d = np.concatenate([n, np.ones((*n.shape[:2], 1))], axis=-1)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
 def project(points_world, T_cam_world, K, dist):
