@@ -1,0 +1,254 @@
+"""The light monitor: did the room's light change enough to relight the object?
+
+Relighting is the expensive step of the pipeline, and a captured map is never the same twice
+(sensor noise, exposure jitter), so each new map is compared with the last one that was used
+and only a change a viewer could see on a diffuse object triggers a relight.
+
+Why irradiance, not a pixel difference: a diffuse surface of normal n sees
+E(n) = integral L(d) max(0, n.d) d Omega, a heavy low-pass of the map. Per-pixel noise and
+small features average out in E, while moving, dimming or switching a lamp changes E on a
+whole range of normals. A raw pixel difference fires on noise and on a one-pixel shift of a
+bright lamp's edge, and says nothing about how much the shading moves. (Shadows and
+visibility see sharper detail than E; a change that keeps E(n) at every normal, rare for real
+lamps, is missed.)
+
+Why the floor: normals facing away from every light (towards a dark floor) have a small E,
+and a relative change there is mostly noise; the denominator is therefore at least
+``floor`` x the mean E over the normals, so those normals count relative to the scene's
+typical level instead.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ar_relight.core.equirect import (
+    REC709_LUMINANCE,
+    check_envmap,
+    pixel_directions,
+    pixel_solid_angles,
+)
+from ar_relight.core.errors import InputError
+from ar_relight.core.validate import check_array
+from ar_relight.envmap.resample import downsample_area
+
+# Entries of irradiance()'s reused (K, block) float64 buffer: 2 MB stays in cache; larger
+# blocks measured 2-10x slower here (fresh pages for every product).
+_BUFFER_ENTRIES = 262144
+
+# Common height the monitor compares maps at (see LightMonitor's docstring for the measure).
+MONITOR_HEIGHT = 128
+
+
+def irradiance(env, normals):
+    """Irradiance at surface normals from an environment map, summed over every pixel.
+
+    E(n) = sum_p L_p max(0, n . d_p) Omega_p, with d_p the pixel centre's direction and
+    Omega_p its exact solid angle.
+
+    Parameters
+    ----------
+    env : (H, 2H, 3) float array, scene-linear RGB radiance, world frame; finite.
+    normals : (K, 3) float array, unit normals, world frame.
+
+    Returns
+    -------
+    (K, 3) float32, irradiance in the map's relative units (radiance x sr), RGB.
+    """
+    env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
+    normals = check_array("normals", normals, (None, 3), finite=True).astype(np.float64)
+    h = env.shape[0]
+    # Directions transposed and contiguous, so each block's (K, B) product is one GEMM.
+    dirs = np.ascontiguousarray(pixel_directions(h).reshape(-1, 3).T)
+    power = (env.astype(np.float64) * pixel_solid_angles(h)[..., None]).reshape(-1, 3)
+    out = np.zeros((len(normals), 3))
+    block = max(1, _BUFFER_ENTRIES // max(1, len(normals)))
+    buf = np.empty((len(normals), block))
+    for start in range(0, power.shape[0], block):
+        stop = min(start + block, power.shape[0])
+        cos = buf[:, :stop - start]
+        np.matmul(normals, dirs[:, start:stop], out=cos)
+        np.maximum(cos, 0.0, out=cos)
+        out += cos @ power[start:stop]
+    return out.astype(np.float32)
+
+
+def fibonacci_normals(k=256):
+    """Unit normals spread evenly over the sphere (Fibonacci / golden-angle spiral).
+
+    Parameters
+    ----------
+    k : int
+        Number of normals, >= 1.
+
+    Returns
+    -------
+    (k, 3) float32 unit vectors, world frame; z runs from near +1 to near -1 in equal steps
+    (each normal stands for an equal area 4 pi / k).
+    """
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise InputError("k", f"must be a positive integer, got {k!r}")
+    i = np.arange(k) + 0.5
+    z = 1.0 - 2.0 * i / k
+    r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
+    phi = np.pi * (3.0 - math.sqrt(5.0)) * i  # the golden angle
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1).astype(np.float32)
+
+
+@dataclass(frozen=True, eq=False)  # eq on an array field would raise, not compare
+class LightChange:
+    """The monitor's verdict on one pair of maps.
+
+    Attributes
+    ----------
+    relative_change : float
+        max over the normals of |Y(E_cur) - Y(E_prev)| / max(Y(E_prev), floor x mean Y(E_prev));
+        ``inf`` when there was no previous map.
+    worst_normal : (3,) float32
+        Unit normal, world frame, where that maximum is reached (NaN when there was no
+        previous map).
+    changed : bool
+        ``relative_change > threshold``.
+    threshold : float
+        The threshold it was judged against.
+    """
+
+    relative_change: float
+    worst_normal: np.ndarray
+    changed: bool
+    threshold: float
+
+
+class LightMonitor:
+    """Decides whether the light changed enough to relight.
+
+    The luminance of the irradiance, Y(E(n)), is computed at ``len(normals)`` normals for both
+    maps (see the module docstring for why irradiance and why the floor). Maps are first
+    brought to a common height ``min(height, H_prev, H_cur)`` with :func:`downsample_area`:
+    irradiance is a low-pass quantity, so a smaller map gives nearly the same E for less
+    work (at 128, :meth:`change` takes ~50 ms for two 256 x 512 maps here, ~160 ms for two
+    512 x 1024 ones).
+
+    How small the height can be was measured at the 256 Fibonacci normals against the
+    full-resolution sum, on Y(E), on the bundled truth maps (256 x 512, lamp_left /
+    lamp_right), both relative to max_n E_full and in the monitor's own units
+    (relative to max(E_full(n), floor x mean E_full)):
+
+    ======  =================  =====================
+    height  error / max E      in the monitor's units
+    ======  =================  =====================
+    32      1.3 % / 0.85 %     6.3 % / 7.6 %
+    64      0.26 % / 0.21 %    1.3 % / 1.6 %
+    96      0.15 % / 0.08 %    0.32 % / 0.46 %
+    112     0.09 % / 0.03 %    0.25 % / 0.31 %
+    128     0.08 % / 0.01 %    0.25 % / 0.12 %
+    ======  =================  =====================
+
+    The error is not of the low-pass kind: a lamp smaller than a target pixel keeps its power
+    but moves to the pixel's centre, shifting its whole cosine lobe by up to half a pixel,
+    and the dark normals whose horizon crosses a lamp feel that most. Measured as the
+    monitor measures change, 64 (enough for 0.3 % of max E) is not enough: the same light
+    compared at two sizes (256 and 100 rows) read 0.020, a false relight at the 2 %
+    threshold. 128 is the smallest height under 0.3 % in the monitor's units on both maps,
+    and is the default; the same comparisons then read at most 0.006. Where the lamps do not
+    move the two maps' errors are the same and cancel (3 % pixel noise reads 0.0025 at 64
+    and at 128 alike). On ``shared/data/envmaps`` at 128 (the two 128-row maps are used as
+    they are): the 1k indoor maps 0.04-0.06 % of max E, 0.09-0.56 % in the monitor's units;
+    the outdoor sun of rooitou_park 0.17 % and 2.4 %: 128 rows place a sun only to 0.7 deg.
+
+    Parameters
+    ----------
+    threshold : float
+        Relative change above which the light counts as changed (default 0.02: 2 % in
+        irradiance, near the 1-2 % Weber fraction of a just-visible step in luminance).
+    floor : float
+        Fraction of the mean irradiance below which a normal's own irradiance no longer sets
+        the scale (default 0.1).
+    height : int
+        Common height the maps are compared at (default 128, see above).
+    normals : (K, 3) float array, optional
+        Unit normals, world frame; default ``fibonacci_normals(256)``.
+    """
+
+    def __init__(self, threshold=0.02, floor=0.1, height=MONITOR_HEIGHT, normals=None):
+        for name, value in (("threshold", threshold), ("floor", floor)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value >= 0):
+                raise InputError(name, f"must be a non-negative number, got {value!r}")
+        if isinstance(height, bool) or not isinstance(height, (int, np.integer)) or height < 1:
+            raise InputError("height", f"must be a positive integer, got {height!r}")
+        self.threshold = float(threshold)
+        self.floor = float(floor)
+        self.height = int(height)
+        self.normals = (fibonacci_normals(256) if normals is None else
+                        check_array("normals", normals, (None, 3), finite=True)
+                        .astype(np.float32))
+        self._reference = None  # the last map that triggered a relight, reduced
+
+    def _luminance(self, env, h):
+        e = irradiance(downsample_area(env, h), self.normals)
+        return e.astype(np.float64) @ REC709_LUMINANCE
+
+    def change(self, previous, current):
+        """Compare two maps.
+
+        Parameters
+        ----------
+        previous, current : (H, 2H, 3) float arrays, scene-linear RGB, world frame; finite.
+            The sizes may differ.
+
+        Returns
+        -------
+        LightChange
+            A previous map that is black everywhere gives 0 when ``current`` is black too and
+            ``inf`` otherwise.
+        """
+        previous = check_envmap(check_array("previous", previous, (None, None, 3), finite=True),
+                                "previous")
+        current = check_envmap(check_array("current", current, (None, None, 3), finite=True),
+                               "current")
+        h = min(self.height, previous.shape[0], current.shape[0])
+        y_prev, y_cur = self._luminance(previous, h), self._luminance(current, h)
+        scale = np.maximum(y_prev, self.floor * y_prev.mean())
+        diff = np.abs(y_cur - y_prev)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel = np.where(scale > 0, diff / scale, np.where(diff > 0, np.inf, 0.0))
+        worst = int(np.argmax(rel))
+        value = float(rel[worst])
+        normal = self.normals[worst].copy()
+        normal.flags.writeable = False  # the verdict is frozen, its array too
+        return LightChange(value, normal, value > self.threshold, self.threshold)
+
+    def update(self, env):
+        """Judge a new map against the last one that triggered a relight.
+
+        The first call has nothing to compare with: it returns ``changed=True`` with
+        ``relative_change=inf`` and a NaN ``worst_normal``, and keeps ``env``. Later calls
+        keep ``env`` as the new reference only when it is judged changed, so a slow drift is
+        caught once it adds up to the threshold.
+
+        Parameters
+        ----------
+        env : (H, 2H, 3) float array, scene-linear RGB, world frame; finite.
+
+        Returns
+        -------
+        LightChange
+        """
+        env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
+        # Keep only the reduced map: all later comparisons happen at or below this height.
+        reduced = downsample_area(env, min(self.height, env.shape[0]))
+        if self._reference is None:
+            self._reference = reduced
+            none = np.full(3, np.nan, np.float32)
+            none.flags.writeable = False
+            return LightChange(math.inf, none, True, self.threshold)
+        result = self.change(self._reference, reduced)
+        if result.changed:
+            self._reference = reduced
+        return result
+
+    def reset(self):
+        """Forget the reference map: the next :meth:`update` counts as the first."""
+        self._reference = None
