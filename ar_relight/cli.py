@@ -18,7 +18,6 @@ log = logging.getLogger("ar_relight")
 # Subcommands whose stage is not in this version yet: they parse their arguments (so --help
 # documents them) and then say plainly that the stage is missing.
 _PLANNED = {
-    "capture": "bracketed probe frames → HDR environment map",
     "relight": "lighting wavelet grid and per-vertex shading",
     "replay": "track, render and composite a recorded session",
     "live": "live camera in, browser viewer out",
@@ -142,6 +141,93 @@ def _cmd_precompute(args):
     return 0
 
 
+def _parse_size(text):
+    """'256x128' or '256' (the width) → map height."""
+    try:
+        parts = [int(v) for v in text.lower().split("x")]
+    except ValueError:
+        parts = []
+    if len(parts) == 1:
+        parts.append(parts[0] // 2)
+    if len(parts) != 2 or parts[0] != 2 * parts[1] or parts[1] < 8:
+        raise InputError("--size", f"expected WIDTHxHEIGHT with WIDTH = 2 HEIGHT >= 16 (e.g. "
+                                   f"256x128), got {text!r}")
+    return parts[1]
+
+
+def _resolve_sequence(path, sequence_id):
+    """PROBE_SEQUENCE argument → (recording, sequence). Accepts a recording folder (with
+    --sequence, default its first) or a sequence's frame folder inside a recording."""
+    from ar_relight.core.recording import MANIFEST, load_recording
+
+    path = Path(path).resolve()
+    root = next((p for p in (path, *path.parents) if (p / MANIFEST).is_file()), None)
+    if root is None:
+        raise InputError(path, f"not inside a recording (no {MANIFEST} here or above)")
+    rec = load_recording(root)
+    if sequence_id is None and path != root:
+        sequence_id = path.name
+    ids = [s.id for s in rec.probe_sequences]
+    if sequence_id is None:
+        return rec, rec.probe_sequences[0]
+    if sequence_id not in ids:
+        raise InputError("--sequence", f"no probe sequence {sequence_id!r} in {root}; it has "
+                                       f"{', '.join(ids)}")
+    return rec, rec.probe_sequences[ids.index(sequence_id)]
+
+
+def _cmd_capture(args):
+    import time
+
+    from ar_relight.capture import (
+        ProbeCapture,
+        load_sequence,
+        read_response,
+        recover_response,
+        write_response,
+    )
+    from ar_relight.core.calibration import read_calibration
+    from ar_relight.envmap import write_envmap, write_preview
+
+    height = _parse_size(args.size)
+    rec, seq = _resolve_sequence(args.probe_sequence, args.sequence)
+    calib = read_calibration(rec.probe_calibration)
+    t0 = time.perf_counter()
+    brackets = load_sequence(seq)
+    decode_ms = 1e3 * (time.perf_counter() - t0)
+    where = f"{rec.root / 'manifest.json'}: probe sequence {seq.id}"
+    if args.response:
+        response = read_response(args.response)
+        source = args.response
+    else:
+        path = rec.probe_calibration.with_name(rec.probe_calibration.stem + "_response.csv")
+        if path.is_file() and not args.recover_response:
+            response, source = read_response(path), path
+        else:
+            response = recover_response(brackets, args.response_method)
+            write_response(path, response)
+            source = f"recovered from {seq.id} ({args.response_method}), stored in {path}"
+    cap = ProbeCapture(calib, response, height, max_hole_fraction=args.max_hole)
+    result = cap.capture(brackets, where)
+    write_envmap(args.out, result.env)
+    st, tm = result.stats, result.timings_ms
+    print(f"{seq.id}: {st['views']} views, {st['frames']} frames → {2 * height}x{height} map "
+          f"{args.out}")
+    print(f"  response: {source}")
+    print(f"  decode {decode_ms:.0f} ms | operator {tm['operator_ms']:.0f} ms (once per rig) | "
+          f"consistency {tm['consistency_ms']:.0f} ms | merge {tm['merge_ms']:.0f} ms | "
+          f"reprojection+blend {tm['reproject_blend_ms']:.0f} ms")
+    print(f"  rejected frames (moved): {len(st['rejected_frames'])}; clipped in every exposure "
+          f"(lower bound): {st['lower_bound_sphere_fraction']:.3%} of the sphere; unseen and "
+          f"filled: {st['filled_sphere_fraction']:.3%}")
+    for f in st["rejected_frames"]:
+        print(f"    left out: {f}")
+    if args.preview:
+        write_preview(args.preview, result.env)
+        print(f"  preview: {args.preview}")
+    return 0
+
+
 def _cmd_bench(args):
     from ar_relight.bench import run_benchmark
 
@@ -202,11 +288,31 @@ def build_parser():
                                                             "exists")
     pc.set_defaults(func=_cmd_precompute)
 
+    cp = sub.add_parser("capture", help="bracketed probe frames → HDR environment map (EXR)")
+    cp.add_argument("probe_sequence", help="a recording folder, or a probe sequence's folder "
+                                           "inside one")
+    cp.add_argument("--sequence", help="probe sequence id (default: the folder's name, or the "
+                                       "recording's first)")
+    cp.add_argument("--out", required=True, help="environment map to write (float32 EXR)")
+    cp.add_argument("--size", default="256x128", help="map size WIDTHxHEIGHT, WIDTH = 2 HEIGHT "
+                                                      "(default 256x128)")
+    cp.add_argument("--response", help="inverse response CSV (default: the one stored next to "
+                                       "the probe calibration, recovered and stored if absent)")
+    cp.add_argument("--recover-response", action="store_true",
+                    help="recover the response from this sequence even if one is stored")
+    cp.add_argument("--response-method", default="debevec",
+                    help="debevec (default), opencv-debevec or opencv-robertson")
+    cp.add_argument("--max-hole", type=float, default=0.02,
+                    help="unseen share of the sphere above which to refuse (default 0.02)")
+    cp.add_argument("--preview", help="also write a tone-mapped sRGB preview (PNG)")
+    cp.set_defaults(func=_cmd_capture)
+
     b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")
-    b.add_argument("name", help="which benchmark: precompute")
+    b.add_argument("name", help="which benchmark: precompute, capture")
     b.add_argument("--out", default="out/bench", help="folder for the results (default "
                                                       "out/bench)")
-    b.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up")
+    b.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up "
+                                                         "(capture: at least 20)")
     b.add_argument("--res", type=int, default=64, help="hemisphere resolution (precompute)")
     b.add_argument("--shared-data", help="folder of the shared real data (default: "
                                          "../shared/data when present)")

@@ -33,3 +33,20 @@ def shared_data():
 def mitsuba_or_skip():
     """Mitsuba 3 is the optional 'truth' extra: tests of the renderer need it."""
     return pytest.importorskip("mitsuba", reason="Mitsuba 3 ('truth' extra) not installed")
+
+
+@pytest.fixture(scope="session")
+def probe_brackets(recording):
+    """Both bundled probe sequences, decoded: {sequence id: list of Bracket}."""
+    from ar_relight.capture import load_sequence
+
+    return {s.id: load_sequence(s) for s in recording.probe_sequences}
+
+
+@pytest.fixture(scope="session")
+def probe_response(recording):
+    """The probe camera's inverse response stored next to its calibration."""
+    from ar_relight.capture import read_response
+
+    return read_response(recording.probe_calibration.with_name(
+        recording.probe_calibration.stem + "_response.csv"))

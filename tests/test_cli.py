@@ -6,7 +6,7 @@ import pytest
 
 from conftest import RECORDING, ROOT
 
-PLANNED = ["capture", "relight", "replay", "live"]
+PLANNED = ["relight", "replay", "live"]
 
 
 def run(*args, cwd=ROOT):
@@ -15,7 +15,7 @@ def run(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("sub", [None, "calibrate", "make-recordings", "precompute", "bench",
-                                 *PLANNED])
+                                 "capture", *PLANNED])
 def test_help(sub):
     r = run(*([sub] if sub else []), "--help")
     assert r.returncode == 0 and "usage: ar-relight" in r.stdout

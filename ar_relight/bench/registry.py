@@ -10,7 +10,13 @@ def _precompute(out_dir, args):
                           shared_data=args.shared_data, quick=args.quick)
 
 
-BENCHMARKS = {"precompute": _precompute}
+def _capture(out_dir, args):
+    from ar_relight.bench import capture
+
+    return capture.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
+BENCHMARKS = {"precompute": _precompute, "capture": _capture}
 
 
 def run_benchmark(name, out_dir, args):

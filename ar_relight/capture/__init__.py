@@ -1,0 +1,35 @@
+"""Capture stage: bracketed probe frames → camera response, HDR merge, environment map."""
+
+from ar_relight.capture.bracket import Bracket, load_sequence, load_view, make_bracket
+from ar_relight.capture.merge import MergeResult, consistent_frames, merge_bracket
+from ar_relight.capture.panorama import PanoramaOperator, assemble, build_operator
+from ar_relight.capture.probe import CaptureResult, ProbeCapture
+from ar_relight.capture.response import (
+    RESPONSE_METHODS,
+    WELL_EXPOSED,
+    InverseResponse,
+    read_response,
+    recover_response,
+    write_response,
+)
+
+__all__ = [
+    "RESPONSE_METHODS",
+    "WELL_EXPOSED",
+    "Bracket",
+    "CaptureResult",
+    "InverseResponse",
+    "MergeResult",
+    "PanoramaOperator",
+    "ProbeCapture",
+    "assemble",
+    "build_operator",
+    "consistent_frames",
+    "load_sequence",
+    "load_view",
+    "make_bracket",
+    "merge_bracket",
+    "read_response",
+    "recover_response",
+    "write_response",
+]

@@ -1,0 +1,241 @@
+"""Panorama assembly: merged probe views → equirectangular environment map.
+
+Convention
+----------
+The map follows ``core.equirect`` (H x 2H, world frame, Z up). A view at rig angles
+(yaw, pitch) sees the world through ``R_world_cam = core.camera.rig_rotation(yaw, pitch)``
+and the probe camera's OpenCV intrinsics and distortion.
+
+Inverse mapping with a box filter over each output pixel: every map pixel is split into
+s x s sub-samples (solid-angle weighted), each sub-sample is projected into every view that
+sees it and read bilinearly from the view's merged radiance (already box-averaged to about
+half a map pixel, see :func:`choose_reduce`), weighted by a feather that falls smoothly to 0
+at the image border, so seams between views blend. Since the geometry does not change
+between captures, all of this, including the filling of holes (directions no view saw) by
+averaging their neighbours, is one sparse matrix built once per (camera, rig, map size):
+assembling a capture is then a single sparse product.
+"""
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ar_relight.core.camera import project_rays, rig_rotation
+from ar_relight.core.equirect import pixel_solid_angles, uv_to_direction
+from ar_relight.core.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: Sub-samples per map pixel side: 4 x 4 at 256 x 128 puts them 0.35 deg apart, closer than
+#: the 0.5 deg of the reduced probe pixels they read, so every probe pixel is visited.
+SUBSAMPLES = 4
+#: The feather ramps over this fraction of the image size at each border.
+FEATHER = 0.15
+# Rays further than this from the optical axis are not projected: OpenCV's distortion
+# polynomial is only trusted inside the calibrated field (the probe's corners are ~65 deg).
+_MAX_OFF_AXIS_DEG = 75.0
+#: Unseen share of the sphere above which a capture is refused rather than filled.
+MAX_HOLE_FRACTION = 0.02
+
+
+def choose_reduce(fx, frame_shape, height):
+    """Box-average factor for the merged views: the largest power of two that divides the
+    frame size and keeps a reduced probe pixel at most half a map pixel (so the bilinear read
+    of the inverse mapping is not the low-pass that sets the map's resolution)."""
+    pixel_rad = 1.0 / fx
+    map_rad = np.pi / height
+    r = 1
+    while (2 * r * pixel_rad <= 0.5 * map_rad and frame_shape[0] % (2 * r) == 0
+           and frame_shape[1] % (2 * r) == 0):
+        r *= 2
+    return r
+
+
+def _feather(t):
+    """Smoothstep of t clipped to [0, 1] (t = distance to the border / ramp width)."""
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+@dataclass(frozen=True)
+class PanoramaOperator:
+    """The sparse map from merged views to an environment map.
+
+    Attributes
+    ----------
+    matrix : scipy.sparse.csr_matrix (H * 2H, V * h * w) float32, rows sum to 1.
+    height : int, map height H.
+    view_shape : (h, w), the reduced views' size.
+    reduce : int, the box-average factor applied to the views.
+    n_views : int
+    filled : (H, 2H) bool, pixels no view saw, filled from their neighbours.
+    hole_fraction : float, share of the sphere (solid angle) that is filled.
+    """
+
+    matrix: object
+    height: int
+    view_shape: tuple
+    reduce: int
+    n_views: int
+    filled: np.ndarray
+    hole_fraction: float
+
+
+def _view_entries(k, d_world, weight, rot, K, dist, frame_shape, r, view_shape):
+    """COO entries (sub-sample index, column, value) of one view."""
+    h, w = frame_shape
+    d_cam = d_world @ rot
+    sees = d_cam[:, 2] > np.cos(np.radians(_MAX_OFF_AXIS_DEG))
+    idx = np.flatnonzero(sees)
+    px = project_rays(d_cam[idx], K, dist)
+    inside = (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (
+        px[:, 1] <= h - 0.5)
+    idx, px = idx[inside], px[inside]
+    fe = (_feather(np.minimum(px[:, 0] + 0.5, w - 0.5 - px[:, 0]) / (FEATHER * w))
+          * _feather(np.minimum(px[:, 1] + 0.5, h - 0.5 - px[:, 1]) / (FEATHER * h)))
+    keep = fe > 0
+    idx, px, fe = idx[keep], px[keep], fe[keep]
+    hr, wr = view_shape
+    xr = np.clip((px[:, 0] + 0.5) / r - 0.5, 0.0, wr - 1.0)
+    yr = np.clip((px[:, 1] + 0.5) / r - 0.5, 0.0, hr - 1.0)
+    x0 = np.minimum(np.floor(xr).astype(np.int64), wr - 2)
+    y0 = np.minimum(np.floor(yr).astype(np.int64), hr - 2)
+    fx, fy = xr - x0, yr - y0
+    base = k * hr * wr
+    rows, cols, vals = [], [], []
+    for dy, dx, b in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)),
+                      (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+        rows.append(idx)
+        cols.append(base + (y0 + dy) * wr + (x0 + dx))
+        vals.append(weight[idx] * fe * b)
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+
+def _neighbours(height):
+    """(n, n) sparse 8-neighbourhood of map pixels: wraps in u, stops at the poles."""
+    import scipy.sparse as sp
+
+    w = 2 * height
+    i, j = np.meshgrid(np.arange(height), np.arange(w), indexing="ij")
+    rows, cols = [], []
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di == dj == 0:
+                continue
+            ii = i + di
+            ok = (ii >= 0) & (ii < height)
+            rows.append((i * w + j)[ok])
+            cols.append((ii * w + (j + dj) % w)[ok])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    return sp.csr_matrix((np.ones(r.size), (r, c)), shape=(height * w, height * w))
+
+
+def _fill_holes(a, holes, height):
+    """Give each hole row the mean of its filled neighbours' rows, growing inwards."""
+    import scipy.sparse as sp
+
+    nbr = _neighbours(height)
+    valid = ~holes
+    while not valid.all():
+        m = nbr[~valid] @ sp.diags(valid.astype(np.float64))
+        counts = np.asarray(m.sum(axis=1)).ravel()
+        front = counts > 0
+        if not front.any():
+            break
+        targets = np.flatnonzero(~valid)[front]
+        new = sp.diags(1.0 / counts[front]) @ m[front] @ a
+        scatter = sp.csr_matrix((np.ones(targets.size), (targets, np.arange(targets.size))),
+                                shape=(a.shape[0], targets.size))
+        a = (a + scatter @ new).tocsr()
+        valid[targets] = True
+    return a
+
+
+def build_operator(K, dist, frame_shape, rig_deg, height, reduce=None,
+                   max_hole_fraction=MAX_HOLE_FRACTION, where="probe sequence"):
+    """Build the sparse reprojection operator for one camera, rig and map size.
+
+    Parameters
+    ----------
+    K : (3, 3) float, the probe camera's matrix (pixels); dist : OpenCV distortion.
+    frame_shape : (h, w) of the full-resolution frames.
+    rig_deg : sequence of (yaw_deg, pitch_deg), one per view.
+    height : int, map height H (width 2H).
+    reduce : int, optional, box-average factor of the merged views (default
+        :func:`choose_reduce`).
+    max_hole_fraction : float, unseen share of the sphere above which to refuse.
+    where : str, named in errors (the sequence or manifest).
+
+    Raises
+    ------
+    InputError
+        When the rig leaves more than ``max_hole_fraction`` of the sphere unseen.
+    """
+    import scipy.sparse as sp
+
+    K = np.asarray(K, np.float64)
+    if reduce is None:
+        reduce = choose_reduce(K[0, 0], frame_shape, height)
+    view_shape = (frame_shape[0] // reduce, frame_shape[1] // reduce)
+    w_map = 2 * height
+    s = SUBSAMPLES
+    offsets = (np.arange(s) + 0.5) / s
+    u = (np.arange(w_map)[:, None] + offsets[None, :]).ravel() / w_map
+    v = (np.arange(height)[:, None] + offsets[None, :]).ravel() / height
+    d = uv_to_direction(u[None, :], v[:, None]).reshape(-1, 3)  # (H s, W s) sub-samples
+    weight = np.repeat(np.sin(np.pi * v), w_map * s)  # solid angle within a pixel ~ sin(theta)
+    sub_row = (np.arange(height * s)[:, None] // s * w_map
+               + np.arange(w_map * s)[None, :] // s).ravel()
+    rows, cols, vals = [], [], []
+    for k, (yaw, pitch) in enumerate(rig_deg):
+        r_, c_, v_ = _view_entries(k, d, weight, rig_rotation(yaw, pitch), K, dist,
+                                   frame_shape, reduce, view_shape)
+        rows.append(sub_row[r_])
+        cols.append(c_)
+        vals.append(v_)
+    n_env, n_src = height * w_map, len(rig_deg) * view_shape[0] * view_shape[1]
+    a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n_env, n_src))
+    a.sum_duplicates()
+    sums = np.asarray(a.sum(axis=1)).ravel()
+    holes = sums <= 0
+    omega = pixel_solid_angles(height).ravel()
+    hole_fraction = float(omega[holes].sum() / (4 * np.pi))
+    if hole_fraction > max_hole_fraction:
+        raise InputError(where, f"the rig's {len(rig_deg)} views leave {hole_fraction:.1%} of "
+                                f"the sphere unseen (limit {max_hole_fraction:.1%}); add "
+                                "views or pitch rows")
+    a = sp.diags(np.where(holes, 0.0, 1.0 / np.where(holes, 1.0, sums))) @ a
+    if holes.any():
+        log.warning("panorama: %.2f%% of the sphere unseen (%d pixels), filled from "
+                    "neighbours", 100 * hole_fraction, int(holes.sum()))
+        a = _fill_holes(a.tocsr(), holes, height)
+    return PanoramaOperator(a.tocsr().astype(np.float32), height, view_shape, reduce,
+                            len(rig_deg), holes.reshape(height, w_map), hole_fraction)
+
+
+def assemble(operator, views):
+    """Apply the operator to merged views.
+
+    Parameters
+    ----------
+    operator : PanoramaOperator
+    views : sequence of (h, w, 3) float32 arrays, scene-linear radiance of each view in rig
+        order, box-averaged by ``operator.reduce``.
+
+    Returns
+    -------
+    (H, 2H, 3) float32, scene-linear, world frame.
+    """
+    h, w = operator.view_shape
+    if len(views) != operator.n_views:
+        raise InputError("views", f"operator built for {operator.n_views} views, got "
+                                  f"{len(views)}")
+    for i, v in enumerate(views):
+        if v.shape[:2] != (h, w):
+            raise InputError(f"views[{i}]", f"expected {w}x{h} reduced radiance, got "
+                                            f"{v.shape[1]}x{v.shape[0]}")
+    src = np.concatenate([np.asarray(v, np.float32).reshape(-1, v.shape[-1]) for v in views])
+    out = operator.matrix @ src
+    return out.reshape(operator.height, 2 * operator.height, -1).astype(np.float32, copy=False)

@@ -1,0 +1,90 @@
+"""Camera response recovery: against the stand-in's true curve, file round trip, errors."""
+
+import numpy as np
+import pytest
+
+from ar_relight.capture import (
+    RESPONSE_METHODS,
+    WELL_EXPOSED,
+    InverseResponse,
+    make_bracket,
+    read_response,
+    recover_response,
+    write_response,
+)
+from ar_relight.core.errors import InputError
+
+Z = np.arange(256)
+WELL = (Z >= WELL_EXPOSED[0]) & (Z <= WELL_EXPOSED[1])
+
+
+@pytest.fixture(scope="module")
+def true_table(recording):
+    return np.loadtxt(recording.truth / "response_probe.csv", delimiter=",", skiprows=1)[:, 1:]
+
+
+@pytest.fixture(scope="module")
+def recovered(probe_brackets):
+    return {m: recover_response(probe_brackets["seq_000"], m) for m in RESPONSE_METHODS}
+
+
+def test_default_recovery_matches_the_true_curve(recovered, true_table):
+    r = recovered["debevec"]
+    rel = np.abs(r.table[WELL] / true_table[WELL] - 1)
+    # Measured on seq_000: median 1.1 %, max 2.5 %. The 3-stop bracket leaves a component of
+    # g periodic in ln X (period ln 8) unconstrained but for the smoothness prior, which is
+    # what sets the max; the median is the issue's 2 %, the max gets that wiggle on top.
+    assert np.median(rel) <= 0.02
+    assert rel.max() <= 0.03
+    assert np.all(np.diff(r.table[1:], axis=0) > 0)
+    assert np.all(r.table[255] == 1.0)
+    # The scale comes from the clip point: the true curve's last unclipped level (254) must
+    # sit within 1.5 % of ours, as the true sensor clips half a level above it.
+    assert np.all(np.abs(r.table[254] / true_table[254] - 1) <= 0.015)
+
+
+def test_default_is_better_than_opencv_on_the_same_samples(recovered, true_table):
+    err = {m: np.abs(r.table[WELL] / true_table[WELL] - 1).max() for m, r in recovered.items()}
+    # Measured: ours 2.5 %, OpenCV Debevec 13 %, OpenCV Robertson 46 %.
+    assert err["debevec"] * 3 < min(err["opencv-debevec"], err["opencv-robertson"])
+
+
+def test_file_round_trip(recovered, tmp_path):
+    r = recovered["debevec"]
+    write_response(tmp_path / "resp.csv", r)
+    back = read_response(tmp_path / "resp.csv")
+    np.testing.assert_array_equal(back.table, r.table)
+    assert back.method == "debevec"
+
+
+def test_bad_response_files_are_named(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("z,r,g,b\n0,0,0,0\n1,0.1,0.1,0.1\n")
+    with pytest.raises(InputError, match=r"bad\.csv: expected 256 rows"):
+        read_response(p)
+    p.write_text("z,r,g,b\n" + "".join(f"{z},{1 - z / 255},{z / 255},{z / 255}\n"
+                                       for z in range(256)))
+    with pytest.raises(InputError, match="increase strictly"):
+        read_response(p)
+    p.write_text("z,r,g,b\n0,zero,0,0\n")
+    with pytest.raises(InputError, match="line 2: expected numbers"):
+        read_response(p)
+    with pytest.raises(InputError, match="not found"):
+        read_response(tmp_path / "missing.csv")
+
+
+def test_unknown_method_lists_the_valid_ones(probe_brackets):
+    with pytest.raises(InputError, match="valid: debevec, opencv-debevec, opencv-robertson"):
+        recover_response(probe_brackets["seq_000"][:1], "mitsunaga")
+
+
+def test_a_single_exposure_time_cannot_fix_a_response():
+    f = np.full((8, 8, 3), 100, np.uint8)
+    b = make_bracket([f, f], [0.01, 0.01])
+    with pytest.raises(InputError, match="at least two different exposure times"):
+        recover_response([b])
+
+
+def test_inverse_response_rejects_bad_tables():
+    with pytest.raises(InputError, match=r"\(256, 3\)"):
+        InverseResponse(np.zeros((10, 3)))
