@@ -278,8 +278,13 @@ def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOT
         table[:, c] = np.exp(g[c]) / x_clip
         misfit.append(wrong / pairs)
     table[0] = np.minimum(table[0], 0.0)  # level 0 is black (below the noise floor).
-    table[LEVELS - 1] = 1.0
+    # Below 255 a level cannot read at or above the clip point: cap the fit's top end there.
+    cap = 1.0 - 1e-4 * (LEVELS - 1 - np.arange(LEVELS))[:, None]
+    over = table[:LEVELS - 1] > cap[:LEVELS - 1]
+    table[:LEVELS - 1] = np.minimum(table[:LEVELS - 1], cap[:LEVELS - 1])
     table, fixed = _monotone(table)
+    fixed += int(over.sum())
+    table[LEVELS - 1] = 1.0
     info["clip_misclassified_fraction"] = [round(m, 5) for m in misfit]
     info["monotonic_fixes"] = fixed
     if fixed:
