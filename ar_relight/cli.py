@@ -180,10 +180,12 @@ def _cmd_capture(args):
     import time
 
     from ar_relight.capture import (
+        MAX_HOLE_FRACTION,
         ProbeCapture,
         load_sequence,
         read_response,
         recover_response,
+        response_path,
         write_response,
     )
     from ar_relight.core.calibration import read_calibration
@@ -200,14 +202,15 @@ def _cmd_capture(args):
         response = read_response(args.response)
         source = args.response
     else:
-        path = rec.probe_calibration.with_name(rec.probe_calibration.stem + "_response.csv")
+        path = response_path(rec.probe_calibration)
         if path.is_file() and not args.recover_response:
             response, source = read_response(path), path
         else:
             response = recover_response(brackets, args.response_method)
             write_response(path, response)
             source = f"recovered from {seq.id} ({args.response_method}), stored in {path}"
-    cap = ProbeCapture(calib, response, height, max_hole_fraction=args.max_hole)
+    cap = ProbeCapture(calib, response, height, max_hole_fraction=(
+        MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole))
     result = cap.capture(brackets, where)
     write_envmap(args.out, result.env)
     st, tm = result.stats, result.timings_ms
@@ -302,7 +305,7 @@ def build_parser():
                     help="recover the response from this sequence even if one is stored")
     cp.add_argument("--response-method", default="debevec",
                     help="debevec (default), opencv-debevec or opencv-robertson")
-    cp.add_argument("--max-hole", type=float, default=0.02,
+    cp.add_argument("--max-hole", type=float,
                     help="unseen share of the sphere above which to refuse (default 0.02)")
     cp.add_argument("--preview", help="also write a tone-mapped sRGB preview (PNG)")
     cp.set_defaults(func=_cmd_capture)

@@ -46,7 +46,6 @@ def probe_brackets(recording):
 @pytest.fixture(scope="session")
 def probe_response(recording):
     """The probe camera's inverse response stored next to its calibration."""
-    from ar_relight.capture import read_response
+    from ar_relight.capture import read_response, response_path
 
-    return read_response(recording.probe_calibration.with_name(
-        recording.probe_calibration.stem + "_response.csv"))
+    return read_response(response_path(recording.probe_calibration))

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from test_cli import _one_line_error, run
 
+from ar_relight.capture import response_path
 from ar_relight.envmap import read_envmap
 
 from conftest import RECORDING, ROOT
 
-RESPONSE = ROOT / "calibration" / "tabletop_default_probe_response.csv"
+RESPONSE = response_path(ROOT / "calibration" / "tabletop_default_probe.yml")
 
 
 def test_capture_writes_a_map_a_preview_and_timings(tmp_path):

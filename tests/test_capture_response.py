@@ -20,7 +20,7 @@ WELL = (Z >= WELL_EXPOSED[0]) & (Z <= WELL_EXPOSED[1])
 
 @pytest.fixture(scope="module")
 def true_table(recording):
-    return np.loadtxt(recording.truth / "response_probe.csv", delimiter=",", skiprows=1)[:, 1:]
+    return read_response(recording.truth / "response_probe.csv").table
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,7 @@ from ar_relight.capture import (
     load_sequence,
     read_response,
     recover_response,
+    response_path,
 )
 from ar_relight.capture.response import RESPONSE_METHODS
 from ar_relight.core.calibration import read_calibration
@@ -59,7 +60,7 @@ def accuracy_against_truth(env, truth):
 
 
 def _response_rows(brackets, truth_csv):
-    true = np.loadtxt(truth_csv, delimiter=",", skiprows=1)[:, 1:]
+    true = read_response(truth_csv).table
     z = np.arange(256)
     well = (z >= WELL_EXPOSED[0]) & (z <= WELL_EXPOSED[1])
     rows = []
@@ -79,7 +80,7 @@ def run(out_dir, repeats=20, quick=False, recording=RECORDING):
     truth = json.loads((rec.truth / "truth.json").read_text())
     states = {s["id"]: s["state"] for s in truth["probe_sequences"]}
     calib = read_calibration(rec.probe_calibration)
-    response_file = rec.probe_calibration.with_name(rec.probe_calibration.stem + "_response.csv")
+    response_file = response_path(rec.probe_calibration)
     sequences = rec.probe_sequences[:1] if quick else rec.probe_sequences
     repeats = 1 if quick else max(repeats, 20)
     rows = []

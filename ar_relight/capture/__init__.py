@@ -2,7 +2,12 @@
 
 from ar_relight.capture.bracket import Bracket, load_sequence, load_view, make_bracket
 from ar_relight.capture.merge import MergeResult, consistent_frames, merge_bracket
-from ar_relight.capture.panorama import PanoramaOperator, assemble, build_operator
+from ar_relight.capture.panorama import (
+    MAX_HOLE_FRACTION,
+    PanoramaOperator,
+    assemble,
+    build_operator,
+)
 from ar_relight.capture.probe import CaptureResult, ProbeCapture
 from ar_relight.capture.response import (
     RESPONSE_METHODS,
@@ -10,10 +15,12 @@ from ar_relight.capture.response import (
     InverseResponse,
     read_response,
     recover_response,
+    response_path,
     write_response,
 )
 
 __all__ = [
+    "MAX_HOLE_FRACTION",
     "RESPONSE_METHODS",
     "WELL_EXPOSED",
     "Bracket",
@@ -31,5 +38,6 @@ __all__ = [
     "merge_bracket",
     "read_response",
     "recover_response",
+    "response_path",
     "write_response",
 ]

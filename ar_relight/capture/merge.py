@@ -20,6 +20,7 @@ when the consumer needs less resolution; averaging *radiance* after the per-pixe
 what conserves energy, averaging 8-bit levels first would not).
 """
 
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -77,11 +78,9 @@ class MergeResult:
     rejected: tuple = ()
 
 
+@functools.cache
 def _kernel():
     """The numba kernel, compiled on first use (importing this module stays cheap)."""
-    global _KERNEL
-    if _KERNEL is not None:
-        return _KERNEL
     from numba import njit, prange
 
     @njit(parallel=True, cache=True)
@@ -125,11 +124,7 @@ def _kernel():
                     clipped[by, bx, c] = n_clip[bx, c] * inv
                     dark[by, bx, c] = n_dark[bx, c] * inv
 
-    _KERNEL = merge_reduce
-    return _KERNEL
-
-
-_KERNEL = None
+    return merge_reduce
 
 
 def _tables(table, times):

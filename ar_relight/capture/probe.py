@@ -89,12 +89,12 @@ class ProbeCapture:
             lower = np.zeros(env.shape[:2], bool)
         t3 = time.perf_counter()
         omega = pixel_solid_angles(self.height)
-        rejected = {b.files[i]: None for b, m in zip(brackets, merged, strict=True)
-                    for i in m.rejected}
+        rejected = [b.files[i] for b, m in zip(brackets, merged, strict=True)
+                    for i in m.rejected]
         stats = {
             "views": len(brackets),
             "frames": int(sum(len(b.times) for b in brackets)),
-            "rejected_frames": sorted(rejected),
+            "rejected_frames": rejected,
             "lower_bound_sphere_fraction": float(omega[lower].sum() / (4 * np.pi)),
             "dark_pixel_fraction": float(np.mean([m.dark.mean() for m in merged])),
             "filled_sphere_fraction": op.hole_fraction,

@@ -302,6 +302,13 @@ RESPONSE_METHODS = {
 }
 
 
+def response_path(calibration_path):
+    """Where a camera's response is stored: beside its calibration YAML, as
+    ``NAME_response.csv`` for ``NAME.yml``."""
+    calibration_path = Path(calibration_path)
+    return calibration_path.with_name(calibration_path.stem + "_response.csv")
+
+
 def write_response(path, response):
     """Write an inverse response as CSV ``z,r,g,b`` with ``#`` header lines (atomic)."""
     lines = ["# ar-relight inverse camera response: linear exposure per 8-bit level",
