@@ -117,7 +117,7 @@ def _cmd_precompute(args):
             albedo = []
         if len(albedo) != 3 or not all(0 <= a <= 1 for a in albedo):
             raise InputError("--albedo", f"expected R,G,B in [0, 1], got {args.albedo!r}")
-    from ar_relight.prt.hemisphere import check_resolution
+    from ar_relight.core.hemisphere import check_resolution
 
     check_resolution(args.res, "--res")
     mesh = load_mesh(args.mesh, albedo=albedo, res=args.res)

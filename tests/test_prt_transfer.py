@@ -9,8 +9,8 @@ import pytest
 import trimesh
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.haar import haar2d
 from ar_relight.prt.cache import TransferFileError, load_transfer
-from ar_relight.prt.haar import haar2d
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
 from ar_relight.prt.sparse import assemble, sparsify

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from ar_relight.prt.hemisphere import texel_directions, texel_solid_angles
+from ar_relight.core.hemisphere import texel_directions, texel_solid_angles
 from ar_relight.prt.mesh import PreparedMesh, area_weighted_normals
 from ar_relight.prt.precompute import precompute
 from ar_relight.prt.visibility import (

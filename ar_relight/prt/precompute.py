@@ -10,6 +10,7 @@ import numpy as np
 import trimesh
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.hemisphere import check_resolution
 from ar_relight.core.progress import progress
 from ar_relight.prt.cache import (
     TransferFileError,
@@ -18,7 +19,6 @@ from ar_relight.prt.cache import (
     load_transfer,
     save_transfer,
 )
-from ar_relight.prt.hemisphere import check_resolution
 from ar_relight.prt.sparse import assemble, sparsify
 from ar_relight.prt.visibility import (
     ORIGIN_OFFSET_REL,

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ar_relight.prt.haar import haar2d, ihaar2d
+from ar_relight.core.haar import haar2d, ihaar2d
 
 # A binary image's Haar coefficients are exact sums of +-1 * 2^(-level) terms; anything below
 # this is float32 rounding of what is exactly zero.

@@ -6,8 +6,8 @@ same rays (:func:`visibility_reference`) is the reference the tests hold Embree 
 
 import numpy as np
 
-from ar_relight.prt.frame import frame
-from ar_relight.prt.hemisphere import texel_directions
+from ar_relight.core.frame import frame
+from ar_relight.core.hemisphere import texel_directions
 
 # Ray origins move off the surface by this fraction of the mesh's bounding-box diagonal, and
 # at least a few float32 ulps of the coordinates: enough to clear the vertex's own faces on a

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from ar_relight.core.errors import InputError
-from ar_relight.prt.frame import frame
-from ar_relight.prt.haar import haar2d, ihaar2d
-from ar_relight.prt.hemisphere import (
+from ar_relight.core.frame import frame
+from ar_relight.core.haar import haar2d, ihaar2d
+from ar_relight.core.hemisphere import (
     direction_to_texel,
     direction_to_uv,
     texel_directions,
@@ -106,6 +106,6 @@ def test_haar_layout():
     c = haar2d(step)
     assert c[0, 1] == pytest.approx(n / 2) and np.count_nonzero(np.abs(c) > 1e-12) == 2
     with pytest.raises(InputError, match="power of two"):
-        from ar_relight.prt.hemisphere import check_resolution
+        from ar_relight.core.hemisphere import check_resolution
 
         check_resolution(48)
