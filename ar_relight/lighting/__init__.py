@@ -1,0 +1,15 @@
+"""The lighting stage: per-normal hemisphere lighting (64 x 64 octahedral, cosine- and
+solid-angle-weighted, energy-conserving), 2D Haar, on a G x G grid of normals."""
+
+from ar_relight.lighting.grid import (
+    DEFAULT_ENV_HEIGHT,
+    DEFAULT_GRID,
+    DEFAULT_RES,
+    DEFAULT_SUBSAMPLES,
+    Lighting,
+    LightingGrid,
+    build_footprints,
+)
+
+__all__ = ["DEFAULT_ENV_HEIGHT", "DEFAULT_GRID", "DEFAULT_RES", "DEFAULT_SUBSAMPLES", "Lighting",
+           "LightingGrid", "build_footprints"]

@@ -1,0 +1,233 @@
+"""Per-normal hemisphere lighting in Haar coefficients: the online half of the paper's method.
+
+For each normal n_k (the G x G octahedral grid, plus any extra normals a caller asks for), the
+lighting image in ``frame(n_k)`` on the N x N hemisphere map holds, per texel t::
+
+    L_k[t] = integral over texel t of L_env(w) (n_k . w) dw          (cosine and solid angle in)
+
+so a vertex's shading is ``Kd / pi * sum_t V[t] L_k[t]`` = ``Kd / pi * <haar(V), haar(L_k)>``
+(the transform is orthonormal).
+
+Convention
+----------
+*Energy-conserving integration*: the environment map is resampled to ``env_height`` rows by
+exact solid-angle weights (:func:`ar_relight.envmap.downsample_area`), each of its pixels is
+split into ``subsamples``² sub-pixels with their exact solid angles, and every sub-pixel above
+n_k's horizon deposits ``L_p * Omega_sub * cos`` into the texel its direction falls in. Each
+sub-pixel's power lands in exactly one texel, wherever it is: a lamp smaller than a texel keeps
+its power, and a sun moving across texel borders moves its power, it does not flicker.
+The footprints (pixel, texel, weight) depend only on the geometry; they are built once per
+:class:`LightingGrid` and each change of light is one pass over them.
+"""
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ar_relight.core.equirect import (
+    REC709_LUMINANCE,
+    check_envmap,
+    pixel_directions,
+    pixel_solid_angles,
+)
+from ar_relight.core.errors import InputError
+from ar_relight.core.frame import frame
+from ar_relight.core.hemisphere import check_resolution
+from ar_relight.core.sphere_map import check_grid, grid_normals
+from ar_relight.core.validate import check_array
+from ar_relight.envmap.resample import downsample_area
+from ar_relight.lighting.kernels import footprint_kernels, lighting_kernels
+
+log = logging.getLogger(__name__)
+
+DEFAULT_GRID = 32
+DEFAULT_RES = 64
+DEFAULT_ENV_HEIGHT = 64  # 128 x 64 pixels: about one pixel per texel (both ~1.5e-3 sr)
+DEFAULT_SUBSAMPLES = 4
+
+
+@dataclass
+class Footprints:
+    """Texel footprints of K normals (CSR): normal k owns entries offsets[k]:offsets[k+1]."""
+
+    offsets: np.ndarray  # (K + 1,) int64
+    pixel: np.ndarray  # (E,) uint16 (int32 above 65,536 pixels), flattened (h, 2h) map index
+    texel: np.ndarray  # (E,) uint16 (N <= 256), row * N + col on the hemisphere map
+    weight: np.ndarray  # (E,) float32, solid angle * cos, sr
+
+    @property
+    def nbytes(self):
+        return sum(a.nbytes for a in (self.offsets, self.pixel, self.texel, self.weight))
+
+
+def _subsamples(env_height, subsamples):
+    """Per pixel of the (h, 2h) map: sub-pixel directions (P, S, 3) float32 (world frame),
+    their solid angles (P, S) float32, the pixel centres (P, 3) float32 and how far below a
+    horizon a pixel's centre may be while a sub-pixel is still above it (P,) float32."""
+    h, s = env_height, subsamples
+    d = pixel_directions(h * s).reshape(h, s, 2 * h, s, 3).transpose(0, 2, 1, 3, 4)
+    om = pixel_solid_angles(h * s).reshape(h, s, 2 * h, s).transpose(0, 2, 1, 3)
+    d = d.reshape(h * 2 * h, s * s, 3)
+    centre = pixel_directions(h).reshape(-1, 3)
+    # cos of the largest angle from the centre to a sub-pixel; the sine bounds how far the
+    # centre can sit below a horizon with part of the pixel above it (margin for the corners).
+    cos_max = np.clip(np.einsum("psi,pi->ps", d, centre).min(axis=1), -1, 1)
+    reach = np.sqrt(1 - cos_max**2) * 1.5 + 1e-6
+    return (d.astype(np.float32), om.reshape(-1, s * s).astype(np.float32),
+            centre.astype(np.float32), reach.astype(np.float32))
+
+
+def build_footprints(normals, res, env_height, subsamples):
+    """Texel footprints of unit normals (K, 3) (world frame) on the N x N hemisphere map."""
+    normals = check_array("normals", np.asarray(normals, np.float64), (None, 3))
+    sub_dir, sub_omega, centre, reach = _subsamples(env_height, subsamples)
+    frames = frame(normals).astype(np.float32)
+    count, fill = footprint_kernels()
+    counts = count(frames, centre, reach, sub_dir, res)
+    offsets = np.zeros(len(normals) + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    e = int(offsets[-1])
+    pix, tex = np.empty(e, np.int32), np.empty(e, np.int32)
+    wgt = np.empty(e, np.float32)
+    fill(frames, centre, reach, sub_dir, sub_omega, res, offsets, pix, tex, wgt)
+    # The pass over these lists is most of a relight's memory traffic: 16-bit where they fit.
+    pix_t = np.uint16 if len(centre) <= 1 << 16 else np.int32
+    tex_t = np.uint16 if res * res <= 1 << 16 else np.int32
+    return Footprints(offsets, pix.astype(pix_t), tex.astype(tex_t), wgt)
+
+
+@dataclass
+class Lighting:
+    """Haar coefficients of the hemisphere lighting of every normal of a :class:`LightingGrid`.
+
+    ``coefficients`` is (K, N * N, 3) float32, row k the flattened Mallat layout of normal k's
+    lighting (units: radiance x sr), grid normals first (g = row * G + col), then the extra
+    normals in the order given. ``timings_ms`` per stage of :meth:`LightingGrid.compute`.
+    """
+
+    coefficients: np.ndarray
+    grid: int
+    res: int
+    n_extra: int
+    version: int = 0
+    timings_ms: dict = field(default_factory=dict)
+
+    @property
+    def extra(self):
+        """(E, N * N, 3) the extra normals' rows."""
+        return self.coefficients[self.grid * self.grid:]
+
+
+class LightingGrid:
+    """Lighting of the G x G normal grid (and extra normals) from environment maps.
+
+    Parameters
+    ----------
+    grid : G, normals on the octahedral sphere map (``core.sphere_map``).
+    res : N, hemisphere map resolution (power of two).
+    env_height : rows of the map the integration works on (the input is resampled to it).
+    subsamples : sub-pixels per pixel edge in the integration.
+    extra_normals : (E, 3) unit normals (world frame) computed exactly besides the grid, e.g. the
+        vertices where interpolating on the grid is wrong.
+    keep : keep only the ``keep`` largest coefficients per normal (by luminance), None: all.
+    """
+
+    def __init__(self, grid=DEFAULT_GRID, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,
+                 subsamples=DEFAULT_SUBSAMPLES, extra_normals=None, keep=None):
+        self.grid = check_grid(grid)
+        self.res = check_resolution(res)
+        if not isinstance(env_height, (int, np.integer)) or env_height < 2:
+            raise InputError("env_height", f"must be an integer >= 2, got {env_height!r}")
+        if not isinstance(subsamples, (int, np.integer)) or not 1 <= subsamples <= 8:
+            raise InputError("subsamples", f"must be an integer in 1..8, got {subsamples!r}")
+        if keep is not None and not 1 <= keep <= self.res**2:
+            raise InputError("keep", f"must be in 1..{self.res**2}, got {keep!r}")
+        self.env_height, self.subsamples, self.keep = int(env_height), int(subsamples), keep
+        extra = np.zeros((0, 3)) if extra_normals is None else extra_normals
+        self.extra_normals = check_array("extra_normals", np.asarray(extra, np.float64),
+                                         (None, 3))
+        normals = np.concatenate([grid_normals(self.grid), self.extra_normals])
+        t0 = time.perf_counter()
+        self.footprints = build_footprints(normals, self.res, self.env_height, self.subsamples)
+        self.build_s = time.perf_counter() - t0
+        self.n_normals = len(normals)
+        self._version = 0
+        log.info("lighting grid %dx%d + %d extra normals, %dx%d texels: %d footprint entries "
+                 "(%.0f MB) built in %.2f s", self.grid, self.grid, len(self.extra_normals),
+                 self.res, self.res, len(self.footprints.weight),
+                 self.footprints.nbytes / 1e6, self.build_s)
+
+    def compute(self, env, out=None, stages=False):
+        """Lighting coefficients for an environment map.
+
+        Parameters
+        ----------
+        env : (H, 2H, 3) float32, scene-linear, world frame; any H (resampled, power kept).
+        out : a previous :class:`Lighting` of this grid whose array is reused (a fresh 50 MB
+            array costs more in page faults than the integration itself).
+        stages : run integration and Haar as two passes, to time them apart (slower).
+
+        Returns
+        -------
+        :class:`Lighting`, coefficients (K, N * N, 3) float32.
+        """
+        t = {}
+        t0 = time.perf_counter()
+        small = resample_env(env, self.env_height)
+        t1 = time.perf_counter()
+        t["resample"] = (t1 - t0) * 1e3
+        shape = (self.n_normals, self.res * self.res, 3)
+        coef = out.coefficients if out is not None and out.coefficients.shape == shape else \
+            np.empty(shape, np.float32)
+        integrate_footprints(self.footprints, small, self.res, coef, stages, t)
+        t3 = time.perf_counter()
+        if self.keep is not None:
+            truncate(coef, self.keep)
+            t["truncate"] = (time.perf_counter() - t3) * 1e3
+        self._version += 1
+        return Lighting(coef, self.grid, self.res, len(self.extra_normals), self._version, t)
+
+
+def resample_env(env, env_height):
+    """The map at the integration's resolution, flattened: (env_height * 2 env_height, 3)
+    float32, scene-linear, world frame; power kept (exact solid-angle weights)."""
+    env = check_envmap(env)
+    if env.shape[0] < env_height:
+        reps = -(-env_height // env.shape[0])
+        # Nearest up-sampling by an integer factor keeps every pixel's radiance over its own
+        # area, so power is kept; then the exact resampling to the target height.
+        env = np.repeat(np.repeat(env, reps, axis=0), reps, axis=1)
+    if env.shape[0] != env_height:
+        env = downsample_area(env, env_height)
+    return np.ascontiguousarray(env.reshape(-1, 3), np.float32)
+
+
+def integrate_footprints(footprints, env, res, out, stages=False, timings=None):
+    """Integrate a map over footprints and Haar-transform: out (K, N * N, 3) float32.
+
+    ``env`` is the flattened (env_height * 2 env_height, 3) float32 map the footprints were built
+    for. ``stages`` runs the two steps as separate passes and records their times (ms) in
+    ``timings``; otherwise one fused pass, recorded as ``integrate+haar``.
+    """
+    fp, timings = footprints, {} if timings is None else timings
+    integrate, haar, fused = lighting_kernels()
+    t0 = time.perf_counter()
+    if stages:
+        integrate(fp.offsets, fp.pixel, fp.texel, fp.weight, env, out)
+        t1 = time.perf_counter()
+        haar(out, res)
+        timings.update(integrate=(t1 - t0) * 1e3, haar=(time.perf_counter() - t1) * 1e3)
+    else:
+        fused(fp.offsets, fp.pixel, fp.texel, fp.weight, env, out, res)
+        timings["integrate+haar"] = (time.perf_counter() - t0) * 1e3
+    return out
+
+
+def truncate(coef, keep):
+    """Zero all but the ``keep`` largest coefficients (by luminance magnitude) of each row of
+    (K, M, 3) coefficients, in place."""
+    lum = np.abs(coef @ REC709_LUMINANCE.astype(np.float32))
+    drop = np.argpartition(-lum, keep - 1, axis=1)[:, keep:]
+    np.put_along_axis(coef, drop[..., None], 0.0, axis=1)

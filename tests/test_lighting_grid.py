@@ -1,0 +1,138 @@
+"""The lighting grid: energy-conserving texel integration, its Haar transform, truncation."""
+
+import numpy as np
+import pytest
+
+from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
+from ar_relight.core.errors import InputError
+from ar_relight.core.frame import frame
+from ar_relight.core.haar import haar2d, ihaar2d
+from ar_relight.core.hemisphere import direction_to_texel
+from ar_relight.core.sphere_map import grid_normals
+from ar_relight.lighting import LightingGrid, build_footprints
+from ar_relight.lighting.grid import integrate_footprints, resample_env
+
+
+def _unit(v):
+    v = np.asarray(v, np.float64)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _reference(normal, env, res, subsamples):
+    """The integral per texel by plain NumPy: every sub-pixel into its texel."""
+    h = env.shape[0]
+    s = subsamples
+    d = pixel_directions(h * s).reshape(-1, 3)
+    om = pixel_solid_angles(h * s).reshape(-1)
+    rad = np.repeat(np.repeat(env, s, axis=0), s, axis=1).reshape(-1, 3)
+    local = d @ frame(normal).T
+    up = local[:, 2] > 0
+    r, c = direction_to_texel(local[up], res)
+    out = np.zeros((res * res, 3))
+    np.add.at(out, r * res + c, rad[up] * (om[up] * local[up, 2])[:, None])
+    return out
+
+
+def test_integration_matches_a_numpy_reference_and_haar_matches_core():
+    rng = np.random.default_rng(0)
+    env = rng.random((8, 16, 3)).astype(np.float32) * 5
+    normals = np.concatenate([_unit(rng.normal(size=(5, 3))), [[0, 0, 1], [0, 0, -1]]])
+    res, s = 16, 3
+    fp = build_footprints(normals, res, 8, s)
+    for stages in (True, False):
+        out = np.empty((len(normals), res * res, 3), np.float32)
+        integrate_footprints(fp, resample_env(env, 8), res, out, stages=stages)
+        for k, n in enumerate(normals):
+            ref = _reference(n, env, res, s).reshape(res, res, 3)
+            want = haar2d(ref.transpose(2, 0, 1).astype(np.float32))
+            got = out[k].reshape(res, res, 3).transpose(2, 0, 1)
+            # float32 sums of ~50 terms per texel, then 4 Haar levels: ~1e-6 relative.
+            np.testing.assert_allclose(got, want, atol=2e-5 * np.abs(want).max())
+
+
+def test_white_furnace_every_normal_receives_pi():
+    g = LightingGrid(grid=8, res=32, env_height=32, subsamples=4)
+    lit = g.compute(np.ones((32, 64, 3), np.float32))
+    # DC of the orthonormal transform = sum / N, and the texels sum to the cosine integral pi.
+    # Sub-pixels straddling the horizon are in or out by their centre: |cos| there is below
+    # half a sub-pixel (0.35 deg, 0.006), over a band of ~1/500 of the hemisphere: < 1e-4.
+    np.testing.assert_allclose(lit.coefficients[:, 0, :] * 32 / np.pi, 1, rtol=1e-4)
+
+
+@pytest.mark.parametrize("elevation_deg", [80.0, 45.0, 12.0])
+def test_a_small_sun_keeps_its_power_as_it_moves_across_texels(elevation_deg):
+    """A sun 1/16 of a map pixel wide, moved in 0.2 degree steps across several texels: the
+    irradiance it gives the +Z normal follows Phi cos(theta) with no flicker."""
+    h = 256
+    om = pixel_solid_angles(h)
+    g = LightingGrid(grid=4, res=64, env_height=64, subsamples=4,
+                     extra_normals=[[0.0, 0.0, 1.0]])
+    got, want = [], []
+    for az in np.radians(np.arange(0, 8, 0.2)):
+        theta = np.radians(90 - elevation_deg)
+        env = np.zeros((h, 2 * h, 3), np.float32)
+        i = min(int(theta / np.pi * h), h - 1)
+        j = int((az / (2 * np.pi)) % 1 * 2 * h)
+        env[i, j] = 1.0 / om[i, j]  # power 1
+        lit = g.compute(env)
+        got.append(lit.extra[0, 0, 1] * 64)  # DC * N = sum of the texels = irradiance
+        pd = pixel_directions(h)[i, j]
+        want.append(pd[2])
+    got, want = np.array(got), np.array(want)
+    # The sun's power is spread over its 2.8-degree pixel at the integration's resolution; the
+    # cosine across that pixel varies by sin(theta) * 1.4 degrees at most (0.025 relative
+    # at 12 degrees elevation, where cos is smallest).
+    tol = np.sin(np.radians(90 - elevation_deg)) * np.radians(1.5) / np.cos(
+        np.radians(90 - elevation_deg))
+    np.testing.assert_allclose(got, want, rtol=tol + 1e-5)
+    assert np.abs(np.diff(got)).max() <= np.abs(np.diff(want)).max() + tol * want.max()
+
+
+def test_truncation_keeps_the_largest_coefficients():
+    rng = np.random.default_rng(3)
+    env = rng.random((32, 64, 3)).astype(np.float32)
+    full = LightingGrid(grid=4, res=16, env_height=32).compute(env).coefficients
+    cut = LightingGrid(grid=4, res=16, env_height=32, keep=20).compute(env).coefficients
+    lum = np.abs(full @ np.array([0.2126, 0.7152, 0.0722], np.float32))
+    for k in range(len(full)):
+        kept = np.flatnonzero(np.any(cut[k] != 0, axis=1))
+        assert len(kept) == 20
+        assert lum[k, kept].min() >= np.sort(lum[k])[-20] - 1e-6
+        np.testing.assert_array_equal(cut[k, kept], full[k, kept])
+
+
+def test_outputs_are_finite_for_stiff_maps():
+    h = 64
+    env = np.full((h, 2 * h, 3), 1e-3, np.float32)
+    env[20, 40] = 1e9  # a sun 1e12 x the rest
+    g = LightingGrid(grid=8, res=32, env_height=32)
+    for e in (env, np.zeros_like(env)):
+        c = g.compute(e).coefficients
+        assert np.all(np.isfinite(c))
+    assert np.all(g.compute(np.zeros_like(env)).coefficients == 0)
+    # Energy is kept even when one pixel holds nearly all of it.
+    sun = g.compute(env).coefficients
+    img = ihaar2d(sun[:64, :, 1].reshape(-1, 32, 32))
+    assert np.all(img >= -1e-6 * img.max())
+
+
+def test_grid_normals_are_the_first_rows():
+    g = LightingGrid(grid=4, res=8, env_height=16, extra_normals=[[0, 0, -1.0]])
+    assert g.n_normals == 17
+    env = np.random.default_rng(4).random((16, 32, 3)).astype(np.float32)
+    lit = g.compute(env)
+    other = LightingGrid(grid=2, res=8, env_height=16,
+                         extra_normals=np.concatenate([grid_normals(4), [[0, 0, -1.0]]]))
+    np.testing.assert_allclose(lit.coefficients, other.compute(env).coefficients[4:],
+                               rtol=1e-6, atol=1e-7)
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(InputError, match="res"):
+        LightingGrid(res=48)
+    with pytest.raises(InputError, match="subsamples"):
+        LightingGrid(grid=2, subsamples=0)
+    with pytest.raises(InputError, match="keep"):
+        LightingGrid(grid=2, res=8, keep=65)
+    with pytest.raises(Exception, match=r"env.*\(8, 16, 3\)"):
+        LightingGrid(grid=2, res=8, env_height=8).compute(np.zeros((8, 10, 3), np.float32))
