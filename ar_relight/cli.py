@@ -18,7 +18,6 @@ log = logging.getLogger("ar_relight")
 # Subcommands whose stage is not in this version yet: they parse their arguments (so --help
 # documents them) and then say plainly that the stage is missing.
 _PLANNED = {
-    "relight": "lighting wavelet grid and per-vertex shading",
     "replay": "track, render and composite a recorded session",
     "live": "live camera in, browser viewer out",
 }
@@ -105,20 +104,25 @@ def _cmd_make_recordings(args):
     return 0
 
 
+def _parse_albedo(text):
+    """'R,G,B' in [0, 1] → list, or None."""
+    if text is None:
+        return None
+    try:
+        albedo = [float(v) for v in text.split(",")]
+    except ValueError:
+        albedo = []
+    if len(albedo) != 3 or not all(0 <= a <= 1 for a in albedo):
+        raise InputError("--albedo", f"expected R,G,B in [0, 1], got {text!r}")
+    return albedo
+
+
 def _cmd_precompute(args):
+    from ar_relight.core.hemisphere import check_resolution
     from ar_relight.prt.mesh import load_mesh
     from ar_relight.prt.precompute import precompute
 
-    albedo = None
-    if args.albedo is not None:
-        try:
-            albedo = [float(v) for v in args.albedo.split(",")]
-        except ValueError:
-            albedo = []
-        if len(albedo) != 3 or not all(0 <= a <= 1 for a in albedo):
-            raise InputError("--albedo", f"expected R,G,B in [0, 1], got {args.albedo!r}")
-    from ar_relight.core.hemisphere import check_resolution
-
+    albedo = _parse_albedo(args.albedo)
     check_resolution(args.res, "--res")
     mesh = load_mesh(args.mesh, albedo=albedo, res=args.res)
     rep = mesh.report
@@ -231,6 +235,55 @@ def _cmd_capture(args):
     return 0
 
 
+def _cmd_relight(args):
+    import time
+
+    import numpy as np
+
+    from ar_relight.core.hemisphere import check_resolution
+    from ar_relight.envmap import read_envmap
+    from ar_relight.prt.mesh import load_mesh
+    from ar_relight.prt.precompute import precompute
+    from ar_relight.relight.methods import make_relighter
+    from ar_relight.relight.result import write_result
+
+    check_resolution(args.res, "--res")
+    if not args.out.endswith(".npz"):
+        raise InputError("--out", f"the result is an .npz file, got {args.out!r}")
+    env = read_envmap(args.env)
+    mesh = load_mesh(args.mesh, albedo=_parse_albedo(args.albedo), res=args.res)
+    transfer = None
+    params = {}
+    if args.method in ("paper", "exact"):
+        result = precompute(mesh, res=args.res)
+        transfer = result.transfer
+        print(f"{mesh.name}: {len(mesh.vertices):,} vertices, transfer "
+              f"{'from cache' if result.from_cache else 'computed'} ({result.path})")
+    if args.method == "paper":
+        params = {"grid": args.grid, "cap_deg": args.cap_deg}
+    relighter = make_relighter(args.method, mesh, transfer, coeffs=args.coeffs, **params)
+    t0 = time.perf_counter()
+    lighting = relighter.lighting(env)
+    t1 = time.perf_counter()
+    radiance = relighter.shade(lighting)
+    t2 = time.perf_counter()
+    negative = int((radiance < 0).any(axis=1).sum())
+    meta = {"method": args.method, "coeffs": args.coeffs, "settings": params,
+            "mesh": str(args.mesh), "env": str(args.env), "env_size": list(env.shape[:2]),
+            "res": args.res, "negative_vertices": negative,
+            "timings_ms": {"lighting": (t1 - t0) * 1e3, "shade": (t2 - t1) * 1e3,
+                           "precompute_s": relighter.precompute_s}}
+    write_result(args.out, mesh.vertices, mesh.normals, radiance, mesh.albedo, meta)
+    lum = radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    print(f"{args.method}: lighting {meta['timings_ms']['lighting']:.0f} ms, shading "
+          f"{meta['timings_ms']['shade']:.0f} ms; radiance (luminance) min {lum.min():.4g} "
+          f"median {np.median(lum):.4g} max {lum.max():.4g}")
+    if negative:
+        print(f"  {negative} vertices have a negative channel (ringing; not clipped)")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_bench(args):
     from ar_relight.bench import run_benchmark
 
@@ -309,6 +362,25 @@ def build_parser():
                     help="unseen share of the sphere above which to refuse (default 0.02)")
     cp.add_argument("--preview", help="also write a tone-mapped sRGB preview (PNG)")
     cp.set_defaults(func=_cmd_capture)
+
+    rl = sub.add_parser("relight", help="per-vertex radiance of a mesh under an environment map "
+                                        "(.npz: vertices, normals, radiance)")
+    rl.add_argument("mesh", help="mesh file or a demo object name (sphere_cluster, cup, "
+                                 "torus_knot)")
+    rl.add_argument("env", help="environment map (equirect EXR or HDR, world frame, Z up)")
+    rl.add_argument("--out", required=True, help="result file to write (.npz)")
+    rl.add_argument("--method", default="paper", help="paper (default: Haar lighting grid), "
+                                                      "exact, sh, ng2003")
+    rl.add_argument("--coeffs", type=int, help="coefficient budget: paper: lighting "
+                    "coefficients kept per grid normal (default all); sh: coefficients per "
+                    "channel, a square 4..64 (default 16); ng2003: lighting coefficients kept "
+                    "(default 100)")
+    rl.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
+    rl.add_argument("--res", type=int, default=64, help="hemisphere resolution (default 64)")
+    rl.add_argument("--grid", type=int, default=32, help="paper: normal grid G (default 32)")
+    rl.add_argument("--cap-deg", type=float, default=20.0,
+                    help="paper: radius of the exactly lit cap around -Z (default 20)")
+    rl.set_defaults(func=_cmd_relight)
 
     b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")
     b.add_argument("name", help="which benchmark: precompute, capture")

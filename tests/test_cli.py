@@ -6,7 +6,7 @@ import pytest
 
 from conftest import RECORDING, ROOT
 
-PLANNED = ["relight", "replay", "live"]
+PLANNED = ["replay", "live"]
 
 
 def run(*args, cwd=ROOT):
