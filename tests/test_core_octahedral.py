@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ar_relight.core.errors import InputError
-from ar_relight.core.frame import frame
+from ar_relight.core.frame import chart, chart_frame, frame
 from ar_relight.core.haar import haar2d, ihaar2d
 from ar_relight.core.hemisphere import (
     direction_to_texel,
@@ -63,25 +63,64 @@ def _normals_everywhere():
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def test_frame_is_orthonormal_everywhere():
+@pytest.mark.parametrize("charts", [1, 2])
+def test_frame_is_orthonormal_everywhere(charts):
     n = _normals_everywhere()
-    R = frame(n)
+    R = frame(n, charts)
     np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape),
                                atol=1e-9)
     np.testing.assert_allclose(np.linalg.det(R), 1, atol=1e-9)
     np.testing.assert_allclose(R[:, 2], n, atol=1e-12)
 
 
-def test_frame_is_continuous_away_from_minus_z():
+def test_each_chart_is_continuous_away_from_its_pole_and_two_charts_switch_at_the_equator():
     rng = np.random.default_rng(3)
     n = _normals_everywhere()
-    n = n[n[:, 2] > -0.9]
     step = 1e-5
     m = n + step * rng.normal(size=n.shape)
     m /= np.linalg.norm(m, axis=1, keepdims=True)
-    jump = np.abs(frame(n) - frame(m)).max(axis=(1, 2))
-    # Smooth: the frame moves by O(step / (1 + z)); at z > -0.9 that is under 30 steps.
-    assert jump.max() < 30 * step
+    for c, away in ((0, n[:, 2] > -0.9), (1, n[:, 2] < 0.9)):
+        jump = np.abs(chart_frame(n, c) - chart_frame(m, c)).max(axis=(1, 2))
+        # Smooth: the frame moves by O(step / (1 +- z)); 0.1 from its pole: under 30 steps.
+        assert jump[away].max() < 30 * step
+    np.testing.assert_array_equal(frame(n, 1), chart_frame(n, 0))
+    lower = chart(n, 2) == 1
+    np.testing.assert_array_equal(lower, n[:, 2] < 0)
+    np.testing.assert_array_equal(frame(n, 2)[lower], chart_frame(n[lower], 1))
+    np.testing.assert_array_equal(frame(n, 2)[~lower], chart_frame(n[~lower], 0))
+
+
+def _twist_rate(n, charts, step=1e-4, seed=0):
+    """Radians the tangent turns, beyond parallel transport, per radian moved from n."""
+    rng = np.random.default_rng(seed)
+    t = np.cross(n, rng.normal(size=n.shape))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    m = np.cos(step) * n + np.sin(step) * t  # a geodesic step along t
+    # Parallel transport along that geodesic turns vectors about the axis n x m.
+    axis = np.cross(n, m)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    tan0 = frame(n, charts)[:, 0]
+    moved = (tan0 * np.cos(step) + np.cross(axis, tan0) * np.sin(step)
+             + axis * np.einsum("ij,ij->i", axis, tan0)[:, None] * (1 - np.cos(step)))
+    tan1 = frame(m, charts)[:, 0]
+    return np.arccos(np.clip(np.einsum("ij,ij->i", moved, tan1), -1, 1)) / step
+
+
+def test_two_charts_bound_the_twist_that_one_frame_lets_grow():
+    """The frame's twist is the error interpolation between grid normals makes: one frame
+    twists at tan(theta / 2) (theta from +Z), so 11 at 10 degrees from -Z; two charts keep
+    it at most ~1 (at the equator) wherever a vertex is shaded."""
+    rng = np.random.default_rng(8)
+    n = rng.normal(size=(4000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    keep = np.abs(n[:, 2]) > 1e-3  # a step must not cross the equator (the chart switch)
+    n = n[keep]
+    rate1, rate2 = _twist_rate(n, 1), _twist_rate(n, 2)
+    assert rate2.max() < 1.05
+    near = n[:, 2] < -np.cos(np.radians(15))
+    assert rate1[near].max() > 4
+    theta = np.arccos(n[:, 2])
+    assert np.all(rate1 <= np.tan(theta / 2) * 1.01 + 1e-3)
 
 
 @pytest.mark.parametrize("dtype, tol", [(np.float32, 1e-6), (np.float64, 1e-12)])

@@ -5,10 +5,10 @@ import pytest
 
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError
-from ar_relight.core.frame import frame
+from ar_relight.core.frame import chart, frame
 from ar_relight.core.haar import haar2d, ihaar2d
 from ar_relight.core.hemisphere import direction_to_texel
-from ar_relight.core.sphere_map import grid_normals
+from ar_relight.core.sphere_map import bilinear, grid_normals
 from ar_relight.lighting import LightingGrid, build_footprints
 from ar_relight.lighting.grid import integrate_footprints, resample_env
 
@@ -116,15 +116,33 @@ def test_outputs_are_finite_for_stiff_maps():
     assert np.all(img >= -1e-6 * img.max())
 
 
-def test_grid_normals_are_the_first_rows():
-    g = LightingGrid(grid=4, res=8, env_height=16, extra_normals=[[0, 0, -1.0]])
-    assert g.n_normals == 17
+def test_grid_rows_in_one_chart_and_in_two():
     env = np.random.default_rng(4).random((16, 32, 3)).astype(np.float32)
-    lit = g.compute(env)
-    other = LightingGrid(grid=2, res=8, env_height=16,
+    one = LightingGrid(grid=4, res=8, env_height=16, extra_normals=[[0, 0, -1.0]], charts=1)
+    assert one.n_normals == 17 and one.n_grid_rows == 16
+    np.testing.assert_array_equal(one.row_of, np.arange(16)[None])
+    other = LightingGrid(grid=2, res=8, env_height=16, charts=1,
                          extra_normals=np.concatenate([grid_normals(4), [[0, 0, -1.0]]]))
-    np.testing.assert_allclose(lit.coefficients, other.compute(env).coefficients[4:],
+    np.testing.assert_allclose(one.compute(env).coefficients, other.compute(env).coefficients[4:],
                                rtol=1e-6, atol=1e-7)
+
+    g = 16
+    two = LightingGrid(grid=g, res=8, env_height=16, charts=2)
+    # Each chart covers its hemisphere and a margin of about two cells: well under 2 G^2 rows.
+    assert g * g < two.n_grid_rows < g * g + 12 * g
+    rng = np.random.default_rng(6)
+    n = rng.normal(size=(20000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    cells, _ = bilinear(n, g)
+    assert np.all(two.row_of[chart(n, 2)[:, None], cells] >= 0)
+    # A grid normal's row in its own chart is its lighting in frame(n, 2), as an extra normal's.
+    gn = grid_normals(g)
+    pick = [int(np.argmax(gn[:, 2])), int(np.argmin(gn[:, 2])), 3]
+    ref = LightingGrid(grid=2, res=8, env_height=16, charts=2, extra_normals=gn[pick])
+    lit, want = two.compute(env), ref.compute(env).extra
+    for k, i in enumerate(pick):
+        row = two.row_of[chart(gn[i], 2), i]
+        np.testing.assert_allclose(lit.coefficients[row], want[k], rtol=1e-5, atol=1e-6)
 
 
 def test_bad_parameters_are_refused():

@@ -50,7 +50,8 @@ def test_transfer_file_cache_and_damage(tmp_path, caplog):
     np.testing.assert_array_equal(again.transfer.value, first.transfer.value)
     with np.load(out, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
-        assert meta["format"] == "ar-relight.transfer" and meta["version"] == 1
+        assert meta["format"] == "ar-relight.transfer" and meta["version"] == 2
+        assert meta["params"]["charts"] == 2
     # Truncated: detected, recomputed, rewritten whole.
     data = out.read_bytes()
     out.write_bytes(data[: len(data) // 2])

@@ -33,9 +33,9 @@ from ar_relight.core.equirect import (
     pixel_solid_angles,
 )
 from ar_relight.core.errors import InputError
-from ar_relight.core.frame import frame
+from ar_relight.core.frame import CHARTS, chart_frame, check_charts, frame
 from ar_relight.core.hemisphere import check_resolution
-from ar_relight.core.sphere_map import check_grid, grid_normals
+from ar_relight.core.sphere_map import check_grid, encode, grid_normals
 from ar_relight.core.validate import check_array
 from ar_relight.envmap.resample import downsample_area
 from ar_relight.lighting.kernels import footprint_kernels, lighting_kernels
@@ -79,11 +79,14 @@ def _subsamples(env_height, subsamples):
             centre.astype(np.float32), reach.astype(np.float32))
 
 
-def build_footprints(normals, res, env_height, subsamples):
-    """Texel footprints of unit normals (K, 3) (world frame) on the N x N hemisphere map."""
+def build_footprints(normals, res, env_height, subsamples, charts=CHARTS, frames=None):
+    """Texel footprints of unit normals (K, 3) (world frame) on the N x N hemisphere map, in
+    ``frame(normals, charts)`` or the given (K, 3, 3) ``frames``."""
     normals = check_array("normals", np.asarray(normals, np.float64), (None, 3))
     sub_dir, sub_omega, centre, reach = _subsamples(env_height, subsamples)
-    frames = frame(normals).astype(np.float32)
+    frames = frame(normals, charts) if frames is None else frames
+    frames = np.ascontiguousarray(check_array("frames", frames, (len(normals), 3, 3)),
+                                  np.float32)
     count, fill = footprint_kernels()
     counts = count(frames, centre, reach, sub_dir, res)
     offsets = np.zeros(len(normals) + 1, np.int64)
@@ -103,11 +106,13 @@ class Lighting:
     """Haar coefficients of the hemisphere lighting of every normal of a :class:`LightingGrid`.
 
     ``coefficients`` is (K, N * N, 3) float32, row k the flattened Mallat layout of normal k's
-    lighting (units: radiance x sr), grid normals first (g = row * G + col), then the extra
-    normals in the order given. ``timings_ms`` per stage of :meth:`LightingGrid.compute`.
+    lighting (units: radiance x sr): the grid's rows first, then the extra normals in the order
+    given. ``row_of[c, g]`` is the row of grid normal g (= row * G + col) in chart c (-1 where
+    that chart does not reach). ``timings_ms`` per stage of :meth:`LightingGrid.compute`.
     """
 
     coefficients: np.ndarray
+    row_of: np.ndarray
     grid: int
     res: int
     n_extra: int
@@ -117,7 +122,7 @@ class Lighting:
     @property
     def extra(self):
         """(E, N * N, 3) the extra normals' rows."""
-        return self.coefficients[self.grid * self.grid:]
+        return self.coefficients[len(self.coefficients) - self.n_extra:]
 
 
 class LightingGrid:
@@ -132,11 +137,16 @@ class LightingGrid:
     extra_normals : (E, 3) unit normals (world frame) computed exactly besides the grid, e.g. the
         vertices where interpolating on the grid is wrong.
     keep : keep only the ``keep`` largest coefficients per normal (by luminance), None: all.
+    charts : the ``frame(n, charts)`` of the transfer the lighting will meet. With 2 charts,
+        grid normals whose bilinear footprint reaches a chart get a row in it: the upper
+        chart's cells satisfy |u| + |v| <= 1 + 4/G, the lower's |u| + |v| >= 1 - 4/G (a point's
+        four neighbours lie within one cell, 2/G, in u and v), about 8 G cells in both.
     """
 
     def __init__(self, grid=DEFAULT_GRID, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,
-                 subsamples=DEFAULT_SUBSAMPLES, extra_normals=None, keep=None):
+                 subsamples=DEFAULT_SUBSAMPLES, extra_normals=None, keep=None, charts=CHARTS):
         self.grid = check_grid(grid)
+        self.charts = check_charts(charts)
         self.res = check_resolution(res)
         if not isinstance(env_height, (int, np.integer)) or env_height < 2:
             raise InputError("env_height", f"must be an integer >= 2, got {env_height!r}")
@@ -148,14 +158,31 @@ class LightingGrid:
         extra = np.zeros((0, 3)) if extra_normals is None else extra_normals
         self.extra_normals = check_array("extra_normals", np.asarray(extra, np.float64),
                                          (None, 3))
-        normals = np.concatenate([grid_normals(self.grid), self.extra_normals])
+        gn = grid_normals(self.grid)
+        u, v = encode(gn)
+        l1 = np.abs(u) + np.abs(v)
+        reach = [l1 <= 1 + 4 / self.grid, l1 >= 1 - 4 / self.grid] if self.charts == 2 else \
+            [np.ones(len(gn), bool)]
+        self.row_of = np.full((self.charts, len(gn)), -1, np.int32)
+        normals, frames, k = [], [], 0
+        for c, cells in enumerate(reach):
+            self.row_of[c, cells] = k + np.arange(cells.sum())
+            k += int(cells.sum())
+            normals.append(gn[cells])
+            frames.append(chart_frame(gn[cells], c))
+        self.n_grid_rows = k
+        normals.append(self.extra_normals)
+        frames.append(frame(self.extra_normals, self.charts))
+        normals = np.concatenate(normals)
         t0 = time.perf_counter()
-        self.footprints = build_footprints(normals, self.res, self.env_height, self.subsamples)
+        self.footprints = build_footprints(normals, self.res, self.env_height, self.subsamples,
+                                           frames=np.concatenate(frames))
         self.build_s = time.perf_counter() - t0
         self.n_normals = len(normals)
         self._version = 0
-        log.info("lighting grid %dx%d + %d extra normals, %dx%d texels: %d footprint entries "
-                 "(%.0f MB) built in %.2f s", self.grid, self.grid, len(self.extra_normals),
+        log.info("lighting grid %dx%d in %d chart(s) (%d rows) + %d extra normals, %dx%d "
+                 "texels: %d footprint entries (%.0f MB) built in %.2f s", self.grid, self.grid,
+                 self.charts, self.n_grid_rows, len(self.extra_normals),
                  self.res, self.res, len(self.footprints.weight),
                  self.footprints.nbytes / 1e6, self.build_s)
 
@@ -187,7 +214,8 @@ class LightingGrid:
             truncate(coef, self.keep)
             t["truncate"] = (time.perf_counter() - t3) * 1e3
         self._version += 1
-        return Lighting(coef, self.grid, self.res, len(self.extra_normals), self._version, t)
+        return Lighting(coef, self.row_of, self.grid, self.res, len(self.extra_normals),
+                        self._version, t)
 
 
 def resample_env(env, env_height):

@@ -4,7 +4,6 @@ Every kernel runs over normals in parallel; the arrays crossing into them are fl
 weights) and int32/uint16 (indices), cast once by the callers.
 """
 
-import math
 from functools import cache
 
 import numpy as np
@@ -115,64 +114,63 @@ def lighting_kernels():
     separate kernels exist to time the two stages apart).
     """
     nb = _numba()
-    inv = np.float32(1.0 / math.sqrt(2.0))
+    half = np.float32(0.5)
 
     @nb.njit(inline="always")
-    def _integrate(o, a, b, pix, tex, wgt, env):
-        o[:] = 0.0
-        for e in range(a, b):
+    def _integrate(a_buf, lo, hi, pix, tex, wgt, env):
+        a_buf[:] = 0.0  # planar (3, N*N): the Haar passes below then run on unit strides
+        for e in range(lo, hi):
             p, t, w = pix[e], tex[e], wgt[e]
-            o[t, 0] += w * env[p, 0]
-            o[t, 1] += w * env[p, 1]
-            o[t, 2] += w * env[p, 2]
+            a_buf[0, t] += w * env[p, 0]
+            a_buf[1, t] += w * env[p, 1]
+            a_buf[2, t] += w * env[p, 2]
 
     @nb.njit(inline="always")
-    def _haar(x, tmp, res):
+    def _haar(a_buf, b_buf, dst, res):
+        """One pass per level: each 2x2 block of the current averages (a b / c d) gives
+        its average (a+b+c+d)/2 and the details (a-b+c-d)/2, (a+b-c-d)/2, (a-b-c+d)/2 at
+        their Mallat positions: the row step then the column step of haar2d, fused. Reads
+        a_buf (3, N*N) (compact s x s blocks), writes dst (N*N, 3) interleaved."""
         s = res
+        src, nxt = a_buf, b_buf
         while s > 1:
             h = s // 2
-            for r in range(s):  # along rows: pairs of columns
-                base = r * res
-                for c in range(h):
-                    for ch in range(3):
-                        a = x[base + 2 * c, ch]
-                        b = x[base + 2 * c + 1, ch]
-                        tmp[c, ch] = (a + b) * inv
-                        tmp[h + c, ch] = (a - b) * inv
-                for c in range(s):
-                    for ch in range(3):
-                        x[base + c, ch] = tmp[c, ch]
-            for r in range(h):  # along columns: pairs of rows, a row at a time
-                lo, hi = (2 * r) * res, (2 * r + 1) * res
-                for c in range(s):
-                    for ch in range(3):
-                        a = x[lo + c, ch]
-                        b = x[hi + c, ch]
-                        tmp[r * s + c, ch] = (a + b) * inv
-                        tmp[(h + r) * s + c, ch] = (a - b) * inv
-            for r in range(s):
-                for c in range(s):
-                    for ch in range(3):
-                        x[r * res + c, ch] = tmp[r * s + c, ch]
+            for ch in range(3):
+                for r in range(h):
+                    top, bot = (2 * r) * s, (2 * r + 1) * s
+                    for c in range(h):
+                        a = src[ch, top + 2 * c]
+                        b = src[ch, top + 2 * c + 1]
+                        cc = src[ch, bot + 2 * c]
+                        d = src[ch, bot + 2 * c + 1]
+                        nxt[ch, r * h + c] = (a + b + cc + d) * half
+                        dst[r * res + h + c, ch] = (a - b + cc - d) * half
+                        dst[(h + r) * res + c, ch] = (a + b - cc - d) * half
+                        dst[(h + r) * res + h + c, ch] = (a - b - cc + d) * half
+            src, nxt = nxt, src
             s = h
+        for ch in range(3):
+            dst[0, ch] = src[ch, 0]
 
     @nb.njit(parallel=True, cache=True)
     def integrate(offsets, pix, tex, wgt, env, out):
         for k in nb.prange(out.shape[0]):
-            _integrate(out[k], offsets[k], offsets[k + 1], pix, tex, wgt, env)
+            a_buf = np.empty((3, out.shape[1]), np.float32)
+            _integrate(a_buf, offsets[k], offsets[k + 1], pix, tex, wgt, env)
+            out[k] = a_buf.T
 
     @nb.njit(parallel=True, cache=True)
     def haar(out, res):
         for k in nb.prange(out.shape[0]):
-            _haar(out[k], np.empty((res * res, 3), np.float32), res)
+            a_buf = np.ascontiguousarray(out[k].T)
+            _haar(a_buf, np.empty_like(a_buf), out[k], res)
 
     @nb.njit(parallel=True, cache=True)
     def fused(offsets, pix, tex, wgt, env, out, res):
         for k in nb.prange(out.shape[0]):
-            buf = np.empty((res * res, 3), np.float32)
-            tmp = np.empty((res * res, 3), np.float32)
-            _integrate(buf, offsets[k], offsets[k + 1], pix, tex, wgt, env)
-            _haar(buf, tmp, res)
-            out[k] = buf
+            a_buf = np.empty((3, res * res), np.float32)
+            b_buf = np.empty((3, res * res), np.float32)
+            _integrate(a_buf, offsets[k], offsets[k + 1], pix, tex, wgt, env)
+            _haar(a_buf, b_buf, out[k], res)
 
     return integrate, haar, fused

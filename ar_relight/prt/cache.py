@@ -19,7 +19,7 @@ from ar_relight.prt.sparse import SparseTransfer
 log = logging.getLogger(__name__)
 
 FORMAT = "ar-relight.transfer"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: visibility in frame(n, charts), charts stored in params
 _ARRAYS = ("offsets", "index", "value", "open", "vertices", "faces", "normals", "albedo")
 
 
@@ -86,5 +86,5 @@ def load_transfer(path, key=None):
     if _checksum(data) != meta.get("checksum"):
         raise TransferFileError(f"{path}: checksum mismatch (damaged or edited)")
     t = SparseTransfer(int(meta["params"]["res"]), data["offsets"], data["index"],
-                       data["value"], data["open"])
+                       data["value"], data["open"], int(meta["params"]["charts"]))
     return t, data, meta

@@ -10,6 +10,7 @@ import numpy as np
 import trimesh
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.frame import CHARTS, check_charts
 from ar_relight.core.hemisphere import check_resolution
 from ar_relight.core.progress import progress
 from ar_relight.prt.cache import (
@@ -44,8 +45,8 @@ def _scene(key, vertices, faces):
 
 
 def _chunk_task(args):
-    key, vertices, faces, chunk_v, chunk_n, res, offset, topk = args
-    vis = visibility(_scene(key, vertices, faces), chunk_v, chunk_n, res, offset)
+    key, vertices, faces, chunk_v, chunk_n, res, offset, topk, charts = args
+    vis = visibility(_scene(key, vertices, faces), chunk_v, chunk_n, res, offset, charts)
     return sparsify(vis, topk)
 
 
@@ -57,10 +58,10 @@ def _pool_init(key, vertices, faces):
 
 
 def _pool_task(args):
-    chunk_v, chunk_n, res, offset, topk = args
+    chunk_v, chunk_n, res, offset, topk, charts = args
     m = _POOL_MESH
     return _chunk_task((m["key"], m["vertices"], m["faces"], chunk_v, chunk_n, res, offset,
-                        topk))
+                        topk, charts))
 
 
 def vertex_chunks(n):
@@ -77,8 +78,8 @@ class PrecomputeResult:
     from_cache: bool
 
 
-def _run_local(mesh, key, chunks, res, offset, topk, workers):
-    tasks = [(mesh.vertices[c], mesh.normals[c], res, offset, topk) for c in chunks]
+def _run_local(mesh, key, chunks, res, offset, topk, charts, workers):
+    tasks = [(mesh.vertices[c], mesh.normals[c], res, offset, topk, charts) for c in chunks]
     if workers <= 1:
         _pool_init(key, mesh.vertices, mesh.faces)
         return [_pool_task(t) for t in progress(tasks, desc="visibility", unit="chunk")]
@@ -88,7 +89,7 @@ def _run_local(mesh, key, chunks, res, offset, topk, workers):
                              total=len(tasks), unit="chunk"))
 
 
-def _run_dask(mesh, key, chunks, res, offset, topk, scheduler):
+def _run_dask(mesh, key, chunks, res, offset, topk, charts, scheduler):
     try:
         from distributed import Client
     except ImportError:
@@ -98,7 +99,7 @@ def _run_dask(mesh, key, chunks, res, offset, topk, scheduler):
     try:
         v, f = client.scatter([mesh.vertices, mesh.faces], broadcast=True)
         futures = [client.submit(_chunk_task, (key, v, f, mesh.vertices[c], mesh.normals[c],
-                                               res, offset, topk), pure=False)
+                                               res, offset, topk, charts), pure=False)
                    for c in chunks]
         return client.gather(futures)
     finally:
@@ -107,7 +108,7 @@ def _run_dask(mesh, key, chunks, res, offset, topk, scheduler):
 
 
 def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
-               scheduler=None):
+               scheduler=None, charts=CHARTS):
     """Visibility transfer of a :class:`~ar_relight.prt.mesh.PreparedMesh`.
 
     Parameters
@@ -118,11 +119,15 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
     use_cache : reuse a valid file at ``out`` made for the same inputs.
     workers : local processes (default: all cores).
     scheduler : Dask scheduler address (``tcp://host:port``) or a ``distributed.Client``.
+    charts : the ``frame(n, charts)`` the visibility is expressed in (``core.frame``); the
+        lighting must use the same, which the transfer records.
     """
     res = check_resolution(res)
     if topk is not None and not 1 <= topk <= res * res:
         raise InputError("--topk", f"must be in 1..{res * res}, got {topk}")
-    params = {"res": res, "topk": topk, "origin_offset_rel": ORIGIN_OFFSET_REL}
+    charts = check_charts(charts)
+    params = {"res": res, "topk": topk, "origin_offset_rel": ORIGIN_OFFSET_REL,
+              "charts": charts}
     key = cache_key(mesh, params)
     path = out or default_cache_dir() / f"{mesh.name}-{key[:16]}.npz"
     if use_cache and path.exists():
@@ -147,15 +152,16 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
         offset = origin_offset(mesh.vertices)
         chunks = vertex_chunks(n)
         if scheduler is not None:
-            parts = _run_dask(mesh, key, chunks, res, offset, topk, scheduler)
+            parts = _run_dask(mesh, key, chunks, res, offset, topk, charts, scheduler)
             stats["backend"] = "dask"
         else:
             workers = workers or multiprocessing.cpu_count()
-            parts = _run_local(mesh, key, chunks, res, offset, topk, min(workers, len(chunks)))
+            parts = _run_local(mesh, key, chunks, res, offset, topk, charts,
+                               min(workers, len(chunks)))
             stats["backend"] = f"local x{workers}"
         stats["rays"] = n * res * res
         stats["origin_offset"] = offset
-    transfer = assemble(parts, res)
+    transfer = assemble(parts, res, charts)
     seconds = time.perf_counter() - t0
     stats.update(seconds=seconds, rays_per_s=stats["rays"] / seconds if seconds else 0.0,
                  open_vertices=int(transfer.open.sum()), coefficients=len(transfer.value),

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ar_relight.core.frame import CHARTS
 from ar_relight.core.haar import haar2d, ihaar2d
 
 # A binary image's Haar coefficients are exact sums of +-1 * 2^(-level) terms; anything below
@@ -24,6 +25,7 @@ class SparseTransfer:
     index: np.ndarray  # (nnz,) uint16
     value: np.ndarray  # (nnz,) float32
     open: np.ndarray  # (V,) bool
+    charts: int = CHARTS  # the frame(n, charts) the visibility images are in
 
     @property
     def n_vertices(self):
@@ -68,11 +70,11 @@ def sparsify(vis, topk=None):
     return counts, cols.astype(np.uint16), coef[rows, cols].astype(np.float32), is_open
 
 
-def assemble(parts, res):
+def assemble(parts, res, charts=CHARTS):
     """Join per-chunk results of :func:`sparsify`, in order."""
     counts = np.concatenate([p[0] for p in parts])
     offsets = np.zeros(len(counts) + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     return SparseTransfer(res, offsets, np.concatenate([p[1] for p in parts]),
                           np.concatenate([p[2] for p in parts]),
-                          np.concatenate([p[3] for p in parts]))
+                          np.concatenate([p[3] for p in parts]), charts)

@@ -6,7 +6,7 @@ same rays (:func:`visibility_reference`) is the reference the tests hold Embree 
 
 import numpy as np
 
-from ar_relight.core.frame import frame
+from ar_relight.core.frame import CHARTS, frame
 from ar_relight.core.hemisphere import texel_directions
 
 # Ray origins move off the surface by this fraction of the mesh's bounding-box diagonal, and
@@ -24,14 +24,14 @@ def origin_offset(vertices):
     return max(ORIGIN_OFFSET_REL * diag, ORIGIN_OFFSET_ULPS * ulp)
 
 
-def ray_batch(vertices, normals, res, offset):
+def ray_batch(vertices, normals, res, offset, charts=CHARTS):
     """Origins and directions of every texel ray of the given vertices.
 
     Returns (B * res * res, 3) float32 origins and directions, world frame, vertex-major then
     texel row-major (the hemisphere map's order).
     """
     local = texel_directions(res).reshape(-1, 3).astype(np.float32)
-    R = frame(np.asarray(normals, np.float64)).astype(np.float32)  # (B, 3, 3): rows t, b, n
+    R = frame(np.asarray(normals, np.float64), charts).astype(np.float32)  # (B, 3, 3): rows t, b, n
     dirs = np.matmul(local[None], R)  # d_world = R^T d_local, as row vectors
     origins = np.asarray(vertices, np.float64) + offset * np.asarray(normals, np.float64)
     origins = np.repeat(origins.astype(np.float32), len(local), axis=0)
@@ -53,15 +53,15 @@ class EmbreeScene:
         return self._scene.run(origins, directions, query="OCCLUDED") != -1
 
 
-def visibility(scene, vertices, normals, res, offset):
+def visibility(scene, vertices, normals, res, offset, charts=CHARTS):
     """Visibility images (B, res, res) uint8 (1 open, 0 blocked) of a chunk of vertices."""
-    o, d = ray_batch(vertices, normals, res, offset)
+    o, d = ray_batch(vertices, normals, res, offset, charts)
     return (~scene.occluded(o, d)).astype(np.uint8).reshape(len(vertices), res, res)
 
 
-def visibility_reference(vertices_mesh, faces, vertices, normals, res, offset):
+def visibility_reference(vertices_mesh, faces, vertices, normals, res, offset, charts=CHARTS):
     """The same rays cast by Moller-Trumbore in NumPy (float64): tiny meshes only."""
-    o, d = (a.astype(np.float64) for a in ray_batch(vertices, normals, res, offset))
+    o, d = (a.astype(np.float64) for a in ray_batch(vertices, normals, res, offset, charts))
     tri = np.asarray(vertices_mesh, np.float64)[np.asarray(faces)]
     v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     hit = np.zeros(len(o), bool)

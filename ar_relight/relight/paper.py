@@ -8,12 +8,16 @@ integral of the map over hemisphere texel t of ``frame(n)`` (:mod:`ar_relight.li
 and ``V_v`` the vertex's visibility from precompute, both as orthonormal Haar coefficients.
 
 *Grid* (:class:`GridRelighter`): ``L(n_v)`` is interpolated bilinearly between the four
-grid normals around n_v on the octahedral sphere map. *The -Z cap*: ``frame(n)`` turns by twice
-the azimuth of n around -Z (its one singular point), so neighbouring grid normals' lighting is
-expressed in frames rotated far from n_v's own and interpolating them is wrong there. Vertices
-within ``cap_deg`` of -Z get their own lighting, integrated exactly at their normal, as extra
-rows of the same lighting pass. *Exact* (:class:`ExactRelighter`): every vertex's own lighting,
-in chunks, the reference for the grid's error.
+grid normals around n_v on the octahedral sphere map, wrapped across its folded border.
+*Where frame(n) fails*: a single frame field twists without bound towards its singular point
+(-Z for ``frame(n, charts=1)``), so neighbouring grid normals' lighting is expressed in frames
+rotated away from n_v's own and interpolating it there is wrong. By default the transfer and
+the lighting use two charts (``core.frame``): each vertex interpolates only rows of its own
+chart, which is smooth wherever that chart is used, so there is no such region left. For a
+one-chart transfer (the paper's scheme), vertices within ``cap_deg`` of -Z can instead get
+their own lighting, integrated exactly at their normal, as extra rows of the same pass.
+*Exact* (:class:`ExactRelighter`): every vertex's own lighting, in chunks, the reference for
+the grid's error.
 """
 
 import logging
@@ -22,6 +26,7 @@ import time
 import numpy as np
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.frame import chart
 from ar_relight.core.sphere_map import bilinear
 from ar_relight.core.validate import check_array
 from ar_relight.lighting.grid import (
@@ -37,9 +42,11 @@ from ar_relight.relight.kernels import dot_kernel
 
 log = logging.getLogger(__name__)
 
-# Measured (bench accuracy, torus knot, docs/ARCHITECTURE.md): beyond ~20 degrees from -Z the
-# grid's error is that of its spacing; inside, the frame's twist dominates.
-DEFAULT_CAP_DEG = 20.0
+# With one chart (frame singular at -Z), measured on the torus knot under a lamp below the
+# horizon: beyond ~20 degrees from -Z the grid's error is that of its spacing, inside it the
+# frame's twist dominates; 20 is the radius to use there. Two charts need no cap.
+DEFAULT_CAP_DEG = 0.0
+ONE_CHART_CAP_DEG = 20.0
 
 
 def _check_inputs(transfer, normals, albedo):
@@ -49,24 +56,42 @@ def _check_inputs(transfer, normals, albedo):
     return normals, albedo
 
 
-def _shade(transfer, rows, weights, coefficients, albedo, out=None):
-    """albedo / pi * interpolated dot products: (V, 3) float32."""
-    out = np.empty((transfer.n_vertices, 3), np.float32) if out is None else out
+def _shade(transfer, rows, weights, coefficients, albedo, order=None, out=None):
+    """albedo / pi * interpolated dot products: (V, 3) float32. ``transfer``, ``rows`` and
+    ``weights`` may be in a shading order; ``order[i]`` is then the vertex of entry i."""
+    v = transfer.n_vertices
+    out = np.empty((v, 3), np.float32) if out is None else out
+    order = np.arange(v, dtype=np.int64) if order is None else order
     dot_kernel()(transfer.offsets, transfer.index, transfer.value, transfer.open, rows,
-                 weights, coefficients, transfer.res, out)
+                 weights, coefficients, transfer.res, order, out)
     out *= albedo / np.float32(np.pi)
     return out
 
 
+class _Reordered:
+    """A sparse transfer's vertices in another order (the arrays the dot kernel reads)."""
+
+    def __init__(self, tr, order):
+        counts = np.diff(tr.offsets)[order]
+        self.offsets = np.zeros(len(order) + 1, np.int64)
+        np.cumsum(counts, out=self.offsets[1:])
+        take = np.repeat(tr.offsets[:-1][order] - self.offsets[:-1], counts) + np.arange(
+            self.offsets[-1])
+        self.index, self.value = tr.index[take], tr.value[take]
+        self.open, self.res, self.n_vertices = tr.open[order], tr.res, len(order)
+        self.nbytes = sum(a.nbytes for a in (self.offsets, self.index, self.value, self.open))
+
+
 class GridRelighter:
-    """The paper's method: lighting on a G x G normal grid, the -Z cap exact.
+    """The paper's method: lighting on a G x G normal grid, in the transfer's chart(s).
 
     Parameters
     ----------
     transfer : :class:`ar_relight.prt.SparseTransfer` of the mesh (V vertices, N x N).
     normals : (V, 3) unit vertex normals, world frame (the ones precompute used).
     albedo : (V, 3) float32 linear diffuse reflectance.
-    grid : G. cap_deg : radius of the exact cap around -Z (0: interpolate everywhere).
+    grid : G. cap_deg : radius of an exactly lit cap around -Z (0: none; for one chart,
+        ``ONE_CHART_CAP_DEG``).
     env_height, subsamples, keep : see :class:`ar_relight.lighting.LightingGrid`.
     """
 
@@ -78,25 +103,32 @@ class GridRelighter:
         if not 0 <= cap_deg < 90:
             raise InputError("cap_deg", f"must be in [0, 90), got {cap_deg!r}")
         t0 = time.perf_counter()
-        self.transfer = transfer
         self.cap = normals[:, 2] < -np.cos(np.radians(cap_deg)) if cap_deg > 0 else \
             np.zeros(len(normals), bool)
         self.grid = LightingGrid(grid, transfer.res, env_height, subsamples,
-                                 extra_normals=normals[self.cap], keep=keep)
-        rows, weights = bilinear(normals, self.grid.grid)
-        g2 = self.grid.grid ** 2
-        rows[self.cap] = (g2 + np.arange(self.cap.sum()))[:, None]
+                                 extra_normals=normals[self.cap], keep=keep,
+                                 charts=transfer.charts)
+        cells, weights = bilinear(normals, self.grid.grid)
+        rows = self.grid.row_of[chart(normals, transfer.charts)[:, None], cells]
+        if np.any(rows < 0):  # the chart margins of LightingGrid make this impossible
+            raise RuntimeError("a vertex's grid neighbour has no lighting row in its chart")
+        rows[self.cap] = (self.grid.n_grid_rows + np.arange(self.cap.sum()))[:, None]
         weights[self.cap] = (1.0, 0.0, 0.0, 0.0)
-        self.rows, self.weights = rows.astype(np.int32), weights.astype(np.float32)
+        # Shade in grid-cell order, so consecutive vertices read the same lighting rows.
+        self.order = np.lexsort((rows[:, 3], rows[:, 0])).astype(np.int64)
+        self.sorted = _Reordered(transfer, self.order)
+        self.rows = np.ascontiguousarray(rows[self.order], np.int32)
+        self.weights = np.ascontiguousarray(weights[self.order], np.float32)
         self.setup_s = time.perf_counter() - t0
-        log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z get "
-                 "their own lighting", self.cap.sum(), len(normals), cap_deg)
+        if cap_deg > 0:
+            log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z "
+                     "get their own lighting", self.cap.sum(), len(normals), cap_deg)
 
     @property
     def nbytes(self):
         """Bytes held per relight: transfer, footprints, interpolation tables."""
-        return (self.transfer.nbytes + self.grid.footprints.nbytes + self.rows.nbytes
-                + self.weights.nbytes)
+        return (self.sorted.nbytes + self.grid.footprints.nbytes + self.rows.nbytes
+                + self.weights.nbytes + self.order.nbytes)
 
     def lighting(self, env, out=None, stages=False):
         """:class:`ar_relight.lighting.Lighting` of this map (``out`` reused when given)."""
@@ -104,8 +136,8 @@ class GridRelighter:
 
     def shade(self, lighting, out=None):
         """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result."""
-        return _shade(self.transfer, self.rows, self.weights, lighting.coefficients,
-                      self.albedo, out)
+        return _shade(self.sorted, self.rows, self.weights, lighting.coefficients,
+                      self.albedo, self.order, out)
 
     def relight(self, env):
         return self.shade(self.lighting(env))
@@ -142,7 +174,8 @@ class ExactRelighter:
         coef = np.empty((min(self.chunk, v), res * res, 3), np.float32)
         for a in range(0, v, self.chunk):
             b = min(a + self.chunk, v)
-            fp = build_footprints(self.normals[a:b], res, self.env_height, self.subsamples)
+            fp = build_footprints(self.normals[a:b], res, self.env_height, self.subsamples,
+                                  charts=tr.charts)
             integrate_footprints(fp, env_small, res, coef[: b - a])
             rows = np.zeros((b - a, 4), np.int32)
             rows[:, 0] = np.arange(b - a)
