@@ -383,7 +383,7 @@ def build_parser():
     rl.set_defaults(func=_cmd_relight)
 
     b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")
-    b.add_argument("name", help="which benchmark: precompute, capture")
+    b.add_argument("name", help="which benchmark: precompute, capture, accuracy, relight")
     b.add_argument("--out", default="out/bench", help="folder for the results (default "
                                                       "out/bench)")
     b.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up "

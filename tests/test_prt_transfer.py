@@ -183,3 +183,21 @@ def test_cli_precompute(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ar_relight", "precompute", "sphere_cluster",
                         "--res", "48"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--res" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_truncating_a_transfer_keeps_each_vertex_largest_coefficients():
+    rng = np.random.default_rng(11)
+    vis = (rng.random((40, 16, 16)) > 0.3).astype(np.uint8)
+    vis[3] = 1  # an open vertex keeps no coefficients either way
+    full = assemble([sparsify(vis)], 16)
+    cut = full.truncated(7)
+    want = assemble([sparsify(vis, topk=7)], 16)
+    np.testing.assert_array_equal(cut.offsets, want.offsets)
+    for i in range(40):
+        a, b = cut.offsets[i], cut.offsets[i + 1]
+        got = dict(zip(cut.index[a:b].tolist(), cut.value[a:b].tolist(), strict=True))
+        a, b = want.offsets[i], want.offsets[i + 1]
+        ref = dict(zip(want.index[a:b].tolist(), want.value[a:b].tolist(), strict=True))
+        # Ties between equal magnitudes may pick different positions: compare magnitudes.
+        assert sorted(abs(v) for v in got.values()) == sorted(abs(v) for v in ref.values())
+        assert all(full.dense([i]).reshape(-1)[j] == v for j, v in got.items())

@@ -16,7 +16,21 @@ def _capture(out_dir, args):
     return capture.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
-BENCHMARKS = {"precompute": _precompute, "capture": _capture}
+def _accuracy(out_dir, args):
+    from ar_relight.bench import accuracy
+
+    return accuracy.run(out_dir, repeats=args.repeat, quick=args.quick,
+                        shared_data=args.shared_data)
+
+
+def _relight(out_dir, args):
+    from ar_relight.bench import relight
+
+    return relight.run(out_dir, quick=args.quick)
+
+
+BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
+              "relight": _relight}
 
 
 def run_benchmark(name, out_dir, args):

@@ -12,6 +12,8 @@ rounding at any ratio, integer or not, and a lamp smaller than a pixel keeps its
 (point sampling would keep it or drop it depending on where it falls).
 """
 
+from functools import lru_cache
+
 import numpy as np
 
 from ar_relight.core.equirect import check_envmap
@@ -72,15 +74,31 @@ def downsample_area(env, height):
         ``env`` is not (H, 2H, 3) or holds NaN/Inf.
     """
     env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
-    h, w = env.shape[:2]
+    h = env.shape[0]
     if isinstance(height, bool) or not isinstance(height, (int, np.integer)) or not (
             1 <= height <= h):
         raise InputError("height", f"must be an integer from 1 to the source height {h}, "
                                    f"got {height!r}")
     height = int(height)
-    rows = _row_weights(h, height)  # (height, h)
-    cols = _column_weights(w, 2 * height)  # (2 height, w)
+    rows = _weights(h, height)[0]  # (height, h)
+    if h % height == 0:
+        # Whole source columns per target column, all of equal width: the column weights are a
+        # box mean, computed as one (the dense product costs 10x more at 512 -> 128).
+        tmp = env.reshape(h, 2 * height, h // height, 3).mean(axis=2, dtype=np.float64)
+        out = (rows @ tmp.reshape(h, -1)).reshape(height, 2 * height, 3)
+        return out.astype(np.float32)
+    cols = _weights(h, height)[1]  # (2 height, w)
     # Columns first on (h, 3, w) @ (w, 2 height), then rows on the flattened rest.
     tmp = np.matmul(env.astype(np.float64).transpose(0, 2, 1), cols.T)  # (h, 3, 2 height)
     out = (rows @ tmp.reshape(h, -1)).reshape(height, 3, 2 * height)
     return np.ascontiguousarray(out.transpose(0, 2, 1), dtype=np.float32)
+
+
+@lru_cache(maxsize=16)
+def _weights(h, height):
+    """Row and column weight matrices (read-only), cached: a live pipeline resamples every
+    captured map from the same size to the same size."""
+    rows, cols = _row_weights(h, height), _column_weights(2 * h, 2 * height)
+    rows.setflags(write=False)
+    cols.setflags(write=False)
+    return rows, cols

@@ -45,6 +45,20 @@ class SparseTransfer:
         out[self.open[rows], 0] = self.res
         return out.reshape(len(rows), self.res, self.res)
 
+    def truncated(self, k):
+        """The same transfer keeping only each vertex's k largest-magnitude coefficients (the
+        ones ``precompute(topk=k)`` would have kept), in their stored order."""
+        counts = np.diff(self.offsets)
+        owner = np.repeat(np.arange(self.n_vertices), counts)
+        order = np.lexsort((-np.abs(self.value), owner))  # by vertex, then largest first
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order)) - np.repeat(self.offsets[:-1], counts)
+        keep = rank < k
+        offsets = np.zeros_like(self.offsets)
+        np.cumsum(np.minimum(counts, k), out=offsets[1:])
+        return SparseTransfer(self.res, offsets, self.index[keep], self.value[keep],
+                              self.open, self.charts)
+
     def visibility(self, rows=None):
         """Reconstructed visibility images (V, res, res) float32."""
         return ihaar2d(self.dense(rows))

@@ -79,6 +79,7 @@ class _Reordered:
             self.offsets[-1])
         self.index, self.value = tr.index[take], tr.value[take]
         self.open, self.res, self.n_vertices = tr.open[order], tr.res, len(order)
+        self.charts = tr.charts
         self.nbytes = sum(a.nbytes for a in (self.offsets, self.index, self.value, self.open))
 
 
@@ -126,9 +127,13 @@ class GridRelighter:
 
     @property
     def nbytes(self):
-        """Bytes held per relight: transfer, footprints, interpolation tables."""
-        return (self.sorted.nbytes + self.grid.footprints.nbytes + self.rows.nbytes
-                + self.weights.nbytes + self.order.nbytes)
+        """Bytes that grow with the mesh: transfer and interpolation tables."""
+        return self.sorted.nbytes + self.rows.nbytes + self.weights.nbytes + self.order.nbytes
+
+    @property
+    def state_bytes(self):
+        """Bytes of the lighting state, whatever the mesh: footprints and one lighting."""
+        return self.grid.footprints.nbytes + self.grid.n_normals * self.grid.res**2 * 12
 
     def lighting(self, env, out=None, stages=False):
         """:class:`ar_relight.lighting.Lighting` of this map (``out`` reused when given)."""
@@ -147,14 +152,19 @@ class ExactRelighter:
     """Every vertex's own hemisphere lighting (no grid): the reference for the grid's error.
 
     Same integration and dot products as :class:`GridRelighter`, in chunks of ``chunk``
-    vertices (footprints are built per chunk and dropped: ~ 0.1 MB per vertex).
+    vertices (footprints are built per chunk and dropped: ~ 0.1 MB per vertex). ``rows``
+    shades only those vertices (an int array), in that order: (len(rows), 3).
     """
 
     name = "exact"
 
     def __init__(self, transfer, normals, albedo, env_height=DEFAULT_ENV_HEIGHT,
-                 subsamples=DEFAULT_SUBSAMPLES, chunk=512):
+                 subsamples=DEFAULT_SUBSAMPLES, chunk=512, rows=None):
         self.normals, self.albedo = _check_inputs(transfer, normals, albedo)
+        if rows is not None:
+            rows = np.asarray(rows, np.int64)
+            transfer = _Reordered(transfer, rows)
+            self.normals, self.albedo = self.normals[rows], self.albedo[rows]
         self.transfer, self.env_height, self.subsamples = transfer, env_height, subsamples
         self.chunk = int(chunk)
         self.setup_s = 0.0
