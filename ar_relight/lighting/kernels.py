@@ -157,13 +157,20 @@ def lighting_kernels():
         for k in nb.prange(out.shape[0]):
             a_buf = np.empty((3, out.shape[1]), np.float32)
             _integrate(a_buf, offsets[k], offsets[k + 1], pix, tex, wgt, env)
-            out[k] = a_buf.T
+            o = out[k]
+            for t in range(out.shape[1]):
+                for ch in range(3):
+                    o[t, ch] = a_buf[ch, t]
 
     @nb.njit(parallel=True, cache=True)
     def haar(out, res):
         for k in nb.prange(out.shape[0]):
-            a_buf = np.ascontiguousarray(out[k].T)
-            _haar(a_buf, np.empty_like(a_buf), out[k], res)
+            o = out[k]
+            a_buf = np.empty((3, res * res), np.float32)
+            for t in range(res * res):
+                for ch in range(3):
+                    a_buf[ch, t] = o[t, ch]
+            _haar(a_buf, np.empty_like(a_buf), o, res)
 
     @nb.njit(parallel=True, cache=True)
     def fused(offsets, pix, tex, wgt, env, out, res):
