@@ -167,3 +167,16 @@ def test_rotating_the_environment_with_the_object_keeps_the_shading(tmp_path):
 def _unit(v):
     v = np.asarray(v, np.float64)
     return v / np.linalg.norm(v)
+
+
+def test_a_lighting_stays_valid_until_the_call_after_next(sphere):
+    m, tr = sphere
+    r = GridRelighter(tr, m.normals, m.albedo, grid=8, env_height=32)
+    ones = np.ones((32, 64, 3), np.float32)
+    a = r.lighting(ones)
+    b = r.lighting(ones * 2)
+    np.testing.assert_allclose(r.shade(a), 1.0, rtol=2e-4)  # not overwritten by b
+    c = r.lighting(ones * 3)  # reuses a's buffer
+    assert c.coefficients is a.coefficients and b.coefficients is not a.coefficients
+    np.testing.assert_allclose(r.shade(b), 2.0, rtol=2e-4)
+    np.testing.assert_allclose(r.shade(c), 3.0, rtol=2e-4)

@@ -120,6 +120,7 @@ class GridRelighter:
         self.sorted = _Reordered(transfer, self.order)
         self.rows = np.ascontiguousarray(rows[self.order], np.int32)
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
+        self._buffers = [None, None]  # see lighting()
         self.setup_s = time.perf_counter() - t0
         if cap_deg > 0:
             log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z "
@@ -136,8 +137,14 @@ class GridRelighter:
         return self.grid.footprints.nbytes + self.grid.n_normals * self.grid.res**2 * 12
 
     def lighting(self, env, out=None, stages=False):
-        """:class:`ar_relight.lighting.Lighting` of this map (``out`` reused when given)."""
-        return self.grid.compute(env, out=out, stages=stages)
+        """:class:`ar_relight.lighting.Lighting` of this map, into ``out`` when given, else
+        into the older of two buffers this relighter keeps: a result stays valid until the
+        call after next, so one lighting can be shaded while the next is built."""
+        if out is not None:
+            return self.grid.compute(env, out=out, stages=stages)
+        lit = self.grid.compute(env, out=self._buffers[0], stages=stages)
+        self._buffers = [self._buffers[1], lit]
+        return lit
 
     def shade(self, lighting, out=None):
         """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result."""
