@@ -38,7 +38,7 @@ from ar_relight.core.hemisphere import check_resolution
 from ar_relight.core.sphere_map import check_grid, encode, grid_normals
 from ar_relight.core.validate import check_array
 from ar_relight.envmap.resample import downsample_area
-from ar_relight.lighting.kernels import footprint_kernels, lighting_kernels
+from ar_relight.lighting.kernels import footprint_kernels, lighting_kernels, truncate_kernel
 
 log = logging.getLogger(__name__)
 
@@ -256,6 +256,4 @@ def integrate_footprints(footprints, env, res, out, stages=False, timings=None):
 def truncate(coef, keep):
     """Zero all but the ``keep`` largest coefficients (by luminance magnitude) of each row of
     (K, M, 3) coefficients, in place."""
-    lum = np.abs(coef @ REC709_LUMINANCE.astype(np.float32))
-    drop = np.argpartition(-lum, keep - 1, axis=1)[:, keep:]
-    np.put_along_axis(coef, drop[..., None], 0.0, axis=1)
+    truncate_kernel()(coef, int(keep), REC709_LUMINANCE.astype(np.float32))

@@ -181,3 +181,34 @@ def lighting_kernels():
             _haar(a_buf, b_buf, out[k], res)
 
     return integrate, haar, fused
+
+
+@cache
+def truncate_kernel():
+    """truncate(out (K, M, 3), keep, luminance (3,)): per row, zero all but the ``keep``
+    coefficients of largest |luminance| (ties at the threshold kept in index order)."""
+    nb = _numba()
+
+    @nb.njit(parallel=True, cache=True)
+    def truncate(out, keep, lum):
+        m = out.shape[1]
+        for k in nb.prange(out.shape[0]):
+            o = out[k]
+            mag = np.abs(o[:, 0] * lum[0] + o[:, 1] * lum[1] + o[:, 2] * lum[2])
+            thr = np.partition(mag, m - keep)[m - keep]
+            above = 0
+            for i in range(m):
+                if mag[i] > thr:
+                    above += 1
+            ties = keep - above
+            for i in range(m):
+                if mag[i] > thr:
+                    continue
+                if mag[i] == thr and ties > 0:
+                    ties -= 1
+                    continue
+                o[i, 0] = 0.0
+                o[i, 1] = 0.0
+                o[i, 2] = 0.0
+
+    return truncate
