@@ -180,3 +180,41 @@ def test_a_lighting_stays_valid_until_the_call_after_next(sphere):
     assert c.coefficients is a.coefficients and b.coefficients is not a.coefficients
     np.testing.assert_allclose(r.shade(b), 2.0, rtol=2e-4)
     np.testing.assert_allclose(r.shade(c), 3.0, rtol=2e-4)
+
+
+def test_normals_on_the_poles_and_seams_shade_like_their_exact_lighting(tmp_path):
+    """Vertices whose normals are exactly +-Z, on the equator (the chart switch) and on the
+    octahedral map's folds (x = 0 or y = 0 below the equator): a plane of vertices per normal,
+    unoccluded, under a smooth sky. Grid and exact agree there as well as elsewhere."""
+    special = np.array([[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0],
+                        [0.6, 0, -0.8], [0, -0.6, -0.8], [-0.6, 0, -0.8], [0, 0.6, -0.8],
+                        [0.6, 0.8, 0]], float)
+    rng = np.random.default_rng(9)
+    other = rng.normal(size=(200, 3))
+    normals = np.concatenate([special, other / np.linalg.norm(other, axis=1, keepdims=True)])
+    # One 1 cm triangle per normal, scattered over a kilometre, facing along it: the chance
+    # that any texel ray meets another triangle is ~1e-10.
+    tris, verts = [], []
+    centres = rng.uniform(-500, 500, (len(normals), 3))
+    for k, n in enumerate(normals):
+        t = np.cross(n, [0.3, 0.5, 0.7])
+        t /= np.linalg.norm(t)
+        b = np.cross(n, t)
+        c = centres[k]
+        verts += [c, c + 0.01 * t, c + 0.01 * b]
+        tris.append([3 * k, 3 * k + 1, 3 * k + 2])
+    m, tr = _prepared(trimesh.Trimesh(verts, tris, process=False), tmp_path, "tris")
+    assert tr.open.all()
+    h = 32
+    d = pixel_directions(h)
+    env = (1.0 + 4.0 * np.clip(d @ _unit([0.2, -0.4, 0.9]), 0, 1) ** 3
+           + 2.0 * np.clip(d @ _unit([0.5, 0.5, -0.7]), 0, 1) ** 2)[..., None] * np.ones(3)
+    env = env.astype(np.float32)
+    exact = ExactRelighter(tr, m.normals, m.albedo, env_height=32).relight(env)
+    grid = GridRelighter(tr, m.normals, m.albedo, grid=32, env_height=32).relight(env)
+    assert np.all(np.isfinite(grid))
+    rel = np.abs(grid - exact).max(axis=1) / exact.max()
+    first = np.arange(len(m.normals)) < 3 * len(special)  # vertices of the special normals
+    # Lighting this smooth varies by O(h^2) across a grid cell: the same small error at the
+    # special normals as at random ones (a broken wrap or chart would be O(1)).
+    assert rel[first].max() < max(2 * rel[~first].max(), 5e-3)
