@@ -260,7 +260,7 @@ def _cmd_relight(args):
         print(f"{mesh.name}: {len(mesh.vertices):,} vertices, transfer "
               f"{'from cache' if result.from_cache else 'computed'} ({result.path})")
     if args.method == "paper":
-        params = {"grid": args.grid, "cap_deg": args.cap_deg}
+        params = {"grid": args.grid, "cap_deg": args.cap_deg, "sources": args.sources}
     relighter = make_relighter(args.method, mesh, transfer, coeffs=args.coeffs, **params)
     t0 = time.perf_counter()
     lighting = relighter.lighting(env)
@@ -378,8 +378,12 @@ def build_parser():
     rl.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
     rl.add_argument("--res", type=int, default=64, help="hemisphere resolution (default 64)")
     rl.add_argument("--grid", type=int, default=32, help="paper: normal grid G (default 32)")
-    rl.add_argument("--cap-deg", type=float, default=20.0,
-                    help="paper: radius of the exactly lit cap around -Z (default 20)")
+    rl.add_argument("--sources", type=int, default=16,
+                    help="paper: brightest pixels shaded exactly as point sources, the rest "
+                         "on the grid (default 16; 0 is the paper's scheme)")
+    rl.add_argument("--cap-deg", type=float, default=0.0,
+                    help="paper: radius of an exactly lit cap around -Z (default 0: the "
+                         "two-chart frame needs none)")
     rl.set_defaults(func=_cmd_relight)
 
     b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")

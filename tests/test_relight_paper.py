@@ -40,7 +40,7 @@ def plane(tmp_path_factory):
 
 
 def _relighters(m, tr, **kw):
-    return [GridRelighter(tr, m.normals, m.albedo, grid=16, env_height=32, **kw),
+    return [GridRelighter(tr, m.normals, m.albedo, grid=16, env_height=32, sources=0, **kw),
             ExactRelighter(tr, m.normals, m.albedo, env_height=32)]
 
 
@@ -123,14 +123,14 @@ def test_cap_vertices_get_their_exact_lighting(tmp_path):
     m, tr = _prepared(trimesh.creation.icosphere(subdivisions=3), tmp_path, "sph")
     rng = np.random.default_rng(5)
     env = (rng.random((32, 64, 3)) ** 8 * 50).astype(np.float32)  # a few bright pixels
-    grid = GridRelighter(tr, m.normals, m.albedo, grid=8, env_height=32, cap_deg=25)
+    grid = GridRelighter(tr, m.normals, m.albedo, grid=8, env_height=32, cap_deg=25, sources=0)
     exact = ExactRelighter(tr, m.normals, m.albedo, env_height=32)
     a, b = grid.relight(env), exact.relight(env)
     cap = grid.cap
     assert cap.sum() > 10
     np.testing.assert_allclose(a[cap], b[cap], rtol=1e-5)
     assert np.abs(a[~cap] - b[~cap]).max() > 1e-3 * b.max()
-    nocap = GridRelighter(tr, m.normals, m.albedo, grid=8, env_height=32, cap_deg=0)
+    nocap = GridRelighter(tr, m.normals, m.albedo, grid=8, env_height=32, cap_deg=0, sources=0)
     c = nocap.relight(env)
     np.testing.assert_allclose(c[~cap], a[~cap], rtol=1e-6)
     assert not np.allclose(c[cap], a[cap], rtol=1e-3)
@@ -211,7 +211,7 @@ def test_normals_on_the_poles_and_seams_shade_like_their_exact_lighting(tmp_path
            + 2.0 * np.clip(d @ _unit([0.5, 0.5, -0.7]), 0, 1) ** 2)[..., None] * np.ones(3)
     env = env.astype(np.float32)
     exact = ExactRelighter(tr, m.normals, m.albedo, env_height=32).relight(env)
-    grid = GridRelighter(tr, m.normals, m.albedo, grid=32, env_height=32).relight(env)
+    grid = GridRelighter(tr, m.normals, m.albedo, grid=32, env_height=32, sources=0).relight(env)
     assert np.all(np.isfinite(grid))
     rel = np.abs(grid - exact).max(axis=1) / exact.max()
     first = np.arange(len(m.normals)) < 3 * len(special)  # vertices of the special normals

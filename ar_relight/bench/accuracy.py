@@ -78,19 +78,26 @@ def environments(shared_data=None, quick=False):
 def _configs(quick):
     """(method, label, params, family) for the sweep; family names the plot's curve."""
     if quick:
-        return [("paper", "G=8", {"grid": 8}, "paper"), ("sh", "order 3", {"order": 3}, "sh"),
-                ("ng2003", "k=50", {"k": 50}, "ng2003"), ("exact", "exact", {}, "exact")]
-    out = [("paper", f"G={g}", {"grid": g}, "paper") for g in (8, 16, 24, 32, 48)]
-    out += [("paper", "G=32 one chart", {"grid": 32, "charts": 1}, "paper, one chart"),
+        return [("paper", "G=8", {"grid": 8, "sources": 0}, "paper"),
+                ("paper", "G=8 + 16 sources", {"grid": 8, "sources": 16}, "paper + sources"),
+                ("sh", "order 3", {"order": 3}, "sh"), ("ng2003", "k=50", {"k": 50}, "ng2003"),
+                ("exact", "exact", {}, "exact")]
+    # "paper": the paper's grid (with two charts); variants change one setting of G = 32.
+    base = {"grid": 32, "sources": 0}
+    out = [("paper", f"G={g}", {"grid": g, "sources": 0}, "paper") for g in (8, 16, 24, 32, 48)]
+    out += [("paper", f"G={g} + 16 sources", {"grid": g, "sources": 16}, "paper + 16 sources")
+            for g in (16, 24, 32)]
+    out += [("paper", f"G=32 + {s} sources", {"grid": 32, "sources": s},
+             "paper G=32 + sources") for s in (16, 64, 256)]
+    out += [("paper", "G=32 one chart", {**base, "charts": 1}, "paper, one chart"),
             ("paper", f"G=32 one chart, cap {ONE_CHART_CAP_DEG:.0f}°",
-             {"grid": 32, "charts": 1, "cap_deg": ONE_CHART_CAP_DEG}, "paper, one chart")]
-    out += [("paper", f"G=32 keep {k}", {"grid": 32, "keep": k}, "paper, kept coefficients")
+             {**base, "charts": 1, "cap_deg": ONE_CHART_CAP_DEG}, "paper, one chart")]
+    out += [("paper", f"G=32 keep {k}", {**base, "keep": k}, "paper, kept coefficients")
             for k in (64, 256, 1024)]
-    out += [("paper", "G=32 env 32 rows", {"grid": 32, "env_height": 32}, "paper, env 32"),
-            ("paper", "G=32 2x2 sub-pixels", {"grid": 32, "subsamples": 2},
-             "paper, sub-pixels"),
-            ("paper", "G=32 1 sub-pixel", {"grid": 32, "subsamples": 1}, "paper, sub-pixels")]
-    out += [("paper", f"G=32 transfer top {k}", {"grid": 32, "transfer_topk": k},
+    out += [("paper", "G=32 env 32 rows", {**base, "env_height": 32}, "paper, env 32"),
+            ("paper", "G=32 2x2 sub-pixels", {**base, "subsamples": 2}, "paper, sub-pixels"),
+            ("paper", "G=32 1 sub-pixel", {**base, "subsamples": 1}, "paper, sub-pixels")]
+    out += [("paper", f"G=32 transfer top {k}", {**base, "transfer_topk": k},
              "paper, transfer top-k") for k in (64, 128)]
     out += [("sh", f"order {n}", {"order": n}, "sh") for n in range(2, 9)]
     out += [("ng2003", f"k={k}", {"k": k}, "ng2003") for k in (10, 50, 100, 200, 500)]
@@ -272,7 +279,8 @@ def _plot(path, rows, mesh):
     for ax, env in zip(axes.flat, envs, strict=False):
         sub = [r for r in rows if r["env"] == env]
         for fam in dict.fromkeys(r["family"] for r in sub):
-            pts = sorted((r["median_ms"], r["rel_rms_error"]) for r in sub if r["family"] == fam)
+            # In sweep order (coarse to fine), not by time: timing noise must not fold a curve.
+            pts = [(r["median_ms"], r["rel_rms_error"]) for r in sub if r["family"] == fam]
             x, y = zip(*pts, strict=True)
             ax.plot(x, y, "o-" if len(pts) > 1 else "s", label=fam, ms=4)
         ax.set_xscale("log")

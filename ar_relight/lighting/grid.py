@@ -118,6 +118,9 @@ class Lighting:
     n_extra: int
     version: int = 0
     timings_ms: dict = field(default_factory=dict)
+    # Point sources split off the map (``lighting.sources``), shaded apart: (S, 3) each.
+    source_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    source_power: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
 
     @property
     def extra(self):

@@ -53,3 +53,43 @@ def dot_kernel():
             out[o, 2] = w0 * a02 + w1 * a12 + w2 * a22 + w3 * a32
 
     return shade
+
+
+@cache
+def source_kernel():
+    """shade_sources(frames, bits, dirs, power, res, out): out[v] += sum over sources s of
+    power_s * max(0, n_v . d_s) * V_v(texel of frame_v d_s).
+
+    frames (V, 3, 3) float32 rows (t, b, n); bits (V, N*N/8) uint8, the vertex's visibility
+    image bit-packed little-endian (texel t is bit t & 7 of byte t >> 3); dirs (S, 3) and
+    power (S, 3) float32; out (V, 3) float32, vertex order.
+    """
+    import numba as nb
+
+    @nb.njit(parallel=True, fastmath=True, cache=True)
+    def shade_sources(frames, bits, dirs, power, res, out):
+        for v in nb.prange(out.shape[0]):
+            r = frames[v]
+            a0 = np.float32(0.0)
+            a1 = np.float32(0.0)
+            a2 = np.float32(0.0)
+            for s in range(dirs.shape[0]):
+                d0, d1, d2 = dirs[s, 0], dirs[s, 1], dirs[s, 2]
+                z = r[2, 0] * d0 + r[2, 1] * d1 + r[2, 2] * d2
+                if z <= 0.0:
+                    continue
+                x = r[0, 0] * d0 + r[0, 1] * d1 + r[0, 2] * d2
+                y = r[1, 0] * d0 + r[1, 1] * d1 + r[1, 2] * d2
+                q = abs(x) + abs(y) + z
+                col = min(max(int(((x + y) / q + 1.0) * 0.5 * res), 0), res - 1)
+                row = min(max(int(((x - y) / q + 1.0) * 0.5 * res), 0), res - 1)
+                t = row * res + col
+                if (bits[v, t >> 3] >> (t & 7)) & 1:
+                    a0 += power[s, 0] * z
+                    a1 += power[s, 1] * z
+                    a2 += power[s, 2] * z
+            out[v, 0] += a0
+            out[v, 1] += a1
+            out[v, 2] += a2
+
+    return shade_sources

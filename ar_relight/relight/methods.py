@@ -20,7 +20,7 @@ from ar_relight.relight.paper import DEFAULT_CAP_DEG, ExactRelighter, GridReligh
 
 def _paper(mesh, transfer, grid=32, cap_deg=DEFAULT_CAP_DEG, keep=None, **kw):
     return GridRelighter(transfer, mesh.normals, mesh.albedo, grid=grid, cap_deg=cap_deg,
-                         keep=keep, **kw)
+                         keep=keep, **kw)  # sources, env_height, subsamples: see GridRelighter
 
 
 def _exact(mesh, transfer, **kw):

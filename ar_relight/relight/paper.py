@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from ar_relight.core.errors import InputError
-from ar_relight.core.frame import chart
+from ar_relight.core.frame import chart, frame
 from ar_relight.core.sphere_map import bilinear
 from ar_relight.core.validate import check_array
 from ar_relight.lighting.grid import (
@@ -38,7 +38,8 @@ from ar_relight.lighting.grid import (
     integrate_footprints,
     resample_env,
 )
-from ar_relight.relight.kernels import dot_kernel
+from ar_relight.lighting.sources import split_sources
+from ar_relight.relight.kernels import dot_kernel, source_kernel
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,21 @@ log = logging.getLogger(__name__)
 # frame's twist dominates; 20 is the radius to use there. Two charts need no cap.
 DEFAULT_CAP_DEG = 0.0
 ONE_CHART_CAP_DEG = 20.0
+# Measured (BENCHMARKS.md, bench accuracy): 16 sources lower the grid's error on every map with
+# a lamp or a sun (outdoor sun: 11 % -> 0.7 %) for about 1 ms of shading; 0 is the paper's.
+DEFAULT_SOURCES = 16
+
+
+def visibility_bits(transfer, chunk=2048):
+    """Each vertex's visibility image from its Haar coefficients, bit-packed: (V, N*N/8) uint8,
+    texel t = bit t & 7 of byte t >> 3 (the images are binary: > 0.5 is open)."""
+    v, res = transfer.n_vertices, transfer.res
+    bits = np.empty((v, res * res // 8), np.uint8)
+    for a in range(0, v, chunk):
+        rows = np.arange(a, min(a + chunk, v))
+        img = transfer.visibility(rows).reshape(len(rows), -1) > 0.5
+        bits[a:a + len(rows)] = np.packbits(img, axis=1, bitorder="little")
+    return bits
 
 
 def _check_inputs(transfer, normals, albedo):
@@ -99,8 +115,14 @@ class GridRelighter:
     name = "paper"
 
     def __init__(self, transfer, normals, albedo, grid=DEFAULT_GRID, cap_deg=DEFAULT_CAP_DEG,
-                 env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None):
+                 env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None,
+                 sources=DEFAULT_SOURCES):
         normals, self.albedo = _check_inputs(transfer, normals, albedo)
+        self.sources = int(sources)
+        if self.sources:
+            # What the split-off sources need: each vertex's frame and visibility image.
+            self.frames = frame(normals, transfer.charts).astype(np.float32)
+            self.bits = visibility_bits(transfer)
         if not 0 <= cap_deg < 90:
             raise InputError("cap_deg", f"must be in [0, 90), got {cap_deg!r}")
         t0 = time.perf_counter()
@@ -120,7 +142,7 @@ class GridRelighter:
         self.sorted = _Reordered(transfer, self.order)
         self.rows = np.ascontiguousarray(rows[self.order], np.int32)
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
-        self._buffers = [None, None]  # see lighting()
+        self._recent = []  # the last two lightings, oldest first (see lighting())
         self.setup_s = time.perf_counter() - t0
         if cap_deg > 0:
             log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z "
@@ -139,17 +161,38 @@ class GridRelighter:
     def lighting(self, env, out=None, stages=False):
         """:class:`ar_relight.lighting.Lighting` of this map, into ``out`` when given, else
         into the older of two buffers this relighter keeps: a result stays valid until the
-        call after next, so one lighting can be shaded while the next is built."""
-        if out is not None:
-            return self.grid.compute(env, out=out, stages=stages)
-        lit = self.grid.compute(env, out=self._buffers[0], stages=stages)
-        self._buffers = [self._buffers[1], lit]
+        call after next, so one lighting can be shaded while the next is built. With
+        ``sources``, the brightest pixels are split off first (``lighting.sources``)."""
+        dirs = power = None
+        if self.sources:
+            t0 = time.perf_counter()
+            env, dirs, power = split_sources(env, self.sources)
+            split_ms = (time.perf_counter() - t0) * 1e3
+        if out is None and len(self._recent) == 2:
+            out = self._recent[0]  # the older of the two: the newer may still be in use
+        lit = self.grid.compute(env, out=out, stages=stages)
+        self._recent = [b for b in self._recent
+                        if b.coefficients is not lit.coefficients][-1:] + [lit]
+        if self.sources:
+            lit.source_dirs, lit.source_power = dirs, power
+            lit.timings_ms["sources"] = split_ms
         return lit
 
     def shade(self, lighting, out=None):
         """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result."""
-        return _shade(self.sorted, self.rows, self.weights, lighting.coefficients,
-                      self.albedo, self.order, out)
+        if not self.sources:
+            return _shade(self.sorted, self.rows, self.weights, lighting.coefficients,
+                          self.albedo, self.order, out)
+        v = len(self.albedo)
+        out = np.empty((v, 3), np.float32) if out is None else out
+        dot_kernel()(self.sorted.offsets, self.sorted.index, self.sorted.value,
+                     self.sorted.open, self.rows, self.weights, lighting.coefficients,
+                     self.sorted.res, self.order, out)
+        if len(lighting.source_dirs):
+            source_kernel()(self.frames, self.bits, lighting.source_dirs,
+                            lighting.source_power, self.sorted.res, out)
+        out *= self.albedo / np.float32(np.pi)
+        return out
 
     def relight(self, env):
         return self.shade(self.lighting(env))
