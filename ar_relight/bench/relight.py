@@ -23,6 +23,8 @@ from ar_relight.relight.truth import ground_truth
 log = logging.getLogger(__name__)
 
 CHANGES = 60
+PAPER = (("G=32, 64x64, two charts", {"grid": 32, "sources": 0}),
+         ("G=32, 64x64, two charts + 16 sources", {"grid": 32, "sources": 16}))
 PEERS = (("sh", "order 8", {"order": 8}), ("ng2003", "k=100", {"k": 100}),
          ("ng2003", "k=500", {"k": 500}))
 
@@ -45,6 +47,37 @@ def _stats(ms):
     return float(np.median(ms)), float(np.percentile(ms, 95))
 
 
+def _paper_row(case, label, params, envs, truth):
+    paper = case.relighter("paper", label, params)
+    lit = paper.lighting(envs[0])
+    lit = paper.lighting(envs[0], stages=True)  # both paths compiled and warm
+    rad = paper.shade(lit)
+    stages = {k: [] for k in ("sources", "resample", "integrate", "haar", "shade")}
+    totals, fused = [], []
+    for env in envs[1:]:  # the stages apart
+        lit = paper.lighting(env, stages=True)
+        t0 = time.perf_counter()
+        paper.shade(lit, out=rad)
+        stages["shade"].append((time.perf_counter() - t0) * 1e3)
+        for k in ("sources", "resample", "integrate", "haar"):
+            stages[k].append(lit.timings_ms.get(k, 0.0))
+    err = None
+    for i, env in enumerate(envs[1:]):  # end to end, as the pipeline runs it
+        t0 = time.perf_counter()
+        lit = paper.lighting(env)
+        paper.shade(lit, out=rad)
+        totals.append((time.perf_counter() - t0) * 1e3)
+        fused.append(lit.timings_ms["integrate+haar"])
+        if i == 0:
+            err = _relative_rms(rad[case.rows], truth)
+    row = {"method": "paper", "setting": label, "rel_rms_error": err, "changes": len(totals)}
+    for k, v in stages.items():
+        row[f"{k}_median_ms"], row[f"{k}_p95_ms"] = _stats(v)
+    row["integrate+haar_median_ms"], row["integrate+haar_p95_ms"] = _stats(fused)
+    row["total_median_ms"], row["total_p95_ms"] = _stats(totals)
+    return row
+
+
 def run(out_dir, quick=False, changes=CHANGES, mesh="torus_knot"):
     out_dir = Path(out_dir)
     if quick:
@@ -55,37 +88,7 @@ def run(out_dir, quick=False, changes=CHANGES, mesh="torus_knot"):
     truth_env = envs[1]
     truth = ground_truth(m.vertices, m.faces, m.normals, m.albedo, truth_env, rows=case.rows)
 
-    rows = []
-    paper = case.relighter("paper", "G=32", {"grid": 32})
-    lit = paper.lighting(envs[0])
-    lit = paper.lighting(envs[0], out=lit, stages=True)  # both paths compiled and warm
-    rad = paper.shade(lit)
-    stages = {k: [] for k in ("resample", "integrate", "haar", "shade")}
-    totals, fused = [], []
-    for env in envs[1:]:  # the stages apart
-        lit = paper.lighting(env, out=lit, stages=True)
-        t0 = time.perf_counter()
-        paper.shade(lit, out=rad)
-        stages["shade"].append((time.perf_counter() - t0) * 1e3)
-        for k in ("resample", "integrate", "haar"):
-            stages[k].append(lit.timings_ms[k])
-    err = None
-    for i, env in enumerate(envs[1:]):  # end to end, as the pipeline runs it
-        t0 = time.perf_counter()
-        lit = paper.lighting(env, out=lit)
-        paper.shade(lit, out=rad)
-        totals.append((time.perf_counter() - t0) * 1e3)
-        fused.append(lit.timings_ms["integrate+haar"])
-        if i == 0:
-            err = _relative_rms(rad[case.rows], truth)
-    row = {"method": "paper", "setting": "G=32, 64x64, two charts",
-           "rel_rms_error": err, "changes": changes}
-    for k, v in stages.items():
-        row[f"{k}_median_ms"], row[f"{k}_p95_ms"] = _stats(v)
-    row["integrate+haar_median_ms"], row["integrate+haar_p95_ms"] = _stats(fused)
-    row["total_median_ms"], row["total_p95_ms"] = _stats(totals)
-    rows.append(row)
-
+    rows = [_paper_row(case, label, params, envs, truth) for label, params in PAPER]
     for method, label, params in PEERS:
         r = case.relighter(method, label, params)
         r.shade(r.lighting(envs[0]))
@@ -108,14 +111,15 @@ def run(out_dir, quick=False, changes=CHANGES, mesh="torus_knot"):
         rows.append(row)
 
     cols = [("method", "method", "{}"), ("setting", "setting", "{}"),
-            ("resample ms (med / p95)", "resample", "{}"),
+            ("split sources ms (med / p95)", "sources", "{}"),
+            ("resample", "resample", "{}"),
             ("integrate", "integrate", "{}"), ("Haar", "haar", "{}"),
             ("dot products", "shade", "{}"), ("integrate+Haar fused", "integrate+haar", "{}"),
             ("total median ms", "total_median_ms", "{:.1f}"),
             ("total p95 ms", "total_p95_ms", "{:.1f}"),
             ("rel. RMS error", "rel_rms_error", "{:.4f}")]
     for r in rows:
-        for k in ("resample", "integrate", "haar", "shade", "integrate+haar"):
+        for k in ("sources", "resample", "integrate", "haar", "shade", "integrate+haar"):
             if f"{k}_median_ms" in r:
                 r[k] = f"{r[f'{k}_median_ms']:.1f} / {r[f'{k}_p95_ms']:.1f}"
     notes = [f"{mesh} ({len(m.vertices):,} vertices), {changes} lighting changes after one "

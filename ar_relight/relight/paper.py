@@ -118,6 +118,8 @@ class GridRelighter:
                  env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None,
                  sources=DEFAULT_SOURCES):
         normals, self.albedo = _check_inputs(transfer, normals, albedo)
+        if isinstance(sources, bool) or not isinstance(sources, (int, np.integer)) or sources < 0:
+            raise InputError("sources", f"must be an integer >= 0, got {sources!r}")
         self.sources = int(sources)
         if self.sources:
             # What the split-off sources need: each vertex's frame and visibility image.
