@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, repeat, summary, write_report
+from ar_relight.core.pool import clean_pool
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute, vertex_chunks
 from ar_relight.prt.visibility import EmbreeScene, origin_offset, ray_batch
@@ -39,7 +40,7 @@ def bare_embree_seconds(mesh, res, workers):
     n = len(mesh.vertices)
     chunks = vertex_chunks(n)
     args = (mesh.vertices, mesh.faces, mesh.normals, res, origin_offset(mesh.vertices))
-    with multiprocessing.get_context("fork").Pool(workers, _bare_init, args) as pool:
+    with clean_pool(workers, _bare_init, args, preload=[__name__]) as pool:
         cast = sum(pool.map(_bare_chunk, chunks))
     return cast / workers
 

@@ -12,6 +12,7 @@ import trimesh
 from ar_relight.core.errors import InputError
 from ar_relight.core.frame import CHARTS, check_charts
 from ar_relight.core.hemisphere import check_resolution
+from ar_relight.core.pool import clean_pool
 from ar_relight.core.progress import progress
 from ar_relight.prt.cache import (
     TransferFileError,
@@ -83,9 +84,9 @@ def _run_local(mesh, key, chunks, res, offset, topk, charts, workers):
     if workers <= 1:
         _pool_init(key, mesh.vertices, mesh.faces)
         return [_pool_task(t) for t in progress(tasks, desc="visibility", unit="chunk")]
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(workers, _pool_init, (key, mesh.vertices, mesh.faces)) as pool:
-        return list(progress(pool.imap(_pool_task, tasks), desc="visibility",
+    with clean_pool(workers, _pool_init, (key, mesh.vertices, mesh.faces),
+                    preload=[__name__]) as pool:
+        return list(progress(pool.map(_pool_task, tasks), desc="visibility",
                              total=len(tasks), unit="chunk"))
 
 

@@ -41,6 +41,7 @@ import scipy.sparse
 
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError
+from ar_relight.core.pool import clean_pool
 from ar_relight.core.progress import progress
 from ar_relight.prt.visibility import EmbreeScene, origin_offset
 
@@ -230,9 +231,8 @@ def cube_visibility(mesh, cube_res=32, workers=None):
         parts = [_chunk_visibility(t) for t in progress(tasks, desc="cube visibility",
                                                         unit="chunk")]
     else:
-        ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(workers, _pool_init, init) as pool:
-            parts = list(progress(pool.imap(_chunk_visibility, tasks), desc="cube visibility",
+        with clean_pool(workers, _pool_init, init, preload=[__name__]) as pool:
+            parts = list(progress(pool.map(_chunk_visibility, tasks), desc="cube visibility",
                                   total=len(tasks), unit="chunk"))
     return np.concatenate(parts) if parts else np.zeros((0, 6 * res * res), np.uint8)
 
