@@ -61,6 +61,25 @@ def with_sun(env, ratio=SUN_RATIO, elevation_deg=30.0, azimuth_deg=200.0, radius
     return env
 
 
+def one_bright_pixel(h, direction, power=1.0):
+    """An (h, 2h) black map with one pixel of the given power (radiance x sr): the pixel whose
+    centre is nearest ``direction``."""
+    env = np.zeros((h, 2 * h, 3), np.float32)
+    d = np.asarray(direction, np.float64)
+    k = int(np.argmax(pixel_directions(h).reshape(-1, 3) @ (d / np.linalg.norm(d))))
+    env.reshape(-1, 3)[k] = power / pixel_solid_angles(h).reshape(-1)[k]
+    return env
+
+
+def stiff_environments(h=128):
+    """The stiff cases: one bright pixel at the zenith, on the horizon, on an octahedral seam
+    (the fold x = 0 of the lower half), and a black map."""
+    return {"pixel at zenith": one_bright_pixel(h, (0, 0, 1)),
+            "pixel on horizon": one_bright_pixel(h, (0.6, 0.8, 0)),
+            "pixel on seam": one_bright_pixel(h, (0, 0.7071, -0.7071)),
+            "black": np.zeros((h, 2 * h, 3), np.float32)}
+
+
 def environments(shared_data=None, quick=False):
     """{name: (H, 2H, 3) float32 map} in a fixed order."""
     truth = RECORDING / "truth"
@@ -72,6 +91,7 @@ def environments(shared_data=None, quick=False):
     if shared_data is not None and (Path(shared_data) / "envmaps").is_dir():
         for p in sorted((Path(shared_data) / "envmaps").glob("*.hdr")):
             envs[p.stem] = read_envmap(p)
+    envs.update(stiff_environments())
     return envs
 
 
@@ -88,7 +108,7 @@ def _configs(quick):
     out += [("paper", f"G={g} + 16 sources", {"grid": g, "sources": 16}, "paper + 16 sources")
             for g in (16, 24, 32)]
     out += [("paper", f"G=32 + {s} sources", {"grid": 32, "sources": s},
-             "paper G=32 + sources") for s in (16, 64, 256)]
+             "paper G=32 + sources") for s in (64, 256)]
     out += [("paper", "G=32 one chart", {**base, "charts": 1}, "paper, one chart"),
             ("paper", f"G=32 one chart, cap {ONE_CHART_CAP_DEG:.0f}°",
              {**base, "charts": 1, "cap_deg": ONE_CHART_CAP_DEG}, "paper, one chart")]
@@ -157,7 +177,10 @@ class _Case:
 
 
 def _relative_rms(a, b):
-    return float(np.sqrt(np.sum((a - b) ** 2) / max(np.sum(b**2), 1e-300)))
+    """sqrt(sum |a - b|^2 / sum |b|^2); against an all-black truth, the plain RMS of a."""
+    den = np.sum(b.astype(np.float64) ** 2)
+    num = np.sum((a.astype(np.float64) - b) ** 2)
+    return float(np.sqrt(num / den)) if den > 0 else float(np.sqrt(num / max(a.size, 1)))
 
 
 def _time(r, env, repeats):
@@ -207,6 +230,7 @@ def run(out_dir, repeats=3, quick=False, shared_data=None, meshes=None):
                     "family": family, "setting": label,
                     "rel_rms_error": _relative_rms(sub, truth),
                     "negative_vertices": int((sub < 0).any(axis=1).sum()),
+                    "finite": bool(np.isfinite(sub).all()),
                     "median_ms": t["median_s"] * 1e3, "p95_ms": t["p95_s"] * 1e3,
                     "precompute_s": float(r.precompute_s),
                     "bytes_per_vertex": float(r.nbytes) / (len(case.rows) if method == "exact"
@@ -227,7 +251,8 @@ def _report(out_dir, rows, repeats, envs, quick):
     write_text(out_dir / "accuracy.csv", buf.getvalue())
     big = rows[-1]["mesh"]
     _plot(out_dir / "accuracy.png", [r for r in rows if r["mesh"] == big], big)
-    table = _summary_rows(rows)
+    stiff = set(stiff_environments())
+    table = _summary_rows([r for r in rows if r["env"] not in stiff])
     cols = [("mesh", "mesh", "{}"), ("method", "method", "{}"), ("setting", "setting", "{}"),
             ("median rel. RMS error", "err_median", "{:.4f}"),
             ("worst env. error", "err_max", "{:.4f}"), ("worst env.", "worst_env", "{}"),
@@ -244,7 +269,18 @@ def _report(out_dir, rows, repeats, envs, quick):
     meta = {"machine": machine(), "repeats": repeats, "quick": quick,
             "environments": list(envs), "sample_vertices": SAMPLE_VERTICES, "seed": SEED}
     write_json(out_dir / "accuracy.json", {"benchmark": "accuracy", **meta, "rows": rows})
-    return write_report(out_dir, "accuracy_summary", table, cols, meta, notes)
+    text = write_report(out_dir, "accuracy_summary", table, cols, meta, notes)
+    key = {"G=32", "G=32 + 16 sources", "exact", "order 8", "k=200", "k=500", "G=8"}
+    hard = [r for r in rows if r["env"] in stiff and r["setting"] in key]
+    if hard:
+        text += "\n" + write_report(out_dir, "accuracy_stiff", hard, [
+            ("mesh", "mesh", "{}"), ("environment", "env", "{}"), ("method", "method", "{}"),
+            ("setting", "setting", "{}"), ("rel. RMS error", "rel_rms_error", "{:.4f}"),
+            ("all finite", "finite", "{}"), ("negative vertices", "negative_vertices", "{}")],
+            meta, ["Stiff cases: one pixel holding all the light (power 1 sr·radiance) at the "
+                   "zenith, on the horizon, on the octahedral seam x = 0 below the equator; "
+                   "a black map (its error column is the plain RMS of the output, 0 = black)."])
+    return text
 
 
 def _summary_rows(rows):
