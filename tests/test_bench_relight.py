@@ -1,0 +1,37 @@
+"""The relighting benchmarks run end to end (their --quick cases) and write what they claim."""
+
+import csv
+import json
+import math
+
+from test_cli import run
+
+
+def test_bench_accuracy_quick_writes_csv_table_and_plot(tmp_path):
+    r = run("bench", "accuracy", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader((tmp_path / "accuracy.csv").open()))
+    methods = {row["method"] for row in rows}
+    assert methods == {"paper", "exact", "sh", "ng2003"}
+    err = {row["setting"]: float(row["rel_rms_error"]) for row in rows}
+    assert all(math.isfinite(e) and e >= 0 for e in err.values())
+    # Exact differs from the ground truth only by discretisation (texel-centre visibility,
+    # the map resampled to 64 rows): measured 0.6 % on this object; the grid adds its own
+    # interpolation error on top, so it cannot beat exact by much.
+    assert err["exact"] < 0.02
+    assert err["G=8"] > err["exact"]
+    assert (tmp_path / "accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| mesh | method |" in (tmp_path / "accuracy_summary.md").read_text()
+
+
+def test_bench_relight_quick_reports_stages_and_error(tmp_path):
+    r = run("bench", "relight", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "relight.json").read_text())["rows"]
+    paper = [row for row in rows if row["method"] == "paper"]
+    assert len(paper) == 2 and {row["method"] for row in rows} == {"paper", "sh", "ng2003"}
+    for row in paper:
+        for stage in ("resample", "integrate", "haar", "shade", "total"):
+            assert row[f"{stage}_median_ms"] > 0 and row[f"{stage}_p95_ms"] >= row[
+                f"{stage}_median_ms"]
+    assert all(math.isfinite(row["rel_rms_error"]) for row in rows)
