@@ -16,12 +16,15 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # The main job on the bundled recording. Replay (track, render, composite) is not in this
-# version yet, so this runs the furthest stage that exists: calibrating both cameras.
+# version yet, so this runs the stages that exist: calibrating both cameras, capturing the
+# room's light from the first probe sequence, relighting the demo object under it.
 demo: install
-	@echo "ar-relight demo: replay is not in this version yet; running the furthest stage that exists, camera calibration of $(RECORDING)"
+	@echo "ar-relight demo: replay is not in this version yet; running the stages that exist on $(RECORDING): calibrate, capture, relight"
 	@mkdir -p out
 	$(BIN)/ar-relight calibrate $(RECORDING) --camera ar --out out/ar_camera.yml
 	$(BIN)/ar-relight calibrate $(RECORDING) --camera probe --dist-model k1k2 --out out/probe_camera.yml
+	$(BIN)/ar-relight capture $(RECORDING) --out out/env.exr --preview out/env.png
+	$(BIN)/ar-relight relight torus_knot out/env.exr --out out/torus_knot_relit.npz
 
 test: install
 	$(BIN)/python -m pytest -q

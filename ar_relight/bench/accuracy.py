@@ -42,6 +42,7 @@ MESHES = ("sphere_cluster", "cup", "torus_knot")
 SAMPLE_VERTICES = 256
 SEED = 0
 SUN_RATIO = 1e6
+NEGATIVE_REL = 1e-6  # a vertex counts as negative below -1e-6 x the largest |radiance|
 
 
 def with_sun(env, ratio=SUN_RATIO, elevation_deg=30.0, azimuth_deg=200.0, radius_deg=0.25):
@@ -229,7 +230,9 @@ def run(out_dir, repeats=3, quick=False, shared_data=None, meshes=None):
                     "env_size": f"{env.shape[1]}x{env.shape[0]}", "method": method,
                     "family": family, "setting": label,
                     "rel_rms_error": _relative_rms(sub, truth),
-                    "negative_vertices": int((sub < 0).any(axis=1).sum()),
+                    # Below rounding: a black vertex's sum of +- products lands at +-1e-8.
+                    "negative_vertices": int((sub < -NEGATIVE_REL * max(
+                        float(np.abs(sub).max()), 1e-30)).any(axis=1).sum()),
                     "finite": bool(np.isfinite(sub).all()),
                     "median_ms": t["median_s"] * 1e3, "p95_ms": t["p95_s"] * 1e3,
                     "precompute_s": float(r.precompute_s),
@@ -279,7 +282,8 @@ def _report(out_dir, rows, repeats, envs, quick):
             ("all finite", "finite", "{}"), ("negative vertices", "negative_vertices", "{}")],
             meta, ["Stiff cases: one pixel holding all the light (power 1 sr·radiance) at the "
                    "zenith, on the horizon, on the octahedral seam x = 0 below the equator; "
-                   "a black map (its error column is the plain RMS of the output, 0 = black)."])
+                   "a black map (its error column is the plain RMS of the output, 0 = black). "
+                   "Negative: vertices below -1e-6 x the largest |radiance| (not rounding)."])
     return text
 
 
@@ -308,7 +312,8 @@ def _plot(path, rows, mesh):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    envs = list(dict.fromkeys(r["env"] for r in rows))
+    envs = [e for e in dict.fromkeys(r["env"] for r in rows)  # log axes: not the black map
+            if any(r["rel_rms_error"] > 0 for r in rows if r["env"] == e)]
     cols = min(3, len(envs))
     nrows = -(-len(envs) // cols)
     fig, axes = plt.subplots(nrows, cols, figsize=(5 * cols, 4 * nrows), squeeze=False)
