@@ -10,7 +10,8 @@ from test_cli import run
 def test_bench_accuracy_quick_writes_csv_table_and_plot(tmp_path):
     r = run("bench", "accuracy", "--quick", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
-    rows = list(csv.DictReader((tmp_path / "accuracy.csv").open()))
+    with (tmp_path / "accuracy.csv").open() as f:
+        rows = list(csv.DictReader(f))
     methods = {row["method"] for row in rows}
     assert methods == {"paper", "exact", "sh", "ng2003"}
     err = {row["setting"]: float(row["rel_rms_error"]) for row in rows}
