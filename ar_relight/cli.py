@@ -276,7 +276,9 @@ def _cmd_relight(args):
     write_result(args.out, mesh.vertices, mesh.normals, radiance, mesh.albedo, meta)
     lum = radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     print(f"{args.method}: lighting {meta['timings_ms']['lighting']:.0f} ms, shading "
-          f"{meta['timings_ms']['shade']:.0f} ms; radiance (luminance) min {lum.min():.4g} "
+          f"{meta['timings_ms']['shade']:.0f} ms (one cold call: compiled kernels load and "
+          f"buffers fault in; see bench relight for steady state)")
+    print(f"  radiance (luminance) min {lum.min():.4g} "
           f"median {np.median(lum):.4g} max {lum.max():.4g}")
     if negative:
         print(f"  {negative} vertices have a negative channel (ringing; not clipped)")
