@@ -241,6 +241,7 @@ def _cmd_relight(args):
     import numpy as np
 
     from ar_relight.core.hemisphere import check_resolution
+    from ar_relight.core.sphere_map import check_grid
     from ar_relight.envmap import read_envmap
     from ar_relight.prt.mesh import load_mesh
     from ar_relight.prt.precompute import precompute
@@ -260,6 +261,14 @@ def _cmd_relight(args):
         print(f"{mesh.name}: {len(mesh.vertices):,} vertices, transfer "
               f"{'from cache' if result.from_cache else 'computed'} ({result.path})")
     if args.method == "paper":
+        check_grid(args.grid, "--grid")
+        if args.sources < 0:
+            raise InputError("--sources", f"must be >= 0, got {args.sources}")
+        if not 0 <= args.cap_deg < 90:
+            raise InputError("--cap-deg", f"must be in [0, 90), got {args.cap_deg}")
+        if args.coeffs is not None and not 1 <= args.coeffs <= args.res**2:
+            raise InputError("--coeffs", f"paper keeps 1..{args.res**2} lighting coefficients "
+                                         f"per grid normal, got {args.coeffs}")
         params = {"grid": args.grid, "cap_deg": args.cap_deg, "sources": args.sources}
     relighter = make_relighter(args.method, mesh, transfer, coeffs=args.coeffs, **params)
     t0 = time.perf_counter()

@@ -54,7 +54,10 @@ def test_user_errors_are_one_line(tmp_path):
         (("sphere_cluster", str(ENV), "--out", "x.txt"), ("--out", ".npz")),
         (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "sh", "--coeffs", "10"),
          ("--coeffs", "square")),
-        (("sphere_cluster", str(ENV), "--out", "x.npz", "--grid", "1"), ("grid", "1")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--grid", "1"), ("--grid", "1")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--sources", "-1"), ("--sources", "-1")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--cap-deg", "95"), ("--cap-deg", "95")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--coeffs", "0"), ("--coeffs", "0")),
         (("nothing_here", str(ENV), "--out", "x.npz"), ("nothing_here",)),
     ]:
         r = run(*args, cache=cache)
