@@ -243,33 +243,32 @@ def _cmd_relight(args):
     from ar_relight.core.hemisphere import check_resolution
     from ar_relight.core.sphere_map import check_grid
     from ar_relight.envmap import read_envmap
+    from ar_relight.lighting.grid import check_keep
     from ar_relight.prt.mesh import load_mesh
     from ar_relight.prt.precompute import precompute
     from ar_relight.relight.methods import make_relighter
+    from ar_relight.relight.paper import check_cap_deg, check_sources
     from ar_relight.relight.result import write_result
 
     check_resolution(args.res, "--res")
     if not args.out.endswith(".npz"):
         raise InputError("--out", f"the result is an .npz file, got {args.out!r}")
+    params = {}
+    if args.method == "paper":
+        # Checked before any file is read or transfer computed, under the flags' names.
+        check_grid(args.grid, "--grid")
+        check_sources(args.sources, "--sources")
+        check_cap_deg(args.cap_deg, "--cap-deg")
+        check_keep(args.coeffs, args.res, "--coeffs")
+        params = {"grid": args.grid, "cap_deg": args.cap_deg, "sources": args.sources}
     env = read_envmap(args.env)
     mesh = load_mesh(args.mesh, albedo=_parse_albedo(args.albedo), res=args.res)
     transfer = None
-    params = {}
     if args.method in ("paper", "exact"):
         result = precompute(mesh, res=args.res)
         transfer = result.transfer
         print(f"{mesh.name}: {len(mesh.vertices):,} vertices, transfer "
               f"{'from cache' if result.from_cache else 'computed'} ({result.path})")
-    if args.method == "paper":
-        check_grid(args.grid, "--grid")
-        if args.sources < 0:
-            raise InputError("--sources", f"must be >= 0, got {args.sources}")
-        if not 0 <= args.cap_deg < 90:
-            raise InputError("--cap-deg", f"must be in [0, 90), got {args.cap_deg}")
-        if args.coeffs is not None and not 1 <= args.coeffs <= args.res**2:
-            raise InputError("--coeffs", f"paper keeps 1..{args.res**2} lighting coefficients "
-                                         f"per grid normal, got {args.coeffs}")
-        params = {"grid": args.grid, "cap_deg": args.cap_deg, "sources": args.sources}
     relighter = make_relighter(args.method, mesh, transfer, coeffs=args.coeffs, **params)
     t0 = time.perf_counter()
     lighting = relighter.lighting(env)

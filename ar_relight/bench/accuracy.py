@@ -126,7 +126,7 @@ def _configs(quick):
     return out
 
 
-class _Case:
+class Case:
     """One mesh's precomputed data, shared by every configuration."""
 
     def __init__(self, name, quick):
@@ -177,7 +177,7 @@ class _Case:
         self._relighters.pop((method, label), None)
 
 
-def _relative_rms(a, b):
+def relative_rms(a, b):
     """sqrt(sum |a - b|^2 / sum |b|^2); against an all-black truth, the plain RMS of a."""
     den = np.sum(b.astype(np.float64) ** 2)
     num = np.sum((a.astype(np.float64) - b) ** 2)
@@ -202,7 +202,7 @@ def run(out_dir, repeats=3, quick=False, shared_data=None, meshes=None):
     rows = []
     exact_time = {}
     for mesh_name in meshes:
-        case = _Case(mesh_name, quick)
+        case = Case(mesh_name, quick)
         m = case.mesh
         n = len(m.vertices)
         for env_name, env in envs.items():
@@ -229,7 +229,7 @@ def run(out_dir, repeats=3, quick=False, shared_data=None, meshes=None):
                     "mesh": mesh_name, "vertices": n, "env": env_name,
                     "env_size": f"{env.shape[1]}x{env.shape[0]}", "method": method,
                     "family": family, "setting": label,
-                    "rel_rms_error": _relative_rms(sub, truth),
+                    "rel_rms_error": relative_rms(sub, truth),
                     # Below rounding: a black vertex's sum of +- products lands at +-1e-8.
                     "negative_vertices": int((sub < -NEGATIVE_REL * max(
                         float(np.abs(sub).max()), 1e-30)).any(axis=1).sum()),

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.bench.accuracy import RECORDING, SAMPLE_VERTICES, SEED, _Case, _relative_rms
+from ar_relight.bench.accuracy import RECORDING, SAMPLE_VERTICES, SEED, Case, relative_rms
 from ar_relight.bench.timing import machine, write_report
 from ar_relight.envmap import downsample_area, read_envmap
 from ar_relight.relight.truth import ground_truth
@@ -69,7 +69,7 @@ def _paper_row(case, label, params, envs, truth):
         totals.append((time.perf_counter() - t0) * 1e3)
         fused.append(lit.timings_ms["integrate+haar"])
         if i == 0:
-            err = _relative_rms(rad[case.rows], truth)
+            err = relative_rms(rad[case.rows], truth)
     row = {"method": "paper", "setting": label, "rel_rms_error": err, "changes": len(totals)}
     for k, v in stages.items():
         row[f"{k}_median_ms"], row[f"{k}_p95_ms"] = _stats(v)
@@ -82,7 +82,7 @@ def run(out_dir, quick=False, changes=CHANGES, mesh="torus_knot"):
     out_dir = Path(out_dir)
     if quick:
         mesh, changes = "sphere_cluster", 5
-    case = _Case(mesh, quick=False)
+    case = Case(mesh, quick=False)
     envs = lighting_changes(changes + 1)  # the first one warms up
     m = case.mesh
     truth_env = envs[1]
@@ -103,7 +103,7 @@ def run(out_dir, quick=False, changes=CHANGES, mesh="torus_knot"):
             shade_ms.append((t2 - t1) * 1e3)
             total.append((t2 - t0) * 1e3)
             if i == 0:
-                err = _relative_rms(out[case.rows], truth)
+                err = relative_rms(out[case.rows], truth)
         row = {"method": method, "setting": label, "rel_rms_error": err, "changes": changes}
         row["integrate_median_ms"], row["integrate_p95_ms"] = _stats(light_ms)
         row["shade_median_ms"], row["shade_p95_ms"] = _stats(shade_ms)

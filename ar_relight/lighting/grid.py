@@ -155,8 +155,7 @@ class LightingGrid:
             raise InputError("env_height", f"must be an integer >= 2, got {env_height!r}")
         if not isinstance(subsamples, (int, np.integer)) or not 1 <= subsamples <= 8:
             raise InputError("subsamples", f"must be an integer in 1..8, got {subsamples!r}")
-        if keep is not None and not 1 <= keep <= self.res**2:
-            raise InputError("keep", f"must be in 1..{self.res**2}, got {keep!r}")
+        check_keep(keep, self.res)
         self.env_height, self.subsamples, self.keep = int(env_height), int(subsamples), keep
         extra = np.zeros((0, 3)) if extra_normals is None else extra_normals
         self.extra_normals = check_array("extra_normals", np.asarray(extra, np.float64),
@@ -219,6 +218,14 @@ class LightingGrid:
         self._version += 1
         return Lighting(coef, self.row_of, self.grid, self.res, len(self.extra_normals),
                         self._version, t)
+
+
+def check_keep(keep, res, what="keep"):
+    """Lighting coefficients kept per normal: None (all) or 1..N*N."""
+    if keep is not None and not 1 <= keep <= res * res:
+        raise InputError(what, f"must be in 1..{res * res} (coefficients per normal), "
+                               f"got {keep!r}")
+    return keep
 
 
 def resample_env(env, env_height):

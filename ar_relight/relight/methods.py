@@ -18,12 +18,12 @@ from ar_relight.core.errors import InputError
 from ar_relight.relight.paper import DEFAULT_CAP_DEG, ExactRelighter, GridRelighter
 
 
-def _paper(mesh, transfer, grid=32, cap_deg=DEFAULT_CAP_DEG, keep=None, **kw):
+def _paper(mesh, transfer, coeffs, grid=32, cap_deg=DEFAULT_CAP_DEG, **kw):
     return GridRelighter(transfer, mesh.normals, mesh.albedo, grid=grid, cap_deg=cap_deg,
-                         keep=keep, **kw)  # sources, env_height, subsamples: see GridRelighter
+                         keep=coeffs, **kw)  # sources, env_height, subsamples: see GridRelighter
 
 
-def _exact(mesh, transfer, **kw):
+def _exact(mesh, transfer, coeffs, **kw):
     return ExactRelighter(transfer, mesh.normals, mesh.albedo, **kw)
 
 
@@ -76,7 +76,22 @@ class _Ng:
         return self.prt.shade(lighting)
 
 
-METHODS = {"paper": _paper, "exact": _exact, "sh": _SH, "ng2003": _Ng}
+def _sh(mesh, transfer, coeffs, **kw):
+    k = 16 if coeffs is None else coeffs
+    order = round(k**0.5)
+    if order * order != k or not 2 <= order <= 8:
+        raise InputError("--coeffs", f"sh needs a square number of coefficients from 4 to "
+                                     f"64 (orders 2..8), got {k}")
+    return _SH(mesh, order=order, **kw)
+
+
+def _ng(mesh, transfer, coeffs, **kw):
+    return _Ng(mesh, k=100 if coeffs is None else coeffs, **kw)
+
+
+# Each maker takes (mesh, transfer, coeffs, **settings).
+METHODS = {"paper": _paper, "exact": _exact, "sh": _sh, "ng2003": _ng}
+NEEDS_TRANSFER = ("paper", "exact")
 
 # What ``--coeffs K`` means for each method.
 COEFFS_MEANING = {
@@ -96,22 +111,10 @@ def make_relighter(method, mesh, transfer=None, coeffs=None, **params):
     if method not in METHODS:
         raise InputError("--method", f"unknown method {method!r}; valid names: "
                                      f"{', '.join(METHODS)}")
-    if method in ("paper", "exact") and transfer is None:
+    if method in NEEDS_TRANSFER and transfer is None:
         raise InputError("transfer", f"method {method!r} needs the mesh's precomputed transfer")
     t0 = time.perf_counter()
-    if method == "paper":
-        r = _paper(mesh, transfer, keep=coeffs, **params)
-    elif method == "exact":
-        r = _exact(mesh, transfer, **params)
-    elif method == "sh":
-        k = 16 if coeffs is None else coeffs
-        order = round(k**0.5)
-        if order * order != k or not 2 <= order <= 8:
-            raise InputError("--coeffs", f"sh needs a square number of coefficients from 4 to "
-                                         f"64 (orders 2..8), got {k}")
-        r = _SH(mesh, order=order, **params)
-    else:
-        r = _Ng(mesh, k=100 if coeffs is None else coeffs, **params)
+    r = METHODS[method](mesh, transfer, coeffs, **params)
     if not hasattr(r, "precompute_s"):
         r.precompute_s = time.perf_counter() - t0
     return r

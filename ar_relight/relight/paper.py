@@ -72,15 +72,29 @@ def _check_inputs(transfer, normals, albedo):
     return normals, albedo
 
 
-def _shade(transfer, rows, weights, coefficients, albedo, order=None, out=None):
-    """albedo / pi * interpolated dot products: (V, 3) float32. ``transfer``, ``rows`` and
-    ``weights`` may be in a shading order; ``order[i]`` is then the vertex of entry i."""
+def check_sources(sources, what="sources"):
+    """The number of split-off sources: an integer >= 0."""
+    if isinstance(sources, bool) or not isinstance(sources, (int, np.integer)) or sources < 0:
+        raise InputError(what, f"must be an integer >= 0, got {sources!r}")
+    return int(sources)
+
+
+def check_cap_deg(cap_deg, what="cap_deg"):
+    """The exactly lit cap's radius: degrees in [0, 90)."""
+    if not 0 <= cap_deg < 90:
+        raise InputError(what, f"must be in [0, 90), got {cap_deg!r}")
+    return float(cap_deg)
+
+
+def _dot_products(transfer, rows, weights, coefficients, order=None, out=None):
+    """Interpolated dot products <V_v, L> (V, 3) float32, without the albedo. ``transfer``,
+    ``rows`` and ``weights`` may be in a shading order; ``order[i]`` is then the vertex of
+    entry i."""
     v = transfer.n_vertices
     out = np.empty((v, 3), np.float32) if out is None else out
     order = np.arange(v, dtype=np.int64) if order is None else order
     dot_kernel()(transfer.offsets, transfer.index, transfer.value, transfer.open, rows,
                  weights, coefficients, transfer.res, order, out)
-    out *= albedo / np.float32(np.pi)
     return out
 
 
@@ -118,15 +132,12 @@ class GridRelighter:
                  env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None,
                  sources=DEFAULT_SOURCES):
         normals, self.albedo = _check_inputs(transfer, normals, albedo)
-        if isinstance(sources, bool) or not isinstance(sources, (int, np.integer)) or sources < 0:
-            raise InputError("sources", f"must be an integer >= 0, got {sources!r}")
-        self.sources = int(sources)
+        self.sources = check_sources(sources)
         if self.sources:
             # What the split-off sources need: each vertex's frame and visibility image.
             self.frames = frame(normals, transfer.charts).astype(np.float32)
             self.bits = visibility_bits(transfer)
-        if not 0 <= cap_deg < 90:
-            raise InputError("cap_deg", f"must be in [0, 90), got {cap_deg!r}")
+        cap_deg = check_cap_deg(cap_deg)
         t0 = time.perf_counter()
         self.cap = normals[:, 2] < -np.cos(np.radians(cap_deg)) if cap_deg > 0 else \
             np.zeros(len(normals), bool)
@@ -145,6 +156,7 @@ class GridRelighter:
         self.rows = np.ascontiguousarray(rows[self.order], np.int32)
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
         self._recent = []  # the last two lightings, oldest first (see lighting())
+        self._kd_over_pi = self.albedo / np.float32(np.pi)
         self.setup_s = time.perf_counter() - t0
         if cap_deg > 0:
             log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z "
@@ -182,18 +194,12 @@ class GridRelighter:
 
     def shade(self, lighting, out=None):
         """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result."""
-        if not self.sources:
-            return _shade(self.sorted, self.rows, self.weights, lighting.coefficients,
-                          self.albedo, self.order, out)
-        v = len(self.albedo)
-        out = np.empty((v, 3), np.float32) if out is None else out
-        dot_kernel()(self.sorted.offsets, self.sorted.index, self.sorted.value,
-                     self.sorted.open, self.rows, self.weights, lighting.coefficients,
-                     self.sorted.res, self.order, out)
-        if len(lighting.source_dirs):
+        out = _dot_products(self.sorted, self.rows, self.weights, lighting.coefficients,
+                            self.order, out)
+        if self.sources and len(lighting.source_dirs):
             source_kernel()(self.frames, self.bits, lighting.source_dirs,
                             lighting.source_power, self.sorted.res, out)
-        out *= self.albedo / np.float32(np.pi)
+        out *= self._kd_over_pi
         return out
 
     def relight(self, env):
@@ -243,18 +249,9 @@ class ExactRelighter:
             rows[:, 0] = np.arange(b - a)
             weights = np.zeros((b - a, 4), np.float32)
             weights[:, 0] = 1.0
-            out[a:b] = _shade(_Rows(tr, a, b), rows, weights, coef, self.albedo[a:b])
+            _dot_products(_Reordered(tr, np.arange(a, b)), rows, weights, coef, out=out[a:b])
+            out[a:b] *= self.albedo[a:b] / np.float32(np.pi)
         return out
 
     def relight(self, env):
         return self.shade(self.lighting(env))
-
-
-class _Rows:
-    """Vertices a..b of a sparse transfer, as the dot kernel reads it."""
-
-    def __init__(self, tr, a, b):
-        self.offsets = tr.offsets[a:b + 1]
-        self.index, self.value, self.res = tr.index, tr.value, tr.res
-        self.open = tr.open[a:b]
-        self.n_vertices = b - a
