@@ -25,7 +25,7 @@ Methods (``RESPONSE_METHODS``):
 """
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -245,7 +245,8 @@ def _monotone(table):
     return out, fixed
 
 
-def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOTHNESS, seed=0):
+def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOTHNESS, seed=0,
+                     blur=1):
     """Recover the inverse response of the camera that took ``brackets``.
 
     Parameters
@@ -256,6 +257,10 @@ def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOT
         One of :data:`RESPONSE_METHODS`.
     samples : int
         Samples per channel (stratified over radiance).
+    blur : int
+        Box-filter every frame ``blur`` x ``blur`` before sampling (1: off). For a static
+        bracket of a noisy sensor (the AR camera's): a 5x5 mean cuts the noise 5x, so flat
+        patches pass the flatness test, at a bias second order in noise / curvature.
 
     Returns
     -------
@@ -264,13 +269,18 @@ def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOT
     if method not in RESPONSE_METHODS:
         raise InputError("--response-method", f"unknown method {method!r}; valid: "
                                               f"{', '.join(sorted(RESPONSE_METHODS))}")
+    if not isinstance(blur, int) or blur < 1:
+        raise InputError("blur", f"expected an integer >= 1, got {blur!r}")
+    if blur > 1:
+        brackets = [replace(b, frames=np.stack([cv2.blur(f, (blur, blur)) for f in b.frames]))
+                    for b in brackets]
     z, times = response_samples(brackets, samples, seed)
     if method == "debevec":
         g = np.stack([_solve_debevec(z[c], times, smoothness) for c in range(3)])
     else:
         g = _opencv(z, times, method.removeprefix("opencv-"))
     table = np.empty((LEVELS, 3))
-    info = {"method": method, "views": len(brackets), "exposures": len(times),
+    info = {"method": method, "views": len(brackets), "exposures": len(times), "blur": blur,
             "samples": [len(s) for s in z], "seed": seed}
     misfit = []
     for c in range(3):
@@ -349,3 +359,31 @@ def read_response(path):
         return InverseResponse(table[:, 1:], method, info)
     except InputError as e:
         raise InputError(path, e.problem) from None
+
+
+# The AR camera's static bracket is one noisy view (no motion between exposures): see blur.
+AR_RESPONSE_BLUR = 5
+
+
+def ar_camera_response(recording, recover=False, method="debevec"):
+    """The AR camera's inverse response: read from beside its calibration, or recovered from
+    the recording's ``response_sequences`` bracket of camera ``ar`` (then stored there).
+
+    Returns (InverseResponse, source description).
+    """
+    from ar_relight.capture.bracket import make_bracket
+    from ar_relight.core.imageio import read_image8
+
+    path = response_path(recording.ar_calibration)
+    if path.is_file() and not recover:
+        return read_response(path), str(path)
+    frames = recording.response_sequences.get("ar")
+    if not frames:
+        raise InputError(recording.root / "manifest.json",
+                         f"no response_sequences entry for camera 'ar', and no stored response "
+                         f"at {path}: the AR camera's radiometry is unknown")
+    bracket = make_bracket([read_image8(f.file) for f in frames], [f.exposure_s for f in frames],
+                           [f.file for f in frames])
+    response = recover_response([bracket], method, blur=AR_RESPONSE_BLUR)
+    write_response(path, response)
+    return response, f"recovered from {len(frames)} exposures ({method}), stored in {path}"

@@ -84,7 +84,8 @@ class WorldConfig:
     n_calibration_probe: int = 14
     calibration_distance_ar_m: tuple = (0.3, 0.55)
     calibration_distance_probe_m: tuple = (0.18, 0.3)
-    response_exposures_s: tuple = (1 / 2000, 1 / 500, 1 / 125, 1 / 60, 1 / 30)
+    response_exposures_s: tuple = (1 / 2000, 1 / 500, 1 / 125, 1 / 30, 1 / 8, 0.25, 0.35, 0.5,
+                                   0.71, 1.0, 1.41, 2.0)
     spp: int = 16
     sampler: str = "ldsampler"
     render_scale: int = 1

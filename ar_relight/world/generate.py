@@ -235,13 +235,7 @@ def make_recording(config, out_dir, calibration_dir):
         calib_seqs.append({"camera": camera.name, "board": cboard.to_dict(),
                            "images": rel_images, "_poses": [p.tolist() for p in cposes]})
     calib_renderer.close()
-    rad = renderers[0].render(poses[0], cam, _mitsuba_seed(config, _RESPONSE_NOISE, 0))
-    response_frames = []
-    for e, exposure in enumerate(config.response_exposures_s):
-        rel = f"response/ar/e{e}.png"
-        write_image8(staging / rel, cam.sensor.expose(rad, exposure,
-                                                      _rng(config, _RESPONSE_NOISE, e)))
-        response_frames.append({"file": rel, "exposure_s": exposure, "timestamp_s": -10.0 + e})
+    response_frames = write_response_bracket(config, renderers[0], poses[0], staging)
     for r in renderers:
         r.close()
     timings["calibration_render_s"] = time.perf_counter() - t0
@@ -320,3 +314,22 @@ def make_recording(config, out_dir, calibration_dir):
 
 def _relpath(target, start):
     return os.path.relpath(Path(target).resolve(), Path(start).resolve())
+
+
+def write_response_bracket(config, renderer, pose, folder):
+    """Render the AR camera's static response bracket into ``folder/response/ar/``.
+
+    One view of the board (the first frame's pose, lighting state 0) exposed at every
+    ``config.response_exposures_s``; the longest exposures clip the table and the board's
+    white, which is what fixes the recovered curve's scale at the clip point. Returns the
+    manifest's frame entries.
+    """
+    cam = config.ar_camera
+    rad = renderer.render(pose, cam, _mitsuba_seed(config, _RESPONSE_NOISE, 0))
+    frames = []
+    for e, exposure in enumerate(config.response_exposures_s):
+        rel = f"response/ar/e{e}.png"
+        write_image8(Path(folder) / rel, cam.sensor.expose(rad, exposure,
+                                                           _rng(config, _RESPONSE_NOISE, e)))
+        frames.append({"file": rel, "exposure_s": exposure, "timestamp_s": -10.0 + e})
+    return frames
