@@ -83,7 +83,7 @@ def _kernel():
     """The numba kernel, compiled on first use (importing this module stays cheap)."""
     from numba import njit, prange
 
-    @njit(parallel=True, cache=True)
+    @njit(parallel=True, nogil=True, cache=True)
     def merge_reduce(frames, active, num, den, lin, clip_level, r, out, clipped, dark):
         n_exp, h, w, _ = frames.shape
         first = 0

@@ -39,7 +39,7 @@ def footprint_kernels():
         row = min(max(int((v + 1.0) * 0.5 * res), 0), res - 1)
         return z, row * res + col
 
-    @nb.njit(parallel=True, cache=True)
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def count(frames, centre, reach, sub_dir, res):
         k_n, p_n, s_n = frames.shape[0], sub_dir.shape[0], sub_dir.shape[1]
         counts = np.zeros(k_n, np.int64)
@@ -68,7 +68,7 @@ def footprint_kernels():
             counts[k] = c
         return counts
 
-    @nb.njit(parallel=True, cache=True)
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def fill(frames, centre, reach, sub_dir, sub_omega, res, offsets, pix, tex, wgt):
         k_n, p_n, s_n = frames.shape[0], sub_dir.shape[0], sub_dir.shape[1]
         for k in nb.prange(k_n):
@@ -152,7 +152,7 @@ def lighting_kernels():
         for ch in range(3):
             dst[0, ch] = src[ch, 0]
 
-    @nb.njit(parallel=True, cache=True)
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def integrate(offsets, pix, tex, wgt, env, out):
         for k in nb.prange(out.shape[0]):
             a_buf = np.empty((3, out.shape[1]), np.float32)
@@ -162,7 +162,7 @@ def lighting_kernels():
                 for ch in range(3):
                     o[t, ch] = a_buf[ch, t]
 
-    @nb.njit(parallel=True, cache=True)
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def haar(out, res):
         for k in nb.prange(out.shape[0]):
             o = out[k]
@@ -172,7 +172,7 @@ def lighting_kernels():
                     a_buf[ch, t] = o[t, ch]
             _haar(a_buf, np.empty_like(a_buf), o, res)
 
-    @nb.njit(parallel=True, cache=True)
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def fused(offsets, pix, tex, wgt, env, out, res):
         for k in nb.prange(out.shape[0]):
             a_buf = np.empty((3, res * res), np.float32)
@@ -189,7 +189,7 @@ def truncate_kernel():
     coefficients of largest |luminance| (ties at the threshold kept in index order)."""
     nb = _numba()
 
-    @nb.njit(parallel=True, cache=True)
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def truncate(out, keep, lum):
         m = out.shape[1]
         for k in nb.prange(out.shape[0]):

@@ -19,7 +19,7 @@ def dot_kernel():
     """
     import numba as nb
 
-    @nb.njit(parallel=True, fastmath=True, cache=True)
+    @nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
     def shade(offsets, index, value, open_, rows, weights, lighting, res, order, out):
         for v in nb.prange(out.shape[0]):
             l0, l1 = lighting[rows[v, 0]], lighting[rows[v, 1]]
@@ -66,7 +66,7 @@ def source_kernel():
     """
     import numba as nb
 
-    @nb.njit(parallel=True, fastmath=True, cache=True)
+    @nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
     def shade_sources(frames, bits, dirs, power, res, out):
         for v in nb.prange(out.shape[0]):
             r = frames[v]

@@ -86,7 +86,7 @@ def check_cap_deg(cap_deg, what="cap_deg"):
     return float(cap_deg)
 
 
-def _dot_products(transfer, rows, weights, coefficients, order=None, out=None):
+def dot_products(transfer, rows, weights, coefficients, order=None, out=None):
     """Interpolated dot products <V_v, L> (V, 3) float32, without the albedo. ``transfer``,
     ``rows`` and ``weights`` may be in a shading order; ``order[i]`` is then the vertex of
     entry i."""
@@ -98,7 +98,7 @@ def _dot_products(transfer, rows, weights, coefficients, order=None, out=None):
     return out
 
 
-class _Reordered:
+class Reordered:
     """A sparse transfer's vertices in another order (the arrays the dot kernel reads)."""
 
     def __init__(self, tr, order):
@@ -152,7 +152,7 @@ class GridRelighter:
         weights[self.cap] = (1.0, 0.0, 0.0, 0.0)
         # Shade in grid-cell order, so consecutive vertices read the same lighting rows.
         self.order = np.lexsort((rows[:, 3], rows[:, 0])).astype(np.int64)
-        self.sorted = _Reordered(transfer, self.order)
+        self.sorted = Reordered(transfer, self.order)
         self.rows = np.ascontiguousarray(rows[self.order], np.int32)
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
         self._recent = []  # the last two lightings, oldest first (see lighting())
@@ -194,7 +194,7 @@ class GridRelighter:
 
     def shade(self, lighting, out=None):
         """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result."""
-        out = _dot_products(self.sorted, self.rows, self.weights, lighting.coefficients,
+        out = dot_products(self.sorted, self.rows, self.weights, lighting.coefficients,
                             self.order, out)
         if self.sources and len(lighting.source_dirs):
             source_kernel()(self.frames, self.bits, lighting.source_dirs,
@@ -221,7 +221,7 @@ class ExactRelighter:
         self.normals, self.albedo = _check_inputs(transfer, normals, albedo)
         if rows is not None:
             rows = np.asarray(rows, np.int64)
-            transfer = _Reordered(transfer, rows)
+            transfer = Reordered(transfer, rows)
             self.normals, self.albedo = self.normals[rows], self.albedo[rows]
         self.transfer, self.env_height, self.subsamples = transfer, env_height, subsamples
         self.chunk = int(chunk)
@@ -249,7 +249,7 @@ class ExactRelighter:
             rows[:, 0] = np.arange(b - a)
             weights = np.zeros((b - a, 4), np.float32)
             weights[:, 0] = 1.0
-            _dot_products(_Reordered(tr, np.arange(a, b)), rows, weights, coef, out=out[a:b])
+            dot_products(Reordered(tr, np.arange(a, b)), rows, weights, coef, out=out[a:b])
             out[a:b] *= self.albedo[a:b] / np.float32(np.pi)
         return out
 
