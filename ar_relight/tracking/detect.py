@@ -1,0 +1,193 @@
+"""Marker-board detection: image → 2D–3D point correspondences in the world frame.
+
+A ChArUco board gives its chessboard corners (interpolated from the detected markers and
+refined to sub-pixel accuracy by OpenCV's ``CharucoDetector``); an ArUco grid board gives the
+four corners of every detected marker (sub-pixel refined, missing markers recovered with
+``refineDetectedMarkers``). Object points are returned in the world frame of
+``core.board`` (Z up out of the table), so :func:`ar_relight.tracking.pose.estimate_pose`
+yields ``T_cam_world`` directly.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ar_relight.core.board import BoardSpec, board_to_world
+from ar_relight.core.calibration import CameraCalibration
+from ar_relight.core.errors import InputError
+from ar_relight.core.validate import check_array
+
+MIN_POINTS = 4  # a homography (and so IPPE) needs four points, no three of them collinear
+
+# Two board points count as on one line when within this fraction of a square of it. Board
+# points sit on an exact grid (OpenCV stores them as float32, hence the tolerance), so any
+# point off a line is at least a fraction of a square from it; 1 % separates the two cases
+# with a wide margin on both sides.
+COLLINEAR_TOL_SQUARES = 0.01
+
+
+@dataclass
+class Detection:
+    """The board as seen in one image.
+
+    Attributes
+    ----------
+    image_points : (N, 2) float64
+        Pixel coordinates (OpenCV convention: pixel centres at integers), distorted, i.e. as
+        measured in the image.
+    object_points : (N, 3) float64
+        The same points on the board, world frame (metres, z = 0).
+    marker_ids : (M,) int64
+        Ids of the detected ArUco markers.
+    n_markers : int
+        M.
+    """
+
+    image_points: np.ndarray
+    object_points: np.ndarray
+    marker_ids: np.ndarray
+    n_markers: int
+
+    @property
+    def n_points(self):
+        return int(self.image_points.shape[0])
+
+
+def max_collinear(points_xy, tol):
+    """Largest number of ``points_xy`` (N, 2) lying within ``tol`` of one straight line.
+
+    Returns N for N ≤ 2. Exhaustive over point pairs, O(N³): meant for the ≤ a few dozen
+    corners of a ChArUco board.
+    """
+    p = np.asarray(points_xy, dtype=np.float64)
+    n = len(p)
+    if n <= 2:
+        return n
+    i, j = np.triu_indices(n, 1)
+    d = p[j] - p[i]
+    length = np.linalg.norm(d, axis=1)
+    keep = length > tol  # coincident pairs define no line
+    i, d, length = i[keep], d[keep], length[keep]
+    if len(i) == 0:
+        return n
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
+    # distance of every point (N) from every pair's line (P): (P, N)
+    dist = np.abs(np.einsum("pk,pnk->pn", normal, p[None, :, :] - p[i][:, None, :]))
+    return int((dist <= tol).sum(axis=1).max())
+
+
+def is_degenerate(object_points, tol):
+    """True when the planar points cannot fix a homography (and so a planar pose).
+
+    A set holds four points with no three collinear exactly when at least two of its points
+    lie off its largest collinear subset L: if p, q are off L, the line pq meets L in at most
+    one point, so two points a, b of L lie off pq, and no three of a, b, p, q are collinear
+    (with no three points collinear at all, any four do). So the test is
+    ``max_collinear ≥ N − 1``.
+    """
+    pts = np.asarray(object_points, dtype=np.float64)
+    n = len(pts)
+    return n < MIN_POINTS or max_collinear(pts[:, :2], tol) >= n - 1
+
+
+def _grey(image):
+    image = np.asarray(image)
+    if image.ndim == 3:
+        check_array("image", image, (None, None, 3), np.uint8)
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    return check_array("image", image, (None, None), np.uint8)
+
+
+class BoardDetector:
+    """Finds a marker board in images from one calibrated camera.
+
+    Parameters
+    ----------
+    board : BoardSpec
+        Kind 'charuco' or 'grid'.
+    calibration : CameraCalibration
+        Intrinsics of the camera; with a ChArUco board OpenCV uses them to interpolate the
+        corners through an approximate pose (better than a local homography under lens
+        distortion), with a grid board to recover missed markers.
+    """
+
+    def __init__(self, board, calibration):
+        if not isinstance(board, BoardSpec):
+            raise InputError("board", f"expected a BoardSpec, got {type(board).__name__}")
+        if not isinstance(calibration, CameraCalibration):
+            raise InputError("calibration",
+                             f"expected a CameraCalibration, got {type(calibration).__name__}")
+        self.board = board
+        self.calibration = calibration
+        self._cv_board = board.cv2_board()
+        self._K = np.asarray(calibration.camera_matrix, dtype=np.float64)
+        self._dist = np.asarray(calibration.dist_coeffs, dtype=np.float64).reshape(1, -1)
+        self._tol = COLLINEAR_TOL_SQUARES * board.square_length_m
+        refine = cv2.aruco.RefineParameters()
+        if board.kind == "charuco":
+            params = cv2.aruco.CharucoParameters()
+            params.cameraMatrix = self._K
+            params.distCoeffs = self._dist
+            # Recovers markers the first pass rejected: on the bundled recording 5 % more
+            # corners, and two more frames with enough of them near the edge of view.
+            params.tryRefineMarkers = True
+            self._detector = cv2.aruco.CharucoDetector(
+                self._cv_board, params, cv2.aruco.DetectorParameters(), refine)
+        else:
+            dparams = cv2.aruco.DetectorParameters()
+            # Grid boards use the marker corners themselves as points: refine them.
+            dparams.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+            self._detector = cv2.aruco.ArucoDetector(self._cv_board.getDictionary(), dparams,
+                                                     refine)
+
+    def detect(self, image):
+        """Detect the board in one image.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 RGB or (H, W) uint8 grey
+            Of the size the calibration belongs to (when the calibration knows its size).
+
+        Returns
+        -------
+        Detection or None
+            None when fewer than four points were found or they cannot fix a pose (all
+            collinear, or all but one on one line).
+
+        Raises
+        ------
+        ShapeError
+            When the image is not 8-bit grey or RGB.
+        InputError
+            When its size differs from the calibration's.
+        """
+        grey = _grey(image)
+        cal = self.calibration
+        if cal.width is not None and cal.height is not None and (
+                grey.shape[1] != cal.width or grey.shape[0] != cal.height):
+            raise InputError("image", f"is {grey.shape[1]}x{grey.shape[0]}, the calibration "
+                                      f"is for {cal.width}x{cal.height}")
+        if self.board.kind == "charuco":
+            corners, ids, _, marker_ids = self._detector.detectBoard(grey)
+            if ids is None or len(ids) < MIN_POINTS:
+                return None
+        else:
+            corners, marker_ids, rejected = self._detector.detectMarkers(grey)
+            if marker_ids is None or len(marker_ids) == 0:
+                return None
+            corners, marker_ids, _, _ = self._detector.refineDetectedMarkers(
+                grey, self._cv_board, corners, marker_ids, rejected, self._K, self._dist)
+            ids = marker_ids
+        obj, img = self._cv_board.matchImagePoints(corners, ids)
+        if obj is None or len(obj) < MIN_POINTS:
+            return None
+        obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
+        # A grid board's points come four per marker, each marker a square: never degenerate.
+        if self.board.kind == "charuco" and is_degenerate(obj, self._tol):
+            return None
+        marker_ids = (np.zeros(0, np.int64) if marker_ids is None
+                      else np.asarray(marker_ids, dtype=np.int64).reshape(-1))
+        return Detection(image_points=np.asarray(img, dtype=np.float64).reshape(-1, 2),
+                         object_points=board_to_world(obj), marker_ids=marker_ids,
+                         n_markers=len(marker_ids))
