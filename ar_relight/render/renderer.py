@@ -1,0 +1,608 @@
+"""Offscreen OpenGL renderer of the relit object and its shadow plane, in the real lens.
+
+Each frame: draw the object (per-vertex scene-linear radiance) and, in a separate pass, the
+shadow plane (per-vertex shadow ratio) into multisampled float targets laid out as the pinhole
+canvas of :class:`~ar_relight.render.distortion.OverlayDistorter`; resolve the samples; read
+back only the rectangle the geometry can cover; warp that onto the distorted camera frame.
+
+Convention
+----------
+Inputs and outputs follow the project's conventions (OpenCV camera frame, ``T_cam_world``,
+pixel centres at integers, images with row 0 at the top, world Z up out of the table).
+OpenGL's conventions stay inside this module and :mod:`ar_relight.render.projection`: the
+canvas is drawn in OpenGL's orientation (window row 0 at the bottom, front faces
+counter-clockwise there, as for the world) and its rows are flipped once, on reading.
+
+*Decision — sub-window rendering.* The canvas rectangle that the projected bounding box of a
+mesh can cover is drawn at the origin of the targets with a projection whose principal point
+is shifted by the rectangle's corner (a whole-pixel shift, so the sample grid is unchanged);
+clearing, resolving (``glBlitFramebuffer`` into a target of about that size) and reading then
+cost the object's area rather than the canvas's.
+
+*Decision — shadow stored as darkening.* The shadow pass writes ``1 − ratio`` into a target
+cleared to 0 and the output is ``1 − (resolved, warped darkening)``: identical to averaging
+the ratio over samples with 1.0 where the plane is absent, but "no plane" then stays exactly
+1.0 through the bilinear warp (a weighted sum of zeros is zero; one of ones need not be one).
+"""
+
+import functools
+import itertools
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ar_relight.core.errors import InputError
+from ar_relight.core.validate import check_array
+from ar_relight.render.distortion import OverlayDistorter
+from ar_relight.render.projection import _projection64, _view64
+
+_MESH_VS = """
+#version 330
+uniform mat4 u_mvp;
+in vec3 in_pos;
+in vec3 in_rad;
+// Interpolated at the pixel centre, also on edge pixels (extrapolated there by under a pixel):
+// llvmpipe's centroid interpolation was measured 1.7e-4 off on constant values.
+out vec3 v_rad;
+void main() {
+    v_rad = in_rad;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+"""
+_MESH_FS = """
+#version 330
+in vec3 v_rad;
+layout(location = 0) out vec4 o_color;
+void main() { o_color = vec4(v_rad, 1.0); }
+"""
+_PLANE_VS = """
+#version 330
+uniform mat4 u_mvp;
+in vec3 in_pos;
+in float in_ratio;
+out float v_dark;
+void main() {
+    v_dark = 1.0 - in_ratio;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+"""
+_PLANE_FS = """
+#version 330
+in float v_dark;
+layout(location = 0) out float o_dark;
+void main() { o_dark = v_dark; }
+"""
+# One triangle covering the viewport, for show(): no vertex buffer needed.
+_IMAGE_VS = """
+#version 330
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+_IMAGE_FS = """
+#version 330
+uniform sampler2D u_image;
+uniform vec2 u_size;
+out vec4 o_color;
+void main() {
+    // Texture row 0 is image row 0 (the top): flip y so the window shows it upright.
+    vec2 uv = gl_FragCoord.xy / u_size;
+    o_color = texture(u_image, vec2(uv.x, 1.0 - uv.y));
+}
+"""
+_RESOLVE_STEP = 64  # resolve targets come in multiples of 64 px, so a handful get reused
+_RESOLVE_CACHE = 6
+
+
+@dataclass
+class RenderOutput:
+    """One rendered frame, distorted to the camera, OpenCV orientation (row 0 at the top).
+
+    Attributes
+    ----------
+    radiance : (height, width, 3) float32
+        Scene-linear radiance premultiplied by coverage (``coverage · radiance``), unclamped.
+    alpha : (height, width) float32
+        Object coverage in [0, 1]; fractional on edges with MSAA.
+    shadow : (height, width) float32 or None
+        Shadow ratio (1.0 where there is no plane or the ratio is 1); None when no shadow
+        plane is set.
+    bbox : tuple of int or None
+        (x0, y0, x1, y1), ends exclusive (``image[y0:y1, x0:x1]``): the box of pixels with
+        alpha > 0 or shadow ≠ 1; None when there are none.
+    timings_ms : dict
+        ``'render'`` (clear, draw, resolve, waited for), ``'read'`` (read back and row flip),
+        ``'distort'`` (warp and assembly of the outputs), milliseconds.
+    """
+
+    radiance: np.ndarray
+    alpha: np.ndarray
+    shadow: np.ndarray | None
+    bbox: tuple | None
+    timings_ms: dict
+
+
+class _Geometry:
+    """One indexed mesh in GL buffers: positions, one per-vertex attribute, faces."""
+
+    def __init__(self, ctx, prog, vertices, faces, attr, attr_name, cull):
+        self.n = len(vertices)
+        self.width = attr.shape[1]
+        self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
+        self.cull = cull
+        self.vbo_pos = ctx.buffer(vertices.tobytes())
+        self.vbo_attr = ctx.buffer(attr.tobytes())
+        self.ibo = ctx.buffer(faces.tobytes())
+        fmt = f"{self.width}f"
+        self.vao = ctx.vertex_array(prog, [(self.vbo_pos, "3f", "in_pos"),
+                                           (self.vbo_attr, fmt, attr_name)],
+                                    index_buffer=self.ibo, index_element_size=4)
+
+    def write_attr(self, attr):
+        self.vbo_attr.write(attr.tobytes())
+
+    def release(self):
+        for o in (self.vao, self.vbo_pos, self.vbo_attr, self.ibo):
+            o.release()
+
+
+class _Target:
+    """A (multisampled) float colour target + depth at canvas size, and its resolve targets."""
+
+    def __init__(self, ctx, size, components, samples):
+        self.ctx, self.components, self.samples = ctx, components, samples
+        self.size = size
+        self.color = ctx.renderbuffer(size, components, samples=samples, dtype="f4")
+        self.depth = ctx.depth_renderbuffer(size, samples=samples)
+        self.fbo = ctx.framebuffer([self.color], self.depth)
+        self._resolved = {}  # (w, h) → (renderbuffer, framebuffer), least recently used first
+
+    def resolved(self, w, h):
+        """The framebuffer holding the resolved (w, h) rectangle at the origin."""
+        if self.samples == 0:
+            return self.fbo
+        key = (min(-(-w // _RESOLVE_STEP) * _RESOLVE_STEP, self.size[0]),
+               min(-(-h // _RESOLVE_STEP) * _RESOLVE_STEP, self.size[1]))
+        entry = self._resolved.pop(key, None)
+        if entry is None:
+            rb = self.ctx.renderbuffer(key, self.components, dtype="f4")
+            entry = (rb, self.ctx.framebuffer([rb]))
+            if len(self._resolved) >= _RESOLVE_CACHE:
+                old = self._resolved.pop(next(iter(self._resolved)))
+                for o in reversed(old):
+                    o.release()
+        self._resolved[key] = entry
+        # Blits the origin-anchored min(src, dst) rectangle: exactly the sub-window drawn.
+        self.ctx.copy_framebuffer(entry[1], self.fbo)
+        return entry[1]
+
+    def release(self):
+        for rb, fb in self._resolved.values():
+            fb.release()
+            rb.release()
+        self._resolved.clear()
+        for o in (self.fbo, self.color, self.depth):
+            o.release()
+
+
+def _gl(method):
+    """Run a method with the renderer's context current, and release it after.
+
+    Several renderers may coexist and GL calls go to whichever context is current; and an
+    EGL context can be current on one thread at a time, so a renderer built on one thread and
+    used on another (the pipeline's video thread) needs it released between calls. Entering
+    and leaving ``with ctx:`` does both. Not reentrant: glcontext keeps one saved context, so
+    decorated methods never call each other.
+    """
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if self._ctx is None:
+            raise InputError("renderer", "used after release()")
+        with self._ctx:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
+def _float_array(name, a, shape):
+    """A C-contiguous float32 copy for GL, checked finite (cast once, at the boundary)."""
+    a = check_array(name, a, shape, finite=True)
+    return np.ascontiguousarray(a, np.float32)
+
+
+def _mesh_arrays(vertices, faces):
+    vertices = _float_array("vertices", vertices, (None, 3))
+    faces = check_array("faces", faces, (None, 3))
+    if faces.dtype.kind not in "iu":
+        raise InputError("faces", f"expected integer vertex indices, got dtype {faces.dtype}")
+    if len(vertices) == 0 or len(faces) == 0:
+        raise InputError("mesh", f"empty mesh: {len(vertices)} vertices, {len(faces)} faces")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError("faces", f"indices must lie in [0, {len(vertices)}), got "
+                                  f"[{faces.min()}, {faces.max()}]")
+    return vertices, np.ascontiguousarray(faces, np.int32)
+
+
+def _nonzero_box(mask, x0, y0):
+    """(x0, y0, x1, y1), ends exclusive, of a mask's True pixels offset by (x0, y0); or None."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return None
+    return (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
+
+
+class Renderer:
+    """Offscreen (EGL) moderngl renderer of an object and a shadow plane into a real lens.
+
+    Parameters
+    ----------
+    width, height : int
+        Camera frame size in pixels.
+    K : (3, 3) array_like
+        OpenCV intrinsics of the camera, pixels.
+    dist : array_like or None
+        OpenCV distortion coefficients; the overlay is rendered on a pinhole canvas and
+        warped into this lens (see :class:`~ar_relight.render.distortion.OverlayDistorter`).
+    samples : int
+        MSAA samples per pixel; 0 or 1 render without multisampling (binary coverage).
+    near, far : float
+        Clip distances along the optical axis, metres.
+    window : bool
+        Create the OpenGL context on a visible window (needs a display and the ``glfw``
+        package; :meth:`show` draws an image there) instead of offscreen EGL. Rendering is
+        offscreen either way.
+    roi : bool, keyword-only
+        Draw, resolve and read only the canvas rectangle each mesh's projected bounding box
+        can cover (default); False always processes the whole canvas (for tests).
+    debug : bool, keyword-only
+        Check ``ctx.error`` after every :meth:`render` and raise ``RuntimeError`` on an error.
+
+    Raises
+    ------
+    InputError
+        For an impossible sample count, a context or window that cannot be created.
+    """
+
+    def __init__(self, width, height, K, dist, samples=4, near=0.01, far=20.0, window=False,
+                 *, roi=True, debug=False):
+        self.distorter = OverlayDistorter(K, dist, width, height)
+        self.width, self.height = self.distorter.width, self.distorter.height
+        _projection64(self.distorter.canvas_K, 1, 1, near, far)  # validates near and far
+        self.near, self.far = float(near), float(far)
+        self.roi, self.debug = bool(roi), bool(debug)
+        samples = int(samples)
+        if samples < 0:
+            raise InputError("samples", f"must be ≥ 0, got {samples}")
+        self._ctx = None
+        self._window = None
+        self._geoms, self._targets, self._progs = {}, {}, {}
+        self._image_tex = None
+        import moderngl
+
+        self._mgl = moderngl
+        self._ctx = self._create_context(window)
+        try:
+            ctx = self._ctx
+            if samples > ctx.max_samples:
+                raise InputError("samples", f"{samples} exceeds this OpenGL's maximum of "
+                                            f"{ctx.max_samples}")
+            self.samples = samples if samples > 1 else 0
+            with ctx:  # released on leaving, for use from any thread (see _gl)
+                self._progs = {
+                    "mesh": ctx.program(vertex_shader=_MESH_VS, fragment_shader=_MESH_FS),
+                    "plane": ctx.program(vertex_shader=_PLANE_VS, fragment_shader=_PLANE_FS),
+                }
+                self._targets = {"mesh": _Target(ctx, self.distorter.canvas_size, 4,
+                                                 self.samples)}
+        except BaseException:
+            self.release()
+            raise
+
+    # -- context ----------------------------------------------------------------------------
+
+    def _create_context(self, window):
+        mgl = self._mgl
+        if not window:
+            try:
+                return mgl.create_context(standalone=True, backend="egl", require=330)
+            except Exception as e:  # the driver's own words are the useful part
+                raise InputError("renderer", f"cannot create an offscreen EGL OpenGL 3.3 "
+                                             f"context: {e}") from None
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise InputError("window", "no display (DISPLAY and WAYLAND_DISPLAY are unset); "
+                                       "render offscreen with window=False")
+        try:
+            import glfw
+        except ImportError:
+            raise InputError("window", "no display support: a visible window needs the glfw "
+                                       "package; render offscreen with window=False") from None
+        if not glfw.init():
+            raise InputError("window", "no display: GLFW could not be initialised")
+        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+        glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
+        win = glfw.create_window(self.width, self.height, "ar-relight", None, None)
+        if not win:
+            glfw.terminate()
+            raise InputError("window", "no display: GLFW could not create an OpenGL 3.3 window")
+        glfw.make_context_current(win)
+        try:
+            ctx = mgl.create_context(require=330)
+        except Exception as e:
+            glfw.destroy_window(win)
+            glfw.terminate()
+            raise InputError("window", f"no display: the window's OpenGL context cannot be "
+                                       f"used: {e}") from None
+        self._window = (glfw, win)
+        return ctx
+
+    @property
+    def context(self):
+        """The ``moderngl.Context`` (for error checks and tests), None after :meth:`release`.
+        It is current only inside the renderer's calls: use it directly within
+        ``with r.context:``, and call no renderer method inside that block (see :func:`_gl`).
+        One thread at a time may use a renderer; any thread may."""
+        return self._ctx
+
+    def release(self):
+        """Free every GL object, the context and the window; safe to call twice."""
+        if self._ctx is not None:
+            with self._ctx:  # objects are deleted in their own context
+                for g in self._geoms.values():
+                    g.release()
+                for t in self._targets.values():
+                    t.release()
+                for p in self._progs.values():
+                    p.release()
+                if self._image_tex is not None:
+                    for o in self._image_tex[1:]:
+                        o.release()
+            self._ctx.release()
+        self._ctx, self._geoms, self._targets, self._progs = None, {}, {}, {}
+        self._image_tex = None
+        if self._window is not None:
+            glfw, win = self._window
+            glfw.destroy_window(win)
+            glfw.terminate()
+            self._window = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    # -- scene ------------------------------------------------------------------------------
+
+    @_gl
+    def set_mesh(self, vertices, faces, closed):
+        """Set the object's mesh (its radiance is reset to zero until :meth:`set_radiance`).
+
+        Parameters
+        ----------
+        vertices : (N, 3) array_like
+            World frame, metres.
+        faces : (F, 3) int array_like
+            Vertex indices, counter-clockwise seen from outside.
+        closed : bool
+            True: a closed surface, back faces culled. False: an open surface, both sides
+            drawn.
+        """
+        vertices, faces = _mesh_arrays(vertices, faces)
+        self._set_geometry("mesh", vertices, faces, np.zeros((len(vertices), 3), np.float32),
+                           "in_rad", bool(closed))
+
+    @_gl
+    def set_radiance(self, radiance):
+        """Per-vertex radiance, (N, 3) scene-linear RGB, interpolated perspective-correctly
+        across triangles and written unclamped."""
+        g = self._geoms.get("mesh")
+        if g is None:
+            raise InputError("radiance", "set_mesh() first")
+        g.write_attr(_float_array("radiance", radiance, (g.n, 3)))
+
+    @_gl
+    def set_shadow_plane(self, vertices, faces, ratio):
+        """Set the shadow plane: a mesh on the table (world z = 0) and its per-vertex ratio.
+
+        Parameters
+        ----------
+        vertices : (M, 3) array_like
+            World frame, metres.
+        faces : (F, 3) int array_like
+        ratio : (M,) array_like
+            Shadow ratio (shadowed / unshadowed irradiance of the table), interpolated across
+            triangles; the frame is multiplied by it where the plane is seen.
+        """
+        vertices, faces = _mesh_arrays(vertices, faces)
+        ratio = _float_array("ratio", ratio, (len(vertices),))
+        if "plane" not in self._targets:
+            self._targets["plane"] = _Target(self._ctx, self.distorter.canvas_size, 1,
+                                             self.samples)
+        self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
+
+    @_gl
+    def update_shadow_ratio(self, ratio):
+        """Replace the shadow plane's per-vertex ratio, (M,)."""
+        g = self._geoms.get("plane")
+        if g is None:
+            raise InputError("ratio", "set_shadow_plane() first")
+        g.write_attr(_float_array("ratio", ratio, (g.n,)))
+
+    @_gl
+    def clear_shadow_plane(self):
+        """Remove the shadow plane (:meth:`render` then returns ``shadow=None``)."""
+        g = self._geoms.pop("plane", None)
+        if g is not None:
+            g.release()
+
+    def _set_geometry(self, name, vertices, faces, attr, attr_name, cull):
+        old = self._geoms.pop(name, None)
+        if old is not None:
+            old.release()
+        self._geoms[name] = _Geometry(self._ctx, self._progs[name], vertices, faces, attr,
+                                      attr_name, cull)
+
+    # -- rendering --------------------------------------------------------------------------
+
+    def _canvas_roi(self, g, T):
+        """Canvas box (x0, y0, x1, y1) that mesh ``g`` can cover at pose T, or None."""
+        corners = np.array(list(itertools.product(*zip(g.lo, g.hi, strict=True))), np.float64)
+        cam = corners @ T[:3, :3].T + T[:3, 3]
+        z = cam[:, 2]
+        if z.max() < self.near or z.min() > self.far:  # wholly outside the depth range
+            return None
+        cw, ch = self.distorter.canvas_size
+        if not self.roi or z.min() <= self.near:  # crosses the near plane: no bound
+            return (0, 0, cw, ch)
+        # In front of the camera the projected box lies in the hull of its projected corners.
+        # MSAA samples sit within half a pixel of a pixel's centre: pad 0.5 and one more pixel.
+        uv = cam @ self.distorter.canvas_K.T
+        uv = uv[:, :2] / uv[:, 2:]
+        x0 = max(int(np.floor(uv[:, 0].min() - 0.5)) - 1, 0)
+        y0 = max(int(np.floor(uv[:, 1].min() - 0.5)) - 1, 0)
+        x1 = min(int(np.ceil(uv[:, 0].max() + 0.5)) + 2, cw)
+        y1 = min(int(np.ceil(uv[:, 1].max() + 0.5)) + 2, ch)
+        return (x0, y0, x1, y1) if x0 < x1 and y0 < y1 else None
+
+    def _render_layer(self, name, T, V, timings):
+        """Draw, resolve, read and warp one mesh; (frame part, frame box) or None."""
+        g, target, mgl = self._geoms[name], self._targets[name], self._mgl
+        roi = self._canvas_roi(g, T)
+        if roi is None:
+            return None
+        x0, y0, x1, y1 = roi
+        w, h = x1 - x0, y1 - y0
+        K = self.distorter.canvas_K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        mvp = _projection64(K, w, h, self.near, self.far) @ V
+        t0 = time.perf_counter()
+        self._progs[name]["u_mvp"].write(np.ascontiguousarray(mvp.T, np.float32).tobytes())
+        ctx = self._ctx
+        target.fbo.use()
+        target.fbo.viewport = (0, 0, w, h)
+        target.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, w, h))
+        ctx.enable_only(mgl.DEPTH_TEST | (mgl.CULL_FACE if g.cull else mgl.NOTHING))
+        ctx.front_face, ctx.cull_face = "ccw", "back"  # see projection's Convention: Winding
+        g.vao.render(mgl.TRIANGLES)
+        src = target.resolved(w, h)
+        ctx.finish()  # so that 'render' is the GL work, not just its submission
+        t1 = time.perf_counter()
+        c = target.components
+        buf = np.empty((h, w, c), np.float32)
+        src.read_into(buf, viewport=(0, 0, w, h), components=c, dtype="f4")
+        part = np.ascontiguousarray(buf[::-1])  # GL rows run bottom-up
+        t2 = time.perf_counter()
+        out = self.distorter.apply_roi(part, roi, 0.0)
+        t3 = time.perf_counter()
+        timings["render"] += 1e3 * (t1 - t0)
+        timings["read"] += 1e3 * (t2 - t1)
+        timings["distort"] += 1e3 * (t3 - t2)
+        return None if out[0] is None else out
+
+    @_gl
+    def render(self, T_cam_world):
+        """Render the object and the shadow plane seen from a pose.
+
+        Parameters
+        ----------
+        T_cam_world : (4, 4) array_like
+            World → OpenCV camera frame, metres.
+
+        Returns
+        -------
+        RenderOutput
+        """
+        T = check_array("T_cam_world", T_cam_world, (4, 4), finite=True).astype(np.float64)
+        V = _view64(T)
+        H, W = self.height, self.width
+        timings = {"render": 0.0, "read": 0.0, "distort": 0.0}
+        radiance = np.zeros((H, W, 3), np.float32)
+        alpha = np.zeros((H, W), np.float32)
+        shadow = None
+        boxes = []
+        if "mesh" in self._geoms:
+            part = self._render_layer("mesh", T, V, timings)
+            if part is not None:
+                t = time.perf_counter()
+                img, (fx0, fy0, fx1, fy1) = part
+                radiance[fy0:fy1, fx0:fx1] = img[..., :3]
+                # Bilinear weights may sum to 1 ± 1 ulp: keep coverage in [0, 1].
+                alpha[fy0:fy1, fx0:fx1] = np.clip(img[..., 3], 0.0, 1.0)
+                boxes.append(_nonzero_box(img[..., 3] > 0, fx0, fy0))
+                timings["distort"] += 1e3 * (time.perf_counter() - t)
+        if "plane" in self._geoms:
+            shadow = np.ones((H, W), np.float32)
+            part = self._render_layer("plane", T, V, timings)
+            if part is not None:
+                t = time.perf_counter()
+                img, (fx0, fy0, fx1, fy1) = part
+                ratio = 1.0 - img[..., 0]
+                shadow[fy0:fy1, fx0:fx1] = ratio
+                boxes.append(_nonzero_box(ratio != 1.0, fx0, fy0))
+                timings["distort"] += 1e3 * (time.perf_counter() - t)
+        if self.debug:
+            err = self._ctx.error
+            if err != "GL_NO_ERROR":
+                raise RuntimeError(f"OpenGL error after render: {err}")
+        boxes = [b for b in boxes if b is not None]
+        bbox = None
+        if boxes:
+            b = np.array(boxes)
+            bbox = (int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()),
+                    int(b[:, 3].max()))
+        return RenderOutput(radiance, alpha, shadow, bbox, timings)
+
+    # -- display ----------------------------------------------------------------------------
+
+    def _draw_image(self, fbo, image):
+        """Draw an image (row 0 at the top) over the whole of ``fbo``, upright (call with the
+        context current)."""
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype not in (
+                np.uint8, np.float32):
+            raise InputError("image", f"expected (H, W, 3|4) uint8 or float32, got "
+                                      f"{tuple(image.shape)} {image.dtype}")
+        h, w, c = image.shape
+        dtype = "f1" if image.dtype == np.uint8 else "f4"
+        key = (w, h, c, dtype)
+        if self._image_tex is None or self._image_tex[0] != key:
+            if self._image_tex is not None:
+                for o in self._image_tex[1:]:
+                    o.release()
+            ctx = self._ctx
+            prog = ctx.program(vertex_shader=_IMAGE_VS, fragment_shader=_IMAGE_FS)
+            tex = ctx.texture((w, h), c, dtype=dtype)
+            tex.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            self._image_tex = (key, tex, ctx.vertex_array(prog, []), prog)
+        _, tex, vao, prog = self._image_tex
+        tex.write(np.ascontiguousarray(image).tobytes())
+        fbo.use()
+        fbo.viewport = (0, 0, *fbo.size)
+        prog["u_size"].value = tuple(float(s) for s in fbo.size)
+        tex.use(location=0)
+        self._ctx.enable_only(self._mgl.NOTHING)
+        vao.render(self._mgl.TRIANGLES, vertices=3)
+
+    @_gl
+    def show(self, image):
+        """Show an image in the window (``window=True`` only).
+
+        Parameters
+        ----------
+        image : (H, W, 3|4) uint8 or float32
+            Display-encoded (e.g. an sRGB composite in [0, 1]), row 0 at the top; scaled to
+            the window.
+        """
+        if self._window is None:
+            raise InputError("window", "show() needs Renderer(window=True)")
+        glfw, win = self._window
+        self._draw_image(self._ctx.screen, image)
+        glfw.swap_buffers(win)
+        glfw.poll_events()
