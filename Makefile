@@ -15,16 +15,16 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job on the bundled recording. Replay (track, render, composite) is not in this
-# version yet, so this runs the stages that exist: calibrating both cameras, capturing the
-# room's light from the first probe sequence, relighting the demo object under it.
+# The main job on the bundled recording: calibrate both cameras from their ChArUco images,
+# capture the room's light, relight the demo object, then replay the whole session (track,
+# relight at each probe sequence, render, composite with the shadow) into out/replay/.
 demo: install
-	@echo "ar-relight demo: replay is not in this version yet; running the stages that exist on $(RECORDING): calibrate, capture, relight"
 	@mkdir -p out
 	$(BIN)/ar-relight calibrate $(RECORDING) --camera ar --out out/ar_camera.yml
 	$(BIN)/ar-relight calibrate $(RECORDING) --camera probe --dist-model k1k2 --out out/probe_camera.yml
 	$(BIN)/ar-relight capture $(RECORDING) --out out/env.exr --preview out/env.png
 	$(BIN)/ar-relight relight torus_knot out/env.exr --out out/torus_knot_relit.npz
+	$(BIN)/ar-relight replay $(RECORDING) --mesh torus_knot --out out/replay
 
 test: install
 	$(BIN)/python -m pytest -q

@@ -7,6 +7,7 @@ file and exit with status 2; they never show a traceback. ``--verbose`` turns on
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -18,7 +19,6 @@ log = logging.getLogger("ar_relight")
 # Subcommands whose stage is not in this version yet: they parse their arguments (so --help
 # documents them) and then say plainly that the stage is missing.
 _PLANNED = {
-    "replay": "track, render and composite a recorded session",
     "live": "live camera in, browser viewer out",
 }
 
@@ -294,6 +294,90 @@ def _cmd_relight(args):
     return 0
 
 
+def _parse_xy(text, flag):
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(flag, f"expected X,Y in metres, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InputError(flag, f"expected finite metres, got {text!r}")
+    return x, y
+
+
+def _cmd_replay(args):
+    from ar_relight.bench.replay import evaluate, truth_frames
+    from ar_relight.core.recording import load_recording
+    from ar_relight.core.sphere_map import check_grid
+    from ar_relight.pipeline import Replay, ReplayOptions, write_outputs
+    from ar_relight.relight.paper import check_sources
+    from ar_relight.sinks import VideoSink
+
+    check_grid(args.grid, "--grid")
+    check_sources(args.sources, "--sources")
+    if args.samples not in (0, 1, 2, 4, 8):
+        raise InputError("--samples", f"expected 0, 1, 2, 4 or 8, got {args.samples}")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError("--max-frames", f"expected at least 1, got {args.max_frames}")
+    placement = _parse_xy(args.at, "--at") if args.at else None
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", f"{out} exists and is not a folder")
+    rec = load_recording(args.recording)
+    keep = truth_frames(rec) if not args.no_truth else ()
+    opts = ReplayOptions(grid=args.grid, sources=args.sources, shadow=not args.no_shadow,
+                         hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
+                         placement=placement, max_frames=args.max_frames, keep_frames=keep)
+    replay = Replay(rec, args.mesh, opts)
+    print(f"{rec.name}: {len(rec.ar_frames)} frames at {replay.size[0]}x{replay.size[1]}, "
+          f"{len(rec.probe_sequences)} probe sequences; {replay.mesh.name} "
+          f"{len(replay.vertices):,} vertices; shadow "
+          f"{'on' if replay.plane is not None else 'skipped'}; set up in "
+          f"{replay.setup_s:.1f} s")
+    bar = None
+    if sys.stderr.isatty():
+        from ar_relight.core.progress import progress
+
+        bar = progress(total=opts.max_frames or len(rec.ar_frames), desc="replay",
+                       unit="frame")
+    with VideoSink(out / "composite.mp4", replay.fps, replay.size) as sink:
+        result = replay.run(sink, on_frame=(lambda i, n: bar.update(1)) if bar else None)
+    if bar is not None:
+        bar.close()
+    ev = None if args.no_truth else evaluate(replay, result)
+    write_outputs(result, out, f"ar-relight replay: {rec.name}")
+    s = result.summary
+    print(f"  {s['frames_written']} frames in {s['wall_s']:.1f} s ({s['fps']:.1f} fps); "
+          f"tracked {s['tracked']}, held {s['held']}, lost {s['lost']}, behind the camera "
+          f"{s['behind_camera']}, not decodable {s['decode_failed']}")
+    for e in result.lighting:
+        if e.get("skipped"):
+            print(f"  {e['sequence']}: {e['skipped']}")
+        elif e.get("latency_ms") is not None:
+            print(f"  {e['sequence']}: lighting v{e['version']} first shown at frame "
+                  f"{e['first_frame']}, {e['latency_ms']:.0f} ms after the sequence was "
+                  f"available (capture {e['timings_ms']['capture_ms']:.0f} ms, lighting "
+                  f"{e['timings_ms']['lighting_ms']:.0f} ms, shading "
+                  f"{e['timings_ms']['shade_ms']:.0f} ms)")
+    if ev:
+        if "rotation_median_deg" in ev:
+            print(f"  pose vs truth ({ev['pose_frames']} frames): rotation median "
+                  f"{ev['rotation_median_deg']:.3f} deg, translation median "
+                  f"{ev['translation_median_m'] * 1e3:.2f} mm")
+        if "object_rel_rms_median" in ev:
+            print(f"  composite vs truth ({len(ev['composites'])} frames, median): object "
+                  f"{ev['object_rel_rms_median']:.1%} rel. RMS, "
+                  f"{ev['object_levels_median']:.1f} levels, mean "
+                  f"{ev['object_mean_rel_median']:+.1%}; shadow "
+                  f"{ev.get('shadow_rel_rms_median', float('nan')):.1%}, "
+                  f"{ev.get('shadow_levels_median', float('nan')):.1f} levels (bare frame "
+                  f"{ev.get('shadow_bare_rel_rms_median', float('nan')):.1%})")
+        from ar_relight.core.atomic import write_json
+
+        write_json(out / "truth_errors.json", ev)
+    print(f"wrote {out / 'composite.mp4'}, {out / 'frames.csv'}, {out / 'report.html'}")
+    return 0
+
+
 def _cmd_bench(args):
     from ar_relight.bench import run_benchmark
 
@@ -396,8 +480,32 @@ def build_parser():
                          "two-chart frame needs none)")
     rl.set_defaults(func=_cmd_relight)
 
+    rp = sub.add_parser("replay", help="track, relight, render and composite a recorded "
+                                       "session → composite.mp4, frames.csv, report.html")
+    rp.add_argument("recording", help="recording folder (with manifest.json)")
+    rp.add_argument("--mesh", required=True, help="mesh file (metres, Z up, resting on z = 0) "
+                                                  "or a demo object name")
+    rp.add_argument("--out", required=True, help="output folder")
+    rp.add_argument("--at", help="where the mesh's origin goes on the board, X,Y metres in the "
+                                 "world frame (default: the board's centre)")
+    rp.add_argument("--grid", type=int, default=32, help="lighting normal grid G (default 32)")
+    rp.add_argument("--sources", type=int, default=16,
+                    help="brightest pixels shaded as point sources (default 16)")
+    rp.add_argument("--samples", type=int, default=4, help="MSAA samples (default 4)")
+    rp.add_argument("--hold", type=float, default=0.25,
+                    help="seconds to keep the last pose when the board is lost, then hide the "
+                         "object (default 0.25)")
+    rp.add_argument("--no-filter", action="store_true", help="render raw poses (no One-Euro "
+                                                             "filter)")
+    rp.add_argument("--no-shadow", action="store_true", help="leave out the shadow pass")
+    rp.add_argument("--no-truth", action="store_true",
+                    help="do not compare with the recording's truth/ even if it has one")
+    rp.add_argument("--max-frames", type=int, help="replay only the first N frames")
+    rp.set_defaults(func=_cmd_replay)
+
     b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")
-    b.add_argument("name", help="which benchmark: precompute, capture, accuracy, relight")
+    b.add_argument("name", help="which benchmark: precompute, capture, accuracy, relight, "
+                                "replay")
     b.add_argument("--out", default="out/bench", help="folder for the results (default "
                                                       "out/bench)")
     b.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up "

@@ -29,8 +29,14 @@ def _relight(out_dir, args):
     return relight.run(out_dir, quick=args.quick)
 
 
+def _replay(out_dir, args):
+    from ar_relight.bench import replay
+
+    return replay.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
-              "relight": _relight}
+              "relight": _relight, "replay": _replay}
 
 
 def run_benchmark(name, out_dir, args):

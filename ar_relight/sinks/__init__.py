@@ -1,0 +1,7 @@
+"""Sinks: where composited frames and their metrics go (video file, metrics CSV, report)."""
+
+from ar_relight.sinks.metrics import write_frames_csv
+from ar_relight.sinks.report import write_report
+from ar_relight.sinks.video import VideoSink
+
+__all__ = ["VideoSink", "write_frames_csv", "write_report"]

@@ -1,0 +1,201 @@
+"""`ar-relight replay` on the bundled recording, end to end, and its handling of bad input."""
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from ar_relight.cli import main
+from ar_relight.core.errors import InputError
+from ar_relight.pipeline import behind_camera, place_mesh
+from ar_relight.prt.mesh import load_mesh
+from ar_relight.sinks import VideoSink
+
+from conftest import RECORDING
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("replay")
+    assert main(["replay", str(RECORDING), "--mesh", "torus_knot", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "frames.csv").read_text().splitlines()))
+    return out, rows, json.loads((out / "truth_errors.json").read_text())
+
+
+def test_outputs_complete(replayed, recording):
+    out, rows, _ = replayed
+    assert sorted(p.name for p in out.iterdir()) == ["composite.mp4", "frames.csv",
+                                                      "report.html", "truth_errors.json"]
+    cap = cv2.VideoCapture(str(out / "composite.mp4"))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    cap.release()
+    assert n == len(recording.ar_frames) == len(rows) and size == (640, 480)
+    assert [int(r["frame"]) for r in rows] == list(range(len(rows)))
+    for key in ("timestamp_s", "status", "lighting_version", "rvec_x", "tvec_z_m",
+                "detect_ms", "render_ms", "composite_ms", "encode_ms"):
+        assert key in rows[0]
+    html = (out / "report.html").read_text()
+    assert html.count("<img") >= 3  # frame time, lighting latency, pose error
+
+
+def test_lighting_changes_once_and_in_order(replayed, recording):
+    _, rows, _ = replayed
+    versions = [int(r["lighting_version"]) for r in rows if r["status"] == "tracked"]
+    assert versions[0] == 1 and versions[-1] == 2
+    assert np.all(np.diff(versions) >= 0)  # never back to an older lighting
+    second = recording.probe_sequences[1]
+    first_v2 = min(int(r["frame"]) for r in rows if r["lighting_version"] == "2")
+    # Not before the sequence was complete; within the lighting rebuild's time after it
+    # (a few hundred ms is ten frames at 30 fps; 30 frames = 1 s is a broken worker).
+    assert recording.ar_frames[first_v2].timestamp_s >= second.complete_s
+    assert recording.ar_frames[first_v2].timestamp_s < second.complete_s + 1.0
+
+
+def test_object_changes_colour_with_the_light(replayed):
+    out, rows, _ = replayed
+    cap = cv2.VideoCapture(str(out / "composite.mp4"))
+    frames = []
+    for _ in range(len(rows)):
+        frames.append(cap.read()[1])
+    cap.release()
+    # Same view just before and well after the new lighting: the object's pixels (where the
+    # composite departs from the bare recorded frame) change colour, the table does not.
+    bare = cv2.VideoCapture(str(RECORDING / "ar" / "frames.avi"))
+    raw = [bare.read()[1] for _ in range(len(rows))]
+    bare.release()
+    first_v2 = min(int(r["frame"]) for r in rows if r["lighting_version"] == "2")
+
+    def chroma(i):  # mean colour of the object's pixels, as shares of B + G + R
+        mask = np.abs(frames[i].astype(int) - raw[i]).sum(axis=2) > 40
+        assert mask.sum() > 2000
+        c = frames[i][mask].mean(axis=0)
+        return c / c.sum()
+
+    # The change across the lighting switch is far larger than between two frames six
+    # frames apart under one lighting (the view moves; the light does not).
+    same = np.abs(chroma(first_v2 - 1) - chroma(first_v2 - 7)).max()
+    switch = np.abs(chroma(first_v2 + 5) - chroma(first_v2 - 1)).max()
+    assert switch > 3 * same, (switch, same)
+
+
+def test_pose_and_composite_against_truth(replayed):
+    _, _, ev = replayed
+    # Issue targets at ~0.5 m: median rotation <= 0.5 deg, translation <= 2 mm.
+    assert ev["rotation_median_deg"] <= 0.5
+    assert ev["translation_median_m"] <= 0.002
+    # Object: bias of the mean within 10 %: AR response (<= 3 % per channel), capture
+    # (~1 %), grid relighting (~2 %), and the video coding's shift of means (up to 1.9
+    # levels, ~2 % at the object's levels) add to about 8 % at worst.
+    assert abs(ev["object_mean_rel_median"]) < 0.10, ev["object_mean_rel_median"]
+    # Shadow: the composite is closer to the truth than the bare frame by a wide margin.
+    assert ev["shadow_rel_rms_median"] < 0.5 * ev["shadow_bare_rel_rms_median"]
+    assert len(ev["composites"]) >= 10
+
+
+def test_mesh_far_larger_than_the_board(recording):
+    mesh = load_mesh("torus_knot")
+    mesh.vertices = mesh.vertices * 100.0  # a mesh in centimetres read as metres
+    with pytest.raises(InputError, match=r"across.*metres"):
+        place_mesh(mesh, recording.board)
+
+
+def test_behind_camera():
+    v = np.array([[0, 0, 0], [0.1, 0.1, 0.1]], np.float32)
+    T = np.eye(4)
+    T[2, 3] = 0.5
+    assert not behind_camera(v, T)
+    T[2, 3] = -0.5
+    assert behind_camera(v, T)
+
+
+def _short_recording(tmp_path, recording, n_video, n_listed, calib=None):
+    """A copy of the bundled recording's manifest whose video has n_video frames and whose
+    manifest lists n_listed (the rest cannot be decoded)."""
+    m = json.loads((RECORDING / "manifest.json").read_text())
+    src = cv2.VideoCapture(str(RECORDING / "ar" / "frames.avi"))
+    (tmp_path / "ar").mkdir()
+    w = cv2.VideoWriter(str(tmp_path / "ar" / "frames.avi"), cv2.VideoWriter_fourcc(*"MJPG"),
+                        30, (640, 480))
+    for _ in range(n_video):
+        w.write(src.read()[1])
+    w.release()
+    src.release()
+
+    def absolute(rel):
+        return str((RECORDING / rel).resolve())
+
+    for s in m["probe_sequences"]:
+        for v in s["views"]:
+            for f in v["frames"]:
+                f["file"] = absolute(f["file"])
+    for s in m.get("response_sequences", []):
+        for f in s["frames"]:
+            f["file"] = absolute(f["file"])
+    m["calibration_sequences"] = []
+    m["ar_camera"]["calibration"] = calib or absolute(m["ar_camera"]["calibration"])
+    m["probe_camera"]["calibration"] = absolute(m["probe_camera"]["calibration"])
+    m["ar_camera"]["frames"] = m["ar_camera"]["frames"][:n_listed]
+    m.pop("truth")
+    (tmp_path / "manifest.json").write_text(json.dumps(m))
+    return tmp_path
+
+
+def test_undecodable_frames_are_skipped_and_counted(tmp_path, recording, capsys):
+    (tmp_path / "rec").mkdir()
+    rec = _short_recording(tmp_path / "rec", recording, 4, 7)
+    out = tmp_path / "out"
+    assert main(["replay", str(rec), "--mesh", "torus_knot", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "frames.csv").read_text().splitlines()))
+    assert [r["status"] for r in rows[4:]] == ["decode_failed"] * 3
+    assert "not decodable 3" in capsys.readouterr().out
+    cap = cv2.VideoCapture(str(out / "composite.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 4
+    cap.release()
+
+
+def test_calibration_of_another_size(tmp_path, recording, capsys):
+    from ar_relight.core.calibration import read_calibration, write_calibration
+
+    cal = read_calibration(recording.ar_calibration)
+    cal.width, cal.height = 320, 240
+    write_calibration(tmp_path / "small.yml", cal)
+    (tmp_path / "rec").mkdir()
+    rec = _short_recording(tmp_path / "rec", recording, 2, 2, str(tmp_path / "small.yml"))
+    out = tmp_path / "out"
+    assert main(["replay", str(rec), "--mesh", "torus_knot", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "320x240" in err and "640x480" in err and "small.yml" in err
+    assert not (out / "composite.mp4").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--samples", "3"], "--samples"),
+    (["--at", "left"], "--at"),
+    (["--grid", "1"], "--grid"),
+    (["--max-frames", "0"], "--max-frames"),
+])
+def test_bad_flags(tmp_path, capsys, args, message):
+    code = main(["replay", str(RECORDING), "--mesh", "torus_knot", "--out",
+                 str(tmp_path / "o"), *args])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_interrupted_video_leaves_nothing(tmp_path):
+    frame = np.zeros((48, 64, 3), np.uint8)
+    with pytest.raises(KeyboardInterrupt), VideoSink(tmp_path / "c.mp4", 30, (64, 48)) as sink:
+        sink.write(frame)
+        raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+    with VideoSink(tmp_path / "c.mp4", 30, (64, 48)) as sink:
+        for _ in range(3):
+            sink.write(frame)
+    assert [p.name for p in tmp_path.iterdir()] == ["c.mp4"]
+    with pytest.raises(InputError, match=r"\(48, 64, 3\) uint8, got \(10, 10, 3\)"), \
+            VideoSink(tmp_path / "d.mp4", 30, (64, 48)) as sink:
+        sink.write(np.zeros((10, 10, 3), np.uint8))
+    assert not (tmp_path / "d.mp4").exists()
