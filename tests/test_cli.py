@@ -6,7 +6,7 @@ import pytest
 
 from conftest import RECORDING, ROOT
 
-PLANNED = ["replay", "live"]
+PLANNED = ["live"]
 
 
 def run(*args, cwd=ROOT):
@@ -81,3 +81,7 @@ def test_calibrate_reproduces_the_committed_calibration(tmp_path, recording):
     assert abs(mine.fx - committed.fx) < 1e-6 * committed.fx
     _one_line_error(run("calibrate", str(RECORDING), "--camera", "thermal", "--out",
                         str(out)), "--camera", "has: ar, probe")
+
+
+def test_replay_missing_arguments_one_line():
+    _one_line_error(run("replay"), "recording", "--mesh", "--out")
