@@ -422,8 +422,9 @@ class Renderer:
         vertices, faces = _mesh_arrays(vertices, faces)
         ratio = _float_array("ratio", ratio, (len(vertices),))
         if "plane" not in self._targets:
-            self._targets["plane"] = _Target(self._ctx, self.distorter.canvas_size, 1,
-                                             self.samples)
+            # No multisampling: the ratio is smooth inside and 1 at the plane's rim, so there
+            # is no edge to antialias (the object's own edges come from its pass).
+            self._targets["plane"] = _Target(self._ctx, self.distorter.canvas_size, 1, 0)
         self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
 
     @_gl
