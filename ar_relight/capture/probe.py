@@ -4,6 +4,7 @@ The reprojection operator depends only on the camera, the rig angles and the map
 :class:`ProbeCapture` keeps the ones it has built and a live session pays for it once.
 """
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -69,17 +70,38 @@ class ProbeCapture:
                      2 * self.height, self.height, time.perf_counter() - t0)
         return self._operators[key]
 
-    def capture(self, brackets, where="probe sequence"):
-        """Merge and assemble one sequence (list of ``capture.bracket.Bracket``)."""
+    def merge_view(self, bracket, op):
+        """Merge one view's bracket (``capture.bracket.Bracket``) at the operator's reduction:
+        a :class:`~ar_relight.capture.merge.MergeResult`. Views are independent, so a live
+        session merges each as soon as its exposures are in."""
+        return merge_bracket(bracket.frames, bracket.times, self._table, op.reduce,
+                             active=self._consistent(bracket))
+
+    def _consistent(self, bracket):
+        if len(bracket.times) == 1:
+            return np.ones(1, bool)
+        return consistent_frames(bracket.frames, bracket.times, self._table)[0]
+
+    @functools.cached_property
+    def _table(self):
+        return self.response.table.astype(np.float64)
+
+    def capture(self, brackets, where="probe sequence", merged=None):
+        """Merge and assemble one sequence (list of ``capture.bracket.Bracket``); views whose
+        :meth:`merge_view` result is given in ``merged`` (index → result) are not merged again.
+        """
         t0 = time.perf_counter()
         op = self.operator(brackets, where)
         t1 = time.perf_counter()
-        table = self.response.table.astype(np.float64)
-        active = [consistent_frames(b.frames, b.times, table)[0] if len(b.times) > 1
-                  else np.ones(1, bool) for b in brackets]
+        merged = dict(merged or {})
+        todo = [i for i in range(len(brackets)) if i not in merged]
+        active = {i: self._consistent(brackets[i]) for i in todo}
         t1b = time.perf_counter()
-        merged = [merge_bracket(b.frames, b.times, table, op.reduce, active=a)
-                  for b, a in zip(brackets, active, strict=True)]
+        for i in todo:
+            b = brackets[i]
+            merged[i] = merge_bracket(b.frames, b.times, self._table, op.reduce,
+                                      active=active[i])
+        merged = [merged[i] for i in range(len(brackets))]
         t2 = time.perf_counter()
         env = assemble(op, [m.radiance for m in merged])
         if any(m.clipped.any() for m in merged):

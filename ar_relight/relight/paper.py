@@ -152,6 +152,7 @@ class GridRelighter:
         weights[self.cap] = (1.0, 0.0, 0.0, 0.0)
         # Shade in grid-cell order, so consecutive vertices read the same lighting rows.
         self.order = np.lexsort((rows[:, 3], rows[:, 0])).astype(np.int64)
+        self.transfer, self.budget = transfer, None
         self.sorted = Reordered(transfer, self.order)
         self.rows = np.ascontiguousarray(rows[self.order], np.int32)
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
@@ -204,6 +205,18 @@ class GridRelighter:
 
     def relight(self, env):
         return self.shade(self.lighting(env))
+
+    def set_budget(self, k):
+        """Shade with only each vertex's ``k`` largest-magnitude transfer coefficients (the
+        coefficient budget; None: every stored one). Lightings stay valid; the split-off
+        sources keep the full visibility."""
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int | np.integer)
+                              or not 1 <= k <= self.transfer.res ** 2):
+            raise InputError("budget", f"expected a whole number of coefficients from 1 to "
+                                       f"{self.transfer.res ** 2} per vertex, or none (all), "
+                                       f"got {k!r}")
+        tr = self.transfer if k is None else self.transfer.truncated(int(k))
+        self.sorted, self.budget = Reordered(tr, self.order), k
 
 
 class ExactRelighter:

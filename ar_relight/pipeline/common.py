@@ -1,0 +1,196 @@
+"""What replay and live share: the object's setup and the per-frame track → render → composite.
+
+Convention
+----------
+The object's mesh is in its own frame, metres, Z up, z = 0 its resting plane; it is placed
+with its origin at ``placement`` on the board (world frame, default the board's centre),
+translated only, so its normals (and transfer) hold in the world frame unchanged.
+"""
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ar_relight.core.errors import InputError
+from ar_relight.prt.mesh import load_mesh
+from ar_relight.prt.plane import rests_on_table, support_plane
+from ar_relight.prt.precompute import precompute
+from ar_relight.relight.paper import GridRelighter
+from ar_relight.relight.shadow import ShadowRatio
+
+log = logging.getLogger(__name__)
+
+# A mesh more than this many board diagonals across is almost surely not in metres.
+MAX_MESH_BOARD_RATIO = 10.0
+
+
+def check_video_size(calibration, width, height, where):
+    """The calibration must belong to frames of this size (the intrinsics are in pixels)."""
+    if calibration.width is None:
+        log.warning("%s: calibration has no image size; assuming it is the video's %dx%d",
+                    where, width, height)
+        return
+    if (calibration.width, calibration.height) != (width, height):
+        raise InputError(where, f"calibration is for {calibration.width}x{calibration.height} "
+                                f"images but the video's frames are {width}x{height}")
+
+
+def place_mesh(mesh, board, placement=None):
+    """The mesh's vertices in the world frame (V, 3) float32, origin at ``placement``."""
+    bw, bh = board.size_m
+    xy = (bw / 2, -bh / 2) if placement is None else placement
+    extent = float(np.max(np.ptp(mesh.vertices, axis=0)))
+    diag = math.hypot(bw, bh)
+    if extent > MAX_MESH_BOARD_RATIO * diag:
+        raise InputError("--mesh", f"{mesh.name} is {extent:.3g} m across, {extent / diag:.0f}x "
+                                   f"the board's {diag:.3g} m diagonal; meshes are read in "
+                                   f"metres")
+    offset = np.array([xy[0], xy[1], 0.0], np.float32)
+    return np.asarray(mesh.vertices, np.float32) + offset
+
+
+def behind_camera(vertices, T_cam_world):
+    """True when every vertex (V, 3) world frame lies behind the camera (z_cam <= 0): nothing
+    of the object can be drawn at this pose (checked on the bounding box's corners)."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    z = corners @ T_cam_world[2, :3] + T_cam_world[2, 3]
+    return bool(np.all(z <= 0.0))
+
+
+class VirtualObject:
+    """A mesh placed on the board with its transfer, relighter and (if it rests on the
+    table) the shadow plane.
+
+    Parameters
+    ----------
+    mesh : str or path, a bundled object's name or a mesh file (metres).
+    board : core.board.BoardSpec, where the object is placed.
+    grid, sources : see :class:`ar_relight.relight.paper.GridRelighter`.
+    shadow : bool, build the shadow plane when the object rests on the table.
+    placement : (x, y) metres, world frame, or None: the board's centre.
+    """
+
+    def __init__(self, mesh, board, grid=32, sources=16, shadow=True, placement=None):
+        self.mesh = load_mesh(mesh)
+        self.vertices = place_mesh(self.mesh, board, placement)
+        transfer = precompute(self.mesh).transfer
+        self.relighter = GridRelighter(transfer, self.mesh.normals, self.mesh.albedo,
+                                       grid=grid, sources=sources)
+        self.plane = None
+        if not shadow:
+            log.info("shadow pass skipped: turned off")
+        elif not rests_on_table(self.vertices):
+            log.info("shadow pass skipped: the object does not rest on the table (lowest "
+                     "point %.3f m above it): no support plane", float(self.vertices[:, 2].min()))
+        else:
+            self.plane = support_plane(self.vertices, self.mesh.faces, res=transfer.res,
+                                       charts=transfer.charts)
+        self.shadow = ShadowRatio(self.plane) if self.plane is not None else None
+
+    def renderer(self, size, calibration, samples):
+        """A :class:`ar_relight.render.Renderer` for frames of ``size`` (w, h) with this
+        object and its shadow plane loaded (GL is imported here, not at import time)."""
+        from ar_relight.render.renderer import Renderer
+
+        w, h = size
+        r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples)
+        r.set_mesh(self.vertices, self.mesh.faces,
+                   closed=bool(self.mesh.report.get("watertight", False)))
+        if self.plane is not None:
+            r.set_shadow_plane(self.plane.vertices, self.plane.faces,
+                               np.ones(len(self.plane.vertices), np.float32))
+        return r
+
+
+@dataclass
+class FrameResult:
+    """One composited frame: ``out`` (H, W, 3) uint8 RGB (the input itself when nothing was
+    drawn), the tracker's state, what was shown and per-stage milliseconds."""
+
+    out: np.ndarray
+    status: str  # tracked / held / lost / behind_camera / no_lighting
+    track: object
+    version: int  # lighting version shown on the object, 0 if none
+    bbox: tuple | None
+    composited_px: int
+    timings_ms: dict
+
+
+class FrameCompositor:
+    """Track → render → composite for one camera, in one thread (the GL context's).
+
+    Parameters
+    ----------
+    obj : VirtualObject. renderer : its renderer. tracker : tracking.Tracker.
+    compositor : render.composite.Compositor of the camera's radiometry.
+    """
+
+    def __init__(self, obj, renderer, tracker, compositor):
+        self.obj, self.renderer, self.tracker, self.compositor = obj, renderer, tracker, \
+            compositor
+        self.shadows = obj.plane is not None
+        self._version = 0
+        self._shadow_ratio = None
+
+    def set_shadows(self, on):
+        """Draw the shadow plane or not (only where the object has one)."""
+        on = bool(on) and self.obj.plane is not None
+        if on == self.shadows:
+            return
+        if on:
+            self.renderer.set_shadow_plane(self.obj.plane.vertices, self.obj.plane.faces,
+                                           self._shadow_ratio if self._shadow_ratio is not None
+                                           else np.ones(len(self.obj.plane.vertices),
+                                                        np.float32))
+        else:
+            self.renderer.clear_shadow_plane()
+        self.shadows = on
+
+    def process(self, rgb, exposure_s, timestamp_s, light):
+        """Composite the object lit by ``light`` (a LightingState or None) over ``rgb``
+        (H, W, 3) uint8, the camera's frame taken at ``timestamp_s`` with ``exposure_s``."""
+        tm = {}
+        st = self.tracker.update(rgb, timestamp_s)
+        tm["detect"], tm["pose"] = st.detect_ms, st.pose_ms
+        a = time.perf_counter()
+        if light is not None and light.version != self._version:
+            self.renderer.set_radiance(light.radiance)
+            if light.shadow is not None:
+                self._shadow_ratio = light.shadow
+                if self.shadows:
+                    self.renderer.update_shadow_ratio(light.shadow)
+            self._version = light.version
+        tm["upload"] = (time.perf_counter() - a) * 1e3
+        status, out, changed, bbox, version = st.status, rgb, 0, None, 0
+        if light is None:
+            status = "no_lighting"
+        elif st.T_cam_world is not None:
+            if behind_camera(self.obj.vertices, st.T_cam_world):
+                status = "behind_camera"
+            else:
+                r = self.renderer.render(st.T_cam_world)
+                tm.update(r.timings_ms)
+                a = time.perf_counter()
+                if r.bbox is not None:
+                    out, changed = self.compositor.composite(
+                        rgb, exposure_s, r.radiance, r.alpha,
+                        r.shadow if self.shadows else None, r.bbox)
+                    bbox = r.bbox
+                tm["composite"] = (time.perf_counter() - a) * 1e3
+                version = light.version
+        return FrameResult(out, status, st, version, bbox, changed, tm)
+
+
+def pose_fields(T_cam_world):
+    """rvec (Rodrigues) and tvec (metres) of a pose as frames.csv columns."""
+    rvec, _ = cv2.Rodrigues(T_cam_world[:3, :3])
+    row = dict(zip(("rvec_x", "rvec_y", "rvec_z"), rvec.ravel().tolist(), strict=True))
+    row.update(zip(("tvec_x_m", "tvec_y_m", "tvec_z_m"), T_cam_world[:3, 3].tolist(),
+                   strict=True))
+    return row

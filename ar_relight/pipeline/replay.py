@@ -1,0 +1,278 @@
+"""The whole pipeline on a recorded session: track, relight, render, composite, in time order.
+
+Two threads. The *video loop* (the caller's thread) decodes each AR frame, tracks the board,
+renders the relit object and its shadow at the pose and composites them over the frame. The
+*lighting worker* takes each probe sequence once the replay clock reaches the time its last
+frame was taken: capture → light monitor → lighting grid → per-vertex radiance and shadow
+ratios, published as one immutable :class:`LightingState`. The video loop picks up the newest
+state between frames, so frames keep coming while lighting is rebuilt and no frame ever mixes
+two lightings. Sequences already complete when the session starts are captured before its
+first frame (there is no light to show the object in before them).
+
+The object is placed as :mod:`ar_relight.pipeline.common` says.
+"""
+
+import contextlib
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+
+from ar_relight.capture import (
+    ProbeCapture,
+    load_sequence,
+    read_response,
+    recover_response,
+    response_path,
+    write_response,
+)
+from ar_relight.capture.response import ar_camera_response
+from ar_relight.core.calibration import read_calibration
+from ar_relight.core.errors import InputError
+from ar_relight.core.recording import load_recording
+from ar_relight.pipeline.common import (
+    FrameCompositor,
+    VirtualObject,
+    check_video_size,
+    pose_fields,
+)
+from ar_relight.pipeline.lighting import LightingWorker
+from ar_relight.render.composite import Compositor
+from ar_relight.render.radiometry import CameraRadiometry
+from ar_relight.tracking.tracker import Tracker
+
+log = logging.getLogger(__name__)
+
+# Scheduling priority of the video loop relative to the lighting worker (see Replay.run).
+VIDEO_NICE = 5
+# The per-frame stages timed in frames.csv, in loop order.
+STAGES = ("decode", "detect", "pose", "upload", "render", "read", "distort", "composite",
+          "encode")
+
+
+@dataclass
+class ReplayOptions:
+    """Settings of a replay (see ``ar-relight replay --help``)."""
+
+    grid: int = 32
+    sources: int = 16
+    env_height: int = 128
+    shadow: bool = True
+    hold_s: float = 0.25
+    filter: bool = True
+    samples: int = 4
+    placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
+    max_frames: int | None = None
+    keep_frames: tuple = ()  # frame indices whose composites are returned (for evaluation)
+
+
+@dataclass
+class ReplayResult:
+    rows: list
+    lighting: list  # dicts per probe sequence: version, latency, timings, skipped
+    summary: dict
+    kept: dict = field(default_factory=dict)  # frame index -> composited (H, W, 3) uint8
+
+
+def video_size(path):
+    """(width, height) and frames per second of a video file OpenCV can open."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise InputError(path, "OpenCV cannot open this video")
+        size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        return size, cap.get(cv2.CAP_PROP_FPS) or 30.0
+    finally:
+        cap.release()
+
+
+def lower_priority(nice=VIDEO_NICE):
+    """Lower the calling thread's scheduling priority (Linux: per thread), where allowed."""
+    with contextlib.suppress(OSError, AttributeError):  # not everywhere
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+
+
+def probe_response(rec, first_sequence):
+    path = response_path(rec.probe_calibration)
+    if path.is_file():
+        return read_response(path)
+    response = recover_response(load_sequence(first_sequence))
+    write_response(path, response)
+    log.info("probe response recovered from %s and stored in %s", first_sequence.id, path)
+    return response
+
+
+class Replay:
+    """Everything a replay sets up once: cameras, object, transfer, renderer, tracker."""
+
+    def __init__(self, recording, mesh, options=None):
+        self.options = o = options or ReplayOptions()
+        self.rec = rec = load_recording(recording) if not hasattr(recording, "root") else \
+            recording
+        t0 = time.perf_counter()
+        self.calibration = read_calibration(rec.ar_calibration)
+        self.size, self.fps = video_size(rec.ar_video)
+        check_video_size(self.calibration, *self.size, rec.ar_calibration)
+        response, source = ar_camera_response(rec)
+        log.info("AR camera response: %s", source)
+        self.compositor = Compositor(CameraRadiometry(response.table))
+        self.object = VirtualObject(mesh, rec.board, o.grid, o.sources, o.shadow, o.placement)
+        self.mesh, self.vertices = self.object.mesh, self.object.vertices
+        self.relighter, self.plane = self.object.relighter, self.object.plane
+        self.shadow = self.object.shadow
+        probe_cal = read_calibration(rec.probe_calibration)
+        self.probe = ProbeCapture(probe_cal, probe_response(rec, rec.probe_sequences[0]),
+                                  o.env_height)
+        self.setup_s = time.perf_counter() - t0
+
+    def frame_compositor(self):
+        """A :class:`FrameCompositor` with a new renderer and tracker (call on the thread
+        that renders)."""
+        o = self.options
+        return FrameCompositor(self.object,
+                               self.object.renderer(self.size, self.calibration, o.samples),
+                               Tracker(self.rec.board, self.calibration, hold_s=o.hold_s,
+                                       filter=o.filter),
+                               self.compositor)
+
+    def run(self, video_sink=None, on_frame=None):
+        """Replay the session; ``video_sink`` (a :class:`ar_relight.sinks.VideoSink`, entered)
+        gets every composited frame. Returns a :class:`ReplayResult`.
+
+        The video loop runs on a thread of its own at a lower scheduling priority (nice +5;
+        the GL rasteriser's and the encoder's threads, started from it, inherit it), so that
+        on a machine with few cores a lighting rebuild is not starved by frames: the video
+        only has to keep up, the lighting has to be fast. Ctrl-C stops it at the next frame.
+        """
+        worker = LightingWorker(self.probe, self.relighter, self.shadow)
+        stop, box = threading.Event(), {}
+
+        def loop():
+            try:
+                lower_priority()
+                box["result"] = self._run_loop(worker, video_sink, on_frame, stop)
+            except BaseException as e:
+                box["error"] = e
+
+        thread = threading.Thread(target=loop, name="video")
+        try:
+            thread.start()
+            while thread.is_alive():
+                thread.join(0.1)
+        except KeyboardInterrupt:
+            stop.set()
+            thread.join()
+            raise
+        finally:
+            worker.close()
+        if "error" in box:
+            raise box["error"]
+        return box["result"]
+
+    def _run_loop(self, worker, video_sink, on_frame, stop):
+        o, rec = self.options, self.rec
+        frames = rec.ar_frames[: o.max_frames] if o.max_frames else rec.ar_frames
+        pending = sorted(rec.probe_sequences, key=lambda s: s.complete_s)
+        fc = self.frame_compositor()
+        cap = cv2.VideoCapture(str(rec.ar_video))
+        rows, kept = [], {}
+        counts = {"decode_failed": 0, "behind_camera": 0, "no_lighting": 0}
+        shown_version, t_start = 0, None
+        try:
+            t0 = frames[0].timestamp_s
+            while pending and pending[0].complete_s <= t0:
+                worker.submit(pending.pop(0))
+            worker.drain()
+            t_start = time.perf_counter()
+            for fr in frames:
+                if stop.is_set():
+                    raise KeyboardInterrupt
+                a = time.perf_counter()
+                ok, bgr = cap.read()
+                if not ok or bgr is None:
+                    counts["decode_failed"] += 1
+                    log.warning("frame %d (t = %.3f s) could not be decoded: skipped",
+                                fr.index, fr.timestamp_s)
+                    rows.append({"frame": fr.index, "timestamp_s": fr.timestamp_s,
+                                 "status": "decode_failed"})
+                    continue
+                if bgr.shape[1::-1] != self.size:
+                    raise InputError(rec.ar_video, f"frame {fr.index} is {bgr.shape[1]}x"
+                                                   f"{bgr.shape[0]}, not {self.size[0]}x"
+                                                   f"{self.size[1]} like the first")
+                rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                decode_ms = (time.perf_counter() - a) * 1e3
+                while pending and pending[0].complete_s <= fr.timestamp_s:
+                    worker.submit(pending.pop(0))
+                res = fc.process(rgb, fr.exposure_s, fr.timestamp_s, worker.latest())
+                tm = {"decode": decode_ms, **res.timings_ms}
+                if res.status in counts:
+                    counts[res.status] += 1
+                a = time.perf_counter()
+                if video_sink is not None:
+                    video_sink.write(res.out)
+                tm["encode"] = (time.perf_counter() - a) * 1e3
+                now = time.perf_counter()
+                if res.version and res.version != shown_version:
+                    shown_version = res.version
+                    for ev in worker.events:
+                        if ev["version"] == res.version:
+                            ev["latency_ms"] = (now - ev["available_wall"]) * 1e3
+                            ev["first_frame"] = fr.index
+                if fr.index in o.keep_frames:
+                    kept[fr.index] = res.out.copy() if res.out is rgb else res.out
+                st = res.track
+                row = {"frame": fr.index, "timestamp_s": fr.timestamp_s, "status": res.status,
+                       "lighting_version": res.version, "n_points": st.n_points,
+                       "reprojection_px": st.reprojection_rms_px,
+                       "composited_px": res.composited_px, "timings_ms": tm,
+                       "wall_s": now - t_start}
+                if st.T_cam_world is not None:
+                    row.update(pose_fields(st.T_cam_world))
+                rows.append(row)
+                if on_frame is not None:
+                    on_frame(fr.index, len(frames))
+            for s in pending:
+                log.info("%s completes at t = %.2f s, after the last frame: not used", s.id,
+                         s.complete_s)
+        finally:
+            cap.release()
+            fc.renderer.release()
+        wall = time.perf_counter() - t_start if t_start is not None else 0.0
+        shown = [r for r in rows if r["status"] != "decode_failed"]
+        summary = {"frames": len(rows), "frames_written": len(shown), "wall_s": wall,
+                   "fps": len(shown) / wall if wall > 0 else float("nan"),
+                   "setup_s": self.setup_s, **counts,
+                   "tracked": sum(r["status"] == "tracked" for r in rows),
+                   "held": sum(r["status"] == "held" for r in rows),
+                   "lost": sum(r["status"] == "lost" for r in rows),
+                   "shadow": self.plane is not None}
+        events = [{k: v for k, v in ev.items() if k != "available_wall"}
+                  for ev in worker.events]
+        return ReplayResult(rows, events, summary, kept)
+
+
+def write_outputs(result, out_dir, title):
+    """frames.csv and report.html of a replay into ``out_dir`` (the video is written live)."""
+    from ar_relight.sinks import write_frames_csv, write_report
+
+    out_dir = Path(out_dir)
+    write_frames_csv(out_dir / "frames.csv", result.rows, STAGES)
+    summary = [(k, f"{v:.4g}" if isinstance(v, float) else v)
+               for k, v in result.summary.items()]
+    for ev in result.lighting:
+        label = f"lighting {ev['sequence']}"
+        if ev.get("skipped"):
+            summary.append((label, ev["skipped"]))
+        elif ev.get("latency_ms") is not None:
+            summary.append((label, f"v{ev['version']}: first shown at frame "
+                                   f"{ev['first_frame']}, {ev['latency_ms']:.0f} ms after "
+                                   f"the sequence was available"))
+        else:
+            summary.append((label, f"v{ev['version']}: never shown"))
+    write_report(out_dir / "report.html", title, summary, result.rows, STAGES, result.lighting,
+                 result.summary.get("pose_errors"))
