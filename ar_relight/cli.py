@@ -16,13 +16,6 @@ from ar_relight.core.errors import ArRelightError, InputError
 
 log = logging.getLogger("ar_relight")
 
-# Subcommands whose stage is not in this version yet: they parse their arguments (so --help
-# documents them) and then say plainly that the stage is missing.
-_PLANNED = {
-    "live": "live camera in, browser viewer out",
-}
-
-
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         # One line, exit status 2, as for every other user error.
@@ -307,18 +300,12 @@ def _parse_xy(text, flag):
 def _cmd_replay(args):
     from ar_relight.bench.replay import evaluate, truth_frames
     from ar_relight.core.recording import load_recording
-    from ar_relight.core.sphere_map import check_grid
     from ar_relight.pipeline import Replay, ReplayOptions, write_outputs
-    from ar_relight.relight.paper import check_sources
     from ar_relight.sinks import VideoSink
 
-    check_grid(args.grid, "--grid")
-    check_sources(args.sources, "--sources")
-    if args.samples not in (0, 1, 2, 4, 8):
-        raise InputError("--samples", f"expected 0, 1, 2, 4 or 8, got {args.samples}")
+    placement = _check_scene_args(args)
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError("--max-frames", f"expected at least 1, got {args.max_frames}")
-    placement = _parse_xy(args.at, "--at") if args.at else None
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError("--out", f"{out} exists and is not a folder")
@@ -390,9 +377,100 @@ def _cmd_bench(args):
     return 0
 
 
-def _cmd_planned(args):
-    raise ArRelightError(f"'{args.command}' ({_PLANNED[args.command]}) is not in ar-relight "
-                         f"{__version__} yet")
+def _cmd_live(args):
+    import signal
+
+    from ar_relight.pipeline.live import LIVE_STAGES, Live, LiveOptions
+    from ar_relight.sinks import VideoSink, WebViewer, write_frames_csv
+
+    placement = _check_scene_args(args)
+    if not 1 <= args.port <= 65535 and args.port != 0:
+        raise InputError("--port", f"expected 0 (any free port) or 1..65535, got {args.port}")
+    if not 1 <= args.jpeg_quality <= 100:
+        raise InputError("--jpeg-quality", f"expected 1..100, got {args.jpeg_quality}")
+    if not (math.isfinite(args.exposure) and args.exposure > 0):
+        raise InputError("--exposure", f"expected seconds > 0, got {args.exposure}")
+    if args.duration is not None and not args.duration > 0:
+        raise InputError("--duration", f"expected seconds > 0, got {args.duration}")
+    budget = None if args.budget in (None, "all") else _parse_int(args.budget, "--budget")
+    record = Path(args.record) if args.record else None
+    if record is not None and record.exists() and not record.is_dir():
+        raise InputError("--record", f"{record} exists and is not a folder")
+    opts = LiveOptions(grid=args.grid, sources=args.sources, shadow=not args.no_shadow,
+                       hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
+                       placement=placement, loop=args.loop, jpeg_quality=args.jpeg_quality,
+                       budget=budget, exposure_s=args.exposure, calibration=args.calibration,
+                       probe_fallback=args.probe_fallback)
+    viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")
+    live = Live(args.camera, args.probe, args.mesh, viewer, opts)
+    viewer.on_control = live.control
+    # A service manager's SIGTERM stops the session as Ctrl-C does.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    print(f"{live.camera.describe()} {live.size[0]}x{live.size[1]}; probe "
+          f"{live.probe.describe()}; {live.object.mesh.name} {len(live.object.vertices):,} "
+          f"vertices; shadow {'on' if live.object.plane is not None else 'skipped'}; set up "
+          f"in {live.setup_s:.1f} s", flush=True)
+
+    def started():
+        print(f"viewer at {viewer.url} (Ctrl-C stops)", flush=True)
+
+    live.on_started = started
+    if record is None:
+        summary = live.run(duration_s=args.duration)
+    else:
+        with VideoSink(record / "composite.mp4", live.fps, live.size) as sink:
+            summary = live.run(sink, duration_s=args.duration)
+        rows = [{**r, "timings_ms": {**r["timings_ms"], "latency": r["latency_ms"]}}
+                for r in live.frame_rows]
+        write_frames_csv(record / "frames.csv", rows, (*LIVE_STAGES, "latency"))
+    g = summary["glass_to_glass_ms"]
+    print(f"stopped in {summary['stop_s']:.2f} s: {summary['frames']} frames composited, "
+          f"{summary['dropped']} dropped as stale, {summary['sent']} sent; capture to sent "
+          + (f"median {g['median']:.0f} ms, p95 {g['p95']:.0f} ms" if g["median"] is not None
+             else "-"), flush=True)
+    for v, ms in sorted(summary["lighting_latency_ms"].items()):
+        print(f"  lighting v{v} first sent {ms:.0f} ms after its input was available")
+    if record is not None:
+        print(f"wrote {record / 'composite.mp4'}, {record / 'frames.csv'}")
+    return 0
+
+
+def _parse_int(text, flag):
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(flag, f"expected a whole number or 'all', got {text!r}") from None
+
+
+def _add_scene_args(p):
+    """The object, lighting and rendering flags that replay and live share."""
+    p.add_argument("--mesh", required=True, help="mesh file (metres, Z up, resting on z = 0) "
+                                                 "or a demo object name")
+    p.add_argument("--at", help="where the mesh's origin goes on the board, X,Y metres in the "
+                                "world frame (default: the board's centre)")
+    p.add_argument("--grid", type=int, default=32, help="lighting normal grid G (default 32)")
+    p.add_argument("--sources", type=int, default=16,
+                   help="brightest pixels shaded as point sources (default 16)")
+    p.add_argument("--samples", type=int, default=4, help="MSAA samples (default 4)")
+    p.add_argument("--hold", type=float, default=0.25,
+                   help="seconds to keep the last pose when the board is lost, then hide the "
+                        "object (default 0.25)")
+    p.add_argument("--no-filter", action="store_true", help="render raw poses (no One-Euro "
+                                                            "filter)")
+    p.add_argument("--no-shadow", action="store_true", help="leave out the shadow pass")
+
+
+def _check_scene_args(args):
+    from ar_relight.core.sphere_map import check_grid
+    from ar_relight.relight.paper import check_sources
+
+    check_grid(args.grid, "--grid")
+    check_sources(args.sources, "--sources")
+    if args.samples not in (0, 1, 2, 4, 8):
+        raise InputError("--samples", f"expected 0, 1, 2, 4 or 8, got {args.samples}")
+    if not (math.isfinite(args.hold) and args.hold >= 0):
+        raise InputError("--hold", f"expected seconds >= 0, got {args.hold}")
+    return _parse_xy(args.at, "--at") if args.at else None
 
 
 def build_parser():
@@ -483,21 +561,8 @@ def build_parser():
     rp = sub.add_parser("replay", help="track, relight, render and composite a recorded "
                                        "session → composite.mp4, frames.csv, report.html")
     rp.add_argument("recording", help="recording folder (with manifest.json)")
-    rp.add_argument("--mesh", required=True, help="mesh file (metres, Z up, resting on z = 0) "
-                                                  "or a demo object name")
     rp.add_argument("--out", required=True, help="output folder")
-    rp.add_argument("--at", help="where the mesh's origin goes on the board, X,Y metres in the "
-                                 "world frame (default: the board's centre)")
-    rp.add_argument("--grid", type=int, default=32, help="lighting normal grid G (default 32)")
-    rp.add_argument("--sources", type=int, default=16,
-                    help="brightest pixels shaded as point sources (default 16)")
-    rp.add_argument("--samples", type=int, default=4, help="MSAA samples (default 4)")
-    rp.add_argument("--hold", type=float, default=0.25,
-                    help="seconds to keep the last pose when the board is lost, then hide the "
-                         "object (default 0.25)")
-    rp.add_argument("--no-filter", action="store_true", help="render raw poses (no One-Euro "
-                                                             "filter)")
-    rp.add_argument("--no-shadow", action="store_true", help="leave out the shadow pass")
+    _add_scene_args(rp)
     rp.add_argument("--no-truth", action="store_true",
                     help="do not compare with the recording's truth/ even if it has one")
     rp.add_argument("--max-frames", type=int, help="replay only the first N frames")
@@ -516,10 +581,37 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="one small case, one run (smoke test)")
     b.set_defaults(func=_cmd_bench)
 
-    for name, what in _PLANNED.items():
-        s = sub.add_parser(name, help=f"{what} (not in this version yet)")
-        s.add_argument("args", nargs="*", help="arguments of the stage, when it exists")
-        s.set_defaults(func=_cmd_planned)
+    lv = sub.add_parser("live", help="live demo: AR camera in, relit composite out to a "
+                                      "browser, lighting rebuilt when the light changes")
+    lv.add_argument("--camera", default="0",
+                    help="AR camera: a device index, a video file or a recording folder "
+                         "(default 0)")
+    lv.add_argument("--probe", required=True,
+                    help="light probe: a recording folder (its probe sequences on their "
+                         "timestamps), an environment map (.exr, .hdr) or camera:N")
+    lv.add_argument("--probe-fallback", help="recording or environment map to use when the "
+                                             "probe camera cannot bracket")
+    _add_scene_args(lv)
+    lv.add_argument("--calibration", help="the AR camera's calibration (.yml), for a device "
+                                          "or a video file (a recording names its own)")
+    lv.add_argument("--exposure", type=float, default=1 / 30,
+                    help="the AR camera's exposure time in seconds, for a device or a video "
+                         "file (default 1/30)")
+    lv.add_argument("--budget", help="transfer coefficients per vertex to shade with, or "
+                                     "'all' (default all); also a control in the viewer")
+    lv.add_argument("--loop", action="store_true", help="start a video file or recording "
+                                                        "over when it ends")
+    lv.add_argument("--host", default="127.0.0.1",
+                    help="address the viewer listens on (default 127.0.0.1, this machine "
+                         "only)")
+    lv.add_argument("--port", type=int, default=8080, help="viewer port (default 8080; 0 "
+                                                           "picks a free one)")
+    lv.add_argument("--jpeg-quality", type=int, default=80, help="stream JPEG quality "
+                                                                 "(default 80)")
+    lv.add_argument("--record", help="also write composite.mp4 and frames.csv into this "
+                                     "folder (finished on Ctrl-C)")
+    lv.add_argument("--duration", type=float, help="stop after this many seconds")
+    lv.set_defaults(func=_cmd_live)
     return p
 
 

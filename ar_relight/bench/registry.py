@@ -35,8 +35,15 @@ def _replay(out_dir, args):
     return replay.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _live(out_dir, args):
+    from ar_relight.bench import live
+
+    return live.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
-              "relight": _relight, "replay": _replay}
+              "relight": _relight, "replay": _replay,
+              "live": _live}
 
 
 def run_benchmark(name, out_dir, args):

@@ -117,9 +117,10 @@ class FrameResult:
     status: str  # tracked / held / lost / behind_camera / no_lighting
     track: object
     version: int  # lighting version shown on the object, 0 if none
-    bbox: tuple | None
+    bbox: tuple | None  # pixels the composite changed (object and shadow), ends exclusive
     composited_px: int
     timings_ms: dict
+    object_bbox: tuple | None = None  # the object's own pixels
 
 
 class FrameCompositor:
@@ -152,12 +153,14 @@ class FrameCompositor:
             self.renderer.clear_shadow_plane()
         self.shadows = on
 
-    def process(self, rgb, exposure_s, timestamp_s, light):
+    def process(self, rgb, exposure_s, timestamp_s, light, track=None):
         """Composite the object lit by ``light`` (a LightingState or None) over ``rgb``
-        (H, W, 3) uint8, the camera's frame taken at ``timestamp_s`` with ``exposure_s``."""
+        (H, W, 3) uint8, the camera's frame taken at ``timestamp_s`` with ``exposure_s``.
+        With ``track`` (this frame's earlier TrackState), the frame is not tracked again:
+        the same frame shown anew, e.g. under a newer lighting."""
         tm = {}
-        st = self.tracker.update(rgb, timestamp_s)
-        tm["detect"], tm["pose"] = st.detect_ms, st.pose_ms
+        st = self.tracker.update(rgb, timestamp_s) if track is None else track
+        tm["detect"], tm["pose"] = (st.detect_ms, st.pose_ms) if track is None else (0.0, 0.0)
         a = time.perf_counter()
         if light is not None and light.version != self._version:
             self.renderer.set_radiance(light.radiance)
@@ -167,7 +170,7 @@ class FrameCompositor:
                     self.renderer.update_shadow_ratio(light.shadow)
             self._version = light.version
         tm["upload"] = (time.perf_counter() - a) * 1e3
-        status, out, changed, bbox, version = st.status, rgb, 0, None, 0
+        status, out, changed, bbox, version, obox = st.status, rgb, 0, None, 0, None
         if light is None:
             status = "no_lighting"
         elif st.T_cam_world is not None:
@@ -181,10 +184,10 @@ class FrameCompositor:
                     out, changed = self.compositor.composite(
                         rgb, exposure_s, r.radiance, r.alpha,
                         r.shadow if self.shadows else None, r.bbox)
-                    bbox = r.bbox
+                    bbox, obox = r.bbox, r.object_bbox
                 tm["composite"] = (time.perf_counter() - a) * 1e3
                 version = light.version
-        return FrameResult(out, status, st, version, bbox, changed, tm)
+        return FrameResult(out, status, st, version, bbox, changed, tm, obox)
 
 
 def pose_fields(T_cam_world):

@@ -60,11 +60,13 @@ class LightingWorker:
     relighter : relight.paper.GridRelighter (``lighting``, ``shade``, ``set_budget``).
     shadow : relight.shadow.ShadowRatio or None (no support plane).
     keep_going : bool, report failed jobs and keep the last lighting instead of raising.
+    on_publish : callable(LightingState) or None, called on the worker's thread after each
+        new lighting is published (work that should not fall on the video loop).
     """
 
-    def __init__(self, probe_capture, relighter, shadow, keep_going=False):
+    def __init__(self, probe_capture, relighter, shadow, keep_going=False, on_publish=None):
         self.capture, self.relighter, self.shadow = probe_capture, relighter, shadow
-        self.keep_going = keep_going
+        self.keep_going, self.on_publish = keep_going, on_publish
         self.monitor = LightMonitor()
         self.events = []
         self.status = {"status": "idle", "message": "waiting for the first probe sequence"}
@@ -245,6 +247,8 @@ class LightingWorker:
         with self._lock:
             self._latest = state
         self.status = {"status": "ok", "message": f"lighting v{state.version} from {label}"}
+        if self.on_publish is not None:
+            self.on_publish(state)
         return state
 
 

@@ -116,6 +116,8 @@ class RenderOutput:
     timings_ms : dict
         ``'render'`` (clear, draw, resolve, waited for), ``'read'`` (read back and row flip),
         ``'distort'`` (warp and assembly of the outputs), milliseconds.
+    object_bbox : tuple of int or None
+        The same for the object alone (alpha > 0).
     """
 
     radiance: np.ndarray
@@ -123,6 +125,7 @@ class RenderOutput:
     shadow: np.ndarray | None
     bbox: tuple | None
     timings_ms: dict
+    object_bbox: tuple | None = None
 
 
 class _Geometry:
@@ -527,7 +530,7 @@ class Renderer:
         radiance = np.zeros((H, W, 3), np.float32)
         alpha = np.zeros((H, W), np.float32)
         shadow = None
-        boxes = []
+        boxes, object_bbox = [], None
         if "mesh" in self._geoms:
             part = self._render_layer("mesh", T, V, timings)
             if part is not None:
@@ -536,7 +539,8 @@ class Renderer:
                 radiance[fy0:fy1, fx0:fx1] = img[..., :3]
                 # Bilinear weights may sum to 1 ± 1 ulp: keep coverage in [0, 1].
                 alpha[fy0:fy1, fx0:fx1] = np.clip(img[..., 3], 0.0, 1.0)
-                boxes.append(_nonzero_box(img[..., 3] > 0, fx0, fy0))
+                object_bbox = _nonzero_box(img[..., 3] > 0, fx0, fy0)
+                boxes.append(object_bbox)
                 timings["distort"] += 1e3 * (time.perf_counter() - t)
         if "plane" in self._geoms:
             shadow = np.ones((H, W), np.float32)
@@ -558,7 +562,7 @@ class Renderer:
             b = np.array(boxes)
             bbox = (int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()),
                     int(b[:, 3].max()))
-        return RenderOutput(radiance, alpha, shadow, bbox, timings)
+        return RenderOutput(radiance, alpha, shadow, bbox, timings, object_bbox)
 
     # -- display ----------------------------------------------------------------------------
 

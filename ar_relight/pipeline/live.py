@@ -1,0 +1,494 @@
+"""The live demo: camera in, relit composite out to a browser, lighting rebuilt as it changes.
+
+Threads, each with one job, none waiting on another's work:
+
+- *camera* (:mod:`.sources`): takes frames and puts each in a one-frame mailbox; a frame not
+  taken before the next one comes is dropped, so the video loop works on the newest.
+- *probe* (:mod:`.sources`): hands the lighting worker each probe view as its exposures are in
+  and each sequence when complete (or an environment map file, on start and on recapture).
+- *lighting* (:class:`~ar_relight.pipeline.lighting.LightingWorker`): merges views ahead,
+  rebuilds lighting when the light changed, publishes immutable versions, keeps the last good
+  one when the probe fails.
+- *video* (nice +5, as in replay): newest frame → track → render → composite → JPEG →
+  the viewer; it never waits for lighting: it takes the newest published version.
+- *web* (:class:`ar_relight.sinks.WebViewer`): serves the page, the MJPEG stream (latest
+  frame only, per client) and the stats; controls come back through :meth:`Live.control`.
+
+The main thread only waits; Ctrl-C sets one stop event that every loop checks at least every
+50 ms, then everything is joined with short timeouts and a ``--record`` video is finished (its
+file appears complete or not at all).
+"""
+
+import collections
+import logging
+import statistics
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ar_relight.capture import ProbeCapture
+from ar_relight.capture.response import InverseResponse, read_response, response_path
+from ar_relight.core.board import BoardSpec
+from ar_relight.core.calibration import read_calibration
+from ar_relight.core.errors import InputError
+from ar_relight.pipeline.common import (
+    FrameCompositor,
+    VirtualObject,
+    check_video_size,
+    pose_fields,
+)
+from ar_relight.pipeline.lighting import LightingWorker
+from ar_relight.pipeline.replay import lower_priority, probe_response, video_size
+from ar_relight.pipeline.sources import (
+    CameraFrame,
+    EnvProbe,
+    LatestFrame,
+    RecordingCamera,
+    RecordingProbe,
+    SessionClock,
+    VideoCamera,
+    camera_kind,
+    open_recording,
+    probe_camera_controls,
+    probe_kind,
+)
+from ar_relight.render.composite import Compositor
+from ar_relight.render.radiometry import CameraRadiometry
+from ar_relight.tracking.tracker import Tracker
+
+log = logging.getLogger(__name__)
+
+# The board the project prints (and its stand-in world uses), for cameras without a manifest.
+DEFAULT_BOARD = BoardSpec("charuco", "DICT_5X5_100", 7, 5, 0.04, 0.03)
+# Coefficient budgets the viewer offers (None: every stored coefficient).
+BUDGETS = (None, 128, 64, 32, 16)
+# Per-stage times and latencies are medians over this many recent frames.
+WINDOW = 60
+# With no camera frame for this long, the last one is shown anew when the lighting changes.
+STALE_S = 0.25
+# The viewer's stats are refreshed this often.
+STATS_S = 0.1
+# "capture": from the frame's capture to the video loop taking it (decoding, the mailbox).
+LIVE_STAGES = ("capture", "detect", "pose", "upload", "render", "read", "distort", "composite",
+               "jpeg")
+
+
+@dataclass
+class LiveOptions:
+    """Settings of a live session (see ``ar-relight live --help``)."""
+
+    grid: int = 32
+    sources: int = 16
+    env_height: int = 128
+    shadow: bool = True
+    hold_s: float = 0.25
+    filter: bool = True
+    samples: int = 4
+    placement: tuple | None = None
+    loop: bool = False
+    jpeg_quality: int = 80
+    budget: int | None = None
+    exposure_s: float = 1 / 30  # for cameras without a manifest
+    calibration: str | None = None  # for cameras without a manifest
+    probe_fallback: str | None = None
+
+
+def srgb_response():
+    """The sRGB decoding curve (IEC 61966-2-1) as an inverse response: the assumption for a
+    camera whose response was never measured."""
+    v = np.arange(256, dtype=np.float64) / 255.0
+    lin = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+    lin[0] = 1e-6  # strictly increasing from level 0
+    return InverseResponse(np.repeat(lin[:, None], 3, axis=1).astype(np.float32), "srgb",
+                           {"assumed": "sRGB decoding curve"})
+
+
+def _recent(values):
+    v = list(values)
+    if not v:
+        return {"median": None, "p95": None}
+    return {"median": statistics.median(v), "p95": float(np.percentile(v, 95))}
+
+
+class Live:
+    """A live session: sources, object, lighting worker, video loop and viewer.
+
+    Parameters
+    ----------
+    camera : str, a camera index, a video file or a recording folder (see ``camera_kind``).
+    probe : str, a recording folder, an environment map (.exr/.hdr) or ``camera:N``.
+    mesh : str, a bundled object or a mesh file in metres.
+    viewer : an unstarted :class:`ar_relight.sinks.WebViewer`, or None (no browser).
+    options : LiveOptions.
+    """
+
+    on_started = None  # called once the viewer listens, before the first frame
+
+    def __init__(self, camera, probe, mesh, viewer=None, options=None):
+        self.options = o = options or LiveOptions()
+        t0 = time.perf_counter()
+        self.clock = SessionClock()
+        self.slot = LatestFrame()
+        self.stop_event = threading.Event()
+        self.viewer = viewer
+        self._setup_camera(camera, o)
+        self.object = VirtualObject(mesh, self.board, o.grid, o.sources, o.shadow, o.placement)
+        self._setup_probe(probe, o)
+        self.worker = LightingWorker(self.probe_capture, self.object.relighter,
+                                     self.object.shadow, keep_going=True,
+                                     on_publish=self._publish_envmap if viewer else None)
+        if o.budget is not None:
+            self.object.relighter.set_budget(o.budget)
+        self.probe = self._make_probe()
+        self.frame_rows = []
+        self.sent_records = []
+        self.lighting_latency = {}  # version -> ms from input available to first sent frame
+        self._shadows = self.object.plane is not None
+        self._events = collections.deque(maxlen=20)
+        self._out_lock, self._closed = threading.Lock(), False
+        self.setup_s = time.perf_counter() - t0
+
+    # -- setup ------------------------------------------------------------------------------
+
+    def _setup_camera(self, camera, o):
+        kind = camera_kind(camera)
+        self.camera_kind = kind
+        if kind == "recording":
+            self.rec = open_recording(camera, "--camera")
+            self.board = self.rec.board
+            self.calibration = read_calibration(o.calibration or self.rec.ar_calibration)
+            self.size, self.fps = video_size(self.rec.ar_video)
+            check_video_size(self.calibration, *self.size, self.rec.ar_calibration)
+            from ar_relight.capture.response import ar_camera_response
+
+            response, where = ar_camera_response(self.rec)
+            self.camera = RecordingCamera(self.rec, self.slot, self.clock, o.loop)
+        else:
+            self.rec = None
+            if o.calibration is None:
+                raise InputError("--calibration", f"camera {camera!r} has no manifest: give "
+                                                  f"its calibration (ar-relight calibrate)")
+            self.board = DEFAULT_BOARD
+            self.calibration = read_calibration(o.calibration)
+            spec = int(camera) if kind == "device" else Path(camera)
+            if kind == "video":
+                self.size, self.fps = video_size(spec)
+                check_video_size(self.calibration, *self.size, o.calibration)
+            else:
+                if self.calibration.width is None:
+                    raise InputError(o.calibration, "has no image size; a camera device "
+                                                    "needs it to know its frame size")
+                self.size, self.fps = (self.calibration.width, self.calibration.height), 30.0
+            path = response_path(Path(o.calibration))
+            if path.is_file():
+                response, where = read_response(path), str(path)
+            else:
+                response, where = srgb_response(), "assumed sRGB (no measured response " \
+                                                   f"at {path})"
+                log.warning("AR camera response: %s; the object's brightness is approximate",
+                            where)
+            self.camera = VideoCamera(spec, self.slot, self.clock, o.exposure_s, o.loop)
+        log.info("AR camera response: %s", where)
+        self.compositor = Compositor(CameraRadiometry(response.table))
+
+    def _setup_probe(self, probe, o):
+        kind = probe_kind(probe)
+        if kind == "device":
+            index = int(str(probe)[7:])
+            why = probe_camera_controls(index)
+            if why is None:
+                why = (f"probe camera {index} takes manual exposures, but its rotating "
+                       f"bracket has no driver here, so it cannot scan the room")
+            if o.probe_fallback is None:
+                raise InputError("--probe", f"{why}; give --probe-fallback RECORDING or "
+                                            f"ENV.exr")
+            log.warning("%s: using %s instead", why, o.probe_fallback)
+            self._note("warning", f"{why}; using {o.probe_fallback}")
+            probe, kind = o.probe_fallback, probe_kind(o.probe_fallback)
+        self.probe_capture = None
+        if kind == "recording":
+            prec = self.rec if self.rec is not None and Path(probe).resolve() == \
+                self.rec.root.resolve() else open_recording(probe, "--probe")
+            if not prec.probe_sequences:
+                raise InputError("--probe", f"{prec.root} has no probe sequences")
+            cal = read_calibration(prec.probe_calibration)
+            self.probe_capture = ProbeCapture(cal, probe_response(prec, prec.probe_sequences[0]),
+                                              o.env_height)
+            period = self.camera.period if prec is self.rec and o.loop else None
+            self._probe_args = ("recording", prec, period)
+        else:
+            self._probe_args = ("env", Path(probe), None)
+
+    def _make_probe(self):
+        kind, what, period = self._probe_args
+        if kind == "recording":
+            return RecordingProbe(what, self.worker, self.clock, period)
+        return EnvProbe(what, self.worker, self.options.env_height)
+
+    # -- controls (called from the web server's threads) -----------------------------------
+
+    def control(self, name, value):
+        """Apply one viewer control; returns a dict for the page, raises InputError for a
+        bad name or value."""
+        if name == "recapture":
+            out = self.probe.recapture()
+            self._note("info", out["message"])
+            return out
+        if name == "shadows":
+            if not isinstance(value, bool):
+                raise InputError("shadows", f"expected true or false, got {value!r}")
+            if value and self.object.plane is None:
+                raise InputError("shadows", "this object has no support plane: no shadow")
+            self._shadows = value
+            self._note("info", f"shadows {'on' if value else 'off'}")
+            return {"shadows": value}
+        if name == "budget":
+            res2 = self.object.relighter.transfer.res ** 2
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                      or not 1 <= value <= res2):
+                raise InputError("budget", f"expected a whole number of coefficients from 1 "
+                                           f"to {res2}, or null (all), got {value!r}")
+            self.worker.set_budget(value)
+            self._note("info", f"coefficient budget {value or 'all'}")
+            return {"budget": value}
+        raise InputError("name", f"unknown control {name!r}; valid: budget, recapture, "
+                                 f"shadows")
+
+    def _note(self, level, text):
+        self._events.append({"time": time.strftime("%H:%M:%S"), "level": level, "text": text})
+
+    # -- running ----------------------------------------------------------------------------
+
+    def run(self, record=None, duration_s=None):
+        """Run until Ctrl-C (or ``duration_s``); ``record``: an entered VideoSink or None.
+        Returns a summary dict."""
+        self.probe.initial()
+        self.worker.drain()  # the first lighting before the first frame
+        if self.viewer is not None:
+            self.viewer.start()
+        if self.on_started is not None:
+            self.on_started()
+        box, ready = {}, threading.Event()
+        video = threading.Thread(target=self._video, args=(record, box, ready), name="video")
+        try:
+            video.start()
+            while not ready.wait(0.05) and video.is_alive():
+                pass
+            self.clock.t0 = time.perf_counter()
+            if "error" not in box:
+                self.camera.start()
+                self.probe.start()
+            end = None if duration_s is None else self.clock.now() + duration_s
+            while video.is_alive() and (end is None or self.clock.now() < end):
+                video.join(0.05)
+        except KeyboardInterrupt:
+            log.info("stopping")
+        finally:
+            t_stop = time.perf_counter()
+            self.stop_event.set()
+            with self._out_lock:
+                self._closed = True
+            self.camera.stop(0.3)
+            self.probe.stop(0.3)
+            video.join(0.5)
+            self.worker.close(0.3)
+            if self.viewer is not None:
+                self.viewer.stop(0.3)
+            self.stop_s = time.perf_counter() - t_stop
+        if "error" in box:
+            raise box["error"]
+        return self.summary()
+
+    def _video(self, record, box, ready):
+        try:
+            lower_priority()
+            self._video_loop(record, ready)
+        except BaseException as e:
+            box["error"] = e
+        finally:
+            ready.set()
+
+    def _warm_up(self, fc):
+        """Draw, composite and encode once from above the board before the clock starts, so
+        the first real frame does not pay for shader compilation and kernel loading."""
+        c = self.object.vertices.mean(axis=0)
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down at the table, image x = +X
+        T[:3, 3] = -T[:3, :3] @ (c + np.array([0.0, 0.0, 0.5]))
+        rgb = np.zeros((self.size[1], self.size[0], 3), np.uint8)
+        fc.renderer.set_radiance(np.zeros((len(self.object.vertices), 3), np.float32))
+        r = fc.renderer.render(T)
+        if r.bbox is not None:
+            self.compositor.composite(rgb, 1 / 30, r.radiance, r.alpha, r.shadow, r.bbox)
+        fc.tracker.update(rgb, -1.0)
+        cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, self.options.jpeg_quality])
+
+    def _video_loop(self, record, ready):
+        o = self.options
+        fc = FrameCompositor(self.object,
+                             self.object.renderer(self.size, self.calibration, o.samples),
+                             Tracker(self.board, self.calibration, hold_s=o.hold_s,
+                                     filter=o.filter),
+                             self.compositor)
+        self._warm_up(fc)
+        fc.tracker = Tracker(self.board, self.calibration, hold_s=o.hold_s, filter=o.filter)
+        ready.set()
+        stages = {k: collections.deque(maxlen=WINDOW) for k in LIVE_STAGES}
+        frame_ms = collections.deque(maxlen=WINDOW)
+        shown_at = collections.deque(maxlen=WINDOW)
+        last = {"stats": 0.0, "res": None}
+        try:
+            while not self.stop_event.is_set():
+                f, track = self.slot.take(0.05), None
+                if f is None:
+                    f, track = self._stale_frame(last, fc)
+                if f is None:
+                    self._publish_stats(last, stages, frame_ms, shown_at, force=False)
+                    continue
+                if f.rgb.shape[1::-1] != self.size:
+                    raise InputError("--camera", f"frame {f.index} is {f.rgb.shape[1]}x"
+                                                 f"{f.rgb.shape[0]}, not the calibrated "
+                                                 f"{self.size[0]}x{self.size[1]}")
+                capture_ms = (time.perf_counter() - f.t_capture) * 1e3
+                if fc.shadows != self._shadows:
+                    fc.set_shadows(self._shadows)
+                light = self.worker.latest()
+                res = fc.process(f.rgb, f.exposure_s, f.timestamp_s, light, track)
+                a = time.perf_counter()
+                _, jpg = cv2.imencode(".jpg", cv2.cvtColor(res.out, cv2.COLOR_RGB2BGR),
+                                       [cv2.IMWRITE_JPEG_QUALITY, o.jpeg_quality])
+                t_done = time.perf_counter()
+                tm = {"capture": capture_ms, **res.timings_ms, "jpeg": (t_done - a) * 1e3}
+                if self.viewer is not None:
+                    self.viewer.publish_frame(jpg.tobytes(), {
+                        "index": f.index, "t_capture": f.t_capture,
+                        "lighting_version": res.version})
+                for k in LIVE_STAGES:
+                    if k in tm:
+                        stages[k].append(tm[k])
+                frame_ms.append((t_done - f.t_capture) * 1e3)
+                shown_at.append(t_done)
+                row = {"frame": f.index, "timestamp_s": f.timestamp_s, "status": res.status,
+                       "lighting_version": res.version, "n_points": res.track.n_points,
+                       "reprojection_px": res.track.reprojection_rms_px,
+                       "latency_ms": (t_done - f.t_capture) * 1e3, "timings_ms": tm}
+                if res.track.T_cam_world is not None:
+                    row.update(pose_fields(res.track.T_cam_world))
+                with self._out_lock:  # the record and its rows end together, at stop
+                    if self._closed:
+                        break
+                    if record is not None:
+                        record.write(res.out)
+                    self.frame_rows.append(row)
+                last["res"], last["frame"] = res, f
+                last["shown"] = (light.version if light is not None else 0, fc.shadows)
+                self._publish_stats(last, stages, frame_ms, shown_at, force=False)
+        finally:
+            fc.renderer.release()
+
+    def _stale_frame(self, last, fc):
+        """With no new frame (the camera ended or is reconnecting), the last one again when
+        what it would show changed (a new lighting, shadows toggled), so the controls still
+        act on the picture; as a frame captured now, tracked as it was."""
+        res, f = last["res"], last.get("frame")
+        if res is None or self.clock.now() - f.timestamp_s < STALE_S:
+            return None, None
+        light = self.worker.latest()
+        key = (light.version if light is not None else 0, self._shadows)
+        if key == last.get("shown"):
+            return None, None
+        now = time.perf_counter()
+        return (CameraFrame(f.index, f.rgb, now, f.timestamp_s, f.exposure_s),
+                res.track)
+
+    def _publish_envmap(self, light):
+        """The map a lighting was built from, tone-mapped, to the viewer (worker thread)."""
+        from ar_relight.envmap import tonemap
+
+        if light.env is None:
+            return
+        img = tonemap(light.env)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        if ok:
+            self.viewer.publish_envmap(png.tobytes(), light.version)
+
+    def _account_sent(self):
+        if self.viewer is None:
+            return
+        sent = self.viewer.sent()
+        self.sent_records.extend(sent)
+        for ev in self.worker.events:
+            v = ev.get("version")
+            if v and v not in self.lighting_latency:
+                first = next((s for s in sent if s["lighting_version"] == v), None)
+                if first is not None:
+                    ms = (first["t_sent"] - ev["available_wall"]) * 1e3
+                    self.lighting_latency[v] = ms
+                    ev["latency_ms"], ev["first_frame"] = ms, first["index"]
+
+    def _publish_stats(self, last, stages, frame_ms, shown_at, force):
+        now = time.perf_counter()
+        if now - last["stats"] < STATS_S and not force:
+            return
+        last["stats"] = now
+        self._account_sent()
+        if self.viewer is None:
+            return
+        res, light = last["res"], self.worker.latest()
+        fps = None
+        if len(shown_at) >= 2 and shown_at[-1] > shown_at[0]:
+            fps = (len(shown_at) - 1) / (shown_at[-1] - shown_at[0])
+            if now - shown_at[-1] > 1.0:
+                fps = 0.0
+        lat = self.lighting_latency.get(light.version) if light is not None else None
+        ev = next((e for e in reversed(self.worker.events) if e.get("version")), None)
+        stats = {
+            "fps": fps, "frame": len(self.frame_rows), "dropped": self.slot.dropped,
+            "timestamp_s": self.frame_rows[-1]["timestamp_s"] if self.frame_rows else None,
+            "shown_version": res.version if res is not None else None,
+            "stages_ms": {k: statistics.median(v) for k, v in stages.items() if v},
+            "frame_latency_ms": _recent(frame_ms),
+            "tracking": None if res is None else {
+                "status": res.track.status, "points": res.track.n_points,
+                "reprojection_px": res.track.reprojection_rms_px},
+            "lighting": None if light is None else {
+                "version": light.version, "age_s": now - light.available_wall,
+                "sequence": light.sequence, "reason": light.reason,
+                "rebuild_ms": light.timings_ms.get("total_ms"),
+                "building": self.worker.building, "latency_ms": lat,
+                "budget": light.budget},
+            "probe": {**self.worker.status, "source": self.probe.describe()},
+            "camera": dict(self.camera.status),
+            "controls": {"shadows": self._shadows,
+                         "shadows_available": self.object.plane is not None,
+                         "budget": self.object.relighter.budget, "budgets": list(BUDGETS)},
+            "object_bbox": list(res.object_bbox) if res is not None and res.object_bbox
+            else None,
+            "frame_size": list(self.size),
+            "events": list(self._events),
+        }
+        if ev is not None and ev.get("sequence"):
+            stats["lighting_event"] = {"sequence": ev["sequence"], "version": ev["version"]}
+        self.viewer.publish_stats(stats)
+        cam = self.camera.status
+        self.viewer.set_status("camera", cam["message"] if cam["status"] in
+                               ("ended", "reconnecting", "error") else None)
+        pr = self.worker.status
+        self.viewer.set_status("probe", pr["message"] if pr["status"] == "failing" else None)
+
+    def summary(self):
+        rows = self.frame_rows
+        lat = [r["latency_ms"] for r in rows]
+        sent = [(s["t_sent"] - s["t_capture"]) * 1e3 for s in self.sent_records]
+        return {
+            "frames": len(rows), "dropped": self.slot.dropped,
+            "frame_latency_ms": _recent(lat), "glass_to_glass_ms": _recent(sent),
+            "sent": len(sent), "lighting_latency_ms": dict(self.lighting_latency),
+            "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
+                         for e in self.worker.events],
+            "setup_s": self.setup_s, "stop_s": getattr(self, "stop_s", None),
+        }

@@ -1,0 +1,234 @@
+"""`ar-relight live` fed by the bundled recording, watched in Debian's Chromium (headless,
+driven by Playwright): the stream follows the recorded light change, the controls act, two
+viewers and a reconnect work, and Ctrl-C stops it promptly leaving complete files only."""
+
+import json
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import RECORDING, ROOT
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+# Set-up (transfer from the cache, lighting grid, shadow plane, first capture) takes ~10 s
+# alone; a loaded machine gets several times that.
+START_TIMEOUT_S = 120
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(),
+                                reason=f"Debian's Chromium is not installed at {CHROMIUM} "
+                                       f"(.ci/run installs it)")
+
+
+class LiveProcess:
+    """`ar-relight live` on the bundled recording, in a process of its own."""
+
+    def __init__(self, *args):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ar_relight", "live", "--camera", str(RECORDING),
+             "--probe", str(RECORDING), "--mesh", "torus_knot", "--port", "0", *args],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines = queue.Queue()
+        self.output = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.url = None
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while self.url is None:
+            try:
+                line = self.lines.get(timeout=max(deadline - time.monotonic(), 0.01))
+            except queue.Empty:
+                self.kill()
+                pytest.fail("ar-relight live did not start:\n" + "".join(self.output))
+            if line is None:
+                pytest.fail("ar-relight live exited:\n" + "".join(self.output))
+            if line.startswith("viewer at "):
+                self.url = line.split()[2]
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.output.append(line)
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def stats(self):
+        with urllib.request.urlopen(self.url + "api/stats", timeout=5) as r:
+            return json.loads(r.read())
+
+    def wait_stats(self, pred, timeout, what):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            s = self.stats()
+            if pred(s):
+                return s
+            time.sleep(0.02)
+        pytest.fail(f"timed out waiting for {what}; last stats: {json.dumps(s)[:2000]}")
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.close()
+
+    def close(self):
+        self.proc.wait(10)
+        self._reader.join(10)
+        self.proc.stdout.close()
+
+
+@pytest.fixture
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _shot(page, stats):
+    """The stream as the page shows it, resized to the frame's pixels, and the object's box."""
+    png = page.locator("#stream").screenshot()
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    w, h = stats["frame_size"]
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA), stats["object_bbox"]
+
+
+def _chroma(img, box):
+    """Mean colour of the middle half of ``box`` (mostly the object), as shares of B+G+R."""
+    x0, y0, x1, y1 = box
+    dx, dy = (x1 - x0) // 4, (y1 - y0) // 4
+    c = img[y0 + dy:y1 - dy, x0 + dx:x1 - dx].reshape(-1, 3).mean(axis=0)
+    return c / c.sum()
+
+
+def _inter(a, b):
+    return [max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])]
+
+
+def test_stream_follows_the_light_change_and_recapture(browser):
+    """Without --loop: the recording plays once (the real light changes at 3.0 s; the probe
+    sequence that sees it is complete at 5.07 s; the video ends at 5.97 s)."""
+    live = LiveProcess()
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(live.url)
+        page.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
+                               timeout=30_000)
+        # Between the real change (3.0 s) and the camera looking away (4.07–4.87 s): the
+        # table already shows the new light, the object the old one. Two looks a few frames
+        # apart under one lighting (the screenshot may be a frame or two newer than the
+        # stats, so the windows end well before 4.07 s)...
+        st = live.wait_stats(lambda s: s.get("timestamp_s") is not None and
+                             3.1 <= s["timestamp_s"] <= 3.4 and s["shown_version"] == 1,
+                             30, "a frame at 3.1–3.4 s under lighting 1")
+        a1, box1 = _shot(page, st)
+        st = live.wait_stats(lambda s: (s.get("timestamp_s") or 0) >= 3.5, 10,
+                             "a frame after 3.5 s")
+        assert st["timestamp_s"] < 3.9 and st["shown_version"] == 1, st
+        a2, box2 = _shot(page, st)
+        # ...and one after the video ended, its last frame under the new lighting.
+        # (Should the new lighting come after the last frame, that frame is shown again
+        # under it: the picture follows the light even when the video has stopped.)
+        st = live.wait_stats(lambda s: s["camera"]["status"] == "ended" and
+                             s["shown_version"] == 2, 30,
+                             "the recording to end, its last frame under lighting 2")
+        page.wait_for_function("document.querySelector('#banner').textContent"
+                               ".includes('ended')", timeout=5_000)
+        b, box3 = _shot(page, st)
+        box = _inter(_inter(box1, box2), box3)
+        assert box[2] - box[0] > 40 and box[3] - box[1] > 40, (box1, box2, box3)
+        same = np.abs(_chroma(a2, box) - _chroma(a1, box)).max()
+        switch = np.abs(_chroma(b, box) - _chroma(a2, box)).max()
+        # The view moves a little between the looks; the lighting switch moves the object's
+        # colour far more than that (the lamps' colours differ by ~20 % in R/B).
+        assert switch > 3 * same and switch > 0.01, (switch, same)
+        assert page.text_content("#lighting-version").strip() == "2"
+        assert page.text_content("#tracking").strip() == "tracked"
+
+        # Recapture: the same light again, rebuilt anyway, and the stats say so.
+        page.click("#recapture")
+        page.wait_for_function("document.querySelector('#lighting-version').textContent"
+                               ".trim() === '3'", timeout=30_000)
+        assert "recapture" in page.text_content("#lighting-reason")
+        assert live.stats()["lighting"]["reason"] == "recapture"
+    finally:
+        live.proc.send_signal(signal.SIGINT)
+        live.close()
+
+
+def _children(pid):
+    found = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text()
+        found.update(int(c) for c in text.split())
+    return found
+
+
+def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
+    record = tmp_path / "rec"
+    live = LiveProcess("--loop", "--record", str(record))
+    try:
+        pages = [browser.new_page(), browser.new_page()]
+        for p in pages:
+            p.goto(live.url)
+        for p in pages:
+            p.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
+                                timeout=30_000)
+        live.wait_stats(lambda s: s["clients"] == 2, 10, "two stream clients")
+        # One viewer goes away and comes back: the server notices both.
+        pages[0].close()
+        live.wait_stats(lambda s: s["clients"] == 1, 10, "the closed viewer's stream to end")
+        again = browser.new_page()
+        again.goto(live.url)
+        again.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
+                                timeout=30_000)
+        live.wait_stats(lambda s: s["clients"] == 2, 10, "the reconnected viewer")
+
+        # Shadows off, then a smaller coefficient budget: a new lighting version, re-shaded.
+        again.uncheck("#shadows")
+        live.wait_stats(lambda s: s.get("controls", {}).get("shadows") is False, 10,
+                       "shadows off")
+        v = live.stats()["lighting"]["version"]
+        again.select_option("#budget", "32")
+        st = live.wait_stats(lambda s: s["lighting"]["version"] > v and
+                             "budget 32" in s["lighting"]["reason"], 30, "the budget rebuild")
+        assert st["controls"]["budget"] == 32
+        assert pages[1].text_content("#fps").strip() not in ("", "–", "-")
+        children = _children(live.proc.pid)
+    except BaseException:
+        live.kill()
+        raise
+    # Ctrl-C: everything stops within a second, the recording is finished, nothing is left.
+    t0 = time.monotonic()
+    live.proc.send_signal(signal.SIGINT)
+    code = live.proc.wait(10)
+    stop_s = time.monotonic() - t0
+    live.close()
+    out = "".join(live.output)
+    assert code == 0, out
+    assert stop_s < 1.0, (stop_s, out)
+    assert "stopped in" in out
+    for pid in children:
+        assert not Path(f"/proc/{pid}").exists() or \
+            "zombie" in Path(f"/proc/{pid}/status").read_text(), pid
+    assert sorted(p.name for p in record.iterdir()) == ["composite.mp4", "frames.csv"]
+    cap = cv2.VideoCapture(str(record / "composite.mp4"))
+    frames = []
+    while (got := cap.read())[0]:
+        frames.append(got[1].shape)
+    cap.release()
+    rows = (record / "frames.csv").read_text().splitlines()
+    # Every composited frame is in the video, which is complete (decodable to its end).
+    assert len(frames) == len(rows) - 1 > 10 and set(frames) == {(480, 640, 3)}
+    assert not any(tmp_path.rglob("*.tmp*")) and not any(tmp_path.rglob(".*"))

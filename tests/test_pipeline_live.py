@@ -1,0 +1,228 @@
+"""The live session's parts without a browser: mailbox, probe schedule, incremental capture,
+the lighting worker's failure, recapture and budget paths, and bad input to `ar-relight live`.
+"""
+
+import dataclasses
+import shutil
+import threading
+
+import numpy as np
+import pytest
+
+from ar_relight.capture import ProbeCapture, load_sequence
+from ar_relight.capture.bracket import load_view
+from ar_relight.cli import main
+from ar_relight.core.calibration import read_calibration
+from ar_relight.core.errors import InputError
+from ar_relight.pipeline.lighting import LightingWorker
+from ar_relight.pipeline.replay import probe_response
+from ar_relight.pipeline.sources import (
+    CameraFrame,
+    LatestFrame,
+    RecordingProbe,
+    SessionClock,
+    camera_kind,
+    probe_kind,
+)
+
+from conftest import RECORDING
+
+
+def _frame(i):
+    return CameraFrame(i, np.zeros((2, 2, 3), np.uint8), 0.0, i / 30, 0.01)
+
+
+def test_latest_frame_drops_stale_frames():
+    slot = LatestFrame()
+    assert slot.take(0.0) is None
+    for i in range(3):
+        slot.put(_frame(i))
+    assert slot.take(0.0).index == 2 and slot.dropped == 2
+    assert slot.take(0.0) is None  # taken frames are gone, never shown twice
+    got = []
+    t = threading.Thread(target=lambda: got.append(slot.take(5.0)))
+    t.start()
+    slot.put(_frame(7))  # wakes a waiting taker
+    t.join(5.0)
+    assert got[0].index == 7
+
+
+def test_probe_schedule_repeats_with_the_loop(recording):
+    probe = RecordingProbe(recording, None, SessionClock(), period=6.0)
+    events = []
+    for ev in probe._events():
+        events.append(ev)
+        if ev[0] > 12.5:
+            break
+    times = [t for t, *_ in events]
+    assert times == sorted(times) and times[0] > 0
+    seqs = [(round(t, 3), key) for t, kind, key, _, _ in events if kind == "sequence"]
+    s0, s1 = (s.complete_s for s in recording.probe_sequences)
+    # seq_000 is complete before the session starts (initial()), so it first comes back
+    # one period later; seq_001 at its own time, then both every period.
+    assert seqs[:3] == [(round(s1, 3), "seq_001#0"), (round(s0 + 6.0, 3), "seq_000#1"),
+                        (round(s1 + 6.0, 3), "seq_001#1")]
+    views = [e for e in events if e[1] == "view" and e[2] == "seq_001#0"]
+    assert len(views) == len(recording.probe_sequences[1].views)
+    # Each view is handed over when its last exposure is taken, before the sequence.
+    for t, _, _, seq, i in views:
+        assert t == pytest.approx(max(f.timestamp_s for f in seq.views[i].frames))
+        assert t <= s1
+
+
+@pytest.fixture(scope="module")
+def probe_capture(recording):
+    cal = read_calibration(recording.probe_calibration)
+    return ProbeCapture(cal, probe_response(recording, recording.probe_sequences[0]), 64)
+
+
+def test_views_merged_ahead_give_the_same_map(recording, probe_capture):
+    seq = recording.probe_sequences[1]
+    full = probe_capture.capture(load_sequence(seq))
+    brackets = [load_view(v) for v in seq.views]
+    op = probe_capture.operator(brackets)
+    ahead = {i: probe_capture.merge_view(brackets[i], op) for i in (0, 3, 7)}
+    part = probe_capture.capture(brackets, merged=ahead)
+    np.testing.assert_array_equal(part.env, full.env)  # the same arithmetic, any order
+    np.testing.assert_array_equal(part.lower_bound, full.lower_bound)
+
+
+class _Relighter:
+    """Stands in for the relighter only where the worker's bookkeeping is under test: the
+    lighting is the map's mean colour, shading repeats it per vertex."""
+
+    budget = None
+
+    def lighting(self, env):
+        return env.reshape(-1, 3).mean(axis=0)
+
+    def shade(self, lighting):
+        return np.tile(lighting, (4, 1)).astype(np.float32) * (self.budget or 1)
+
+    def set_budget(self, k):
+        self.budget = k
+
+
+def _broken_sequence(seq, tmp_path):
+    """``seq`` with one exposure of its last view replaced by a file that is not a JPEG."""
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"not a jpeg")
+    view = seq.views[-1]
+    frames = (dataclasses.replace(view.frames[0], file=bad), *view.frames[1:])
+    views = (*seq.views[:-1], dataclasses.replace(view, frames=frames))
+    return dataclasses.replace(seq, id="seq_broken", views=views), bad
+
+
+def test_failing_probe_keeps_the_last_lighting(recording, probe_capture, tmp_path):
+    s0, s1 = recording.probe_sequences
+    w = LightingWorker(probe_capture, _Relighter(), None, keep_going=True)
+    try:
+        w.submit(s0)
+        w.drain()
+        first = w.latest()
+        assert first.version == 1 and w.status["status"] == "ok"
+        broken, _ = _broken_sequence(s1, tmp_path)
+        for i in range(len(broken.views)):
+            w.submit_view(broken, i)
+        w.submit(broken)
+        w.drain()
+        assert w.latest() is first  # nothing half-built replaces it
+        assert w.status["status"] == "failing"
+        assert "broken.jpg" in w.status["message"] and "keeping lighting v1" in \
+            w.status["message"]
+        assert w.events[-1]["failed"]
+        # The probe recovers: the next good sequence is built as usual.
+        w.submit(s1)
+        w.drain()
+        assert w.latest().version == 2 and w.status["status"] == "ok"
+    finally:
+        w.close()
+
+
+def test_recapture_rebuilds_an_unchanged_light_and_budget_reshades(recording, probe_capture):
+    s0 = recording.probe_sequences[0]
+    w = LightingWorker(probe_capture, _Relighter(), None, keep_going=True)
+    try:
+        w.submit(s0)
+        w.submit(s0, key="again")  # the same light: the monitor skips it
+        w.drain()
+        assert w.latest().version == 1 and "no relighting" in w.events[-1]["skipped"]
+        w.submit(s0, key="recaptured", force=True, reason="recapture")
+        w.drain()
+        assert w.latest().version == 2 and w.latest().reason == "recapture"
+        before = w.latest().radiance
+        w.set_budget(3)
+        w.drain()
+        st = w.latest()
+        assert st.version == 3 and st.budget == 3 and "budget 3" in st.reason
+        np.testing.assert_allclose(st.radiance, 3 * before)  # re-shaded, not re-captured
+        assert before is not st.radiance and st.env is not None
+    finally:
+        w.close()
+
+
+def test_worker_without_keep_going_raises(recording, probe_capture, tmp_path):
+    broken, _ = _broken_sequence(recording.probe_sequences[1], tmp_path)
+    w = LightingWorker(probe_capture, _Relighter(), None)
+    try:
+        w.submit(broken)
+        with pytest.raises(InputError, match=r"broken\.jpg"):
+            w.drain()
+    finally:
+        w.close()
+
+
+def test_source_kinds(tmp_path):
+    assert camera_kind("0") == "device" and camera_kind(RECORDING) == "recording"
+    video = RECORDING / "ar" / "frames.avi"
+    assert camera_kind(video) == "video"
+    with pytest.raises(InputError, match=r"--camera.*neither"):
+        camera_kind(tmp_path / "missing.avi")
+    with pytest.raises(InputError, match="without a manifest"):
+        camera_kind(tmp_path)
+    assert probe_kind(RECORDING) == "recording" and probe_kind("camera:1") == "device"
+    with pytest.raises(InputError, match="does not exist"):
+        probe_kind(tmp_path / "env.exr")
+    with pytest.raises(InputError, match=r"--probe.*neither"):
+        probe_kind("camera:x")
+
+
+def _live_error(capsys, *args):
+    code = main(["live", "--mesh", "torus_knot", "--port", "0", *args])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    return err
+
+
+def test_live_bad_input_is_one_line(capsys, tmp_path):
+    rec = str(RECORDING)
+    assert "--calibration" in _live_error(capsys, "--camera", "3", "--probe", rec)
+    assert "--port" in _live_error(capsys, "--camera", rec, "--probe", rec, "--port", "70000")
+    assert "--budget" in _live_error(capsys, "--camera", rec, "--probe", rec, "--budget",
+                                     "many")
+    assert "--exposure" in _live_error(capsys, "--camera", rec, "--probe", rec,
+                                       "--exposure", "0")
+    assert "missing.exr" in _live_error(capsys, "--camera", rec, "--probe",
+                                        str(tmp_path / "missing.exr"))
+    (tmp_path / "f").write_text("x")
+    assert "not a folder" in _live_error(capsys, "--camera", rec, "--probe", rec, "--record",
+                                         str(tmp_path / "f"))
+
+
+def test_probe_camera_that_cannot_bracket_needs_a_fallback(capsys):
+    # No camera device on this index: said so, with what to give instead.
+    err = _live_error(capsys, "--camera", str(RECORDING), "--probe", "camera:57")
+    assert "probe camera 57" in err and "--probe-fallback" in err
+
+
+def test_video_file_camera_needs_a_calibration_of_its_size(capsys, tmp_path, recording):
+    from ar_relight.core.calibration import write_calibration
+
+    cal = read_calibration(recording.ar_calibration)
+    cal.width, cal.height = 320, 240
+    write_calibration(tmp_path / "small.yml", cal)
+    shutil.copy(RECORDING / "ar" / "frames.avi", tmp_path / "v.avi")
+    err = _live_error(capsys, "--camera", str(tmp_path / "v.avi"), "--probe", str(RECORDING),
+                      "--calibration", str(tmp_path / "small.yml"))
+    assert "320x240" in err and "640x480" in err
