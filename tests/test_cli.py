@@ -6,8 +6,6 @@ import pytest
 
 from conftest import RECORDING, ROOT
 
-PLANNED = ["live"]
-
 
 def run(*args, cwd=ROOT):
     return subprocess.run([sys.executable, "-m", "ar_relight", *args], cwd=cwd,
@@ -15,7 +13,7 @@ def run(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("sub", [None, "calibrate", "make-recordings", "precompute", "bench",
-                                 "capture", *PLANNED])
+                                 "capture", "replay", "live"])
 def test_help(sub):
     r = run(*([sub] if sub else []), "--help")
     assert r.returncode == 0 and "usage: ar-relight" in r.stdout
@@ -43,11 +41,6 @@ def test_user_errors_are_one_line_exit_2(tmp_path):
                                                     '"schema_version": 99}')
     _one_line_error(run("calibrate", str(tmp_path / "rec"), "--out", "x.yml"),
                     "schema_version", "unknown version 99")
-
-
-@pytest.mark.parametrize("sub", PLANNED)
-def test_planned_stages_say_so(sub):
-    _one_line_error(run(sub), "is not in ar-relight", "yet")
 
 
 def test_bench_precompute_smoke(tmp_path):

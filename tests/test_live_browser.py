@@ -3,6 +3,7 @@ driven by Playwright): the stream follows the recorded light change, the control
 viewers and a reconnect work, and Ctrl-C stops it promptly leaving complete files only."""
 
 import json
+import os
 import queue
 import signal
 import subprocess
@@ -26,9 +27,11 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 # alone; a loaded machine gets several times that.
 START_TIMEOUT_S = 120
 
-pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(),
-                                reason=f"Debian's Chromium is not installed at {CHROMIUM} "
-                                       f"(.ci/run installs it)")
+if not CHROMIUM.is_file():
+    if os.environ.get("CI"):  # .ci/run installs it: its absence there is a broken CI
+        raise RuntimeError(f"Debian's Chromium is not installed at {CHROMIUM}")
+    pytestmark = pytest.mark.skip(reason=f"Debian's Chromium is not installed at {CHROMIUM} "
+                                         f"(.ci/run installs it)")
 
 
 class LiveProcess:

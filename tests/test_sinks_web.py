@@ -3,6 +3,7 @@
 import asyncio
 import json
 import logging
+import os
 import socket
 import threading
 import time
@@ -504,6 +505,8 @@ def shows(page, img, timeout=5_000):
 
 def test_page_in_chromium(controls):
     if not CHROMIUM.exists():
+        if os.environ.get("CI"):  # .ci/run installs it
+            pytest.fail(f"Debian's Chromium is not installed at {CHROMIUM}")
         pytest.skip(f"Debian's Chromium is not installed at {CHROMIUM}")
     from playwright.sync_api import sync_playwright
 
