@@ -133,3 +133,23 @@ def test_bad_parameters_refused(kw):
 
     with pytest.raises(InputError, match=next(iter(kw))):
         LightMonitor(**kw)
+
+
+def test_update_caches_the_reference_without_changing_verdicts():
+    """update() reuses the reference's irradiance; its verdicts equal change()'s."""
+    rng = np.random.default_rng(3)
+    maps = [rng.uniform(0.5, 1.5, (64, 128, 3)).astype(np.float32) for _ in range(2)]
+    maps += [maps[1] * np.float32(s) for s in (1.001, 1.05, 1.06, 0.9)]
+    m, plain = LightMonitor(), LightMonitor()
+    reference = None
+    for env in maps:
+        got = m.update(env)
+        if reference is None:
+            assert got.changed and got.relative_change == float("inf")
+            reference = env
+            continue
+        want = plain.change(reference, env)
+        assert got.relative_change == pytest.approx(want.relative_change, rel=1e-12)
+        assert got.changed == want.changed
+        if want.changed:
+            reference = env

@@ -185,6 +185,7 @@ class LightMonitor:
                         check_array("normals", normals, (None, 3), finite=True)
                         .astype(np.float32))
         self._reference = None  # the last map that triggered a relight, reduced
+        self._reference_y = None  # (height, its irradiance luminance at that height)
 
     def _luminance(self, env, h):
         e = irradiance(downsample_area(env, h), self.normals)
@@ -209,7 +210,10 @@ class LightMonitor:
         current = check_envmap(check_array("current", current, (None, None, 3), finite=True),
                                "current")
         h = min(self.height, previous.shape[0], current.shape[0])
-        y_prev, y_cur = self._luminance(previous, h), self._luminance(current, h)
+        return self._verdict(self._luminance(previous, h), self._luminance(current, h))
+
+    def _verdict(self, y_prev, y_cur):
+        """LightChange from the luminance of irradiance at :attr:`normals`, (K,) each."""
         scale = np.maximum(y_prev, self.floor * y_prev.mean())
         diff = np.abs(y_cur - y_prev)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -240,15 +244,21 @@ class LightMonitor:
         # Keep only the reduced map: all later comparisons happen at or below this height.
         reduced = downsample_area(env, min(self.height, env.shape[0]))
         if self._reference is None:
-            self._reference = reduced
+            self._reference, self._reference_y = reduced, None
             none = np.full(3, np.nan, np.float32)
             none.flags.writeable = False
             return LightChange(math.inf, none, True, self.threshold)
-        result = self.change(self._reference, reduced)
+        h = min(self._reference.shape[0], reduced.shape[0])
+        # The reference's irradiance is computed once, not at every comparison with it.
+        if self._reference_y is None or self._reference_y[0] != h:
+            self._reference_y = (h, self._luminance(self._reference, h))
+        y_cur = self._luminance(reduced, h)
+        result = self._verdict(self._reference_y[1], y_cur)
         if result.changed:
             self._reference = reduced
+            self._reference_y = (h, y_cur) if h == reduced.shape[0] else None
         return result
 
     def reset(self):
         """Forget the reference map: the next :meth:`update` counts as the first."""
-        self._reference = None
+        self._reference = self._reference_y = None
