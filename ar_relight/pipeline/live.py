@@ -42,7 +42,12 @@ from ar_relight.pipeline.common import (
     pose_fields,
 )
 from ar_relight.pipeline.lighting import LightingWorker
-from ar_relight.pipeline.replay import lower_priority, probe_response, video_size
+from ar_relight.pipeline.replay import (
+    lower_priority,
+    one_blas_thread,
+    probe_response,
+    video_size,
+)
 from ar_relight.pipeline.sources import (
     CameraFrame,
     EnvProbe,
@@ -266,6 +271,10 @@ class Live:
     def run(self, record=None, duration_s=None):
         """Run until Ctrl-C (or ``duration_s``); ``record``: an entered VideoSink or None.
         Returns a summary dict."""
+        with one_blas_thread():
+            return self._run(record, duration_s)
+
+    def _run(self, record, duration_s):
         self.probe.initial()
         self.worker.drain()  # the first lighting before the first frame
         if self.viewer is not None:
