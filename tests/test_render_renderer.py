@@ -381,6 +381,33 @@ def test_roi_rendering_equals_whole_canvas_rendering(lens):
     full.release()
 
 
+def test_shadow_pass_is_bounded_by_its_dark_triangles(lens):
+    """Only triangles with a corner darker than 1 − SHADOW_EPS are drawn: the shadow then
+    equals the whole plane's within SHADOW_EPS, over a much smaller box."""
+    from ar_relight.prt.plane import plane_grid
+    from ar_relight.render.renderer import SHADOW_EPS
+
+    full = make(W, H, K, DIST, samples=4, roi=False)
+    verts, faces = plane_grid(np.array([[0.10, -0.15, 0.0], [0.20, -0.05, 0.04]]), 33)
+    d = np.linalg.norm(verts[:, :2] - (0.15, -0.1), axis=1)
+    # A soft shadow around the centre, exactly 1 beyond 5 cm, plus ratios just inside the
+    # tolerance further out (left out of the pass, within SHADOW_EPS of the truth).
+    ratio = np.where(d < 0.05, 0.4 + 12 * d, 1.0).astype(np.float32)
+    ratio[d > 0.12] = 1.0 - SHADOW_EPS / 2
+    for r in (lens, full):
+        r.set_shadow_plane(verts, faces, ratio)
+    a, b = lens.render(POSE), full.render(POSE)
+    assert np.abs(a.shadow - b.shadow).max() <= SHADOW_EPS
+    assert b.shadow.min() < 0.5 and np.array_equal(a.shadow < 0.99, b.shadow < 0.99)
+    box = a.bbox
+    assert (box[2] - box[0]) * (box[3] - box[1]) < 0.25 * W * H
+    lens.update_shadow_ratio(np.ones(len(verts), np.float32))  # nothing dark: no pass
+    c = lens.render(POSE)
+    assert np.all(c.shadow == 1.0) and c.bbox == c.object_bbox  # the object's alone
+    lens.clear_shadow_plane()
+    full.release()
+
+
 def test_object_behind_the_camera_renders_nothing(lens):
     verts, faces, rad = cube([0.10, -0.15, 0.0], [0.20, -0.05, 0.10])
     away = look_at([0.15, 0.30, 0.05], [0.15, 0.60, 0.05])  # looking away from the cube

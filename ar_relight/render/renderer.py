@@ -93,6 +93,10 @@ void main() {
     o_color = texture(u_image, vec2(uv.x, 1.0 - uv.y));
 }
 """
+# Shadow ratios within this of 1 count as no shadow: a 0.1 % change of linear radiance is an
+# eighth of the smallest step between 8-bit levels of an sRGB-like camera above level 128
+# (0.8 %), and less relative to the larger steps below.
+SHADOW_EPS = 1e-3
 _RESOLVE_STEP = 64  # resolve targets come in multiples of 64 px, so a handful get reused
 _RESOLVE_CACHE = 6
 
@@ -135,6 +139,7 @@ class _Geometry:
         self.n = len(vertices)
         self.width = attr.shape[1]
         self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
+        self.empty = False  # nothing to draw (see Renderer._shadow_bounds)
         self.cull = cull
         self.vbo_pos = ctx.buffer(vertices.tobytes())
         self.vbo_attr = ctx.buffer(attr.tobytes())
@@ -429,6 +434,8 @@ class Renderer:
             # is no edge to antialias (the object's own edges come from its pass).
             self._targets["plane"] = _Target(self._ctx, self.distorter.canvas_size, 1, 0)
         self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
+        self._plane = (vertices, faces)
+        self._shadow_bounds(ratio)
 
     @_gl
     def update_shadow_ratio(self, ratio):
@@ -436,7 +443,23 @@ class Renderer:
         g = self._geoms.get("plane")
         if g is None:
             raise InputError("ratio", "set_shadow_plane() first")
-        g.write_attr(_float_array("ratio", ratio, (g.n,)))
+        ratio = _float_array("ratio", ratio, (g.n,))
+        g.write_attr(ratio)
+        self._shadow_bounds(ratio)
+
+    def _shadow_bounds(self, ratio):
+        """Bound the plane pass by the triangles that darken anything (a ratio under
+        1 − SHADOW_EPS at a corner): the rest of the plane multiplies the frame by 1 within
+        SHADOW_EPS, so it is neither drawn, read nor warped. With ``roi=False`` the whole
+        plane is drawn (the reference the bound is tested against)."""
+        g = self._geoms["plane"]
+        vertices, faces = self._plane
+        dark = (ratio < 1.0 - SHADOW_EPS)[faces].any(axis=1)
+        g.empty = not dark.any()
+        if g.empty:
+            return
+        v = vertices[faces[dark].ravel()]
+        g.lo, g.hi = v.min(axis=0), v.max(axis=0)
 
     @_gl
     def clear_shadow_plane(self):
@@ -456,6 +479,8 @@ class Renderer:
 
     def _canvas_roi(self, g, T):
         """Canvas box (x0, y0, x1, y1) that mesh ``g`` can cover at pose T, or None."""
+        if self.roi and g.empty:
+            return None
         corners = np.array(list(itertools.product(*zip(g.lo, g.hi, strict=True))), np.float64)
         cam = corners @ T[:3, :3].T + T[:3, 3]
         z = cam[:, 2]
