@@ -192,6 +192,10 @@ class Replay:
         o, rec = self.options, self.rec
         frames = rec.ar_frames[: o.max_frames] if o.max_frames else rec.ar_frames
         pending = sorted(rec.probe_sequences, key=lambda s: s.complete_s)
+        # Views of later sequences are merged as soon as their exposures are in (as live).
+        views = sorted(((max(f.timestamp_s for f in v.frames), i, s)
+                        for s in pending for i, v in enumerate(s.views)),
+                       key=lambda e: (e[0], e[1]))
         fc = self.frame_compositor()
         cap = cv2.VideoCapture(str(rec.ar_video))
         rows, kept = [], {}
@@ -221,6 +225,10 @@ class Replay:
                                                    f"{self.size[1]} like the first")
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                 decode_ms = (time.perf_counter() - a) * 1e3
+                while views and views[0][0] <= fr.timestamp_s:
+                    _, i, seq = views.pop(0)
+                    if seq.complete_s > t0:  # not one captured before the first frame
+                        worker.submit_view(seq, i)
                 while pending and pending[0].complete_s <= fr.timestamp_s:
                     worker.submit(pending.pop(0))
                 res = fc.process(rgb, fr.exposure_s, fr.timestamp_s, worker.latest())
