@@ -226,3 +226,19 @@ def test_video_file_camera_needs_a_calibration_of_its_size(capsys, tmp_path, rec
     err = _live_error(capsys, "--camera", str(tmp_path / "v.avi"), "--probe", str(RECORDING),
                       "--calibration", str(tmp_path / "small.yml"))
     assert "320x240" in err and "640x480" in err
+
+
+def test_bench_live_quick_measures_both_latencies(tmp_path):
+    """The benchmark's short form: a real session on the recording, served to a stream
+    client; its report holds frame latencies and the recorded light change's latency."""
+    import json
+
+    from ar_relight.bench.live import run
+
+    run(tmp_path, quick=True)
+    report = json.loads((tmp_path / "live.json").read_text())
+    row = next(r for r in report["rows"] if r["window"] == "all")
+    assert row["frames_sent"] > 30
+    assert 0 < row["g2g_median_ms"] <= row["g2g_p95_ms"]
+    assert row["lighting_changes"] >= 1 and row["lighting_median_ms"] > 0
+    assert (tmp_path / "live.md").read_text().count("| 4 |") == 2

@@ -11,7 +11,8 @@ repeats); per window and over all of them:
   shaded with the lighting built from it.
 
 Frames sent while a lighting is being rebuilt are also reported apart, since on two cores the
-rebuild and the video share the CPU.
+rebuild and the video share the CPU. Two sessions run one after the other, with the default 4×
+MSAA and without (``--samples 0``), so the cost of antialiasing is measured side by side.
 """
 
 import http.client
@@ -46,15 +47,12 @@ def _reader(url, stop):
         conn.close()
 
 
-def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default",
-        mesh="torus_knot", window_s=12.0, warmup_s=3.0):
+def _session(recording, mesh, samples, repeats, window_s, warmup_s):
+    """One live session; (rows per window and over all, its details)."""
     from ar_relight.pipeline.live import Live, LiveOptions
     from ar_relight.sinks import WebViewer
 
-    if quick:
-        repeats, window_s, warmup_s = 1, 4.0, 1.0
-    repeats = max(int(repeats), 1)
-    opts = LiveOptions(loop=True)
+    opts = LiveOptions(loop=True, samples=samples)
     viewer = WebViewer("127.0.0.1", 0)
     live = Live(recording, recording, mesh, viewer, opts)
     viewer.on_control = live.control
@@ -66,8 +64,7 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
         reader["t"].start()
 
     live.on_started = started
-    duration = warmup_s + repeats * window_s
-    summary = live.run(duration_s=duration)
+    summary = live.run(duration_s=warmup_s + repeats * window_s)
     stop.set()
     reader["t"].join(2)
     t0 = live.clock.t0
@@ -80,60 +77,73 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
     def rebuilding(t):
         return any(a <= t <= b for a, b in builds)
 
-    rows = []
-    for k in range(repeats):
-        lo, hi = t0 + warmup_s + k * window_s, t0 + warmup_s + (k + 1) * window_s
+    def row(label, lo, hi):
         w = [s for s in sent if lo <= s["t_capture"] < hi]
+        ev = [e["latency_ms"] for e in events if lo <= e["available_wall"] < hi]
         g = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in w])
         calm = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in w
                        if not rebuilding(s["t_capture"])])
-        lat = _stats([e["latency_ms"] for e in events if lo <= e["available_wall"] < hi])
-        idx = sorted({s["index"] for s in w})
-        rows.append({"window": k + 1, "frames_sent": len(w),
-                     "fps": len(idx) / window_s, "g2g_median_ms": g["median"],
-                     "g2g_p95_ms": g["p95"], "g2g_calm_p95_ms": calm["p95"],
-                     "lighting_changes": lat["n"], "lighting_median_ms": lat["median"],
-                     "lighting_max_ms": max((e["latency_ms"] for e in events
-                                             if lo <= e["available_wall"] < hi), default=None)})
-    g_all = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in sent])
-    calm_all = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in sent
-                       if not rebuilding(s["t_capture"])])
-    lat_all = _stats([e["latency_ms"] for e in events])
-    rows.append({"window": "all", "frames_sent": len(sent),
-                 "fps": len({s["index"] for s in sent}) / (repeats * window_s),
-                 "g2g_median_ms": g_all["median"], "g2g_p95_ms": g_all["p95"],
-                 "g2g_calm_p95_ms": calm_all["p95"], "lighting_changes": lat_all["n"],
-                 "lighting_median_ms": lat_all["median"],
-                 "lighting_max_ms": max((e["latency_ms"] for e in events), default=None)})
+        lat = _stats(ev)
+        return {"samples": samples, "window": label, "frames_sent": len(w),
+                "fps": len({s["index"] for s in w}) / (hi - lo),
+                "g2g_median_ms": g["median"], "g2g_p95_ms": g["p95"],
+                "g2g_calm_p95_ms": calm["p95"], "lighting_changes": lat["n"],
+                "lighting_median_ms": lat["median"], "lighting_p95_ms": lat["p95"],
+                "lighting_max_ms": max(ev, default=None)}
+
+    start = t0 + warmup_s
+    rows = [row(k + 1, start + k * window_s, start + (k + 1) * window_s)
+            for k in range(repeats)]
+    rows.append(row("all", start, start + repeats * window_s))
     stage_ms = {}
     for r in live.frame_rows:
-        for s, v in r["timings_ms"].items():
-            stage_ms.setdefault(s, []).append(v)
+        for st, v in r["timings_ms"].items():
+            stage_ms.setdefault(st, []).append(v)
+    details = {"samples": samples, "options": dict(vars(opts)),
+               "stages_ms": {st: _stats(v) for st, v in stage_ms.items()},
+               "dropped": summary["dropped"], "frames": summary["frames"],
+               "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
+                            for e in live.worker.events],
+               "vertices": len(live.object.vertices), "size": list(live.size),
+               "setup_s": live.setup_s, "stop_s": live.stop_s}
+    return rows, details
+
+
+def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default",
+        mesh="torus_knot", window_s=12.0, warmup_s=3.0, samples=(4, 0)):
+    """``ar-relight bench live``: one session per MSAA setting (the default 4, and none),
+    side by side in one run."""
+    out_dir = Path(out_dir)
+    if quick:
+        # Long enough to hold the recorded change (5.07 s) and the change back (5.77 s).
+        repeats, window_s, warmup_s, samples = 1, 6.0, 1.0, samples[:1]
+    repeats = max(int(repeats), 1)
+    rows, sessions = [], []
+    for n in samples:
+        r, d = _session(recording, mesh, n, repeats, window_s, warmup_s)
+        rows += r
+        sessions.append(d)
     meta = {"machine": machine(), "recording": str(Path(recording)), "mesh": mesh,
-            "vertices": len(live.object.vertices), "size": list(live.size),
             "warmup_s": warmup_s, "window_s": window_s, "windows": repeats,
-            "options": {k: v for k, v in vars(opts).items()},
-            "glass_to_glass_ms": g_all, "glass_to_glass_calm_ms": calm_all,
-            "lighting_change_ms": lat_all,
-            "lighting_p95_ms": lat_all["p95"],
-            "stages_ms": {s: _stats(v) for s, v in stage_ms.items()},
-            "dropped": summary["dropped"], "frames": summary["frames"],
-            "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
-                         for e in live.worker.events],
-            "setup_s": live.setup_s, "stop_s": live.stop_s,
-            "targets": {"g2g_p95_ms": 60, "lighting_change_ms": 300}}
-    notes = [f"Glass to glass (capture → JPEG sent): median {g_all['median']:.1f} ms, p95 "
-             f"{g_all['p95']:.1f} ms over {g_all['n']} frames (target p95 ≤ 60 ms); outside "
-             f"lighting rebuilds p95 {calm_all['p95']:.1f} ms." if g_all["n"] else
-             "No frame was sent.",
-             "Lighting change (sequence complete → first sent frame using it): "
-             + (f"median {lat_all['median']:.0f} ms, p95 {lat_all['p95']:.0f} ms over "
-                f"{lat_all['n']} changes (target ≤ 300 ms)." if lat_all["n"] else "none seen."),
-             f"{summary['frames']} frames composited, {summary['dropped']} dropped as stale; "
-             f"{len(live.object.vertices):,} vertices at {live.size[0]}x{live.size[1]}, "
-             f"setup {live.setup_s:.1f} s (once)."]
-    columns = [("window", "window", "{}"), ("frames sent", "frames_sent", "{}"),
-               ("fps", "fps", "{:.1f}"), ("g2g median ms", "g2g_median_ms", "{:.1f}"),
+            "sessions": sessions, "targets": {"g2g_p95_ms": 60, "lighting_change_ms": 300}}
+    notes = []
+    for d, r in zip(sessions, [x for x in rows if x["window"] == "all"], strict=True):
+        g2g = (f"glass to glass (capture → JPEG sent) median {r['g2g_median_ms']:.1f} ms, "
+               f"p95 {r['g2g_p95_ms']:.1f} ms over {r['frames_sent']} frames (target p95 ≤ "
+               f"60 ms; outside lighting rebuilds {r['g2g_calm_p95_ms']:.1f})"
+               if r["frames_sent"] else "no frame sent")
+        light = (f"lighting change (sequence complete → first sent frame using it) median "
+                 f"{r['lighting_median_ms']:.0f} ms, p95 {r['lighting_p95_ms']:.0f} ms over "
+                 f"{r['lighting_changes']} changes (target ≤ 300 ms)"
+                 if r["lighting_changes"] else "no lighting change in the session")
+        notes.append(f"MSAA {d['samples']}: {g2g}; {light}; {d['frames']} frames composited, "
+                     f"{d['dropped']} dropped as stale.")
+    d = sessions[0]
+    notes.append(f"{d['vertices']:,} vertices at {d['size'][0]}x{d['size'][1]}, "
+                 f"setup {d['setup_s']:.1f} s per session.")
+    columns = [("MSAA", "samples", "{}"), ("window", "window", "{}"),
+               ("frames sent", "frames_sent", "{}"), ("fps", "fps", "{:.1f}"),
+               ("g2g median ms", "g2g_median_ms", "{:.1f}"),
                ("g2g p95 ms", "g2g_p95_ms", "{:.1f}"),
                ("g2g p95 outside rebuilds ms", "g2g_calm_p95_ms", "{:.1f}"),
                ("lighting changes", "lighting_changes", "{}"),
