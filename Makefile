@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 RECORDING := recordings/tabletop_default
 
-.PHONY: install demo test lint recordings clean
+.PHONY: install demo live test lint recordings clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ demo: install
 	$(BIN)/ar-relight capture $(RECORDING) --out out/env.exr --preview out/env.png
 	$(BIN)/ar-relight relight torus_knot out/env.exr --out out/torus_knot_relit.npz
 	$(BIN)/ar-relight replay $(RECORDING) --mesh torus_knot --out out/replay
+
+# The live demo on the bundled recording, looped, served at http://127.0.0.1:8080/ (Ctrl-C stops).
+live: install
+	$(BIN)/ar-relight live --camera $(RECORDING) --probe $(RECORDING) --mesh torus_knot --loop
 
 test: install
 	$(BIN)/python -m pytest -q

@@ -597,3 +597,13 @@ def test_page_in_chromium(controls):
         first.stop()
         if second is not None:
             second.stop()
+
+
+def test_importing_sinks_does_not_import_aiohttp():
+    import subprocess
+    import sys
+
+    code = "import sys, ar_relight.sinks; print('aiohttp' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"
