@@ -176,15 +176,8 @@ def _resolve_sequence(path, sequence_id):
 def _cmd_capture(args):
     import time
 
-    from ar_relight.capture import (
-        MAX_HOLE_FRACTION,
-        ProbeCapture,
-        load_sequence,
-        read_response,
-        recover_response,
-        response_path,
-        write_response,
-    )
+    from ar_relight.capture import MAX_HOLE_FRACTION, ProbeCapture, load_sequence, read_response
+    from ar_relight.capture.response import probe_camera_response
     from ar_relight.core.calibration import read_calibration
     from ar_relight.envmap import write_envmap, write_preview
 
@@ -199,13 +192,8 @@ def _cmd_capture(args):
         response = read_response(args.response)
         source = args.response
     else:
-        path = response_path(rec.probe_calibration)
-        if path.is_file() and not args.recover_response:
-            response, source = read_response(path), path
-        else:
-            response = recover_response(brackets, args.response_method)
-            write_response(path, response)
-            source = f"recovered from {seq.id} ({args.response_method}), stored in {path}"
+        response, source = probe_camera_response(rec, brackets, args.recover_response,
+                                                 args.response_method)
     cap = ProbeCapture(calib, response, height, max_hole_fraction=(
         MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole))
     result = cap.capture(brackets, where)

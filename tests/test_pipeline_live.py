@@ -11,11 +11,11 @@ import pytest
 
 from ar_relight.capture import ProbeCapture, load_sequence
 from ar_relight.capture.bracket import load_view
+from ar_relight.capture.response import probe_camera_response
 from ar_relight.cli import main
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.pipeline.lighting import LightingWorker
-from ar_relight.pipeline.replay import probe_response
 from ar_relight.pipeline.sources import (
     CameraFrame,
     LatestFrame,
@@ -73,7 +73,7 @@ def test_probe_schedule_repeats_with_the_loop(recording):
 @pytest.fixture(scope="module")
 def probe_capture(recording):
     cal = read_calibration(recording.probe_calibration)
-    return ProbeCapture(cal, probe_response(recording, recording.probe_sequences[0]), 64)
+    return ProbeCapture(cal, probe_camera_response(recording)[0], 64)
 
 
 def test_views_merged_ahead_give_the_same_map(recording, probe_capture):

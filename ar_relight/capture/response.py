@@ -365,6 +365,31 @@ def read_response(path):
 AR_RESPONSE_BLUR = 5
 
 
+def probe_camera_response(recording, brackets=None, recover=False, method="debevec"):
+    """The probe camera's inverse response: read from beside its calibration, or recovered
+    from ``brackets`` (default: the recording's first probe sequence, decoded here) and then
+    stored there.
+
+    Returns (InverseResponse, source description).
+    """
+    path = response_path(recording.probe_calibration)
+    if path.is_file() and not recover:
+        return read_response(path), str(path)
+    label = "the given brackets"
+    if brackets is None:
+        from ar_relight.capture.bracket import load_sequence
+
+        if not recording.probe_sequences:
+            raise InputError(recording.root / "manifest.json",
+                             f"no probe sequences, and no stored probe response at {path}")
+        seq = recording.probe_sequences[0]
+        brackets, label = load_sequence(seq), seq.id
+    response = recover_response(brackets, method)
+    write_response(path, response)
+    log.info("probe response recovered from %s and stored in %s", label, path)
+    return response, f"recovered from {label} ({method}), stored in {path}"
+
+
 def ar_camera_response(recording, recover=False, method="debevec"):
     """The AR camera's inverse response: read from beside its calibration, or recovered from
     the recording's ``response_sequences`` bracket of camera ``ar`` (then stored there).

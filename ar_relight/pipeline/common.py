@@ -63,6 +63,20 @@ def behind_camera(vertices, T_cam_world):
     return bool(np.all(z <= 0.0))
 
 
+@dataclass
+class SceneOptions:
+    """Object, lighting and rendering settings shared by replay and live."""
+
+    grid: int = 32
+    sources: int = 16
+    env_height: int = 128
+    shadow: bool = True
+    hold_s: float = 0.25
+    filter: bool = True
+    samples: int = 4
+    placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
+
+
 class VirtualObject:
     """A mesh placed on the board with its transfer, relighter and (if it rests on the
     table) the shadow plane.

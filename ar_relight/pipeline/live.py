@@ -31,12 +31,18 @@ import cv2
 import numpy as np
 
 from ar_relight.capture import ProbeCapture
-from ar_relight.capture.response import InverseResponse, read_response, response_path
+from ar_relight.capture.response import (
+    InverseResponse,
+    probe_camera_response,
+    read_response,
+    response_path,
+)
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.pipeline.common import (
     FrameCompositor,
+    SceneOptions,
     VirtualObject,
     check_video_size,
     pose_fields,
@@ -45,7 +51,6 @@ from ar_relight.pipeline.lighting import LightingWorker
 from ar_relight.pipeline.replay import (
     lower_priority,
     one_blas_thread,
-    probe_response,
     video_size,
 )
 from ar_relight.pipeline.sources import (
@@ -83,17 +88,8 @@ LIVE_STAGES = ("capture", "detect", "pose", "upload", "render", "read", "distort
 
 
 @dataclass
-class LiveOptions:
+class LiveOptions(SceneOptions):
     """Settings of a live session (see ``ar-relight live --help``)."""
-
-    grid: int = 32
-    sources: int = 16
-    env_height: int = 128
-    shadow: bool = True
-    hold_s: float = 0.25
-    filter: bool = True
-    samples: int = 4
-    placement: tuple | None = None
     loop: bool = False
     jpeg_quality: int = 80
     budget: int | None = None
@@ -221,7 +217,7 @@ class Live:
             if not prec.probe_sequences:
                 raise InputError("--probe", f"{prec.root} has no probe sequences")
             cal = read_calibration(prec.probe_calibration)
-            self.probe_capture = ProbeCapture(cal, probe_response(prec, prec.probe_sequences[0]),
+            self.probe_capture = ProbeCapture(cal, probe_camera_response(prec)[0],
                                               o.env_height)
             period = self.camera.period if prec is self.rec and o.loop else None
             self._probe_args = ("recording", prec, period)

@@ -22,20 +22,14 @@ from pathlib import Path
 
 import cv2
 
-from ar_relight.capture import (
-    ProbeCapture,
-    load_sequence,
-    read_response,
-    recover_response,
-    response_path,
-    write_response,
-)
-from ar_relight.capture.response import ar_camera_response
+from ar_relight.capture import ProbeCapture
+from ar_relight.capture.response import ar_camera_response, probe_camera_response
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import load_recording
 from ar_relight.pipeline.common import (
     FrameCompositor,
+    SceneOptions,
     VirtualObject,
     check_video_size,
     pose_fields,
@@ -55,17 +49,8 @@ STAGES = ("decode", "detect", "pose", "upload", "render", "read", "distort", "co
 
 
 @dataclass
-class ReplayOptions:
+class ReplayOptions(SceneOptions):
     """Settings of a replay (see ``ar-relight replay --help``)."""
-
-    grid: int = 32
-    sources: int = 16
-    env_height: int = 128
-    shadow: bool = True
-    hold_s: float = 0.25
-    filter: bool = True
-    samples: int = 4
-    placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
     max_frames: int | None = None
     keep_frames: tuple = ()  # frame indices whose composites are returned (for evaluation)
 
@@ -109,16 +94,6 @@ def lower_priority(nice=VIDEO_NICE):
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
 
 
-def probe_response(rec, first_sequence):
-    path = response_path(rec.probe_calibration)
-    if path.is_file():
-        return read_response(path)
-    response = recover_response(load_sequence(first_sequence))
-    write_response(path, response)
-    log.info("probe response recovered from %s and stored in %s", first_sequence.id, path)
-    return response
-
-
 class Replay:
     """Everything a replay sets up once: cameras, object, transfer, renderer, tracker."""
 
@@ -138,7 +113,7 @@ class Replay:
         self.relighter, self.plane = self.object.relighter, self.object.plane
         self.shadow = self.object.shadow
         probe_cal = read_calibration(rec.probe_calibration)
-        self.probe = ProbeCapture(probe_cal, probe_response(rec, rec.probe_sequences[0]),
+        self.probe = ProbeCapture(probe_cal, probe_camera_response(rec)[0],
                                   o.env_height)
         self.setup_s = time.perf_counter() - t0
 

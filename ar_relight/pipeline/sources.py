@@ -245,6 +245,15 @@ class VideoCamera(_Thread):
                 return
 
 
+def _recording_folder(p, flag):
+    """Whether ``p`` is a recording's folder; a folder that is not one is an InputError."""
+    if not p.is_dir():
+        return False
+    if not (p / "manifest.json").is_file():
+        raise InputError(flag, f"{p} is a folder without a manifest.json: not a recording")
+    return True
+
+
 def camera_kind(spec):
     """What ``--camera`` names: 'device' (an index), 'recording' (a folder with a
     manifest.json) or 'video' (a file); anything else is an InputError."""
@@ -252,10 +261,7 @@ def camera_kind(spec):
     if text.isdigit():
         return "device"
     p = Path(text)
-    if p.is_dir():
-        if not (p / "manifest.json").is_file():
-            raise InputError("--camera", f"{p} is a folder without a manifest.json: not a "
-                                         f"recording")
+    if _recording_folder(p, "--camera"):
         return "recording"
     if p.is_file():
         return "video"
@@ -388,10 +394,7 @@ def probe_kind(spec):
     if text.startswith("camera:") and text[7:].isdigit():
         return "device"
     p = Path(text)
-    if p.is_dir():
-        if not (p / "manifest.json").is_file():
-            raise InputError("--probe", f"{p} is a folder without a manifest.json: not a "
-                                        f"recording")
+    if _recording_folder(p, "--probe"):
         return "recording"
     if p.suffix.lower() in (".exr", ".hdr"):
         if not p.is_file():
