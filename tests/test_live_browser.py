@@ -37,9 +37,9 @@ if not CHROMIUM.is_file():
 class LiveProcess:
     """`ar-relight live` on the bundled recording, in a process of its own."""
 
-    def __init__(self, *args):
+    def __init__(self, *args, camera=RECORDING):
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "ar_relight", "live", "--camera", str(RECORDING),
+            [sys.executable, "-m", "ar_relight", "live", "--camera", str(camera),
              "--probe", str(RECORDING), "--mesh", "torus_knot", "--port", "0", *args],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines = queue.Queue()
@@ -235,3 +235,31 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
     # Every composited frame is in the video, which is complete (decodable to its end).
     assert len(frames) == len(rows) - 1 > 10 and set(frames) == {(480, 640, 3)}
     assert not any(tmp_path.rglob("*.tmp*")) and not any(tmp_path.rglob(".*"))
+
+
+def test_video_file_without_the_board(browser, tmp_path, recording):
+    """A video file as the camera (with its calibration): no board in it, so the object is
+    hidden and the page says the board is lost; when the file ends, the page says that."""
+    video = tmp_path / "table.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    for i in range(45):  # 1.5 s of a plain table
+        w.write(np.full((480, 640, 3), 120 + i % 3, np.uint8))
+    w.release()
+    live = LiveProcess("--calibration", str(recording.ar_calibration), camera=video)
+    try:
+        page = browser.new_page()
+        page.goto(live.url)
+        page.wait_for_function("document.querySelector('#tracking').textContent.trim() "
+                               "=== 'lost'", timeout=30_000)
+        st = live.stats()
+        assert st["object_bbox"] is None and st["tracking"]["points"] == 0
+        page.wait_for_function("document.querySelector('#banner').textContent"
+                               ".includes('ended')", timeout=30_000)
+        assert live.stats()["camera"]["status"] == "ended"
+        # The picture is the file's own: nothing was drawn over it.
+        img = cv2.imdecode(np.frombuffer(page.locator("#stream").screenshot(), np.uint8),
+                           cv2.IMREAD_GRAYSCALE)
+        assert abs(float(np.median(img)) - 121) < 4  # JPEG twice (file, stream) and a resize
+    finally:
+        live.proc.send_signal(signal.SIGINT)
+        live.close()
