@@ -242,3 +242,35 @@ def test_bench_live_quick_measures_both_latencies(tmp_path):
     assert 0 < row["g2g_median_ms"] <= row["g2g_p95_ms"]
     assert row["lighting_changes"] >= 1 and row["lighting_median_ms"] > 0
     assert (tmp_path / "live.md").read_text().count("| 4 |") == 2
+
+
+def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
+    """An EXR as the probe: read before the first frame, re-read on recapture (rebuilt
+    though unchanged); controls check their values; frames are composited meanwhile."""
+    from ar_relight.envmap import write_envmap
+    from ar_relight.pipeline.live import Live, LiveOptions
+
+    env = np.full((64, 128, 3), 0.5, np.float32)
+    env[10:12, 30:32] = 400.0  # a lamp
+    write_envmap(tmp_path / "room.exr", env)
+    live = Live(str(RECORDING), str(tmp_path / "room.exr"), "torus_knot", None,
+                LiveOptions(env_height=64))
+    with pytest.raises(InputError, match=r"budget.*'many'"):
+        live.control("budget", "many")
+    with pytest.raises(InputError, match="valid: budget, recapture, shadows"):
+        live.control("zoom", 2)
+    def recapture_once_frames_flow():
+        while len(live.frame_rows) < 5 and not live.stop_event.is_set():
+            live.stop_event.wait(0.02)
+        live.control("recapture", None)
+
+    asker = threading.Thread(target=recapture_once_frames_flow)
+    asker.start()
+    summary = live.run(duration_s=2.0)
+    asker.join()
+    built = [e for e in live.worker.events if e.get("version")]
+    assert [e["version"] for e in built] == [1, 2]
+    assert built[0]["sequence"] == "room.exr" and built[1]["reason"] == "recapture"
+    assert summary["frames"] > 10 and summary["stop_s"] < 1.0
+    shown = {r["lighting_version"] for r in live.frame_rows}
+    assert shown <= {0, 1, 2} and 1 in shown
