@@ -1,3 +1,3 @@
-from ar_relight.cli import main
+from ar_relight.cli import entry
 
-raise SystemExit(main())
+raise SystemExit(entry())

@@ -8,6 +8,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -604,7 +605,10 @@ def build_parser():
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    return _run(build_parser().parse_args(argv))
+
+
+def _run(args):
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -615,3 +619,23 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"ar-relight {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def entry(argv=None):
+    """The ``ar-relight`` program: :func:`main`, then the process's exit.
+
+    After a live session the process leaves with ``os._exit`` once its output is flushed:
+    by then every file is closed and every thread of the session joined, but the native
+    thread pools it used (oneTBB under Embree, llvmpipe's rasteriser, numba's) are torn down
+    by static destructors at interpreter exit, which was seen to abort the process
+    ("terminate called without an active exception") on a loaded machine, turning a clean
+    stop into a crash.
+    """
+    args = build_parser().parse_args(argv)
+    code = _run(args)
+    if args.command == "live":
+        sys.stdout.flush()
+        sys.stderr.flush()
+        logging.shutdown()
+        os._exit(code)
+    return code
