@@ -49,3 +49,30 @@ def probe_response(recording):
     from ar_relight.capture import read_response, response_path
 
     return read_response(response_path(recording.probe_calibration))
+
+
+@pytest.fixture(scope="session")
+def frames(recording):
+    """All AR frames of the bundled recording, RGB."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(recording.ar_video))
+    out = []
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            out.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    finally:
+        cap.release()
+    assert len(out) == len(recording.ar_frames)
+    return out
+
+
+@pytest.fixture(scope="session")
+def calib(recording):
+    """The AR camera's calibration."""
+    from ar_relight.core.calibration import read_calibration
+
+    return read_calibration(recording.ar_calibration)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ar_relight.core.board import BoardSpec
-from ar_relight.core.calibration import CameraCalibration, read_calibration
+from ar_relight.core.calibration import CameraCalibration
 from ar_relight.core.errors import InputError, ShapeError
 from ar_relight.tracking.detect import BoardDetector, Detection, is_degenerate, max_collinear
 from ar_relight.tracking.pose import (
@@ -25,30 +25,8 @@ S = np.diag([1.0, -1.0, -1.0])  # world ↔ OpenCV board frame (its own inverse)
 
 
 @pytest.fixture(scope="module")
-def frames(recording):
-    """All AR frames of the bundled recording, RGB."""
-    cap = cv2.VideoCapture(str(recording.ar_video))
-    out = []
-    try:
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            out.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-    finally:
-        cap.release()
-    assert len(out) == len(recording.ar_frames)
-    return out
-
-
-@pytest.fixture(scope="module")
 def truth_poses(truth):
     return np.asarray(truth["ar_poses_T_cam_world"], dtype=np.float64)
-
-
-@pytest.fixture(scope="module")
-def calib(recording):
-    return read_calibration(recording.ar_calibration)
 
 
 # --- the bundled recording -------------------------------------------------------------------

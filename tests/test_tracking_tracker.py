@@ -2,36 +2,12 @@
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 
-from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.tracking.pose import rotation_error_deg, translation_error_m
 from ar_relight.tracking.tracker import MAX_RMS_PX, STATUSES, Tracker
-
-
-@pytest.fixture(scope="module")
-def frames(recording):
-    """All AR frames of the bundled recording, RGB."""
-    cap = cv2.VideoCapture(str(recording.ar_video))
-    out = []
-    try:
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            out.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-    finally:
-        cap.release()
-    assert len(out) == len(recording.ar_frames)
-    return out
-
-
-@pytest.fixture(scope="module")
-def calib(recording):
-    return read_calibration(recording.ar_calibration)
 
 
 @pytest.fixture(scope="module")
