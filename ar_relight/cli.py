@@ -389,7 +389,7 @@ def _cmd_live(args):
                        hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
                        placement=placement, loop=args.loop, jpeg_quality=args.jpeg_quality,
                        budget=budget, exposure_s=args.exposure, calibration=args.calibration,
-                       probe_fallback=args.probe_fallback)
+                       probe_fallback=args.probe_fallback, keep_history=record is not None)
     viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")
     live = Live(args.camera, args.probe, args.mesh, viewer, opts)
     viewer.on_control = live.control

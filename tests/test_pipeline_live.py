@@ -254,7 +254,7 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     env[10:12, 30:32] = 400.0  # a lamp
     write_envmap(tmp_path / "room.exr", env)
     live = Live(str(RECORDING), str(tmp_path / "room.exr"), "torus_knot", None,
-                LiveOptions(env_height=64))
+                LiveOptions(env_height=64, keep_history=True))
     with pytest.raises(InputError, match=r"budget.*'many'"):
         live.control("budget", "many")
     with pytest.raises(InputError, match="valid: budget, recapture, shadows"):

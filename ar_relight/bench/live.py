@@ -52,7 +52,7 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s):
     from ar_relight.pipeline.live import Live, LiveOptions
     from ar_relight.sinks import WebViewer
 
-    opts = LiveOptions(loop=True, samples=samples)
+    opts = LiveOptions(loop=True, samples=samples, keep_history=True)
     viewer = WebViewer("127.0.0.1", 0)
     live = Live(recording, recording, mesh, viewer, opts)
     viewer.on_control = live.control

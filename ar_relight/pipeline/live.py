@@ -80,6 +80,8 @@ BUDGETS = (None, 128, 64, 32, 16)
 WINDOW = 60
 # With no camera frame for this long, the last one is shown anew when the lighting changes.
 STALE_S = 0.25
+# Frame rows and sent records kept without keep_history (latencies over the recent past).
+HISTORY = 3000
 # The viewer's stats are refreshed this often.
 STATS_S = 0.1
 # "capture": from the frame's capture to the video loop taking it (decoding, the mailbox).
@@ -94,6 +96,9 @@ class LiveOptions(SceneOptions):
     jpeg_quality: int = 80
     budget: int | None = None
     exposure_s: float = 1 / 30  # for cameras without a manifest
+    # Keep every frame's row and every sent record (for --record's frames.csv and the
+    # benchmark); otherwise only the last HISTORY, so a session can run for days.
+    keep_history: bool = False
     calibration: str | None = None  # for cameras without a manifest
     probe_fallback: str | None = None
 
@@ -145,8 +150,10 @@ class Live:
         if o.budget is not None:
             self.object.relighter.set_budget(o.budget)
         self.probe = self._make_probe()
-        self.frame_rows = []
-        self.sent_records = []
+        keep = None if o.keep_history else HISTORY
+        self.frame_rows = collections.deque(maxlen=keep)
+        self.sent_records = collections.deque(maxlen=keep)
+        self.frames_done = self.frames_sent = 0
         self.lighting_latency = {}  # version -> ms from input available to first sent frame
         self._shadows = self.object.plane is not None
         self._events = collections.deque(maxlen=20)
@@ -389,6 +396,7 @@ class Live:
                     if record is not None:
                         record.write(res.out)
                     self.frame_rows.append(row)
+                    self.frames_done += 1
                 last["res"], last["frame"] = res, f
                 last["shown"] = (light.version if light is not None else 0, fc.shadows)
                 self._publish_stats(last, stages, frame_ms, shown_at, force=False)
@@ -426,6 +434,7 @@ class Live:
             return
         sent = self.viewer.sent()
         self.sent_records.extend(sent)
+        self.frames_sent += len(sent)
         for ev in self.worker.events:
             v = ev.get("version")
             if v and v not in self.lighting_latency:
@@ -452,7 +461,7 @@ class Live:
         lat = self.lighting_latency.get(light.version) if light is not None else None
         ev = next((e for e in reversed(self.worker.events) if e.get("version")), None)
         stats = {
-            "fps": fps, "frame": len(self.frame_rows), "dropped": self.slot.dropped,
+            "fps": fps, "frame": self.frames_done, "dropped": self.slot.dropped,
             "timestamp_s": self.frame_rows[-1]["timestamp_s"] if self.frame_rows else None,
             "shown_version": res.version if res is not None else None,
             "stages_ms": {k: statistics.median(v) for k, v in stages.items() if v},
@@ -486,13 +495,12 @@ class Live:
         self.viewer.set_status("probe", pr["message"] if pr["status"] == "failing" else None)
 
     def summary(self):
-        rows = self.frame_rows
-        lat = [r["latency_ms"] for r in rows]
+        lat = [r["latency_ms"] for r in self.frame_rows]
         sent = [(s["t_sent"] - s["t_capture"]) * 1e3 for s in self.sent_records]
         return {
-            "frames": len(rows), "dropped": self.slot.dropped,
+            "frames": self.frames_done, "dropped": self.slot.dropped,
             "frame_latency_ms": _recent(lat), "glass_to_glass_ms": _recent(sent),
-            "sent": len(sent), "lighting_latency_ms": dict(self.lighting_latency),
+            "sent": self.frames_sent, "lighting_latency_ms": dict(self.lighting_latency),
             "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
                          for e in self.worker.events],
             "setup_s": self.setup_s, "stop_s": getattr(self, "stop_s", None),
