@@ -74,6 +74,7 @@ class LightingWorker:
         self._latest = None
         self._version = 0
         self._views = {}  # sequence key -> {view index: (Bracket, MergeResult)}
+        self._last_lighting = None  # the newest lighting.Lighting, re-shaded for a budget
         self._lock = threading.Lock()
         self._queue = queue.Queue()
         self._error = None
@@ -236,8 +237,6 @@ class LightingWorker:
                             "timings_ms": t, "version": state.version, "reason": why,
                             "latency_ms": None, "first_frame": None})
         log.info("lighting v%d: %s (shading %.0f ms)", state.version, why, t["shade_ms"])
-
-    _last_lighting = None
 
     def _publish(self, label, radiance, ratio, available, timings, reason, env, lighting):
         self._version += 1

@@ -336,7 +336,7 @@ class Live:
         r = fc.renderer.render(T)
         if r.bbox is not None:
             self.compositor.composite(rgb, 1 / 30, r.radiance, r.alpha, r.shadow, r.bbox)
-        fc.tracker.update(rgb, -1.0)
+        Tracker(self.board, self.calibration).update(rgb, 0.0)  # a throwaway tracker
         cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, self.options.jpeg_quality])
 
     def _video_loop(self, record, ready):
@@ -347,7 +347,6 @@ class Live:
                                      filter=o.filter),
                              self.compositor)
         self._warm_up(fc)
-        fc.tracker = Tracker(self.board, self.calibration, hold_s=o.hold_s, filter=o.filter)
         ready.set()
         stages = {k: collections.deque(maxlen=WINDOW) for k in LIVE_STAGES}
         frame_ms = collections.deque(maxlen=WINDOW)
@@ -459,7 +458,6 @@ class Live:
             if now - shown_at[-1] > 1.0:
                 fps = 0.0
         lat = self.lighting_latency.get(light.version) if light is not None else None
-        ev = next((e for e in reversed(self.worker.events) if e.get("version")), None)
         stats = {
             "fps": fps, "frame": self.frames_done, "dropped": self.slot.dropped,
             "timestamp_s": self.frame_rows[-1]["timestamp_s"] if self.frame_rows else None,
@@ -485,8 +483,6 @@ class Live:
             "frame_size": list(self.size),
             "events": list(self._events),
         }
-        if ev is not None and ev.get("sequence"):
-            stats["lighting_event"] = {"sequence": ev["sequence"], "version": ev["version"]}
         self.viewer.publish_stats(stats)
         cam = self.camera.status
         self.viewer.set_status("camera", cam["message"] if cam["status"] in
