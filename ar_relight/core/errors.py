@@ -25,3 +25,12 @@ class InputError(ArRelightError):
 
 class ShapeError(ArRelightError, ValueError):
     """An array argument has the wrong shape or dtype."""
+
+
+class ParameterError(InputError):
+    """A library function's parameter has a bad value.
+
+    ``what`` is the parameter's own name (``grid``, ``sources``, ``port``): the library never
+    names a command-line flag. The CLI maps the name to its flag (``--grid``) when the value
+    came from one.
+    """

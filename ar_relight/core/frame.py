@@ -22,8 +22,8 @@ near it, so a vertex never interpolates across the switch. ``charts=1`` is the s
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
-from ar_relight.core.validate import check_array
+from ar_relight.core.errors import ParameterError
+from ar_relight.core.validate import check_array, is_integer
 
 CHARTS = 2
 SINGULAR_COS = 1.0 - 1e-7  # beyond this, -n.z rounds the construction's 1/(1 + z) away
@@ -31,9 +31,9 @@ _S = np.array([1.0, -1.0, -1.0])
 
 
 def check_charts(charts, what="charts"):
-    if charts not in (1, 2) or isinstance(charts, bool):
-        raise InputError(what, f"must be 1 (one frame, singular at -Z) or 2 (two charts), "
-                               f"got {charts!r}")
+    if not is_integer(charts) or charts not in (1, 2):
+        raise ParameterError(what, f"must be 1 (one frame, singular at -Z) or 2 (two charts), "
+                                   f"got {charts!r}")
     return int(charts)
 
 

@@ -17,14 +17,25 @@ from functools import lru_cache
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import ParameterError
+from ar_relight.core.params import Param
+
+
+def _power_of_two(n, what):
+    if n & (n - 1):
+        raise ParameterError(what, f"hemisphere resolution must be a power of two >= 2, "
+                                   f"got {n!r}")
+    return n
+
+
+# N: 64 is the paper's (and precompute's, and the lighting's: they must agree).
+RES = Param("res", 64, "hemisphere map resolution N (N x N texels, a power of two)", lo=2,
+            rule=_power_of_two, metavar="N")
 
 
 def check_resolution(n, what="res"):
-    """N must be a power of two >= 2."""
-    if not isinstance(n, (int, np.integer)) or n < 2 or n & (n - 1):
-        raise InputError(what, f"hemisphere resolution must be a power of two >= 2, got {n!r}")
-    return int(n)
+    """N must be a power of two >= 2 (the declaration :data:`RES`)."""
+    return RES.check(n, what)
 
 
 def uv_to_direction(u, v):

@@ -22,8 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
-from ar_relight.core.validate import check_array
+from ar_relight.core.validate import check_array, check_int
 
 
 def _sign(x):
@@ -54,11 +53,12 @@ def decode(u, v):
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
+MIN_GRID = 2  # one cell per octahedron face pair: below it bilinear has no neighbours
+
+
 def check_grid(g, what="grid"):
-    """G must be an integer >= 2."""
-    if not isinstance(g, (int, np.integer)) or g < 2:
-        raise InputError(what, f"normal grid size must be an integer >= 2, got {g!r}")
-    return int(g)
+    """G must be an integer >= MIN_GRID."""
+    return check_int(g, what, MIN_GRID)
 
 
 @lru_cache(maxsize=8)
