@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.haar import haar2d
 from ar_relight.prt.cache import TransferFileError, load_transfer
 from ar_relight.prt.mesh import load_mesh
@@ -80,6 +80,13 @@ def test_local_pool_matches_single_process(tmp_path):
     two = precompute(mesh, res=16, out=tmp_path / "b.npz", workers=2, use_cache=False)
     for name in ("offsets", "index", "value", "open"):
         np.testing.assert_array_equal(getattr(one.transfer, name), getattr(two.transfer, name))
+
+
+def test_bad_parameters_are_named(tmp_path):
+    mesh = load_mesh("sphere_cluster")
+    for topk in (0, 257, 2.5, True):
+        with pytest.raises(ParameterError, match=r"^topk: must be an integer in 1\.\.256"):
+            precompute(mesh, res=16, topk=topk, out=tmp_path / "t.npz", use_cache=False)
 
 
 def test_dask_local_cluster_matches_local_run(tmp_path):

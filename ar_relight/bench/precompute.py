@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, repeat, summary, write_report
-from ar_relight.core.pool import clean_pool
+from ar_relight.core.pool import map_with_state
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute, vertex_chunks
 from ar_relight.prt.visibility import EmbreeScene, origin_offset, ray_batch
@@ -19,15 +19,15 @@ log = logging.getLogger(__name__)
 PAPER = {"Bunny": (502, 10.0), "Head": (15943, 180.0), "Venus": (19847, 220.0)}
 SHARED_MESHES = ("bun_zipper_res4.ply", "bun_zipper_res3.ply", "teapot.obj", "nefertiti.obj")
 
-_BARE = {}
+
+def _bare_job(vertices, faces, normals, res, offset):
+    """One process's state: its own Embree scene and the rays' inputs."""
+    return {"scene": EmbreeScene(vertices, faces), "v": vertices, "n": normals, "res": res,
+            "off": offset}
 
 
-def _bare_init(vertices, faces, normals, res, offset):
-    _BARE.update(scene=EmbreeScene(vertices, faces), v=vertices, n=normals, res=res, off=offset)
-
-
-def _bare_chunk(rows):
-    b = _BARE
+def _bare_chunk(b, rows):
+    """Seconds of the occlusion call for the rays of vertices ``rows``."""
     o, d = ray_batch(b["v"][rows], b["n"][rows], b["res"], b["off"])
     t0 = time.perf_counter()
     b["scene"].occluded(o, d)
@@ -36,12 +36,11 @@ def _bare_chunk(rows):
 
 def bare_embree_seconds(mesh, res, workers):
     """Wall seconds of the bare occlusion calls for the same rays, on ``workers`` processes
-    (ray generation is outside the timed part)."""
+    (this one when 1, as the precompute itself; ray generation is outside the timed part)."""
     n = len(mesh.vertices)
     chunks = vertex_chunks(n)
     args = (mesh.vertices, mesh.faces, mesh.normals, res, origin_offset(mesh.vertices))
-    with clean_pool(workers, _bare_init, args, preload=[__name__]) as pool:
-        cast = sum(pool.map(_bare_chunk, chunks))
+    cast = sum(map_with_state(_bare_chunk, chunks, _bare_job, args, workers))
     return cast / workers
 
 

@@ -9,11 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS, check_charts
 from ar_relight.core.hemisphere import check_resolution
-from ar_relight.core.pool import clean_pool
+from ar_relight.core.pool import map_with_state
 from ar_relight.core.progress import progress
+from ar_relight.core.validate import check_int
 from ar_relight.prt.cache import (
     TransferFileError,
     cache_key,
@@ -33,8 +34,9 @@ log = logging.getLogger(__name__)
 
 CHUNK_VERTICES = 64  # 64 x 4096 rays per Embree call: large enough to amortise the call
 
-# Per-process Embree scenes, keyed by mesh content hash (workers build their own: an Embree
-# scene cannot cross a process boundary).
+# Per-process Embree scenes, keyed by mesh content hash (each process builds its own: an
+# Embree scene cannot cross a process boundary). Built at a process's first chunk and kept
+# for the next, in local and Dask workers alike (Dask has no pool initializer to build it).
 _SCENES = {}
 
 
@@ -51,18 +53,13 @@ def _chunk_task(args):
     return sparsify(vis, topk)
 
 
-_POOL_MESH = {}
+def _pool_mesh(key, vertices, faces):
+    """A local process's state: the mesh, sent once per process instead of with each chunk."""
+    return key, vertices, faces
 
 
-def _pool_init(key, vertices, faces):
-    _POOL_MESH.update(key=key, vertices=vertices, faces=faces)
-
-
-def _pool_task(args):
-    chunk_v, chunk_n, res, offset, topk, charts = args
-    m = _POOL_MESH
-    return _chunk_task((m["key"], m["vertices"], m["faces"], chunk_v, chunk_n, res, offset,
-                        topk, charts))
+def _pool_task(mesh, args):
+    return _chunk_task((*mesh, *args))
 
 
 def vertex_chunks(n):
@@ -81,21 +78,17 @@ class PrecomputeResult:
 
 def _run_local(mesh, key, chunks, res, offset, topk, charts, workers):
     tasks = [(mesh.vertices[c], mesh.normals[c], res, offset, topk, charts) for c in chunks]
-    if workers <= 1:
-        _pool_init(key, mesh.vertices, mesh.faces)
-        return [_pool_task(t) for t in progress(tasks, desc="visibility", unit="chunk")]
-    with clean_pool(workers, _pool_init, (key, mesh.vertices, mesh.faces),
-                    preload=[__name__]) as pool:
-        return list(progress(pool.map(_pool_task, tasks), desc="visibility",
-                             total=len(tasks), unit="chunk"))
+    results = map_with_state(_pool_task, tasks, _pool_mesh, (key, mesh.vertices, mesh.faces),
+                             workers)
+    return list(progress(results, desc="visibility", total=len(tasks), unit="chunk"))
 
 
 def _run_dask(mesh, key, chunks, res, offset, topk, charts, scheduler):
     try:
         from distributed import Client
     except ImportError:
-        raise InputError("--scheduler", "needs Dask distributed: pip install "
-                                        "'ar-relight[cluster]'") from None
+        raise ParameterError("scheduler", "needs Dask distributed: pip install "
+                                          "'ar-relight[cluster]'") from None
     client = scheduler if hasattr(scheduler, "map") else Client(scheduler, timeout="20s")
     try:
         v, f = client.scatter([mesh.vertices, mesh.faces], broadcast=True)
@@ -124,8 +117,7 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
         lighting must use the same, which the transfer records.
     """
     res = check_resolution(res)
-    if topk is not None and not 1 <= topk <= res * res:
-        raise InputError("--topk", f"must be in 1..{res * res}, got {topk}")
+    topk = check_int(topk, "topk", 1, res * res, allow_none=True)
     charts = check_charts(charts)
     params = {"res": res, "topk": topk, "origin_offset_rel": ORIGIN_OFFSET_REL,
               "charts": charts}

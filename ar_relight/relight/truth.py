@@ -26,16 +26,15 @@ map's pixel (i, j) covers u in [j/W, (j+1)/W], v in [i/H, (i+1)/H], centre at
 """
 
 import logging
-import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from functools import cache
 
 import numpy as np
 
 from ar_relight.core.errors import InputError, ShapeError
-from ar_relight.core.validate import check_array
+from ar_relight.core.pool import map_with_state
+from ar_relight.core.validate import check_array, check_int
 
 log = logging.getLogger(__name__)
 
@@ -174,12 +173,6 @@ def _check_rows(rows, n):
     return rows
 
 
-def _check_count(name, value, low):
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise InputError(name, f"must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 # --------------------------------------------------------------------------- rays
 
 
@@ -314,18 +307,16 @@ def _occluded_sums(occluder, lights, origins, normals, batch):
     return out, rays, blocked
 
 
-# Each worker process holds its own copy of the job and its own Embree scene (a scene cannot
-# cross a process boundary).
-_JOB = {}
-
-
-def _worker_init(vertices, faces, lights, batch):
-    _JOB.update(occluder=_Occluder(vertices, faces), lights=lights, batch=batch)
+def _job(vertices, faces, lights, batch):
+    """One process's state: its own Embree scene (a scene cannot cross a process boundary),
+    the lights and the batch size; the numba kernels loaded."""
     _kernels()
+    return {"occluder": _Occluder(vertices, faces), "lights": lights, "batch": batch}
 
 
-def _worker_task(origins, normals):
-    return _occluded_sums(_JOB["occluder"], _JOB["lights"], origins, normals, _JOB["batch"])
+def _job_task(job, chunk):
+    origins, normals = chunk
+    return _occluded_sums(job["occluder"], job["lights"], origins, normals, job["batch"])
 
 
 def _chunks(n, workers):
@@ -334,36 +325,14 @@ def _chunks(n, workers):
     return [c for c in np.array_split(np.arange(n), k) if len(c)]
 
 
-def _pool(workers, initargs):
-    """A process pool whose workers start from a clean server process ("forkserver").
-
-    Not plain fork: Embree runs on oneTBB, and a process forked while TBB's threads hold a
-    lock (after any Embree call earlier in this process, the precompute's say) can deadlock at
-    its first Embree call: seen here within a hundred such forks. The server never runs
-    Embree, so its forks are clean. ``ProcessPoolExecutor`` raises if a worker dies instead
-    of waiting for it forever.
-    """
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([__name__])  # workers start with numpy and this module loaded
-    return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                               initargs=initargs)
-
-
 def _run_rays(vertices, faces, lights, origins, normals, batch, workers):
     """Visible sums for all vertices, in-process or on a pool: ((B, 3), rays, blocked)."""
     _kernels()  # compiled (and cached on disk) here, so workers only load it
     chunks = _chunks(len(normals), workers)
-    initargs = (np.asarray(vertices, np.float32), np.asarray(faces, np.int32), lights, batch)
-    if workers <= 1 or len(chunks) <= 1:
-        try:
-            _worker_init(*initargs)
-            parts = [_worker_task(origins[c], normals[c]) for c in chunks]
-        finally:
-            _JOB.clear()
-    else:
-        with _pool(min(workers, len(chunks)), initargs) as pool:
-            parts = list(pool.map(_worker_task, [origins[c] for c in chunks],
-                                  [normals[c] for c in chunks]))
+    args = (np.asarray(vertices, np.float32), np.asarray(faces, np.int32), lights, batch)
+    workers = 1 if len(chunks) <= 1 else min(workers, len(chunks))
+    parts = list(map_with_state(_job_task, [(origins[c], normals[c]) for c in chunks], _job,
+                                args, workers))
     return (np.concatenate([p[0] for p in parts]), sum(p[1] for p in parts),
             sum(p[2] for p in parts))
 
@@ -421,8 +390,9 @@ def ground_truth(vertices, faces, normals, albedo, env, rows=None, batch_rays=2_
     workers : int, optional
         Processes over vertex chunks, each with its own Embree scene (default
         ``min(2, cpu count)``; 1 runs in this process). They start from a clean server
-        process, not by plain fork (see ``_pool``), so a script that calls this with more
-        than one worker needs the usual ``if __name__ == "__main__":`` guard.
+        process, not by plain fork (see :mod:`ar_relight.core.pool`), so a script that
+        calls this with more than one worker needs the usual ``if __name__ == "__main__":``
+        guard.
     return_stats : bool
         Also return a dict: ``rays`` cast, how many were ``blocked``, ``lit_pixels`` (map
         pixels not black), ``convex``, ``offset`` (mesh units), ``workers``, ``seconds``.
@@ -449,9 +419,9 @@ def ground_truth(vertices, faces, normals, albedo, env, rows=None, batch_rays=2_
     albedo = _checked("albedo", albedo, (n, 3)).astype(np.float64)
     env = _check_env(env)
     rows = _check_rows(rows, n)
-    batch = _check_count("batch_rays", batch_rays, 1)
-    workers = min(2, os.cpu_count() or 1) if workers is None else _check_count(
-        "workers", workers, 1)
+    batch = check_int(batch_rays, "batch_rays", lo=1)
+    workers = min(2, os.cpu_count() or 1) if workers is None else check_int(
+        workers, "workers", lo=1)
 
     lights = _Lights(env)
     offset = ray_origin_offset(vertices) if n else 0.0

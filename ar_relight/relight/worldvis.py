@@ -40,10 +40,10 @@ import numpy as np
 import scipy.sparse
 
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
-from ar_relight.core.errors import InputError
-from ar_relight.core.pool import clean_pool
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.pool import map_with_state
 from ar_relight.core.progress import progress
-from ar_relight.prt.visibility import EmbreeScene, origin_offset
+from ar_relight.core.validate import check_int, is_integer
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,8 @@ FACE_AXES = np.array([
     [[0, 0, -1], [1, 0, 0], [0, -1, 0]],
 ], dtype=np.float64)
 
+# Cube-map face resolution of the peers' world-frame visibility (6 x 32 x 32 texels).
+CUBE_RES = 32
 # Vertices per Embree call: 128 x ~3,000 rays above the horizon (at res 32) amortises the call
 # and keeps one chunk's dense visibility (128 x 6,144 bytes) small.
 CHUNK_VERTICES = 128
@@ -65,13 +67,10 @@ CHUNK_VERTICES = 128
 
 def check_cube_res(cube_res, name="cube_res", power_of_two=False):
     """Validate a cube-map resolution (texels per face edge); return it as int."""
-    ok = isinstance(cube_res, (int, np.integer)) and not isinstance(cube_res, bool)
-    ok = ok and 1 <= cube_res <= 1024
-    if ok and power_of_two:
-        ok = cube_res & (cube_res - 1) == 0
-    if not ok:
-        kind = "a power of two" if power_of_two else "an integer"
-        raise InputError(name, f"must be {kind} in 1..1024, got {cube_res!r}")
+    if not power_of_two:
+        return check_int(cube_res, name, 1, 1024)
+    if not (is_integer(cube_res) and 1 <= cube_res <= 1024 and cube_res & (cube_res - 1) == 0):
+        raise ParameterError(name, f"must be a power of two in 1..1024, got {cube_res!r}")
     return int(cube_res)
 
 
@@ -171,29 +170,29 @@ def _is_convex_closed(mesh):
     return bool(tm.is_watertight and tm.is_convex)
 
 
-_POOL = {}
+def _cube_job(vertices, faces, cube_res, offset):
+    """One process's state: the mesh and settings; its Embree scene comes with the first
+    chunk."""
+    return {"vertices": vertices, "faces": faces, "res": cube_res, "offset": offset,
+            "scene": None}
 
 
-def _pool_init(vertices, faces, cube_res, offset):
-    _POOL.clear()
-    _POOL.update(vertices=vertices, faces=faces, res=cube_res, offset=offset, scene=None)
-
-
-def _chunk_visibility(args):
+def _chunk_visibility(job, args):
     """Visibility (B, 6 res^2) uint8 of one chunk: rays only above each vertex's horizon."""
     chunk_v, chunk_n = args
-    p = _POOL
-    if p["scene"] is None:  # each process builds its own: a scene cannot cross a fork
-        p["scene"] = EmbreeScene(p["vertices"], p["faces"])
-    d = texel_directions(p["res"])
-    above = clamped_cosine(chunk_n, p["res"]) > 0
+    if job["scene"] is None:  # each process builds its own: a scene cannot cross a fork
+        from ar_relight.prt.visibility import EmbreeScene
+
+        job["scene"] = EmbreeScene(job["vertices"], job["faces"])
+    d = texel_directions(job["res"])
+    above = clamped_cosine(chunk_n, job["res"]) > 0
     vi, ti = np.nonzero(above)
-    origins = chunk_v.astype(np.float64) + p["offset"] * chunk_n.astype(np.float64)
+    origins = chunk_v.astype(np.float64) + job["offset"] * chunk_n.astype(np.float64)
     o = np.ascontiguousarray(origins.astype(np.float32)[vi])
     dirs = np.ascontiguousarray(d.astype(np.float32)[ti])
     vis = np.zeros(above.shape, np.uint8)
     if len(o):
-        vis[vi, ti] = ~p["scene"].occluded(o, dirs)
+        vis[vi, ti] = ~job["scene"].occluded(o, dirs)
     return vis
 
 
@@ -205,7 +204,8 @@ def cube_visibility(mesh, cube_res=32, workers=None):
     mesh : :class:`~ar_relight.prt.mesh.PreparedMesh` (vertices (V, 3) float32, faces
         (M, 3) int32, normals (V, 3) float32 unit).
     cube_res : texels per face edge.
-    workers : processes of a fork pool over chunks of vertices (default: all cores).
+    workers : processes over chunks of vertices (default: all cores; see
+        :mod:`ar_relight.core.pool`).
 
     Returns
     -------
@@ -221,19 +221,17 @@ def cube_visibility(mesh, cube_res=32, workers=None):
         log.info("%s is convex and closed: every direction above the horizon is open, "
                  "no rays cast", getattr(mesh, "name", "mesh"))
         return (clamped_cosine(normals, res) > 0).astype(np.uint8)
+    # Embree (and the prt package) only where rays are cast: the methods' declarations import
+    # this module, and the CLI reads them to build its flags.
+    from ar_relight.prt.visibility import origin_offset
+
     offset = origin_offset(vertices)
     tasks = [(vertices[i:i + CHUNK_VERTICES], normals[i:i + CHUNK_VERTICES])
              for i in range(0, n, CHUNK_VERTICES)]
     workers = min(workers or multiprocessing.cpu_count(), len(tasks))
-    init = (vertices, np.asarray(mesh.faces), res, offset)
-    if workers <= 1:
-        _pool_init(*init)
-        parts = [_chunk_visibility(t) for t in progress(tasks, desc="cube visibility",
-                                                        unit="chunk")]
-    else:
-        with clean_pool(workers, _pool_init, init, preload=[__name__]) as pool:
-            parts = list(progress(pool.map(_chunk_visibility, tasks), desc="cube visibility",
-                                  total=len(tasks), unit="chunk"))
+    results = map_with_state(_chunk_visibility, tasks, _cube_job,
+                             (vertices, np.asarray(mesh.faces), res, offset), workers)
+    parts = list(progress(results, desc="cube visibility", total=len(tasks), unit="chunk"))
     return np.concatenate(parts) if parts else np.zeros((0, 6 * res * res), np.uint8)
 
 
@@ -286,9 +284,6 @@ def cube_lighting_operator(env_height, cube_res=32, subsamples=4):
     scipy.sparse.csr_matrix, (6 res^2, 2 H^2) float64. Cached per (env_height, cube_res,
     subsamples): the same object is returned each time, do not modify it.
     """
-    ok = isinstance(env_height, (int, np.integer)) and 1 <= env_height <= 8192
-    if not ok:
-        raise InputError("env_height", f"must be an integer in 1..8192, got {env_height!r}")
-    if not (isinstance(subsamples, (int, np.integer)) and 1 <= subsamples <= 64):
-        raise InputError("subsamples", f"must be an integer in 1..64, got {subsamples!r}")
-    return _lighting_operator(int(env_height), check_cube_res(cube_res), int(subsamples))
+    env_height = check_int(env_height, "env_height", 1, 8192)
+    subsamples = check_int(subsamples, "subsamples", 1, 64)
+    return _lighting_operator(env_height, check_cube_res(cube_res), subsamples)
