@@ -12,7 +12,7 @@ from ar_relight.capture import (
     recover_response,
     write_response,
 )
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
 
 Z = np.arange(256)
 WELL = (Z >= WELL_EXPOSED[0]) & (Z <= WELL_EXPOSED[1])
@@ -73,8 +73,11 @@ def test_bad_response_files_are_named(tmp_path):
 
 
 def test_unknown_method_lists_the_valid_ones(probe_brackets):
-    with pytest.raises(InputError, match="valid: debevec, opencv-debevec, opencv-robertson"):
+    with pytest.raises(ParameterError, match=r"^method: unknown method 'mitsunaga'; valid: "
+                                             r"debevec, opencv-debevec, opencv-robertson"):
         recover_response(probe_brackets["seq_000"][:1], "mitsunaga")
+    with pytest.raises(ParameterError, match=r"^blur: must be an integer >= 1, got True"):
+        recover_response(probe_brackets["seq_000"][:1], blur=True)
 
 
 def test_a_single_exposure_time_cannot_fix_a_response():

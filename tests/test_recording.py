@@ -2,14 +2,26 @@
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ar_relight.core.board import BoardSpec
 from ar_relight.core.calibration import CameraCalibration, write_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_image8
-from ar_relight.core.recording import load_recording
+from ar_relight.core.recording import (
+    MANIFEST,
+    ARFrame,
+    CalibrationSequence,
+    ExposureFrame,
+    ProbeSequence,
+    ProbeView,
+    load_recording,
+    manifest_dict,
+    write_manifest,
+)
 
 from conftest import RECORDING
 
@@ -101,3 +113,56 @@ def test_not_a_recording(tmp_path):
         load_recording(tmp_path / "none")
     with pytest.raises(InputError, match=r"not a recording: no manifest\.json"):
         load_recording(tmp_path)
+
+
+def _fields(rec):
+    """``manifest_dict``'s arguments from a loaded recording (absolute paths)."""
+    return dict(name=rec.name, board=rec.board, ar_calibration=rec.ar_calibration,
+                ar_video=rec.ar_video, ar_frames=rec.ar_frames,
+                probe_calibration=rec.probe_calibration, probe_sequences=rec.probe_sequences,
+                calibration_sequences=rec.calibration_sequences,
+                response_sequences=rec.response_sequences, truth=rec.truth,
+                created_by=rec.raw.get("created_by"))
+
+
+def test_written_manifest_loads_back_with_the_same_values(tmp_path):
+    folder = tmp_path / "r"
+    board = BoardSpec.from_dict(_tiny_recording(folder)["board"])
+    write_image8(folder / "sub" / "q.png", np.full((4, 4, 3), 50, np.uint8))
+    (folder / "truth").mkdir()
+    f0 = ExposureFrame(Path("p.png"), 0.01, -1.5)
+    f1 = ExposureFrame(Path("sub/q.png"), 0.08, -1.25)
+    fields = dict(
+        name="tiny", board=board, ar_calibration="c.yml", ar_video=Path("v.avi"),
+        ar_frames=(ARFrame(0, 0.0, 0.01), ARFrame(1, 0.033, 0.02)),
+        probe_calibration="c.yml",
+        probe_sequences=(ProbeSequence("s0", (ProbeView(15.0, -52.0, (f0, f1)),
+                                              ProbeView(105.0, 0.0, (f1,)))),),
+        calibration_sequences=(CalibrationSequence("probe", board, ("p.png", "sub/q.png")),),
+        response_sequences={"ar": (f1, f0)}, truth="truth", created_by="a test")
+    assert write_manifest(folder, **fields) == folder / MANIFEST
+
+    rec = load_recording(folder)
+    root = folder.resolve()
+
+    def absolute(frame):
+        return ExposureFrame(root / frame.file, frame.exposure_s, frame.timestamp_s)
+
+    assert (rec.name, rec.board, rec.ar_frames) == ("tiny", board, fields["ar_frames"])
+    assert (rec.ar_calibration, rec.ar_video, rec.probe_calibration) == (
+        root / "c.yml", root / "v.avi", root / "c.yml")
+    assert rec.probe_sequences == (ProbeSequence("s0", (
+        ProbeView(15.0, -52.0, (absolute(f0), absolute(f1))),
+        ProbeView(105.0, 0.0, (absolute(f1),)))),)
+    assert rec.calibration_sequences == (CalibrationSequence(
+        "probe", board, (root / "p.png", root / "sub" / "q.png")),)
+    assert rec.response_sequences == {"ar": (absolute(f1), absolute(f0))}
+    assert rec.truth == root / "truth" and rec.manifest_path == root / MANIFEST
+    assert rec.raw["created_by"] == "a test"
+    # What was loaded (absolute paths) writes the same manifest again.
+    assert manifest_dict(folder, **_fields(rec)) == rec.raw
+
+
+def test_writer_reproduces_the_bundled_manifest(recording):
+    text = json.dumps(manifest_dict(recording.root, **_fields(recording)), indent=1) + "\n"
+    assert text == recording.manifest_path.read_text(encoding="utf-8")

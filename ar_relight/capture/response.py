@@ -32,7 +32,8 @@ import cv2
 import numpy as np
 
 from ar_relight.core.atomic import write_text
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.validate import check_int
 
 log = logging.getLogger(__name__)
 
@@ -267,10 +268,9 @@ def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOT
     InverseResponse
     """
     if method not in RESPONSE_METHODS:
-        raise InputError("--response-method", f"unknown method {method!r}; valid: "
-                                              f"{', '.join(sorted(RESPONSE_METHODS))}")
-    if not isinstance(blur, int) or blur < 1:
-        raise InputError("blur", f"expected an integer >= 1, got {blur!r}")
+        raise ParameterError("method", f"unknown method {method!r}; valid: "
+                                       f"{', '.join(sorted(RESPONSE_METHODS))}")
+    blur = check_int(blur, "blur", lo=1)
     if blur > 1:
         brackets = [replace(b, frames=np.stack([cv2.blur(f, (blur, blur)) for f in b.frames]))
                     for b in brackets]
@@ -380,7 +380,7 @@ def probe_camera_response(recording, brackets=None, recover=False, method="debev
         from ar_relight.capture.bracket import load_sequence
 
         if not recording.probe_sequences:
-            raise InputError(recording.root / "manifest.json",
+            raise InputError(recording.manifest_path,
                              f"no probe sequences, and no stored probe response at {path}")
         seq = recording.probe_sequences[0]
         brackets, label = load_sequence(seq), seq.id
@@ -404,7 +404,7 @@ def ar_camera_response(recording, recover=False, method="debevec"):
         return read_response(path), str(path)
     frames = recording.response_sequences.get("ar")
     if not frames:
-        raise InputError(recording.root / "manifest.json",
+        raise InputError(recording.manifest_path,
                          f"no response_sequences entry for camera 'ar', and no stored response "
                          f"at {path}: the AR camera's radiometry is unknown")
     bracket = make_bracket([read_image8(f.file) for f in frames], [f.exposure_s for f in frames],

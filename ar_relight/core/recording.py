@@ -1,4 +1,4 @@
-"""Recorded sessions: the manifest format, its loader and validator.
+"""Recorded sessions: the manifest format, its writer, loader and validator.
 
 A recording is a folder holding ``manifest.json`` and the files it names, all paths relative to
 that folder. The format is documented in ``docs/RECORDING_FORMAT.md``; this module is its
@@ -8,20 +8,29 @@ never read through this module's pipeline-facing objects.
 
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ar_relight.core.atomic import write_json
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.errors import InputError
+from ar_relight.core.validate import is_integer
 
 SCHEMA = "ar-relight.recording"
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
+#: The manifest's ``units`` field: informative, the reader does not check it.
+UNITS = {"length": "m", "time": "s", "angle": "deg",
+         "radiance": "relative: linear value / exposure time"}
 
 
 @dataclass(frozen=True)
 class ExposureFrame:
-    """One 8-bit frame of a bracket: file (absolute path), exposure time (s), timestamp (s)."""
+    """One 8-bit frame of a bracket: file, exposure time (s), timestamp (s).
+
+    ``file`` is absolute in a loaded :class:`Recording`; :func:`manifest_dict` also takes it
+    relative to the recording's folder."""
 
     file: Path
     exposure_s: float
@@ -79,6 +88,11 @@ class Recording:
     truth: Path | None
     raw: dict
 
+    @property
+    def manifest_path(self):
+        """The recording's ``manifest.json`` (absolute): where an error about it points."""
+        return self.root / MANIFEST
+
 
 class _Fields:
     """Reads manifest fields, raising InputError naming the manifest and the field path."""
@@ -108,8 +122,7 @@ class _Fields:
             if not ok:
                 what = "a positive number" if kind == "pos" else "a finite number"
                 self.fail(name, f"expected {what}, got {value!r}")
-        if kind == "int" and not (isinstance(value, int) and not isinstance(value, bool)
-                                  and value >= 0):
+        if kind == "int" and not (is_integer(value) and value >= 0):
             self.fail(name, f"expected a non-negative integer, got {value!r}")
         return value
 
@@ -220,3 +233,74 @@ def load_recording(folder):
         probe_calibration=f.file(root, probe, "calibration", "probe_camera"),
         probe_sequences=tuple(sequences), calibration_sequences=tuple(calib_seqs),
         response_sequences=responses, truth=truth_path, raw=raw)
+
+
+def _rel(folder, path):
+    """A manifest path: ``path`` relative to ``folder`` (as given when already relative)."""
+    path = Path(path)
+    if path.is_absolute():
+        path = Path(os.path.relpath(path.resolve(), Path(folder).resolve()))
+    return path.as_posix()
+
+
+def _frames(folder, frames):
+    return [{"file": _rel(folder, f.file), "exposure_s": float(f.exposure_s),
+             "timestamp_s": float(f.timestamp_s)} for f in frames]
+
+
+def manifest_dict(folder, *, name, board, ar_calibration, ar_video, ar_frames,
+                  probe_calibration, probe_sequences, calibration_sequences=(),
+                  response_sequences=None, truth=None, created_by=None):
+    """The manifest of a recording in ``folder``, as :func:`load_recording` reads it.
+
+    Every path (``Path`` or str) is relative to ``folder``, or absolute and then written
+    relative to it; the field names are those of :class:`Recording`.
+
+    Parameters
+    ----------
+    name : str, the session's name.
+    board : BoardSpec, the world board.
+    ar_calibration, ar_video, probe_calibration : paths of the files.
+    ar_frames : sequence of ARFrame, in video order.
+    probe_sequences : sequence of ProbeSequence.
+    calibration_sequences : sequence of CalibrationSequence (field left out when empty).
+    response_sequences : dict camera name -> sequence of ExposureFrame (left out when empty).
+    truth : path of the truth folder, or None (left out).
+    created_by : free text naming the tool that made it, or None (left out).
+
+    Returns
+    -------
+    dict, JSON-ready, with ``schema`` and ``schema_version`` first.
+    """
+    m = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "name": name}
+    if created_by is not None:
+        m["created_by"] = created_by
+    m["units"] = dict(UNITS)
+    m["board"] = board.to_dict()
+    m["ar_camera"] = {
+        "calibration": _rel(folder, ar_calibration), "video": _rel(folder, ar_video),
+        "frames": [{"index": int(f.index), "timestamp_s": float(f.timestamp_s),
+                    "exposure_s": float(f.exposure_s)} for f in ar_frames]}
+    m["probe_camera"] = {"calibration": _rel(folder, probe_calibration)}
+    m["probe_sequences"] = [
+        {"id": s.id, "views": [{"yaw_deg": float(v.yaw_deg), "pitch_deg": float(v.pitch_deg),
+                                "frames": _frames(folder, v.frames)} for v in s.views]}
+        for s in probe_sequences]
+    if calibration_sequences:
+        m["calibration_sequences"] = [
+            {"camera": c.camera, "board": c.board.to_dict(),
+             "images": [_rel(folder, i) for i in c.images]} for c in calibration_sequences]
+    if response_sequences:
+        m["response_sequences"] = [{"camera": camera, "frames": _frames(folder, frames)}
+                                   for camera, frames in response_sequences.items()]
+    if truth is not None:
+        m["truth"] = _rel(folder, truth)
+    return m
+
+
+def write_manifest(folder, **fields):
+    """Write ``folder/manifest.json`` atomically from :func:`manifest_dict`'s keyword
+    arguments; return its path."""
+    path = Path(folder) / MANIFEST
+    write_json(path, manifest_dict(folder, **fields))
+    return path

@@ -20,7 +20,14 @@ from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_s
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_exr, write_image8
 from ar_relight.core.progress import progress
-from ar_relight.core.recording import MANIFEST, SCHEMA, SCHEMA_VERSION
+from ar_relight.core.recording import (
+    ARFrame,
+    CalibrationSequence,
+    ExposureFrame,
+    ProbeSequence,
+    ProbeView,
+    write_manifest,
+)
 from ar_relight.objects import demo_object
 from ar_relight.tracking.calibrate import calibrate_charuco
 from ar_relight.world.geometry import look_at, pixel_rays, project
@@ -166,7 +173,7 @@ def make_recording(config, out_dir, calibration_dir):
     change_t = config.change_frame / config.fps
     n_probe = len(views) * len(config.probe_exposures_s)
     starts = [-(n_probe + 6) * config.probe_frame_interval_s, change_t + 0.1]
-    probe_sequences = []
+    probe_sequences, probe_states = [], []
     rays = pixel_rays(cam_p.K, cam_p.dist, cam_p.width, cam_p.height, config.probe_supersample)
     for s, (state, env) in enumerate(zip(states, envs, strict=True)):
         seq_id = f"seq_{s:03d}"
@@ -179,10 +186,11 @@ def make_recording(config, out_dir, calibration_dir):
             for e, exposure in enumerate(config.probe_exposures_s):
                 rel = f"probe/{seq_id}/v{v:02d}_e{e}.jpg"
                 write_image8(staging / rel, cam_p.sensor.expose(rad, exposure, rng))
-                frames.append({"file": rel, "exposure_s": exposure, "timestamp_s": round(t, 6)})
+                frames.append(ExposureFrame(Path(rel), exposure, round(t, 6)))
                 t += config.probe_frame_interval_s
-            seq_views.append({"yaw_deg": yaw, "pitch_deg": pitch, "frames": frames})
-        probe_sequences.append({"id": seq_id, "views": seq_views, "_state": state.name})
+            seq_views.append(ProbeView(yaw, pitch, tuple(frames)))
+        probe_sequences.append(ProbeSequence(seq_id, tuple(seq_views)))
+        probe_states.append(state.name)
     timings["probe_s"] = time.perf_counter() - t0
 
     # AR session, rendered by Mitsuba; the light changes at change_frame.
@@ -204,8 +212,7 @@ def make_recording(config, out_dir, calibration_dir):
         seed = _mitsuba_seed(config, _AR_NOISE, i)
         rad = renderers[s].render(poses[i], cam, seed, occluder=boxes[i])
         frames.append(cam.sensor.expose(rad, exposures[s], _rng(config, _AR_NOISE, i)))
-        frame_meta.append({"index": i, "timestamp_s": round(i / config.fps, 6),
-                           "exposure_s": exposures[s]})
+        frame_meta.append(ARFrame(i, round(i / config.fps, 6), exposures[s]))
         if i in composites:
             rad_o = renderers[s].render(poses[i], cam, seed, with_object=True)
             comp = cam.sensor.expose(rad_o, exposures[s], _rng(config, _AR_NOISE, i))
@@ -219,7 +226,7 @@ def make_recording(config, out_dir, calibration_dir):
     t0 = time.perf_counter()
     cboard = config.calibration_board
     calib_renderer = TabletopRenderer(envs[0], cboard, config)
-    calib_seqs = []
+    calib_seqs, calib_poses = [], {}
     for c, (camera, n, dist) in enumerate([
             (cam, config.n_calibration_ar, config.calibration_distance_ar_m),
             (cam_p, config.n_calibration_probe, config.calibration_distance_probe_m)]):
@@ -232,8 +239,8 @@ def make_recording(config, out_dir, calibration_dir):
             rel = f"calibration/{camera.name}/img_{k:03d}.jpg"
             write_image8(staging / rel, img, jpeg_quality=90)
             rel_images.append(rel)
-        calib_seqs.append({"camera": camera.name, "board": cboard.to_dict(),
-                           "images": rel_images, "_poses": [p.tolist() for p in cposes]})
+        calib_seqs.append(CalibrationSequence(camera.name, cboard, tuple(rel_images)))
+        calib_poses[camera.name] = [p.tolist() for p in cposes]
     calib_renderer.close()
     response_frames = write_response_bracket(config, renderers[0], poses[0], staging)
     for r in renderers:
@@ -244,11 +251,11 @@ def make_recording(config, out_dir, calibration_dir):
     t0 = time.perf_counter()
     calib_files, calib_report = {}, {}
     for seq, model in zip(calib_seqs, ("k1k2p1p2k3", "k1k2"), strict=True):
-        result = calibrate_charuco([staging / p for p in seq["images"]], cboard, model)
-        path = calibration_dir / f"{config.name}_{seq['camera']}.yml"
+        result = calibrate_charuco([staging / p for p in seq.images], cboard, model)
+        path = calibration_dir / f"{config.name}_{seq.camera}.yml"
         write_calibration(path, result.calibration)
-        calib_files[seq["camera"]] = path
-        calib_report[seq["camera"]] = {"rms_px": result.rms_px, "images_used": len(result.used)}
+        calib_files[seq.camera] = path
+        calib_report[seq.camera] = {"rms_px": result.rms_px, "images_used": len(result.used)}
     timings["calibrate_s"] = time.perf_counter() - t0
 
     truth = {
@@ -262,8 +269,9 @@ def make_recording(config, out_dir, calibration_dir):
         "occluder": [None if b is None else {"centre": b[0].tolist(), "half_size": b[1].tolist()}
                      for b in boxes],
         "away_frames": list(config.away_frames),
-        "probe_sequences": [{"id": p["id"], "state": p["_state"]} for p in probe_sequences],
-        "calibration_poses_T_cam_world": {s["camera"]: s["_poses"] for s in calib_seqs},
+        "probe_sequences": [{"id": p.id, "state": state}
+                            for p, state in zip(probe_sequences, probe_states, strict=True)],
+        "calibration_poses_T_cam_world": calib_poses,
         "object": {"name": mesh.name, "vertices": len(mesh.vertices), "albedo": list(mesh.albedo),
                    "translation_world_m": placement.tolist(),
                    "how_to_make": f"ar_relight.objects.demo_object({mesh.name!r})"},
@@ -284,24 +292,15 @@ def make_recording(config, out_dir, calibration_dir):
             tmp.write_text("\n".join(lines) + "\n")
     write_json(staging / "truth" / "truth.json", truth)
 
-    rel_calib = {k: Path(_relpath(v, out)) for k, v in calib_files.items()}
-    manifest = {
-        "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "name": config.name,
-        "created_by": f"ar-relight {__version__} make-recordings (seed {config.seed})",
-        "units": {"length": "m", "time": "s", "angle": "deg",
-                  "radiance": "relative: linear value / exposure time"},
-        "board": config.board.to_dict(),
-        "ar_camera": {"calibration": str(rel_calib["ar"]), "video": "ar/frames.avi",
-                      "frames": frame_meta},
-        "probe_camera": {"calibration": str(rel_calib["probe"])},
-        "probe_sequences": [{k: v for k, v in p.items() if not k.startswith("_")}
-                            for p in probe_sequences],
-        "calibration_sequences": [{k: v for k, v in s.items() if not k.startswith("_")}
-                                  for s in calib_seqs],
-        "response_sequences": [{"camera": "ar", "frames": response_frames}],
-        "truth": "truth",
-    }
-    write_json(staging / MANIFEST, manifest)
+    # Calibration paths relative to the final folder, which staging becomes (same parent).
+    rel_calib = {k: _relpath(v, out) for k, v in calib_files.items()}
+    write_manifest(
+        staging, name=config.name, board=config.board,
+        created_by=f"ar-relight {__version__} make-recordings (seed {config.seed})",
+        ar_calibration=rel_calib["ar"], ar_video="ar/frames.avi", ar_frames=frame_meta,
+        probe_calibration=rel_calib["probe"], probe_sequences=probe_sequences,
+        calibration_sequences=calib_seqs, response_sequences={"ar": response_frames},
+        truth="truth")
     if out.exists():
         shutil.rmtree(out)
     staging.rename(out)
@@ -322,7 +321,7 @@ def write_response_bracket(config, renderer, pose, folder):
     One view of the board (the first frame's pose, lighting state 0) exposed at every
     ``config.response_exposures_s``; the longest exposures clip the table and the board's
     white, which is what fixes the recovered curve's scale at the clip point. Returns the
-    manifest's frame entries.
+    frames (ExposureFrame, paths relative to ``folder``).
     """
     cam = config.ar_camera
     rad = renderer.render(pose, cam, _mitsuba_seed(config, _RESPONSE_NOISE, 0))
@@ -331,5 +330,5 @@ def write_response_bracket(config, renderer, pose, folder):
         rel = f"response/ar/e{e}.png"
         write_image8(Path(folder) / rel, cam.sensor.expose(rad, exposure,
                                                            _rng(config, _RESPONSE_NOISE, e)))
-        frames.append({"file": rel, "exposure_s": exposure, "timestamp_s": -10.0 + e})
-    return frames
+        frames.append(ExposureFrame(Path(rel), exposure, -10.0 + e))
+    return tuple(frames)
