@@ -117,6 +117,19 @@ def test_write_refuses_bad_maps(tmp_path):
     neg[2, 3] = -1
     with pytest.raises(InputError, match=r"env: 1 of 512 pixels are negative \(min -1\)"):
         write_envmap(tmp_path / "a.exr", neg)
-    with pytest.raises(InputError, match=r"a\.hdr: .*must end in \.exr"):
-        write_envmap(tmp_path / "a.hdr", np.ones((16, 32, 3), np.float32))
+    with pytest.raises(InputError, match=r"path: .*\.exr or \.hdr, got '.*a\.png'"):
+        write_envmap(tmp_path / "a.png", np.ones((16, 32, 3), np.float32))
     assert not list(tmp_path.iterdir())
+
+
+def test_an_integer_map_is_levels_not_radiance():
+    from ar_relight.core.equirect import check_envmap
+    from ar_relight.core.errors import ShapeError
+
+    for dtype in (np.uint8, np.uint16, np.int32, bool):
+        with pytest.raises(ShapeError, match=rf"^env: .*floats, got dtype {np.dtype(dtype)}; "
+                                             r"decode levels"):
+            check_envmap(np.zeros((4, 8, 3), dtype))
+    for dtype in (np.float16, np.float32, np.float64):
+        out = check_envmap(np.ones((4, 8, 3), dtype))
+        assert out.dtype == np.float32 and np.all(out == 1)

@@ -15,6 +15,7 @@ half-integers). Lookups wrap in u and clamp in v.
 
 import numpy as np
 
+from ar_relight.core.errors import ShapeError
 from ar_relight.core.validate import check_array
 
 # Relative luminance of scene-linear Rec.709 RGB.
@@ -22,8 +23,18 @@ REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 def check_envmap(env, name="env"):
-    """Validate an environment map's shape (H, 2H, 3); return it as float32."""
+    """Validate an environment map's shape (H, 2H, 3) and dtype; return it as float32.
+
+    Radiance is a float (float16, float32 or float64, cast to float32 here, once): an integer
+    map is 8- or 16-bit display levels, not radiance, and is refused with the way to convert
+    it (``read_envmap`` decodes image files; levels need the camera's response, or at least
+    the sRGB curve, and a division by the exposure time).
+    """
     env = check_array(name, env, (None, None, 3))
+    if env.dtype.kind != "f":
+        raise ShapeError(f"{name}: an environment map holds radiance as floats, got dtype "
+                         f"{env.dtype}; decode levels to linear radiance first (e.g. "
+                         f"capture's merge, or read the file with envmap.read_envmap)")
     h, w = env.shape[:2]
     if w != 2 * h:
         check_array(name, env, (h, 2 * h, 3))

@@ -4,7 +4,9 @@ Convention
 ----------
 In memory, colour images are RGB (not OpenCV's BGR), row 0 at the top. HDR images are
 (H, W, 3) float32, scene-linear. EXR files are written float32 unless ``half=True`` is asked
-for and every value fits float16 (|x| <= 65504): a real sun does not.
+for and every value fits float16 (|x| <= 65504): a real sun does not. Radiance ``.hdr`` files
+are RGBE: an 8-bit mantissa per channel and one shared exponent per pixel, so a channel keeps
+about 1 % of the pixel's brightest channel (see :func:`write_hdr`).
 """
 
 from pathlib import Path
@@ -17,6 +19,9 @@ from ar_relight.core.errors import InputError
 from ar_relight.core.validate import check_array
 
 FLOAT16_MAX = 65504.0
+# RGBE's exponent byte holds 2^-128 .. 2^127: OpenCV wraps the exponent of a pixel of 2^127 or
+# more to 0, which reads back black.
+RGBE_MAX = 2.0 ** 127
 
 
 def read_image8(path):
@@ -92,6 +97,35 @@ def read_exr(path):
     except RuntimeError as e:
         raise InputError(path, f"cannot read EXR ({e}); truncated or not an EXR file") from None
     return np.ascontiguousarray(rgb, dtype=np.float32)
+
+
+def write_hdr(path, rgb):
+    """Write (H, W, 3) float32 scene-linear RGB to a Radiance ``.hdr`` (RGBE) file atomically.
+
+    Rows are written top first (``-Y H +X W``), channels in the file's R, G, B order; OpenCV's
+    encoder run-length encodes the scanlines where the format allows (widths 8..32767), as
+    Radiance's own tools do.
+
+    Precision: each pixel keeps one exponent, that of its brightest channel ``m``, and an 8-bit
+    mantissa per channel, truncated (not rounded). A channel ``c`` reads back as ``c'`` with
+    ``c - 2^-7 * m < c' <= c``: under 0.8 % of ``m``, so dim channels beside a bright one lose
+    relative precision, and a pixel with ``m < 1e-32`` reads back black.
+
+    Raises
+    ------
+    ShapeError
+        ``rgb`` is not (H, W, 3) or holds NaN/Inf.
+    InputError
+        ``rgb`` has a negative value or one of 2^127 or more (RGBE stores neither).
+    """
+    rgb = check_array("rgb", rgb, (None, None, 3), finite=True).astype(np.float32)
+    lo, hi = float(rgb.min(initial=0.0)), float(rgb.max(initial=0.0))
+    if lo < 0 or hi >= RGBE_MAX:
+        raise InputError("rgb", f"values {lo:g}..{hi:g}; Radiance RGBE stores 0 <= x < 2^127")
+    ok, buf = cv2.imencode(".hdr", np.ascontiguousarray(rgb[..., ::-1]))  # OpenCV takes BGR
+    if not ok:
+        raise InputError(path, "cannot encode a Radiance HDR image")
+    write_bytes(path, buf.tobytes())
 
 
 def read_hdr(path):

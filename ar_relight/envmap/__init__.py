@@ -7,7 +7,13 @@ importing it pulls in neither OpenGL, Embree nor Mitsuba (colour-science is impo
 :func:`tonemap`).
 """
 
-from ar_relight.envmap.io import ACCEPTED_SUFFIXES, read_envmap, repair_envmap, write_envmap
+from ar_relight.envmap.io import (
+    ACCEPTED_SUFFIXES,
+    check_envmap_path,
+    read_envmap,
+    repair_envmap,
+    write_envmap,
+)
 from ar_relight.envmap.monitor import LightChange, LightMonitor, fibonacci_normals, irradiance
 from ar_relight.envmap.preview import tonemap, write_preview
 from ar_relight.envmap.resample import downsample_area
@@ -16,6 +22,7 @@ __all__ = [
     "ACCEPTED_SUFFIXES",
     "LightChange",
     "LightMonitor",
+    "check_envmap_path",
     "downsample_area",
     "fibonacci_normals",
     "irradiance",

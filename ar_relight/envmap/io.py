@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core.equirect import check_envmap
-from ar_relight.core.errors import InputError
-from ar_relight.core.imageio import read_exr, read_hdr, write_exr
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.imageio import read_exr, read_hdr, write_exr, write_hdr
 from ar_relight.core.validate import check_array
 
 log = logging.getLogger(__name__)
@@ -107,32 +107,67 @@ def read_envmap(path, repair=False):
     return env
 
 
-def write_envmap(path, env, half=False):
-    """Write an environment map to OpenEXR atomically.
+def check_envmap_path(path, what="out"):
+    """Check, before any work, that ``path`` names a format :func:`write_envmap` writes.
 
     Parameters
     ----------
     path : str or Path
-        Must end in ``.exr``.
-    env : (H, 2H, 3) float array, scene-linear RGB, world frame; finite and non-negative.
-    half : bool
-        Store float16 when every value fits (|x| <= 65504); float32 otherwise.
+        Must end in ``.exr`` (OpenEXR) or ``.hdr`` (Radiance RGBE), in any case.
+    what : str
+        The parameter's name in the error (``out`` for the capture tool's output).
+
+    Returns
+    -------
+    str : the suffix, lower case.
 
     Raises
     ------
+    ParameterError
+        ``out: an environment map is written as .exr or .hdr, got 'map.png'``.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in ACCEPTED_SUFFIXES:
+        raise ParameterError(what, f"an environment map is written as "
+                                   f"{' or '.join(ACCEPTED_SUFFIXES)}, got {str(path)!r}")
+    return suffix
+
+
+def write_envmap(path, env, half=False):
+    """Write an environment map atomically, as OpenEXR or Radiance RGBE by the suffix.
+
+    ``read_envmap`` reads either back in the same orientation (row 0 at the top, RGB). OpenEXR
+    keeps float32 (or float16, see ``half``) exactly. RGBE keeps an 8-bit mantissa per channel
+    and one exponent per pixel: each channel reads back truncated by less than 2^-7 (0.8 %) of
+    the pixel's brightest channel, and a pixel under 1e-32 reads back black
+    (:func:`ar_relight.core.imageio.write_hdr`).
+
+    Parameters
+    ----------
+    path : str or Path
+        Ends in ``.exr`` or ``.hdr``.
+    env : (H, 2H, 3) float array, scene-linear RGB, world frame; finite and non-negative.
+    half : bool
+        For ``.exr``: store float16 when every value fits (|x| <= 65504); float32 otherwise.
+        Not used for ``.hdr``, which has one precision.
+
+    Raises
+    ------
+    ParameterError
+        ``path`` ends in neither ``.exr`` nor ``.hdr`` (checked first).
     ShapeError
         ``env`` is not (H, 2H, 3) or holds NaN/Inf (with the count).
     InputError
-        ``path`` does not end in ``.exr``; ``env`` has negative values (with the count).
+        ``env`` has negative values (with the count).
     """
-    path = Path(path)
-    if path.suffix.lower() != ".exr":
-        raise InputError(path, f"environment maps are written as OpenEXR: the name must end "
-                               f"in .exr, got {path.suffix!r}")
+    suffix = check_envmap_path(path, "path")
     env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
     negative = (env < 0).any(axis=-1)
     if negative.any():
         raise InputError("env", f"{int(negative.sum())} of {negative.size} pixels are negative "
                                 f"(min {float(env.min()):g}); an environment map must be "
                                 "non-negative")
-    write_exr(path, env, half=half)
+    if suffix == ".exr":
+        write_exr(path, env, half=half)
+    else:
+        write_hdr(path, env)
