@@ -65,8 +65,8 @@ class LiveProcess:
             self.lines.put(line)
         self.lines.put(None)
 
-    def stats(self):
-        with urllib.request.urlopen(self.url + "api/stats", timeout=5) as r:
+    def stats(self, what="stats"):
+        with urllib.request.urlopen(self.url + f"api/{what}", timeout=5) as r:
             return json.loads(r.read())
 
     def wait_stats(self, pred, timeout, what):
@@ -160,7 +160,7 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         assert page.text_content("#tracking").strip() == "tracked"
 
         # Recapture: the same light again, rebuilt anyway, and the stats say so.
-        page.click("#recapture")
+        page.click("#control-recapture")
         page.wait_for_function("document.querySelector('#lighting-version').textContent"
                                ".trim() === '3'", timeout=30_000)
         assert "recapture" in page.text_content("#lighting-reason")
@@ -168,6 +168,29 @@ def test_stream_follows_the_light_change_and_recapture(browser):
     finally:
         live.proc.send_signal(signal.SIGINT)
         live.close()
+
+
+CONTROLS_JS = """() => [...document.querySelectorAll("#controls [data-control]")].map((n) => ({
+    name: n.dataset.control, kind: n.dataset.kind,
+    label: (n.querySelector("span") || n).textContent.trim(),
+    options: [...n.querySelectorAll("option")].map((o) => o.textContent)}))"""
+
+
+def check_page_controls(page, live):
+    """The page shows the session's control table, entry for entry, and nothing else."""
+    table = live.stats("controls")
+    assert [c["name"] for c in table] == ["recapture", "shadows", "transfer_coeffs",
+                                          "show_envmap"]
+    page.wait_for_selector("#controls [data-control]", timeout=10_000)
+    assert page.evaluate(CONTROLS_JS) == [
+        {"name": c["name"], "kind": c["kind"], "label": c["label"],
+         "options": [o["label"] for o in c["choices"]]} for c in table]
+    assert table[2]["label"] == "Transfer coefficients per vertex"
+    assert table[2]["choices"][0] == {"value": None, "label": "all"}
+    # The environment map is the page's own: shown without asking the session.
+    page.check("#control-show_envmap")
+    page.wait_for_function("document.getElementById('envmap').naturalWidth > 0",
+                           timeout=10_000)
 
 
 def _children(pid):
@@ -198,15 +221,19 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
                                 timeout=30_000)
         live.wait_stats(lambda s: s["clients"] == 2, 10, "the reconnected viewer")
 
-        # Shadows off, then a smaller coefficient budget: a new lighting version, re-shaded.
-        again.uncheck("#shadows")
+        check_page_controls(again, live)
+        # Shadows off, then fewer transfer coefficients per vertex: a new lighting version,
+        # re-shaded.
+        again.uncheck("#control-shadows")
         live.wait_stats(lambda s: s.get("controls", {}).get("shadows") is False, 10,
-                       "shadows off")
+                        "shadows off")
         v = live.stats()["lighting"]["version"]
-        again.select_option("#budget", "32")
-        st = live.wait_stats(lambda s: s["lighting"]["version"] > v and
-                             "budget 32" in s["lighting"]["reason"], 30, "the budget rebuild")
-        assert st["controls"]["budget"] == 32
+        again.select_option("#control-transfer_coeffs", label="32")
+        st = live.wait_stats(lambda s: s["lighting"]["version"] > v and s["lighting"]["reason"]
+                             == "transfer coefficients per vertex: 32", 30,
+                             "the lighting shaded again with 32 coefficients")
+        assert st["controls"]["transfer_coeffs"] == 32
+        assert st["lighting"]["transfer_coeffs"] == 32
         assert pages[1].text_content("#fps").strip() not in ("", "–", "-")
         children = _children(live.proc.pid)
     except BaseException:

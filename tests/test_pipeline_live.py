@@ -1,5 +1,6 @@
 """The live session's parts without a browser: mailbox, probe schedule, incremental capture,
-the lighting worker's failure, recapture and budget paths, and bad input to `ar-relight live`.
+the lighting worker's failure, recapture and transfer-coefficient paths, the control table, and
+bad input to `ar-relight live`.
 """
 
 import dataclasses
@@ -14,7 +15,7 @@ from ar_relight.capture.bracket import load_view
 from ar_relight.capture.response import probe_camera_response
 from ar_relight.cli import main
 from ar_relight.core.calibration import read_calibration
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.pipeline.lighting import LightingWorker
 from ar_relight.pipeline.sources import (
     CameraFrame,
@@ -91,16 +92,16 @@ class _Relighter:
     """Stands in for the relighter only where the worker's bookkeeping is under test: the
     lighting is the map's mean colour, shading repeats it per vertex."""
 
-    budget = None
+    transfer_coeffs = None
 
     def lighting(self, env):
         return env.reshape(-1, 3).mean(axis=0)
 
     def shade(self, lighting):
-        return np.tile(lighting, (4, 1)).astype(np.float32) * (self.budget or 1)
+        return np.tile(lighting, (4, 1)).astype(np.float32) * (self.transfer_coeffs or 1)
 
-    def set_budget(self, k):
-        self.budget = k
+    def set_transfer_coeffs(self, k):
+        self.transfer_coeffs = k
 
 
 def _broken_sequence(seq, tmp_path):
@@ -139,7 +140,8 @@ def test_failing_probe_keeps_the_last_lighting(recording, probe_capture, tmp_pat
         w.close()
 
 
-def test_recapture_rebuilds_an_unchanged_light_and_budget_reshades(recording, probe_capture):
+def test_recapture_rebuilds_an_unchanged_light_and_transfer_coeffs_reshade(recording,
+                                                                           probe_capture):
     s0 = recording.probe_sequences[0]
     w = LightingWorker(probe_capture, _Relighter(), None, keep_going=True)
     try:
@@ -151,10 +153,11 @@ def test_recapture_rebuilds_an_unchanged_light_and_budget_reshades(recording, pr
         w.drain()
         assert w.latest().version == 2 and w.latest().reason == "recapture"
         before = w.latest().radiance
-        w.set_budget(3)
+        w.set_transfer_coeffs(3)
         w.drain()
         st = w.latest()
-        assert st.version == 3 and st.budget == 3 and "budget 3" in st.reason
+        assert st.version == 3 and st.transfer_coeffs == 3
+        assert st.reason == "transfer coefficients per vertex: 3"
         np.testing.assert_allclose(st.radiance, 3 * before)  # re-shaded, not re-captured
         assert before is not st.radiance and st.env is not None
     finally:
@@ -176,15 +179,35 @@ def test_source_kinds(tmp_path):
     assert camera_kind("0") == "device" and camera_kind(RECORDING) == "recording"
     video = RECORDING / "ar" / "frames.avi"
     assert camera_kind(video) == "video"
-    with pytest.raises(InputError, match=r"--camera.*neither"):
+    with pytest.raises(ParameterError, match="neither") as e:
         camera_kind(tmp_path / "missing.avi")
-    with pytest.raises(InputError, match="without a manifest"):
+    assert e.value.what == "camera"
+    with pytest.raises(InputError, match="without a manifest") as e:
         camera_kind(tmp_path)
+    assert e.value.what == "camera"
     assert probe_kind(RECORDING) == "recording" and probe_kind("camera:1") == "device"
-    with pytest.raises(InputError, match="does not exist"):
+    with pytest.raises(ParameterError, match="does not exist") as e:
         probe_kind(tmp_path / "env.exr")
-    with pytest.raises(InputError, match=r"--probe.*neither"):
+    assert e.value.what == "probe"
+    with pytest.raises(ParameterError, match="neither") as e:
         probe_kind("camera:x")
+    assert e.value.what == "probe"
+
+
+@pytest.mark.parametrize(("camera", "probe", "what", "words"), [
+    ("3", str(RECORDING), "calibration", "has no manifest"),
+    (str(RECORDING), "camera:57", "probe_fallback", "probe camera 57"),
+    (str(RECORDING), "missing.exr", "probe", "does not exist"),
+    ("missing.avi", str(RECORDING), "camera", "neither"),
+])
+def test_live_errors_name_their_parameters(camera, probe, what, words):
+    """Bad input is said before the object is set up, under the parameter's own name (the CLI
+    shows it as its flag)."""
+    from ar_relight.pipeline.live import Live
+
+    with pytest.raises(ParameterError, match=words) as e:
+        Live(camera, probe, "torus_knot")
+    assert e.value.what == what
 
 
 def _live_error(capsys, *args):
@@ -199,8 +222,8 @@ def test_live_bad_input_is_one_line(capsys, tmp_path):
     rec = str(RECORDING)
     assert "--calibration" in _live_error(capsys, "--camera", "3", "--probe", rec)
     assert "--port" in _live_error(capsys, "--camera", rec, "--probe", rec, "--port", "70000")
-    assert "--budget" in _live_error(capsys, "--camera", rec, "--probe", rec, "--budget",
-                                     "many")
+    assert "--transfer-coeffs" in _live_error(capsys, "--camera", rec, "--probe", rec,
+                                              "--transfer-coeffs", "many")
     assert "--exposure" in _live_error(capsys, "--camera", rec, "--probe", rec,
                                        "--exposure", "0")
     assert "missing.exr" in _live_error(capsys, "--camera", rec, "--probe",
@@ -248,17 +271,37 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     """An EXR as the probe: read before the first frame, re-read on recapture (rebuilt
     though unchanged); controls check their values; frames are composited meanwhile."""
     from ar_relight.envmap import write_envmap
-    from ar_relight.pipeline.live import Live, LiveOptions
+    from ar_relight.pipeline.live import TRANSFER_COEFFS_CHOICES, Live, LiveOptions
+    from ar_relight.sinks import WebViewer
+    from ar_relight.sinks.controls import control_values
 
     env = np.full((64, 128, 3), 0.5, np.float32)
     env[10:12, 30:32] = 400.0  # a lamp
     write_envmap(tmp_path / "room.exr", env)
-    live = Live(str(RECORDING), str(tmp_path / "room.exr"), "torus_knot", None,
-                LiveOptions(env_height=64, keep_history=True))
-    with pytest.raises(InputError, match=r"budget.*'many'"):
-        live.control("budget", "many")
-    with pytest.raises(InputError, match="valid: budget, recapture, shadows"):
-        live.control("zoom", 2)
+    viewer = WebViewer(port=0)
+    live = Live(str(RECORDING), str(tmp_path / "room.exr"), "torus_knot", viewer,
+                LiveOptions(env_height=64, keep_history=True, transfer_coeffs=64))
+    # One table: the viewer gets it as it is, and its names are the only valid ones.
+    assert viewer.controls is live.controls
+    assert [(c.name, c.kind) for c in live.controls] == [
+        ("recapture", "button"), ("shadows", "switch"), ("transfer_coeffs", "select"),
+        ("show_envmap", "page")]
+    coeffs = live.controls[2]
+    assert coeffs.label == "Transfer coefficients per vertex"
+    assert [v for v, _ in coeffs.choices] == list(TRANSFER_COEFFS_CHOICES)
+    assert control_values(live.controls) == {"shadows": True, "transfer_coeffs": 64}
+    with pytest.raises(ParameterError, match=r"^transfer_coeffs: .*got 'many'$"):
+        live.control("transfer_coeffs", "many")
+    with pytest.raises(ParameterError, match=r"^shadows: .*got 1$"):
+        live.control("shadows", 1)
+    with pytest.raises(ParameterError, match=r"^name: unknown control 'budget'; valid: "
+                                             r"recapture, shadows, transfer_coeffs$"):
+        live.control("budget", 32)
+    assert live.control("transfer_coeffs", 32) == {
+        "transfer_coeffs": 32, "message": "transfer coefficients per vertex: 32"}
+    assert live.control("shadows", False) == {"shadows": False}
+    assert control_values(live.controls)["shadows"] is False
+    assert live.control("shadows", True) == {"shadows": True}
     def recapture_once_frames_flow():
         while len(live.frame_rows) < 5 and not live.stop_event.is_set():
             live.stop_event.wait(0.02)
@@ -271,6 +314,11 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     built = [e for e in live.worker.events if e.get("version")]
     assert [e["version"] for e in built] == [1, 2]
     assert built[0]["sequence"] == "room.exr" and built[1]["reason"] == "recapture"
+    # The control came before the first lighting: every lighting is shaded with 32.
+    assert live.worker.latest().transfer_coeffs == 32
+    assert live.object.relighter.transfer_coeffs == 32
+    assert [e["text"] for e in live._events][:3] == [
+        "transfer coefficients per vertex: 32", "shadows off", "shadows on"]
     assert summary["frames"] > 10 and summary["stop_s"] < 1.0
     shown = {r["lighting_version"] for r in live.frame_rows}
     assert shown <= {0, 1, 2} and 1 in shown

@@ -1,6 +1,7 @@
 """The live browser viewer, against the real server on 127.0.0.1 with real HTTP clients."""
 
 import asyncio
+import functools
 import json
 import logging
 import os
@@ -16,7 +17,15 @@ import cv2
 import numpy as np
 import pytest
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.validate import check_int
+from ar_relight.sinks.controls import (
+    Control,
+    check_bool,
+    check_controls,
+    control_values,
+    describe_controls,
+)
 from ar_relight.sinks.web import WebViewer
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -35,8 +44,7 @@ STATS = {
                  "rebuild_ms": 180.0, "building": False, "latency_ms": 240.0},
     "probe": {"status": "ok", "message": "3 brackets merged", "source": "recording"},
     "camera": {"status": "live", "message": "", "source": "recordings/tabletop_default"},
-    "controls": {"shadows": True, "shadows_available": True, "budget": None,
-                 "budgets": [None, 128, 64, 32, 16]},
+    "controls": {"shadows": True, "level": None},
     "object_bbox": [100, 60, 220, 180],
     "frame_size": [W, H],
     "events": [{"time": "12:00:01", "level": "info", "text": "lighting v7 (scheduled)"},
@@ -44,18 +52,37 @@ STATS = {
 }
 
 
+LEVELS = ((None, "all"), (128, "128"), (64, "64"), (32, "32"), (16, "16"))
+
+
 class Controls:
-    """An on_control that records its calls, answers with a dict and can be told to fail."""
+    """A control table whose entries record their calls, answer with a dict and can be told
+    to fail; one of each kind, and one disabled."""
 
     def __init__(self):
         self.calls = []
         self.fail = {}  # control name -> exception to raise
+        self.table = (
+            Control("recapture", "button", "Recapture lighting now",
+                    apply=self._apply("recapture")),
+            Control("shadows", "switch", "Shadows", apply=self._apply("shadows"),
+                    check=functools.partial(check_bool, what="shadows")),
+            Control("level", "select", "Detail level", apply=self._apply("level"),
+                    choices=LEVELS, check=functools.partial(check_int, what="level", lo=1,
+                                                            hi=1024, allow_none=True)),
+            Control("fog", "switch", "Fog", apply=self._apply("fog"), enabled=False,
+                    note="no fog in this room"),
+            Control("show_envmap", "page", "Show environment map"),
+        )
 
-    def __call__(self, name, value):
-        self.calls.append((name, value, threading.current_thread().name))
-        if name in self.fail:
-            raise self.fail[name]
-        return {"echo": value}
+    def _apply(self, name):
+        def apply(value):
+            self.calls.append((name, value, threading.current_thread().name))
+            if name in self.fail:
+                raise self.fail[name]
+            return {"echo": value}
+
+        return apply
 
 
 @pytest.fixture
@@ -65,7 +92,7 @@ def controls():
 
 @pytest.fixture
 def viewer(controls):
-    v = WebViewer(port=0, on_control=controls).start()
+    v = WebViewer(port=0, controls=controls.table).start()
     yield v
     v.stop()
 
@@ -341,9 +368,9 @@ def test_websocket_pushes_stats(viewer):
 
 
 def test_control_dispatch(viewer, controls):
-    status, body = post(viewer.url + "api/control", {"name": "budget", "value": 32})
+    status, body = post(viewer.url + "api/control", {"name": "level", "value": 32})
     assert (status, body) == (200, {"ok": True, "echo": 32})
-    assert controls.calls[-1][:2] == ("budget", 32)
+    assert controls.calls[-1][:2] == ("level", 32)
     assert controls.calls[-1][2] != "web"  # ran off the event loop
     status, body = post(viewer.url + "api/control", {"name": "recapture"})
     assert (status, body) == (200, {"ok": True, "echo": None})
@@ -355,6 +382,88 @@ def test_control_input_error_is_400(viewer, controls):
     status, body = post(viewer.url + "api/control", {"name": "shadows", "value": True})
     assert status == 400
     assert body == {"error": "shadows: this object has no shadow transfer"}
+
+
+@pytest.mark.parametrize(("name", "value"), [("level", "many"), ("level", 0), ("level", True),
+                                             ("shadows", 1), ("shadows", None)])
+def test_control_bad_value_is_400_naming_field_and_value(viewer, controls, name, value):
+    status, body = post(viewer.url + "api/control", {"name": name, "value": value})
+    assert status == 400
+    assert body["error"].startswith(f"{name}: ") and body["error"].endswith(f"got {value!r}")
+    assert controls.calls == []  # checked before it is applied
+
+
+def test_unknown_control_lists_the_tables_names(viewer, controls):
+    status, body = post(viewer.url + "api/control", {"name": "zoom", "value": 2})
+    assert status == 400
+    # Every name the server takes, in the table's order; the page-only one is no such name.
+    assert body == {"error": "name: unknown control 'zoom'; valid: recapture, shadows, level, "
+                             "fog"}
+    valid = body["error"].split("valid: ")[1].split(", ")
+    assert valid == [c.name for c in controls.table if c.kind != "page"]
+    assert controls.calls == []
+
+
+def test_page_only_and_disabled_controls_are_refused(viewer, controls):
+    status, body = post(viewer.url + "api/control", {"name": "show_envmap", "value": True})
+    assert status == 400 and body["error"].startswith("show_envmap: ")
+    assert "page alone" in body["error"]
+    status, body = post(viewer.url + "api/control", {"name": "fog", "value": True})
+    assert (status, body) == (400, {"error": "fog: no fog in this room"})
+    assert controls.calls == []
+
+
+def test_api_controls_serves_the_table(viewer, controls):
+    table = get_json(viewer.url + "api/controls")
+    assert table == describe_controls(controls.table)
+    assert [c["name"] for c in table] == ["recapture", "shadows", "level", "fog", "show_envmap"]
+    assert [c["kind"] for c in table] == ["button", "switch", "select", "switch", "page"]
+    assert table[2]["choices"] == [{"value": None, "label": "all"},
+                                   *({"value": v, "label": str(v)} for v in (128, 64, 32, 16))]
+    assert table[3]["enabled"] is False and table[3]["note"] == "no fog in this room"
+    # A new table replaces the old one for the page and for the server at once.
+    viewer.set_controls(controls.table[:1])
+    assert [c["name"] for c in get_json(viewer.url + "api/controls")] == ["recapture"]
+    status, body = post(viewer.url + "api/control", {"name": "level", "value": 32})
+    assert (status, body) == (400, {"error": "name: unknown control 'level'; valid: "
+                                             "recapture"})
+
+
+def test_viewer_without_controls():
+    with WebViewer(port=0) as v:
+        assert get_json(v.url + "api/controls") == []
+        status, body = post(v.url + "api/control", {"name": "recapture"})
+    assert (status, body) == (400, {"error": "recapture: this viewer takes no controls"})
+
+
+def test_on_control_runs_instead_of_the_entry_for_the_tables_names(controls):
+    seen = []
+    with WebViewer(port=0, controls=controls.table,
+                   on_control=lambda name, value: seen.append((name, value))) as v:
+        assert post(v.url + "api/control", {"name": "level", "value": "many"}) == \
+            (200, {"ok": True})
+        status, _ = post(v.url + "api/control", {"name": "zoom", "value": 1})
+    assert status == 400
+    assert seen == [("level", "many")] and controls.calls == []
+
+
+def test_control_table_is_checked():
+    ok = Control("go", "button", "Go", apply=print)
+    with pytest.raises(ValueError, match="kind"):
+        Control("go", "slider", "Go", apply=print)
+    with pytest.raises(ValueError, match="needs apply"):
+        Control("go", "switch", "Go")
+    with pytest.raises(ValueError, match="nothing on the server"):
+        Control("map", "page", "Map", apply=print)
+    with pytest.raises(ValueError, match="choices"):
+        Control("pick", "select", "Pick", apply=print)
+    with pytest.raises(ValueError, match="repeated: go"):
+        check_controls((ok, ok))
+    with pytest.raises(TypeError):
+        WebViewer(port=0, controls=({"name": "go"},))
+    values = control_values((ok, Control("on", "switch", "On", apply=print,
+                                         current=lambda: False)))
+    assert values == {"on": False}
 
 
 @pytest.mark.parametrize(("body", "word"), [(b"{not json", "JSON"), (b"", "JSON"),
@@ -390,15 +499,24 @@ def test_port_in_use_is_an_input_error():
         v = WebViewer(port=port)
         with pytest.raises(InputError) as e:
             v.start()
-    assert e.value.what == "--port"
+    assert isinstance(e.value, ParameterError) and e.value.what == "port"
     assert f"127.0.0.1:{port}" in str(e.value)
     assert not v._thread.is_alive()
     v.stop()  # harmless after a failed start
 
 
-def test_bad_port_argument():
-    with pytest.raises(InputError, match="--port"):
-        WebViewer(port=70000)
+def test_address_of_another_machine_is_a_host_error():
+    v = WebViewer(host="192.0.2.1", port=0)  # TEST-NET-1: no interface of this machine
+    with pytest.raises(ParameterError) as e:
+        v.start()
+    assert e.value.what == "host" and "192.0.2.1" in str(e.value)
+
+
+@pytest.mark.parametrize("port", [70000, -1, True, 80.0, "80"])
+def test_bad_port_argument(port):
+    with pytest.raises(ParameterError) as e:
+        WebViewer(port=port)
+    assert e.value.what == "port" and str(e.value).endswith(f"got {port!r}")
 
 
 def test_non_loopback_host_warns(caplog):
@@ -503,6 +621,57 @@ def shows(page, img, timeout=5_000):
         page.wait_for_function(PIXEL_JS, arg=[x, y, rgb], timeout=timeout)
 
 
+CONTROLS_JS = """() => [...document.querySelectorAll("#controls [data-control]")].map((n) => {
+    const input = document.getElementById("control-" + n.dataset.control);
+    const label = (n.querySelector("span") || n).textContent.trim();
+    return {name: n.dataset.control, kind: n.dataset.kind, label,
+            disabled: input.disabled, title: n.title,
+            options: [...n.querySelectorAll("option")].map((o) => o.textContent)};
+})"""
+
+
+SELECTED_JS = "s => s.selectedOptions[0].textContent"
+
+
+def check_page_controls(page, controls, viewer):
+    """The page shows exactly the table's controls, in order, as the table says; the
+    page-only one shows the environment map without asking the server."""
+    page.wait_for_selector("#controls [data-control]", timeout=5_000)
+    built = page.evaluate(CONTROLS_JS)
+    expected = [{"name": c.name, "kind": c.kind, "label": c.label,
+                 "disabled": not c.enabled, "title": "" if c.enabled else c.note,
+                 "options": [label for _, label in c.choices]} for c in controls.table]
+    assert built == expected
+    # Checked and selected as the stats say (shadows on, level null: "all").
+    assert page.is_checked("#control-shadows")
+    assert page.eval_on_selector("#control-level", SELECTED_JS) == "all"
+    ok, png = cv2.imencode(".png", quadrants(4))
+    assert ok
+    viewer.publish_envmap(png.tobytes(), 7)
+    assert page.is_hidden("#envmap-panel")
+    page.check("#control-show_envmap")
+    page.wait_for_function("document.getElementById('envmap').naturalWidth === "
+                           f"{W}", timeout=5_000)
+    assert "lighting v7" in page.text_content("#envmap-caption")
+    page.uncheck("#control-show_envmap")
+    assert page.is_hidden("#envmap-panel")
+    assert controls.calls == []
+
+
+def check_select_is_held_then_follows_the_stats(page, controls):
+    """A choice is sent as the table's value and stays shown while the stats still say the
+    old one, for CONTROL_HOLD_MS; then the stats win again."""
+    page.select_option("#control-level", label="32")
+    wait_until(lambda: ("level", 32) in [c[:2] for c in controls.calls],
+               what="the level control")
+    t0 = time.perf_counter()
+    page.wait_for_timeout(500)  # several stats pushes that say level null
+    assert page.eval_on_selector("#control-level", SELECTED_JS) == "32"
+    page.wait_for_function("document.getElementById('control-level').selectedOptions[0]"
+                           ".textContent === 'all'", timeout=5_000)
+    assert time.perf_counter() - t0 > 1.0  # held about 1.5 s, not dropped at the next push
+
+
 def test_page_in_chromium(controls):
     if not CHROMIUM.exists():
         if os.environ.get("CI"):  # .ci/run installs it
@@ -510,7 +679,7 @@ def test_page_in_chromium(controls):
         pytest.skip(f"Debian's Chromium is not installed at {CHROMIUM}")
     from playwright.sync_api import sync_playwright
 
-    first = WebViewer(port=0, on_control=controls).start()
+    first = WebViewer(port=0, controls=controls.table).start()
     port = int(first.url.rstrip("/").rsplit(":", 1)[1])
     current = {"viewer": first}
     stop = threading.Event()
@@ -553,28 +722,31 @@ def test_page_in_chromium(controls):
                 assert page.text_content("#fps") == "29.7"
                 assert page.text_content("#lighting-age").endswith("s ago")
                 assert page.locator("#events li").count() == 2
-                assert page.locator("#budget option").all_text_contents() == [
-                    "all", "128", "64", "32", "16"]
+                check_page_controls(page, controls, first)
                 assert page.is_hidden("#banner")
                 page.wait_for_function("document.getElementById('clients').textContent === '1'",
                                        timeout=5_000)
 
                 producer.start()
                 shows(page, images[2])
-                page.click("#recapture")
+                page.click("#control-recapture")
                 wait_until(lambda: ("recapture", None) in [c[:2] for c in controls.calls],
                            what="the recapture control")
+                check_select_is_held_then_follows_the_stats(page, controls)
                 controls.fail["shadows"] = InputError("shadows", "no shadow transfer")
-                page.click("#shadows")
+                page.click("#control-shadows")
                 page.wait_for_selector("#control-error:not([hidden])", timeout=5_000)
                 assert "no shadow transfer" in page.text_content("#control-error")
+                # A failed change goes back to what the session says (shadows on).
+                page.wait_for_function(
+                    "document.getElementById('control-shadows').checked", timeout=5_000)
 
                 first.stop()
                 page.wait_for_function(
                     "!document.getElementById('banner').hidden && document.getElementById("
                     "'banner').textContent.includes('connection lost')", timeout=5_000)
 
-                second = WebViewer(port=port, on_control=controls).start()
+                second = WebViewer(port=port, controls=controls.table).start()
                 current["viewer"] = second
                 page.wait_for_function("document.getElementById('banner').hidden",
                                        timeout=10_000)

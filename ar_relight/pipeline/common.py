@@ -7,20 +7,29 @@ with its origin at ``placement`` on the board (world frame, default the board's 
 translated only, so its normals (and transfer) hold in the world frame unchanged.
 """
 
+import contextlib
 import logging
 import math
+import os
+import threading
 import time
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from ar_relight.core.errors import InputError
+from ar_relight.capture.probe import MAP_HEIGHT
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.validate import check_int, check_number
+from ar_relight.lighting.grid import GRID
+from ar_relight.lighting.sources import SOURCES
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.plane import rests_on_table, support_plane
 from ar_relight.prt.precompute import precompute
 from ar_relight.relight.paper import GridRelighter
 from ar_relight.relight.shadow import ShadowRatio
+from ar_relight.render.renderer import SAMPLES
+from ar_relight.tracking.tracker import HOLD_S
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +55,7 @@ def place_mesh(mesh, board, placement=None):
     extent = float(np.max(np.ptp(mesh.vertices, axis=0)))
     diag = math.hypot(bw, bh)
     if extent > MAX_MESH_BOARD_RATIO * diag:
-        raise InputError("--mesh", f"{mesh.name} is {extent:.3g} m across, {extent / diag:.0f}x "
+        raise ParameterError("mesh", f"{mesh.name} is {extent:.3g} m across, {extent / diag:.0f}x "
                                    f"the board's {diag:.3g} m diagonal; meshes are read in "
                                    f"metres")
     offset = np.array([xy[0], xy[1], 0.0], np.float32)
@@ -65,16 +74,29 @@ def behind_camera(vertices, T_cam_world):
 
 @dataclass
 class SceneOptions:
-    """Object, lighting and rendering settings shared by replay and live."""
+    """Object, lighting and rendering settings shared by replay and live.
 
-    grid: int = 32
-    sources: int = 16
-    env_height: int = 128
+    Every default is its owner's declaration (the lighting grid's ``GRID``, the source
+    split's ``SOURCES``, the tracker's ``HOLD_S``, the renderer's ``SAMPLES``, the capture's
+    ``MAP_HEIGHT``), and every value is checked here, once, before any set-up.
+    """
+
+    grid: int = GRID.default
+    sources: int = SOURCES.default
+    env_height: int = MAP_HEIGHT  # rows of the captured map (not the lighting's integration)
     shadow: bool = True
-    hold_s: float = 0.25
+    hold_s: float = HOLD_S.default
     filter: bool = True
-    samples: int = 4
+    samples: int = SAMPLES.default
     placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
+
+    def __post_init__(self):
+        self.grid, self.sources = GRID.check(self.grid), SOURCES.check(self.sources)
+        self.hold_s, self.samples = HOLD_S.check(self.hold_s), SAMPLES.check(self.samples)
+        self.env_height = check_int(self.env_height, "env_height", 8)
+        if self.placement is not None:
+            x, y = (check_number(v, "placement") for v in self.placement)
+            self.placement = (x, y)
 
 
 class VirtualObject:
@@ -90,7 +112,8 @@ class VirtualObject:
     placement : (x, y) metres, world frame, or None: the board's centre.
     """
 
-    def __init__(self, mesh, board, grid=32, sources=16, shadow=True, placement=None):
+    def __init__(self, mesh, board, grid=GRID.default, sources=SOURCES.default, shadow=True,
+                 placement=None):
         self.mesh = load_mesh(mesh)
         self.vertices = place_mesh(self.mesh, board, placement)
         transfer = precompute(self.mesh).transfer
@@ -211,3 +234,38 @@ def pose_fields(T_cam_world):
     row.update(zip(("tvec_x_m", "tvec_y_m", "tvec_z_m"), T_cam_world[:3, 3].tolist(),
                    strict=True))
     return row
+
+
+# Scheduling priority of the video loop relative to the lighting worker (replay and live).
+VIDEO_NICE = 5
+
+
+def video_size(path):
+    """(width, height) and frames per second of a video file OpenCV can open."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise InputError(path, "OpenCV cannot open this video")
+        size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        return size, cap.get(cv2.CAP_PROP_FPS) or 30.0
+    finally:
+        cap.release()
+
+
+def one_blas_thread():
+    """A context in which OpenBLAS (NumPy's and OpenCV's) runs on the calling thread only.
+
+    The pipeline's threads already fill the cores; BLAS's own helper threads, which spin while
+    waiting for work, then only take CPU from the video loop and the lighting worker.
+    Measured by ``bench live`` on 2 cores: frame p95 71.6 → 60.5 ms, lighting change median
+    301 → 231 ms.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(1, user_api="blas")
+
+
+def lower_priority(nice=VIDEO_NICE):
+    """Lower the calling thread's scheduling priority (Linux: per thread), where allowed."""
+    with contextlib.suppress(OSError, AttributeError):  # not everywhere
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)

@@ -12,7 +12,8 @@ Jobs:
   the light monitor whether the light changed (not changed: nothing rebuilt, said in the log
   and the events), then lighting grid → per-vertex radiance → shadow ratios.
 - ``env``: a given environment map (an EXR probe), treated like a captured one.
-- ``budget``: shade the last lighting again with another coefficient budget.
+- ``transfer_coeffs``: shade the last lighting again with another number of transfer
+  coefficients per vertex.
 
 A ``force``\\ d job (a recapture asked for by the user) is rebuilt even when the monitor sees
 no change. With ``keep_going`` (live), a job that fails is reported in :attr:`status` and the
@@ -48,7 +49,7 @@ class LightingState:
     timings_ms: dict
     reason: str = ""
     env: np.ndarray | None = None  # (H, 2H, 3) float32 the map it was built from
-    budget: int | None = None
+    transfer_coeffs: int | None = None  # per vertex, shaded with; None: every stored one
 
 
 class LightingWorker:
@@ -57,7 +58,8 @@ class LightingWorker:
     Parameters
     ----------
     probe_capture : capture.ProbeCapture, or None when only ``env`` jobs come.
-    relighter : relight.paper.GridRelighter (``lighting``, ``shade``, ``set_budget``).
+    relighter : relight.paper.GridRelighter (``lighting``, ``shade``,
+        ``set_transfer_coeffs``, ``transfer_coeffs``).
     shadow : relight.shadow.ShadowRatio or None (no support plane).
     keep_going : bool, report failed jobs and keep the last lighting instead of raising.
     on_publish : callable(LightingState) or None, called on the worker's thread after each
@@ -74,7 +76,7 @@ class LightingWorker:
         self._latest = None
         self._version = 0
         self._views = {}  # sequence key -> {view index: (Bracket, MergeResult)}
-        self._last_lighting = None  # the newest lighting.Lighting, re-shaded for a budget
+        self._last_lighting = None  # the newest lighting.Lighting, to shade it again
         self._lock = threading.Lock()
         self._queue = queue.Queue()
         self._error = None
@@ -97,8 +99,10 @@ class LightingWorker:
         """An environment map (H, 2H, 3) float32, scene-linear, world frame."""
         self._put("env", label, env, available, force=force, reason=reason)
 
-    def set_budget(self, k):
-        self._put("budget", f"budget {k}", k, None)
+    def set_transfer_coeffs(self, k):
+        """Shade the last lighting again with each vertex's ``k`` largest transfer
+        coefficients (None: every stored one); later lightings are shaded so too."""
+        self._put("transfer_coeffs", transfer_coeffs_text(k), k, None)
 
     def _put(self, kind, key, payload, available, **kw):
         available = time.perf_counter() if available is None else available
@@ -167,8 +171,8 @@ class LightingWorker:
 
     def _build(self, kind, key, payload, available, force=False, reason=None):
         t, t0 = {}, time.perf_counter()
-        if kind == "budget":
-            self._rebudget(payload, available, t0)
+        if kind == "transfer_coeffs":
+            self._reshade(payload, available, t0)
             return
         if kind == "env":
             env, label = np.asarray(payload, np.float32), key
@@ -220,17 +224,17 @@ class LightingWorker:
                  state.version, why, (t5 - available) * 1e3, t["capture_ms"],
                  t["lighting_ms"], t["shade_ms"], t["shadow_ms"])
 
-    def _rebudget(self, k, available, t0):
-        self.relighter.set_budget(k)
+    def _reshade(self, k, available, t0):
+        self.relighter.set_transfer_coeffs(k)
+        why = transfer_coeffs_text(k)
         with self._lock:
             last = self._latest
         if last is None or self._last_lighting is None:
-            self.status = {"status": "ok", "message": f"coefficient budget {k or 'all'}"}
+            self.status = {"status": "ok", "message": why}
             return
         radiance = self.relighter.shade(self._last_lighting)
         t = {"shade_ms": (time.perf_counter() - t0) * 1e3}
         t["total_ms"] = t["shade_ms"]
-        why = f"coefficient budget {k or 'all'}"
         state = self._publish(last.sequence, radiance, last.shadow, available, t, why,
                               last.env, self._last_lighting)
         self.events.append({"sequence": last.sequence, "available_wall": available,
@@ -242,13 +246,18 @@ class LightingWorker:
         self._version += 1
         self._last_lighting = lighting
         state = LightingState(self._version, label, radiance, ratio, available, timings,
-                              reason, env, self.relighter.budget)
+                              reason, env, self.relighter.transfer_coeffs)
         with self._lock:
             self._latest = state
         self.status = {"status": "ok", "message": f"lighting v{state.version} from {label}"}
         if self.on_publish is not None:
             self.on_publish(state)
         return state
+
+
+def transfer_coeffs_text(k):
+    """How a number of transfer coefficients per vertex is said in reasons and messages."""
+    return f"transfer coefficients per vertex: {'all' if k is None else k}"
 
 
 def _rig_brackets(seq, bracket):

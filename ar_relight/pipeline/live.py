@@ -12,7 +12,8 @@ Threads, each with one job, none waiting on another's work:
 - *video* (nice +5, as in replay): newest frame → track → render → composite → JPEG →
   the viewer; it never waits for lighting: it takes the newest published version.
 - *web* (:class:`ar_relight.sinks.WebViewer`): serves the page, the MJPEG stream (latest
-  frame only, per client) and the stats; controls come back through :meth:`Live.control`.
+  frame only, per client) and the stats; the controls are this session's table
+  (:meth:`Live._control_table`), which the page builds its widgets from and which runs them.
 
 The main thread only waits; Ctrl-C sets one stop event that every loop checks at least every
 50 ms, then everything is joined with short timeouts and a ``--record`` video is finished (its
@@ -20,6 +21,7 @@ file appears complete or not at all).
 """
 
 import collections
+import functools
 import logging
 import statistics
 import threading
@@ -39,20 +41,20 @@ from ar_relight.capture.response import (
 )
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.calibration import read_calibration
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.validate import check_int
 from ar_relight.pipeline.common import (
+    VIDEO_NICE,
     FrameCompositor,
     SceneOptions,
     VirtualObject,
     check_video_size,
-    pose_fields,
-)
-from ar_relight.pipeline.lighting import LightingWorker
-from ar_relight.pipeline.replay import (
     lower_priority,
     one_blas_thread,
+    pose_fields,
     video_size,
 )
+from ar_relight.pipeline.lighting import LightingWorker, transfer_coeffs_text
 from ar_relight.pipeline.sources import (
     CameraFrame,
     EnvProbe,
@@ -68,14 +70,16 @@ from ar_relight.pipeline.sources import (
 )
 from ar_relight.render.composite import Compositor
 from ar_relight.render.radiometry import CameraRadiometry
+from ar_relight.sinks.controls import Control, check_bool, control_values, run_control
 from ar_relight.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
 # The board the project prints (and its stand-in world uses), for cameras without a manifest.
 DEFAULT_BOARD = BoardSpec("charuco", "DICT_5X5_100", 7, 5, 0.04, 0.03)
-# Coefficient budgets the viewer offers (None: every stored coefficient).
-BUDGETS = (None, 128, 64, 32, 16)
+# Transfer coefficients per vertex the viewer offers (None: every stored one), those the
+# object's transfer has.
+TRANSFER_COEFFS_CHOICES = (None, 128, 64, 32, 16)
 # Per-stage times and latencies are medians over this many recent frames.
 WINDOW = 60
 # With no camera frame for this long, the last one is shown anew when the lighting changes.
@@ -94,7 +98,7 @@ class LiveOptions(SceneOptions):
     """Settings of a live session (see ``ar-relight live --help``)."""
     loop: bool = False
     jpeg_quality: int = 80
-    budget: int | None = None
+    transfer_coeffs: int | None = None  # per vertex, to shade with; None: every stored one
     exposure_s: float = 1 / 30  # for cameras without a manifest
     # Keep every frame's row and every sent record (for --record's frames.csv and the
     # benchmark); otherwise only the last HISTORY, so a session can run for days.
@@ -141,14 +145,15 @@ class Live:
         self.slot = LatestFrame()
         self.stop_event = threading.Event()
         self.viewer = viewer
+        self._events = collections.deque(maxlen=20)  # before set-up: it may note a fallback
         self._setup_camera(camera, o)
+        self._setup_probe(probe, o)  # before the object: bad input is said in a moment
         self.object = VirtualObject(mesh, self.board, o.grid, o.sources, o.shadow, o.placement)
-        self._setup_probe(probe, o)
         self.worker = LightingWorker(self.probe_capture, self.object.relighter,
                                      self.object.shadow, keep_going=True,
                                      on_publish=self._publish_envmap if viewer else None)
-        if o.budget is not None:
-            self.object.relighter.set_budget(o.budget)
+        if o.transfer_coeffs is not None:
+            self.object.relighter.set_transfer_coeffs(o.transfer_coeffs)
         self.probe = self._make_probe()
         keep = None if o.keep_history else HISTORY
         self.frame_rows = collections.deque(maxlen=keep)
@@ -156,7 +161,9 @@ class Live:
         self.frames_done = self.frames_sent = 0
         self.lighting_latency = {}  # version -> ms from input available to first sent frame
         self._shadows = self.object.plane is not None
-        self._events = collections.deque(maxlen=20)
+        self.controls = self._control_table()
+        if viewer is not None:
+            viewer.set_controls(self.controls)
         self._out_lock, self._closed = threading.Lock(), False
         self.setup_s = time.perf_counter() - t0
 
@@ -166,7 +173,7 @@ class Live:
         kind = camera_kind(camera)
         self.camera_kind = kind
         if kind == "recording":
-            self.rec = open_recording(camera, "--camera")
+            self.rec = open_recording(camera, "camera")
             self.board = self.rec.board
             self.calibration = read_calibration(o.calibration or self.rec.ar_calibration)
             self.size, self.fps = video_size(self.rec.ar_video)
@@ -178,8 +185,8 @@ class Live:
         else:
             self.rec = None
             if o.calibration is None:
-                raise InputError("--calibration", f"camera {camera!r} has no manifest: give "
-                                                  f"its calibration (ar-relight calibrate)")
+                raise ParameterError("calibration", f"camera {camera!r} has no manifest: give "
+                                                    f"its calibration (ar-relight calibrate)")
             self.board = DEFAULT_BOARD
             self.calibration = read_calibration(o.calibration)
             spec = int(camera) if kind == "device" else Path(camera)
@@ -212,17 +219,17 @@ class Live:
                 why = (f"probe camera {index} takes manual exposures, but its rotating "
                        f"bracket has no driver here, so it cannot scan the room")
             if o.probe_fallback is None:
-                raise InputError("--probe", f"{why}; give --probe-fallback RECORDING or "
-                                            f"ENV.exr")
+                raise ParameterError("probe_fallback", f"needed: {why}; give a recording or "
+                                                       f"an environment map to use instead")
             log.warning("%s: using %s instead", why, o.probe_fallback)
             self._note("warning", f"{why}; using {o.probe_fallback}")
             probe, kind = o.probe_fallback, probe_kind(o.probe_fallback)
         self.probe_capture = None
         if kind == "recording":
             prec = self.rec if self.rec is not None and Path(probe).resolve() == \
-                self.rec.root.resolve() else open_recording(probe, "--probe")
+                self.rec.root.resolve() else open_recording(probe, "probe")
             if not prec.probe_sequences:
-                raise InputError("--probe", f"{prec.root} has no probe sequences")
+                raise ParameterError("probe", f"{prec.root} has no probe sequences")
             cal = read_calibration(prec.probe_calibration)
             self.probe_capture = ProbeCapture(cal, probe_camera_response(prec)[0],
                                               o.env_height)
@@ -237,34 +244,47 @@ class Live:
             return RecordingProbe(what, self.worker, self.clock, period)
         return EnvProbe(what, self.worker, self.options.env_height)
 
-    # -- controls (called from the web server's threads) -----------------------------------
+    # -- controls (run on the web server's executor threads) -------------------------------
+
+    def _control_table(self):
+        """The viewer's controls, in the page's order: the only place they are listed."""
+        res2 = self.object.relighter.transfer.res ** 2
+        coeffs = tuple((k, "all" if k is None else str(k))
+                       for k in TRANSFER_COEFFS_CHOICES if k is None or k <= res2)
+        return (
+            Control("recapture", "button", "Recapture lighting now", apply=self._recapture),
+            Control("shadows", "switch", "Shadows", apply=self._set_shadows,
+                    check=functools.partial(check_bool, what="shadows"),
+                    current=lambda: self._shadows, enabled=self.object.plane is not None,
+                    note="this object has no support plane: no shadow"),
+            Control("transfer_coeffs", "select", "Transfer coefficients per vertex",
+                    apply=self._set_transfer_coeffs, choices=coeffs,
+                    check=functools.partial(check_int, what="transfer_coeffs", lo=1, hi=res2,
+                                            allow_none=True),
+                    current=lambda: self.object.relighter.transfer_coeffs),
+            Control("show_envmap", "page", "Show environment map"),
+        )
 
     def control(self, name, value):
-        """Apply one viewer control; returns a dict for the page, raises InputError for a
-        bad name or value."""
-        if name == "recapture":
-            out = self.probe.recapture()
-            self._note("info", out["message"])
-            return out
-        if name == "shadows":
-            if not isinstance(value, bool):
-                raise InputError("shadows", f"expected true or false, got {value!r}")
-            if value and self.object.plane is None:
-                raise InputError("shadows", "this object has no support plane: no shadow")
-            self._shadows = value
-            self._note("info", f"shadows {'on' if value else 'off'}")
-            return {"shadows": value}
-        if name == "budget":
-            res2 = self.object.relighter.transfer.res ** 2
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
-                                      or not 1 <= value <= res2):
-                raise InputError("budget", f"expected a whole number of coefficients from 1 "
-                                           f"to {res2}, or null (all), got {value!r}")
-            self.worker.set_budget(value)
-            self._note("info", f"coefficient budget {value or 'all'}")
-            return {"budget": value}
-        raise InputError("name", f"unknown control {name!r}; valid: budget, recapture, "
-                                 f"shadows")
+        """Run one of the viewer's controls; returns a dict for the page, raises a
+        ParameterError for an unknown name or a bad value."""
+        return run_control(self.controls, name, value)
+
+    def _recapture(self, _value):
+        out = self.probe.recapture()
+        self._note("info", out["message"])
+        return out
+
+    def _set_shadows(self, on):
+        self._shadows = on
+        self._note("info", f"shadows {'on' if on else 'off'}")
+        return {"shadows": on}
+
+    def _set_transfer_coeffs(self, k):
+        self.worker.set_transfer_coeffs(k)
+        text = transfer_coeffs_text(k)
+        self._note("info", text)
+        return {"transfer_coeffs": k, "message": text}
 
     def _note(self, level, text):
         self._events.append({"time": time.strftime("%H:%M:%S"), "level": level, "text": text})
@@ -317,7 +337,7 @@ class Live:
 
     def _video(self, record, box, ready):
         try:
-            lower_priority()
+            lower_priority(VIDEO_NICE)
             self._video_loop(record, ready)
         except BaseException as e:
             box["error"] = e
@@ -361,9 +381,9 @@ class Live:
                     self._publish_stats(last, stages, frame_ms, shown_at, force=False)
                     continue
                 if f.rgb.shape[1::-1] != self.size:
-                    raise InputError("--camera", f"frame {f.index} is {f.rgb.shape[1]}x"
-                                                 f"{f.rgb.shape[0]}, not the calibrated "
-                                                 f"{self.size[0]}x{self.size[1]}")
+                    raise ParameterError("camera", f"frame {f.index} is {f.rgb.shape[1]}x"
+                                                   f"{f.rgb.shape[0]}, not the calibrated "
+                                                   f"{self.size[0]}x{self.size[1]}")
                 capture_ms = (time.perf_counter() - f.t_capture) * 1e3
                 if fc.shadows != self._shadows:
                     fc.set_shadows(self._shadows)
@@ -472,12 +492,10 @@ class Live:
                 "sequence": light.sequence, "reason": light.reason,
                 "rebuild_ms": light.timings_ms.get("total_ms"),
                 "building": self.worker.building, "latency_ms": lat,
-                "budget": light.budget},
+                "transfer_coeffs": light.transfer_coeffs},
             "probe": {**self.worker.status, "source": self.probe.describe()},
             "camera": dict(self.camera.status),
-            "controls": {"shadows": self._shadows,
-                         "shadows_available": self.object.plane is not None,
-                         "budget": self.object.relighter.budget, "budgets": list(BUDGETS)},
+            "controls": control_values(self.controls),
             "object_bbox": list(res.object_bbox) if res is not None and res.object_bbox
             else None,
             "frame_size": list(self.size),

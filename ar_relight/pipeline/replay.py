@@ -12,9 +12,7 @@ first frame (there is no light to show the object in before them).
 The object is placed as :mod:`ar_relight.pipeline.common` says.
 """
 
-import contextlib
 import logging
-import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -28,11 +26,15 @@ from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import load_recording
 from ar_relight.pipeline.common import (
+    VIDEO_NICE,
     FrameCompositor,
     SceneOptions,
     VirtualObject,
     check_video_size,
+    lower_priority,
+    one_blas_thread,
     pose_fields,
+    video_size,
 )
 from ar_relight.pipeline.lighting import LightingWorker
 from ar_relight.render.composite import Compositor
@@ -41,8 +43,6 @@ from ar_relight.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
-# Scheduling priority of the video loop relative to the lighting worker (see Replay.run).
-VIDEO_NICE = 5
 # The per-frame stages timed in frames.csv, in loop order.
 STAGES = ("decode", "detect", "pose", "upload", "render", "read", "distort", "composite",
           "encode")
@@ -61,37 +61,6 @@ class ReplayResult:
     lighting: list  # dicts per probe sequence: version, latency, timings, skipped
     summary: dict
     kept: dict = field(default_factory=dict)  # frame index -> composited (H, W, 3) uint8
-
-
-def video_size(path):
-    """(width, height) and frames per second of a video file OpenCV can open."""
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise InputError(path, "OpenCV cannot open this video")
-        size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
-        return size, cap.get(cv2.CAP_PROP_FPS) or 30.0
-    finally:
-        cap.release()
-
-
-def one_blas_thread():
-    """A context in which OpenBLAS (NumPy's and OpenCV's) runs on the calling thread only.
-
-    The pipeline's threads already fill the cores; BLAS's own helper threads, which spin while
-    waiting for work, then only take CPU from the video loop and the lighting worker.
-    Measured by ``bench live`` on 2 cores: frame p95 71.6 → 60.5 ms, lighting change median
-    301 → 231 ms.
-    """
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(1, user_api="blas")
-
-
-def lower_priority(nice=VIDEO_NICE):
-    """Lower the calling thread's scheduling priority (Linux: per thread), where allowed."""
-    with contextlib.suppress(OSError, AttributeError):  # not everywhere
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
 
 
 class Replay:
@@ -141,7 +110,7 @@ class Replay:
 
         def loop():
             try:
-                lower_priority()
+                lower_priority(VIDEO_NICE)
                 box["result"] = self._run_loop(worker, video_sink, on_frame, stop)
             except BaseException as e:
                 box["error"] = e

@@ -30,8 +30,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ar_relight.core.errors import InputError
-from ar_relight.core.recording import load_recording
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.recording import MANIFEST, load_recording
 
 log = logging.getLogger(__name__)
 
@@ -245,28 +245,29 @@ class VideoCamera(_Thread):
                 return
 
 
-def _recording_folder(p, flag):
-    """Whether ``p`` is a recording's folder; a folder that is not one is an InputError."""
+def _recording_folder(p, what):
+    """Whether ``p`` is a recording's folder; a folder that is not one is refused, naming
+    the parameter ``what`` it was given as."""
     if not p.is_dir():
         return False
-    if not (p / "manifest.json").is_file():
-        raise InputError(flag, f"{p} is a folder without a manifest.json: not a recording")
+    if not (p / MANIFEST).is_file():
+        raise ParameterError(what, f"{p} is a folder without a {MANIFEST}: not a recording")
     return True
 
 
 def camera_kind(spec):
-    """What ``--camera`` names: 'device' (an index), 'recording' (a folder with a
+    """What ``camera`` names: 'device' (an index), 'recording' (a folder with a
     manifest.json) or 'video' (a file); anything else is an InputError."""
     text = str(spec)
     if text.isdigit():
         return "device"
     p = Path(text)
-    if _recording_folder(p, "--camera"):
+    if _recording_folder(p, "camera"):
         return "recording"
     if p.is_file():
         return "video"
-    raise InputError("--camera", f"{text!r} is neither a camera index, a video file nor a "
-                                 f"recording folder")
+    raise ParameterError("camera", f"{text!r} is neither a camera index, a video file nor a "
+                                   f"recording folder")
 
 
 # -- probes -----------------------------------------------------------------------------------
@@ -389,19 +390,20 @@ class EnvProbe(_Thread):
 
 
 def probe_kind(spec):
-    """What ``--probe`` names: 'recording', 'env' (.exr/.hdr) or 'device' ('camera:N')."""
+    """What a live session's ``probe`` names: 'recording', 'env' (.exr/.hdr) or 'device'
+    ('camera:N')."""
     text = str(spec)
     if text.startswith("camera:") and text[7:].isdigit():
         return "device"
     p = Path(text)
-    if _recording_folder(p, "--probe"):
+    if _recording_folder(p, "probe"):
         return "recording"
     if p.suffix.lower() in (".exr", ".hdr"):
         if not p.is_file():
-            raise InputError("--probe", f"{p} does not exist")
+            raise ParameterError("probe", f"{p} does not exist")
         return "env"
-    raise InputError("--probe", f"{text!r} is neither a recording folder, an environment map "
-                                f"(.exr, .hdr) nor a probe camera (camera:N)")
+    raise ParameterError("probe", f"{text!r} is neither a recording folder, an environment "
+                                  f"map (.exr, .hdr) nor a probe camera (camera:N)")
 
 
 def probe_camera_controls(index, times_s=(1 / 1000, 1 / 125, 1 / 15)):
@@ -430,10 +432,12 @@ def probe_camera_controls(index, times_s=(1 / 1000, 1 / 125, 1 / 15)):
             cap.release()
 
 
-def open_recording(spec, flag):
+def open_recording(spec, what):
+    """The recording at ``spec``; one that cannot be read is a ParameterError naming the
+    parameter ``what`` that gave it."""
     try:
         return load_recording(spec)
     except InputError:
         raise
     except OSError as e:
-        raise InputError(flag, f"cannot read recording {spec}: {e}") from None
+        raise ParameterError(what, f"cannot read recording {spec}: {e}") from None

@@ -21,14 +21,17 @@ framing: Chromium displays a part only once it has parsed the next part's header
 next part's (plain) headers are sent right after each frame, and the newest frame shows at
 once rather than when the one after it arrives, or never if the producer pauses.
 
-Controls posted by the page run the ``on_control`` callback in the loop's default executor,
-so a slow callback never stalls the streams. aiohttp itself is imported by
-:meth:`WebViewer.start`, which keeps ``import ar_relight.sinks`` cheap.
+The page's controls come from one table (:mod:`ar_relight.sinks.controls`) that the session
+hands over: the page builds its widgets from ``/api/controls``, and ``POST /api/control``
+accepts only the table's names. A control runs in the loop's default executor, so a slow one
+never stalls the streams. aiohttp itself is imported by :meth:`WebViewer.start`, which keeps
+``import ar_relight.sinks`` cheap.
 """
 
 import asyncio
 import concurrent.futures
 import contextlib
+import errno
 import functools
 import hashlib
 import html
@@ -44,7 +47,9 @@ import weakref
 from collections import deque
 from pathlib import Path
 
-from ar_relight.core.errors import ArRelightError, InputError
+from ar_relight.core.errors import ArRelightError, ParameterError
+from ar_relight.core.validate import check_int
+from ar_relight.sinks.controls import check_controls, describe_controls, find_control
 
 log = logging.getLogger(__name__)
 
@@ -75,27 +80,33 @@ class WebViewer:
     port : int
         TCP port; 0 picks a free one (see :attr:`url`).
     on_control : callable, optional
-        ``on_control(name, value) -> dict | None``, called on an executor thread for each
-        ``POST /api/control``. An :class:`~ar_relight.core.errors.ArRelightError` it raises
-        answers 400 with its message; a returned dict is merged into the 200 answer.
+        ``on_control(name, value) -> dict | None``, run instead of the control's own
+        :meth:`~ar_relight.sinks.controls.Control.run` once ``name`` is found in the table;
+        None (the default): the entry runs. Either runs on an executor thread for each
+        ``POST /api/control``; an :class:`~ar_relight.core.errors.ArRelightError` raised
+        answers 400 with its message, a returned dict is merged into the 200 answer.
     title : str
         Shown in the page's title bar.
+    controls : sequence of :class:`~ar_relight.sinks.controls.Control`
+        The page's controls, in order (see :meth:`set_controls`); none by default.
 
     Notes
     -----
     Endpoints: ``/`` (the page), ``/stream.mjpg`` (MJPEG, latest frame only), ``/ws`` (stats
-    pushed as JSON), ``/api/stats`` (the same JSON on request), ``/api/control`` (POST
-    ``{"name": ..., "value": ...}``), ``/envmap.png`` and ``/static/...``.
+    pushed as JSON), ``/api/stats`` (the same JSON on request), ``/api/controls`` (the control
+    table, as :func:`~ar_relight.sinks.controls.describe_controls` gives it), ``/api/control``
+    (POST ``{"name": ..., "value": ...}``), ``/envmap.png`` and ``/static/...``.
     """
 
-    def __init__(self, host="127.0.0.1", port=8080, on_control=None, title="ar-relight live"):
-        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-            raise InputError("--port", f"expected a TCP port number 0-65535, got {port!r}")
+    def __init__(self, host="127.0.0.1", port=8080, on_control=None, title="ar-relight live",
+                 controls=()):
+        port = check_int(port, "port", 0, 65535)
         if on_control is not None and not callable(on_control):
             raise TypeError(f"on_control must be callable, got {on_control!r}")
         self.host, self.port = str(host), port
         self.on_control = on_control
         self.title = str(title)
+        self._controls = check_controls(controls)
 
         # Shared with the producer threads; everything below is guarded by _lock.
         self._lock = threading.Lock()
@@ -133,9 +144,9 @@ class WebViewer:
 
         Raises
         ------
-        InputError
-            ``--port`` when the address cannot be bound (port in use, no such interface),
-            ``--host`` when the host name does not resolve.
+        ParameterError
+            ``port`` when the port cannot be bound (in use, not allowed), ``host`` when the
+            host name does not resolve or is no address of this machine.
         """
         if self._thread is not None:
             raise RuntimeError("WebViewer.start() may be called once")
@@ -155,11 +166,13 @@ class WebViewer:
             self._thread.join()
             self._stopped = True
             if isinstance(error, socket.gaierror):
-                raise InputError("--host", f"cannot resolve {self.host!r}: {error}") from error
+                raise ParameterError("host", f"cannot resolve {self.host!r}: {error}") \
+                    from error
             if isinstance(error, OSError):
                 reason = os.strerror(error.errno).lower() if error.errno else str(error)
-                raise InputError("--port", f"cannot listen on {self.host}:{self.port}: "
-                                           f"{reason}") from error
+                what = "host" if error.errno == errno.EADDRNOTAVAIL else "port"
+                raise ParameterError(what, f"cannot listen on {self.host}:{self.port}: "
+                                            f"{reason}") from error
             raise error
         log.info("live viewer at %s", self.url)
         return self
@@ -218,6 +231,22 @@ class WebViewer:
     def clients(self):
         """Number of open MJPEG streams."""
         return self._clients
+
+    @property
+    def controls(self):
+        """The control table (a tuple of :class:`~ar_relight.sinks.controls.Control`)."""
+        return self._controls
+
+    def set_controls(self, controls):
+        """Replace the control table (thread-safe): pages build their widgets from it when
+        they connect, and the server takes only its names from now on.
+
+        Parameters
+        ----------
+        controls : sequence of :class:`~ar_relight.sinks.controls.Control`
+            In the order the page shows them; names must be distinct.
+        """
+        self._controls = check_controls(controls)  # one reference swap: readers see either
 
     # ------------------------------------------------------------------ producer side
 
@@ -387,6 +416,7 @@ class WebViewer:
         app.router.add_get("/stream.mjpg", self._handle_stream)
         app.router.add_get("/ws", self._handle_ws)
         app.router.add_get("/api/stats", self._handle_stats)
+        app.router.add_get("/api/controls", self._handle_controls)
         app.router.add_post("/api/control", self._handle_control)
         app.router.add_get("/envmap.png", self._handle_envmap)
         app.router.add_static("/static/", STATIC_DIR)
@@ -557,6 +587,12 @@ class WebViewer:
         return web.json_response(self._merged(), dumps=_dumps,
                                  headers={"Cache-Control": "no-store"})
 
+    async def _handle_controls(self, request):
+        from aiohttp import web
+
+        return web.json_response(_jsonable(describe_controls(self._controls)), dumps=_dumps,
+                                 headers={"Cache-Control": "no-store"})
+
     async def _handle_control(self, request):
         from aiohttp import web
 
@@ -575,12 +611,19 @@ class WebViewer:
             return error(400, 'missing "name" (expected {"name": str, "value": any})')
         if not isinstance(name, str) or not name:
             return error(400, f'"name" must be a non-empty string, got {name!r}')
-        if self.on_control is None:
+        controls = self._controls
+        if not controls:
             return error(400, f"{name}: this viewer takes no controls")
+        try:
+            control = find_control(controls, name)
+        except ArRelightError as e:
+            return error(400, str(e))
+        run = control.run if self.on_control is None else \
+            functools.partial(self.on_control, name)
         value = body.get("value")
         loop = asyncio.get_running_loop()
         try:
-            result = await loop.run_in_executor(None, self.on_control, name, value)
+            result = await loop.run_in_executor(None, run, value)
         except ArRelightError as e:
             return error(400, str(e))
         except Exception as e:

@@ -1,4 +1,6 @@
 // Live viewer page: stats arrive over /ws, the composite is an MJPEG <img>, controls go by POST.
+// The controls are built from the session's table (/api/controls): this file knows their kinds,
+// not their names, except what the page itself does for a "page" control (PAGE_ACTIONS).
 // The page outlives the server: the WebSocket reconnects with backoff and the stream is
 // re-requested whenever the socket comes back or the image fails.
 (() => {
@@ -11,6 +13,7 @@
   const STALE_MS = 3500; // the server pushes at least once a second
   const CONTROL_HOLD_MS = 1500; // keep a just-changed control as set until stats catch up
   const LOST_TEXT = "connection lost — reconnecting…";
+  const STORAGE_PREFIX = "ar-relight."; // + a page control's name: its remembered state
 
   const el = {
     stream: $("stream"), streamWait: $("stream-wait"), root: document.documentElement,
@@ -25,8 +28,7 @@
     cameraStatus: $("camera-status"), cameraMessage: $("camera-message"),
     stages: $("stages"), stagesTotal: $("stages-total"),
     clients: $("clients"), streamLatency: $("stream-latency"),
-    recapture: $("recapture"), shadows: $("shadows"), budget: $("budget"),
-    showEnvmap: $("show-envmap"), envmapPanel: $("envmap-panel"), envmap: $("envmap"),
+    controls: $("controls"), envmapPanel: $("envmap-panel"), envmap: $("envmap"),
     envmapCaption: $("envmap-caption"), controlError: $("control-error"),
     events: $("events"),
   };
@@ -43,7 +45,8 @@
   let streamBackoff = BACKOFF_MIN_MS;
   let streamBroken = false;
   let controlErrorTimer = null;
-  let budgetsKey = null;
+  let controlsKey = null;
+  let widgets = {}; // control name -> {control, input}
   let eventsKey = null;
   const hold = {}; // control name -> performance.now() until which stats do not override it
 
@@ -238,7 +241,7 @@
   }
 
   function renderEnvmap() {
-    const show = el.showEnvmap.checked;
+    const show = pageSetting("show_envmap");
     el.envmapPanel.hidden = !show;
     if (!show) return;
     const v = state.envmap_version;
@@ -266,30 +269,136 @@
 
   // ------------------------------------------------------------------ controls
 
-  function syncControls(c) {
-    const now = performance.now();
-    const available = get(c, "shadows_available");
-    el.shadows.disabled = available === false;
-    el.shadows.title = available === false ? "shadows are not available for this object" : "";
-    if (!(hold.shadows > now) && typeof get(c, "shadows") === "boolean") {
-      el.shadows.checked = c.shadows;
-    }
+  // What the page does itself when a "page" control changes, by the control's name.
+  const PAGE_ACTIONS = { show_envmap: () => renderEnvmap() };
 
-    const budgets = Array.isArray(get(c, "budgets")) ? c.budgets : [];
-    const key = JSON.stringify(budgets);
-    if (key !== budgetsKey) {
-      budgetsKey = key;
-      el.budget.replaceChildren();
-      for (const b of budgets) {
-        const opt = document.createElement("option");
-        opt.value = b == null ? "all" : String(b);
-        opt.textContent = b == null ? "all" : String(b);
-        el.budget.appendChild(opt);
+  function pageSetting(name) {
+    const w = widgets[name];
+    return Boolean(w && w.control.kind === "page" && w.input.checked);
+  }
+
+  function remembered(name) {
+    try { return localStorage.getItem(STORAGE_PREFIX + name) === "1"; }
+    catch (_) { return false; } // storage may be unavailable
+  }
+
+  function remember(name, on) {
+    try { localStorage.setItem(STORAGE_PREFIX + name, on ? "1" : "0"); }
+    catch (_) { /* storage may be unavailable */ }
+  }
+
+  function checkbox(c) {
+    const label = document.createElement("label");
+    label.className = "switch";
+    const input = document.createElement("input");
+    input.type = "checkbox";
+    const text = document.createElement("span");
+    text.textContent = c.label;
+    label.append(input, text);
+    return [label, input];
+  }
+
+  function buttonWidget(c) {
+    const input = document.createElement("button");
+    input.type = "button";
+    input.textContent = c.label;
+    input.addEventListener("click", async () => {
+      input.disabled = true;
+      input.textContent = "Requesting…";
+      try {
+        await sendControl(c.name, null);
+      } finally {
+        input.textContent = c.label;
+        input.disabled = !c.enabled;
+      }
+    });
+    return [input, input];
+  }
+
+  function switchWidget(c) {
+    const [label, input] = checkbox(c);
+    input.addEventListener("change", () => sendControl(c.name, input.checked));
+    return [label, input];
+  }
+
+  function pageWidget(c) {
+    const [label, input] = checkbox(c);
+    input.checked = remembered(c.name);
+    input.addEventListener("change", () => {
+      remember(c.name, input.checked);
+      const action = PAGE_ACTIONS[c.name];
+      if (action) action();
+    });
+    return [label, input];
+  }
+
+  function selectWidget(c) {
+    const label = document.createElement("label");
+    label.className = "field";
+    const text = document.createElement("span");
+    text.textContent = c.label;
+    const input = document.createElement("select");
+    c.choices.forEach((choice, i) => {
+      const opt = document.createElement("option");
+      opt.value = String(i); // an index: values may be null or numbers
+      opt.textContent = choice.label;
+      input.appendChild(opt);
+    });
+    input.addEventListener("change", () => {
+      const choice = c.choices[Number(input.value)];
+      if (choice) sendControl(c.name, choice.value);
+    });
+    label.append(text, input);
+    return [label, input];
+  }
+
+  const WIDGETS = { button: buttonWidget, switch: switchWidget, select: selectWidget,
+                    page: pageWidget };
+
+  function buildControls(table) {
+    const list = Array.isArray(table) ? table.filter((c) => WIDGETS[get(c, "kind")]) : [];
+    const key = JSON.stringify(list);
+    if (key === controlsKey) return;
+    controlsKey = key;
+    widgets = {};
+    el.controls.replaceChildren();
+    for (const entry of list) {
+      const c = { ...entry, choices: Array.isArray(entry.choices) ? entry.choices : [] };
+      const [node, input] = WIDGETS[c.kind](c);
+      node.dataset.control = c.name;
+      node.dataset.kind = c.kind;
+      input.id = `control-${c.name}`;
+      input.disabled = !c.enabled;
+      node.title = c.enabled ? "" : c.note || "";
+      widgets[c.name] = { control: c, input };
+      el.controls.appendChild(node);
+    }
+    syncControls(state.controls);
+    renderEnvmap();
+  }
+
+  async function loadControls() {
+    try {
+      const r = await fetch("/api/controls", { cache: "no-store" });
+      if (r.ok) buildControls(await r.json());
+    } catch (_) { /* the server went away: asked again when the socket is back */ }
+  }
+
+  function syncControls(values) {
+    // The session's values (the stats' "controls"), except where the user just acted.
+    const now = performance.now();
+    for (const [name, { control, input }] of Object.entries(widgets)) {
+      if (!values || typeof values !== "object" || !(name in values)) continue;
+      if (hold[name] > now) continue;
+      // A focused list may be open: it is not changed under the pointer.
+      if (control.kind === "select" && document.activeElement === input) continue;
+      const v = values[name];
+      if (control.kind === "switch" && typeof v === "boolean") input.checked = v;
+      if (control.kind === "select") {
+        const i = control.choices.findIndex((choice) => choice.value === v);
+        if (i >= 0) input.value = String(i);
       }
     }
-    el.budget.disabled = budgets.length === 0;
-    const busy = hold.budget > now || document.activeElement === el.budget;
-    if (!busy && c && "budget" in c) el.budget.value = c.budget == null ? "all" : String(c.budget);
   }
 
   function showControlError(message) {
@@ -332,34 +441,6 @@
     }
   }
 
-  el.recapture.addEventListener("click", async () => {
-    el.recapture.disabled = true;
-    const label = el.recapture.textContent;
-    el.recapture.textContent = "Requesting…";
-    try {
-      await sendControl("recapture", null);
-    } finally {
-      el.recapture.textContent = label;
-      el.recapture.disabled = false;
-    }
-  });
-
-  el.shadows.addEventListener("change", () => sendControl("shadows", el.shadows.checked));
-
-  el.budget.addEventListener("change", () => {
-    const v = el.budget.value;
-    sendControl("budget", v === "all" ? null : Number(v));
-  });
-
-  try {
-    el.showEnvmap.checked = localStorage.getItem("ar-relight.show-envmap") === "1";
-  } catch (_) { /* storage may be unavailable */ }
-  el.showEnvmap.addEventListener("change", () => {
-    try { localStorage.setItem("ar-relight.show-envmap", el.showEnvmap.checked ? "1" : "0"); }
-    catch (_) { /* storage may be unavailable */ }
-    renderEnvmap();
-  });
-
   // ------------------------------------------------------------------ stream
 
   function repointStream() {
@@ -400,6 +481,7 @@
       lastMessageAt = performance.now();
       setConn("live");
       if (wasLost || streamBroken) repointStream(); // the old stream died with the server
+      loadControls(); // a restarted server may have another table
       renderBanner();
     };
     sock.onmessage = (ev) => {
