@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from ar_relight import __version__
-from ar_relight.core.errors import ArRelightError, InputError
+from ar_relight.core.errors import ArRelightError, InputError, ParameterError
 
 log = logging.getLogger("ar_relight")
 
@@ -22,6 +22,44 @@ class _Parser(argparse.ArgumentParser):
         # One line, exit status 2, as for every other user error.
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
+
+
+def _number(text):
+    """A float flag's value: NaN and Inf are refused here, for every such flag."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+# Library parameters whose flag has another name (the rest are their own flag, dashed).
+_FLAG_OF = {"placement": "at", "hold_s": "hold", "keep": "light_coeffs", "k": "light_coeffs",
+            "order": "light_coeffs", "height": "size", "max_hole_fraction": "max_hole",
+            "exposure_s": "exposure", "method": "response_method"}
+
+
+def _as_flag(error, parser):
+    """A library's :class:`ParameterError` under the flag of ``parser`` that set it, when the
+    value came from one (the library names its own parameters, the CLI its flags): the flag
+    of the same name, else the one ``_FLAG_OF`` names."""
+    flags = {a.dest: a.option_strings[-1] for a in parser._actions if a.option_strings}
+    for dest in (error.what, _FLAG_OF.get(error.what)):
+        if dest in flags:
+            return InputError(flags[dest], error.problem)
+    return error
+
+
+def _add_param(parser, param, owner=None, flag=None, given_only=True):
+    """A flag for a declared parameter: its name, type, metavar and help from the
+    declaration. Its default is None ("not given", the declaration fills it in where the
+    value is checked) unless ``given_only`` is False."""
+    text = param.help_text()
+    parser.add_argument(flag or param.flag, type=_number if param.kind is float else int,
+                        default=None if given_only else param.default,
+                        metavar=param.metavar, help=f"{owner}: {text}" if owner else text)
 
 
 def _parse_board(text):
@@ -117,7 +155,7 @@ def _cmd_precompute(args):
     from ar_relight.prt.precompute import precompute
 
     albedo = _parse_albedo(args.albedo)
-    check_resolution(args.res, "--res")
+    check_resolution(args.res)
     mesh = load_mesh(args.mesh, albedo=albedo, res=args.res)
     rep = mesh.report
     print(f"{mesh.name}: {rep['vertices']:,} vertices, {rep['faces']:,} faces "
@@ -180,15 +218,17 @@ def _cmd_capture(args):
     from ar_relight.capture import MAX_HOLE_FRACTION, ProbeCapture, load_sequence, read_response
     from ar_relight.capture.response import probe_camera_response
     from ar_relight.core.calibration import read_calibration
-    from ar_relight.envmap import write_envmap, write_preview
+    from ar_relight.core.recording import MANIFEST
+    from ar_relight.envmap import check_envmap_path, write_envmap, write_preview
 
+    check_envmap_path(args.out)
     height = _parse_size(args.size)
     rec, seq = _resolve_sequence(args.probe_sequence, args.sequence)
     calib = read_calibration(rec.probe_calibration)
     t0 = time.perf_counter()
     brackets = load_sequence(seq)
     decode_ms = 1e3 * (time.perf_counter() - t0)
-    where = f"{rec.root / 'manifest.json'}: probe sequence {seq.id}"
+    where = f"{rec.root / MANIFEST}: probe sequence {seq.id}"
     if args.response:
         response = read_response(args.response)
         source = args.response
@@ -217,55 +257,78 @@ def _cmd_capture(args):
     return 0
 
 
+def _method_settings(args, m):
+    """The settings of method ``m`` given as flags, checked by its declaration; a flag of
+    another method's setting is refused, naming the ones this method has."""
+    from ar_relight.relight.methods import METHODS
+
+    own = {p.name for p in m.params}
+    flags = {p.name: p for meth in METHODS.values() for p in _cli_params(meth)}
+    given = {name: getattr(args, name) for name in flags if getattr(args, name) is not None}
+    for name in given:
+        if name not in own:
+            valid = [p.flag for p in _cli_params(m)] + (["--light-coeffs"] if m.light_coeffs
+                                                        else [])
+            raise InputError(flags[name].flag, f"not a setting of method {m.name} (its "
+                                               f"settings: {', '.join(valid) or 'none'})")
+    return m.settings(args.light_coeffs, **given)
+
+
+def _cli_params(m):
+    """A method's settings that are flags of their own: all but the one a lighting
+    coefficient count sets (``--light-coeffs`` sets it, whatever the method calls it)."""
+    skip = m.light_coeffs.param if m.light_coeffs else None
+    return [p for p in m.params if p.name != skip]
+
+
 def _cmd_relight(args):
     import time
 
     import numpy as np
 
+    from ar_relight.core.equirect import REC709_LUMINANCE
     from ar_relight.core.hemisphere import check_resolution
-    from ar_relight.core.sphere_map import check_grid
     from ar_relight.envmap import read_envmap
     from ar_relight.lighting.grid import check_keep
     from ar_relight.prt.mesh import load_mesh
     from ar_relight.prt.precompute import precompute
-    from ar_relight.relight.methods import make_relighter
-    from ar_relight.relight.paper import check_cap_deg, check_sources
-    from ar_relight.relight.result import write_result
+    from ar_relight.relight.methods import method
+    from ar_relight.relight.result import check_result_path, write_result
 
-    check_resolution(args.res, "--res")
-    if not args.out.endswith(".npz"):
-        raise InputError("--out", f"the result is an .npz file, got {args.out!r}")
-    params = {}
-    if args.method == "paper":
-        # Checked before any file is read or transfer computed, under the flags' names.
-        check_grid(args.grid, "--grid")
-        check_sources(args.sources, "--sources")
-        check_cap_deg(args.cap_deg, "--cap-deg")
-        check_keep(args.coeffs, args.res, "--coeffs")
-        params = {"grid": args.grid, "cap_deg": args.cap_deg, "sources": args.sources}
+    # Every flag is checked before any file is read or transfer computed.
+    res = check_resolution(args.res)
+    check_result_path(args.out)
+    m = method(args.method)
+    settings = _method_settings(args, m)
+    if settings.get("keep") is not None:
+        check_keep(settings["keep"], res, "light_coeffs")
     env = read_envmap(args.env)
-    mesh = load_mesh(args.mesh, albedo=_parse_albedo(args.albedo), res=args.res)
+    mesh = load_mesh(args.mesh, albedo=_parse_albedo(args.albedo), res=res)
     transfer = None
-    if args.method in ("paper", "exact"):
-        result = precompute(mesh, res=args.res)
+    if m.needs_transfer:
+        result = precompute(mesh, res=res)
         transfer = result.transfer
         print(f"{mesh.name}: {len(mesh.vertices):,} vertices, transfer "
               f"{'from cache' if result.from_cache else 'computed'} ({result.path})")
-    relighter = make_relighter(args.method, mesh, transfer, coeffs=args.coeffs, **params)
+    t0 = time.perf_counter()
+    relighter = m.make(mesh, transfer, None, **settings)
+    if not hasattr(relighter, "precompute_s"):
+        relighter.precompute_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     lighting = relighter.lighting(env)
     t1 = time.perf_counter()
     radiance = relighter.shade(lighting)
     t2 = time.perf_counter()
     negative = int((radiance < 0).any(axis=1).sum())
-    meta = {"method": args.method, "coeffs": args.coeffs, "settings": params,
-            "mesh": str(args.mesh), "env": str(args.env), "env_size": list(env.shape[:2]),
-            "res": args.res, "negative_vertices": negative,
+    meta = {"method": m.name, "light_coeffs": m.light_coeffs_of(settings),
+            "settings": settings, "mesh": str(args.mesh), "env": str(args.env),
+            "env_size": list(env.shape[:2]), "res": res, "negative_vertices": negative,
             "timings_ms": {"lighting": (t1 - t0) * 1e3, "shade": (t2 - t1) * 1e3,
                            "precompute_s": relighter.precompute_s}}
-    write_result(args.out, mesh.vertices, mesh.normals, radiance, mesh.albedo, meta)
-    lum = radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    print(f"{args.method}: lighting {meta['timings_ms']['lighting']:.0f} ms, shading "
+    write_result(args.out, mesh.vertices, mesh.normals, radiance, mesh.albedo, meta,
+                 faces=mesh.faces)
+    lum = radiance @ REC709_LUMINANCE.astype(np.float32)
+    print(f"{m.name}: lighting {meta['timings_ms']['lighting']:.0f} ms, shading "
           f"{meta['timings_ms']['shade']:.0f} ms (one cold call: compiled kernels load and "
           f"buffers fault in; see bench relight for steady state)")
     print(f"  radiance (luminance) min {lum.min():.4g} "
@@ -281,9 +344,7 @@ def _parse_xy(text, flag):
         x, y = (float(v) for v in text.split(","))
     except ValueError:
         raise InputError(flag, f"expected X,Y in metres, got {text!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise InputError(flag, f"expected finite metres, got {text!r}")
-    return x, y
+    return x, y  # finite or not, the options check it
 
 
 def _cmd_replay(args):
@@ -292,17 +353,14 @@ def _cmd_replay(args):
     from ar_relight.pipeline import Replay, ReplayOptions, write_outputs
     from ar_relight.sinks import VideoSink
 
-    placement = _check_scene_args(args)
+    opts = _scene_options(args, ReplayOptions, max_frames=args.max_frames)
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError("--max-frames", f"expected at least 1, got {args.max_frames}")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError("--out", f"{out} exists and is not a folder")
     rec = load_recording(args.recording)
-    keep = truth_frames(rec) if not args.no_truth else ()
-    opts = ReplayOptions(grid=args.grid, sources=args.sources, shadow=not args.no_shadow,
-                         hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
-                         placement=placement, max_frames=args.max_frames, keep_frames=keep)
+    opts.keep_frames = truth_frames(rec) if not args.no_truth else ()
     replay = Replay(rec, args.mesh, opts)
     print(f"{rec.name}: {len(rec.ar_frames)} frames at {replay.size[0]}x{replay.size[1]}, "
           f"{len(rec.probe_sequences)} probe sequences; {replay.mesh.name} "
@@ -372,7 +430,6 @@ def _cmd_live(args):
     from ar_relight.pipeline.live import LIVE_STAGES, Live, LiveOptions
     from ar_relight.sinks import VideoSink, WebViewer, write_frames_csv
 
-    placement = _check_scene_args(args)
     if not 1 <= args.port <= 65535 and args.port != 0:
         raise InputError("--port", f"expected 0 (any free port) or 1..65535, got {args.port}")
     if not 1 <= args.jpeg_quality <= 100:
@@ -381,15 +438,15 @@ def _cmd_live(args):
         raise InputError("--exposure", f"expected seconds > 0, got {args.exposure}")
     if args.duration is not None and not args.duration > 0:
         raise InputError("--duration", f"expected seconds > 0, got {args.duration}")
-    budget = None if args.budget in (None, "all") else _parse_int(args.budget, "--budget")
+    transfer_coeffs = None if args.transfer_coeffs in (None, "all") else _parse_int(
+        args.transfer_coeffs, "--transfer-coeffs")
     record = Path(args.record) if args.record else None
     if record is not None and record.exists() and not record.is_dir():
         raise InputError("--record", f"{record} exists and is not a folder")
-    opts = LiveOptions(grid=args.grid, sources=args.sources, shadow=not args.no_shadow,
-                       hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
-                       placement=placement, loop=args.loop, jpeg_quality=args.jpeg_quality,
-                       budget=budget, exposure_s=args.exposure, calibration=args.calibration,
-                       probe_fallback=args.probe_fallback, keep_history=record is not None)
+    opts = _scene_options(args, LiveOptions, loop=args.loop, jpeg_quality=args.jpeg_quality,
+                          transfer_coeffs=transfer_coeffs, exposure_s=args.exposure,
+                          calibration=args.calibration, probe_fallback=args.probe_fallback,
+                          keep_history=record is not None)
     viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")
     live = Live(args.camera, args.probe, args.mesh, viewer, opts)
     viewer.on_control = live.control
@@ -433,36 +490,37 @@ def _parse_int(text, flag):
 
 def _add_scene_args(p):
     """The object, lighting and rendering flags that replay and live share."""
+    from ar_relight.lighting.grid import GRID
+    from ar_relight.lighting.sources import SOURCES
+    from ar_relight.render.renderer import SAMPLES
+    from ar_relight.tracking.tracker import HOLD_S
+
     p.add_argument("--mesh", required=True, help="mesh file (metres, Z up, resting on z = 0) "
                                                  "or a demo object name")
     p.add_argument("--at", help="where the mesh's origin goes on the board, X,Y metres in the "
                                 "world frame (default: the board's centre)")
-    p.add_argument("--grid", type=int, default=32, help="lighting normal grid G (default 32)")
-    p.add_argument("--sources", type=int, default=16,
-                   help="brightest pixels shaded as point sources (default 16)")
-    p.add_argument("--samples", type=int, default=4, help="MSAA samples (default 4)")
-    p.add_argument("--hold", type=float, default=0.25,
-                   help="seconds to keep the last pose when the board is lost, then hide the "
-                        "object (default 0.25)")
+    _add_param(p, GRID, given_only=False)
+    _add_param(p, SOURCES, given_only=False)
+    _add_param(p, SAMPLES, given_only=False)
+    _add_param(p, HOLD_S, flag="--hold", given_only=False)
     p.add_argument("--no-filter", action="store_true", help="render raw poses (no One-Euro "
                                                             "filter)")
     p.add_argument("--no-shadow", action="store_true", help="leave out the shadow pass")
 
 
-def _check_scene_args(args):
-    from ar_relight.core.sphere_map import check_grid
-    from ar_relight.relight.paper import check_sources
-
-    check_grid(args.grid, "--grid")
-    check_sources(args.sources, "--sources")
-    if args.samples not in (0, 1, 2, 4, 8):
-        raise InputError("--samples", f"expected 0, 1, 2, 4 or 8, got {args.samples}")
-    if not (math.isfinite(args.hold) and args.hold >= 0):
-        raise InputError("--hold", f"expected seconds >= 0, got {args.hold}")
-    return _parse_xy(args.at, "--at") if args.at else None
+def _scene_options(args, cls, **more):
+    """Replay's or live's options from the shared flags (checked by the options, once)."""
+    return cls(grid=args.grid, sources=args.sources, shadow=not args.no_shadow,
+               hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
+               placement=_parse_xy(args.at, "--at") if args.at else None, **more)
 
 
 def build_parser():
+    from ar_relight.bench.registry import BENCHMARKS
+    from ar_relight.capture.probe import MAP_HEIGHT
+    from ar_relight.core.hemisphere import RES
+    from ar_relight.relight.methods import METHODS
+
     p = _Parser(prog="ar-relight", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"ar-relight {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0,
@@ -494,7 +552,7 @@ def build_parser():
                                            "sparse coefficients), cached")
     pc.add_argument("mesh", help="mesh file (OBJ, PLY, STL, GLB/glTF) or a demo object name "
                                  "(sphere_cluster, cup, torus_knot)")
-    pc.add_argument("--res", type=int, default=64, help="hemisphere map resolution (default 64)")
+    _add_param(pc, RES, given_only=False)
     pc.add_argument("--topk", type=int, help="keep only the K largest coefficients per vertex")
     pc.add_argument("--out", help="transfer file to write (default: the cache folder, "
                                   "$AR_RELIGHT_CACHE or ~/.cache/ar-relight)")
@@ -510,41 +568,43 @@ def build_parser():
                                            "inside one")
     cp.add_argument("--sequence", help="probe sequence id (default: the folder's name, or the "
                                        "recording's first)")
-    cp.add_argument("--out", required=True, help="environment map to write (float32 EXR)")
-    cp.add_argument("--size", default="256x128", help="map size WIDTHxHEIGHT, WIDTH = 2 HEIGHT "
-                                                      "(default 256x128)")
+    cp.add_argument("--out", required=True, help="environment map to write: .exr (float32) or "
+                                                  ".hdr (Radiance RGBE, ~1 %% precision)")
+    cp.add_argument("--size", default=f"{2 * MAP_HEIGHT}x{MAP_HEIGHT}",
+                    help=f"map size WIDTHxHEIGHT, WIDTH = 2 HEIGHT (default "
+                         f"{2 * MAP_HEIGHT}x{MAP_HEIGHT})")
     cp.add_argument("--response", help="inverse response CSV (default: the one stored next to "
                                        "the probe calibration, recovered and stored if absent)")
     cp.add_argument("--recover-response", action="store_true",
                     help="recover the response from this sequence even if one is stored")
     cp.add_argument("--response-method", default="debevec",
                     help="debevec (default), opencv-debevec or opencv-robertson")
-    cp.add_argument("--max-hole", type=float,
+    cp.add_argument("--max-hole", type=_number,
                     help="unseen share of the sphere above which to refuse (default 0.02)")
     cp.add_argument("--preview", help="also write a tone-mapped sRGB preview (PNG)")
     cp.set_defaults(func=_cmd_capture)
 
     rl = sub.add_parser("relight", help="per-vertex radiance of a mesh under an environment map "
-                                        "(.npz: vertices, normals, radiance)")
+                                        "(.npz, .ply or .glb)")
     rl.add_argument("mesh", help="mesh file or a demo object name (sphere_cluster, cup, "
                                  "torus_knot)")
     rl.add_argument("env", help="environment map (equirect EXR or HDR, world frame, Z up)")
-    rl.add_argument("--out", required=True, help="result file to write (.npz)")
-    rl.add_argument("--method", default="paper", help="paper (default: Haar lighting grid), "
-                                                      "exact, sh, ng2003")
-    rl.add_argument("--coeffs", type=int, help="coefficient budget: paper: lighting "
-                    "coefficients kept per grid normal (default all); sh: coefficients per "
-                    "channel, a square 4..64 (default 16); ng2003: lighting coefficients kept "
-                    "(default 100)")
+    rl.add_argument("--out", required=True, help="result file to write: .npz (every array, "
+                    "NumPy), .ply or .glb (the mesh with linear radiance as float vertex "
+                    "attributes and display colours for viewers)")
+    rl.add_argument("--method", default="paper", choices=tuple(METHODS), help="; ".join(
+        f"{m.name}: {m.summary}" for m in METHODS.values()) + " (default paper)")
+    rl.add_argument("--light-coeffs", type=int, metavar="K", help="lighting coefficients: " + (
+        "; ".join(f"{m.name}: {m.light_coeffs.meaning}" for m in METHODS.values()
+                  if m.light_coeffs)))
     rl.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
-    rl.add_argument("--res", type=int, default=64, help="hemisphere resolution (default 64)")
-    rl.add_argument("--grid", type=int, default=32, help="paper: normal grid G (default 32)")
-    rl.add_argument("--sources", type=int, default=16,
-                    help="paper: brightest pixels shaded exactly as point sources, the rest "
-                         "on the grid (default 16; 0 is the paper's scheme)")
-    rl.add_argument("--cap-deg", type=float, default=0.0,
-                    help="paper: radius of an exactly lit cap around -Z (default 0: the "
-                         "two-chart frame needs none)")
+    _add_param(rl, RES, given_only=False)
+    seen = {}
+    for m in METHODS.values():
+        for prm in _cli_params(m):
+            seen.setdefault(prm.name, (prm, []))[1].append(m.name)
+    for prm, owners in seen.values():
+        _add_param(rl, prm, ", ".join(owners))
     rl.set_defaults(func=_cmd_relight)
 
     rp = sub.add_parser("replay", help="track, relight, render and composite a recorded "
@@ -558,13 +618,12 @@ def build_parser():
     rp.set_defaults(func=_cmd_replay)
 
     b = sub.add_parser("bench", help="benchmarks: median and p95, JSON and a Markdown table")
-    b.add_argument("name", help="which benchmark: precompute, capture, accuracy, relight, "
-                                "replay")
+    b.add_argument("name", help=f"which benchmark: {', '.join(BENCHMARKS)}")
     b.add_argument("--out", default="out/bench", help="folder for the results (default "
                                                       "out/bench)")
     b.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up "
                                                          "(capture: at least 20)")
-    b.add_argument("--res", type=int, default=64, help="hemisphere resolution (precompute)")
+    _add_param(b, RES, "precompute", given_only=False)
     b.add_argument("--shared-data", help="folder of the shared real data (default: "
                                          "../shared/data when present)")
     b.add_argument("--quick", action="store_true", help="one small case, one run (smoke test)")
@@ -583,11 +642,12 @@ def build_parser():
     _add_scene_args(lv)
     lv.add_argument("--calibration", help="the AR camera's calibration (.yml), for a device "
                                           "or a video file (a recording names its own)")
-    lv.add_argument("--exposure", type=float, default=1 / 30,
+    lv.add_argument("--exposure", type=_number, default=1 / 30,
                     help="the AR camera's exposure time in seconds, for a device or a video "
                          "file (default 1/30)")
-    lv.add_argument("--budget", help="transfer coefficients per vertex to shade with, or "
-                                     "'all' (default all); also a control in the viewer")
+    lv.add_argument("--transfer-coeffs", metavar="K", help="each vertex's K largest transfer "
+                    "(visibility) coefficients to shade with, or 'all' (default all); also a "
+                    "control in the viewer")
     lv.add_argument("--loop", action="store_true", help="start a video file or recording "
                                                         "over when it ends")
     lv.add_argument("--host", default="127.0.0.1",
@@ -599,8 +659,10 @@ def build_parser():
                                                                  "(default 80)")
     lv.add_argument("--record", help="also write composite.mp4 and frames.csv into this "
                                      "folder (finished on Ctrl-C)")
-    lv.add_argument("--duration", type=float, help="stop after this many seconds")
+    lv.add_argument("--duration", type=_number, help="stop after this many seconds")
     lv.set_defaults(func=_cmd_live)
+    for sp in sub.choices.values():
+        sp.set_defaults(parser=sp)  # maps a library parameter's name to this command's flag
     return p
 
 
@@ -614,6 +676,8 @@ def _run(args):
     try:
         return args.func(args)
     except ArRelightError as e:
+        if isinstance(e, ParameterError) and getattr(args, "parser", None) is not None:
+            e = _as_flag(e, args.parser)
         print(f"ar-relight {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

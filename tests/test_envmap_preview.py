@@ -71,5 +71,5 @@ def test_write_preview_png(tmp_path):
 
 @pytest.mark.parametrize("exposure", [0, -1.0, float("nan"), float("inf"), "1"])
 def test_bad_exposure_refused(exposure):
-    with pytest.raises(InputError, match=r"^exposure: must be a positive finite number"):
+    with pytest.raises(InputError, match=r"^exposure: must be a finite number > 0, got "):
         tonemap(np.ones((4, 8, 3), np.float32), exposure)

@@ -49,15 +49,29 @@ def test_user_errors_are_one_line(tmp_path):
     cache = tmp_path / "cache"
     for args, words in [
         (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "nope"),
-         ("--method", "paper, exact, sh, ng2003")),
+         ("--method", "nope", "paper", "exact", "sh", "ng2003")),
         (("sphere_cluster", str(tmp_path / "no.exr"), "--out", "x.npz"), ("no.exr",)),
         (("sphere_cluster", str(ENV), "--out", "x.txt"), ("--out", ".npz")),
-        (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "sh", "--coeffs", "10"),
-         ("--coeffs", "square")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "sh", "--light-coeffs",
+          "10"), ("--light-coeffs", "square")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "sh", "--light-coeffs",
+          "-1"), ("--light-coeffs", "-1")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "ng2003", "--light-coeffs",
+          "1000000000"), ("--light-coeffs", "1000000000", "6144")),
+        # A setting of another method is refused, naming what this one takes.
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--method", "sh", "--grid", "8"),
+         ("--grid", "method sh", "--light-coeffs")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--cap-deg", "nan"),
+         ("--cap-deg", "nan")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--subsamples", "9"),
+         ("--subsamples", "9")),
         (("sphere_cluster", str(ENV), "--out", "x.npz", "--grid", "1"), ("--grid", "1")),
         (("sphere_cluster", str(ENV), "--out", "x.npz", "--sources", "-1"), ("--sources", "-1")),
         (("sphere_cluster", str(ENV), "--out", "x.npz", "--cap-deg", "95"), ("--cap-deg", "95")),
-        (("sphere_cluster", str(ENV), "--out", "x.npz", "--coeffs", "0"), ("--coeffs", "0")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--light-coeffs", "0"),
+         ("--light-coeffs", "0")),
+        (("sphere_cluster", str(ENV), "--out", "x.npz", "--light-coeffs", "4097"),
+         ("--light-coeffs", "4096")),
         (("nothing_here", str(ENV), "--out", "x.npz"), ("nothing_here",)),
     ]:
         r = run(*args, cache=cache)

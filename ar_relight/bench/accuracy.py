@@ -159,17 +159,15 @@ class Case:
             tr = self.transfer_for(p.pop("charts", 2))
             if "transfer_topk" in p:
                 tr = tr.truncated(p.pop("transfer_topk"))
-            keep = p.pop("keep", None)
-            r = make_relighter("paper", self.mesh, tr, coeffs=keep, **p)
+            r = make_relighter("paper", self.mesh, tr, **p)
             r.precompute_s = self.paper_precompute_s
         elif method == "exact":
             r = ExactRelighter(self.transfer[2], self.mesh.normals, self.mesh.albedo,
                                rows=self.rows)
             r.precompute_s = self.paper_precompute_s
-        elif method == "sh":
-            r = make_relighter("sh", self.mesh, coeffs=p["order"] ** 2, prt=self.sh)
-        else:
-            r = make_relighter("ng2003", self.mesh, coeffs=p["k"], prt=self.ng)
+        else:  # the peers share one precompute per mesh, at its highest order
+            r = make_relighter(method, self.mesh, prt=self.sh if method == "sh" else self.ng,
+                               **p)
         self._relighters[key] = r
         return r
 

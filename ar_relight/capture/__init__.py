@@ -8,7 +8,7 @@ from ar_relight.capture.panorama import (
     assemble,
     build_operator,
 )
-from ar_relight.capture.probe import CaptureResult, ProbeCapture
+from ar_relight.capture.probe import MAP_HEIGHT, CaptureResult, ProbeCapture
 from ar_relight.capture.response import (
     RESPONSE_METHODS,
     WELL_EXPOSED,
@@ -20,6 +20,7 @@ from ar_relight.capture.response import (
 )
 
 __all__ = [
+    "MAP_HEIGHT",
     "MAX_HOLE_FRACTION",
     "RESPONSE_METHODS",
     "WELL_EXPOSED",

@@ -17,6 +17,10 @@ from ar_relight.core.equirect import pixel_solid_angles
 
 log = logging.getLogger(__name__)
 
+# Rows of the captured map (256 x 128): a pixel is 1.4 degrees, finer than the 64 x 64
+# hemisphere's texels (about 2.5 degrees) that the lighting integrates it into.
+MAP_HEIGHT = 128
+
 
 @dataclass(frozen=True)
 class CaptureResult:
@@ -50,7 +54,8 @@ class ProbeCapture:
     max_hole_fraction : float, unseen share of the sphere above which to refuse.
     """
 
-    def __init__(self, calibration, response, height=128, max_hole_fraction=MAX_HOLE_FRACTION):
+    def __init__(self, calibration, response, height=MAP_HEIGHT,
+                 max_hole_fraction=MAX_HOLE_FRACTION):
         self.calibration = calibration
         self.response = response
         self.height = int(height)

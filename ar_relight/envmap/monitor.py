@@ -29,8 +29,7 @@ from ar_relight.core.equirect import (
     pixel_directions,
     pixel_solid_angles,
 )
-from ar_relight.core.errors import InputError
-from ar_relight.core.validate import check_array
+from ar_relight.core.validate import check_array, check_int, check_number
 from ar_relight.envmap.resample import downsample_area
 
 # Entries of irradiance()'s reused (K, block) float64 buffer: 2 MB stays in cache; larger
@@ -87,8 +86,7 @@ def fibonacci_normals(k=256):
     (k, 3) float32 unit vectors, world frame; z runs from near +1 to near -1 in equal steps
     (each normal stands for an equal area 4 pi / k).
     """
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-        raise InputError("k", f"must be a positive integer, got {k!r}")
+    k = check_int(k, "k", 1)
     i = np.arange(k) + 0.5
     z = 1.0 - 2.0 * i / k
     r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
@@ -172,15 +170,9 @@ class LightMonitor:
     """
 
     def __init__(self, threshold=0.02, floor=0.1, height=MONITOR_HEIGHT, normals=None):
-        for name, value in (("threshold", threshold), ("floor", floor)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                    math.isfinite(value) and value >= 0):
-                raise InputError(name, f"must be a non-negative number, got {value!r}")
-        if isinstance(height, bool) or not isinstance(height, (int, np.integer)) or height < 1:
-            raise InputError("height", f"must be a positive integer, got {height!r}")
-        self.threshold = float(threshold)
-        self.floor = float(floor)
-        self.height = int(height)
+        self.threshold = check_number(threshold, "threshold", 0)
+        self.floor = check_number(floor, "floor", 0)
+        self.height = check_int(height, "height", 1)
         self.normals = (fibonacci_normals(256) if normals is None else
                         check_array("normals", normals, (None, 3), finite=True)
                         .astype(np.float32))

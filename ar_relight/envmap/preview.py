@@ -11,7 +11,7 @@ import numpy as np
 from ar_relight.core.equirect import REC709_LUMINANCE, check_envmap
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_image8
-from ar_relight.core.validate import check_array
+from ar_relight.core.validate import check_array, check_number
 
 # Key value: the median luminance is shown as photographic middle grey.
 MIDDLE_GREY = 0.18
@@ -69,10 +69,8 @@ def tonemap(env, exposure=None):
     rgb = np.clip(env.astype(np.float64), 0.0, None)
     if exposure is None:
         exposure = default_exposure(rgb)
-    elif isinstance(exposure, bool) or not (
-            isinstance(exposure, (int, float, np.integer, np.floating))
-            and np.isfinite(exposure) and exposure > 0):
-        raise InputError("exposure", f"must be a positive finite number, got {exposure!r}")
+    else:
+        exposure = check_number(exposure, "exposure", 0, lo_open=True)
     rgb *= float(exposure)
     rgb /= (1.0 + rgb @ REC709_LUMINANCE)[..., None]
     encoded = colour.cctf_encoding(np.clip(rgb, 0.0, 1.0), function="sRGB")

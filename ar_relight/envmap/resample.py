@@ -17,8 +17,8 @@ from functools import lru_cache
 import numpy as np
 
 from ar_relight.core.equirect import check_envmap
-from ar_relight.core.errors import InputError
-from ar_relight.core.validate import check_array
+from ar_relight.core.errors import ParameterError
+from ar_relight.core.validate import check_array, is_integer
 
 
 def _column_weights(w_src, w_dst):
@@ -75,10 +75,9 @@ def downsample_area(env, height):
     """
     env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
     h = env.shape[0]
-    if isinstance(height, bool) or not isinstance(height, (int, np.integer)) or not (
-            1 <= height <= h):
-        raise InputError("height", f"must be an integer from 1 to the source height {h}, "
-                                   f"got {height!r}")
+    if not is_integer(height) or not 1 <= height <= h:
+        raise ParameterError("height", f"must be an integer from 1 to the source height {h}, "
+                                       f"got {height!r}")
     height = int(height)
     rows = _weights(h, height)[0]  # (height, h)
     if h % height == 0:

@@ -6,10 +6,16 @@ from ar_relight.lighting.grid import (
     DEFAULT_GRID,
     DEFAULT_RES,
     DEFAULT_SUBSAMPLES,
+    ENV_HEIGHT,
+    GRID,
+    KEEP,
+    SUBSAMPLES,
     Lighting,
     LightingGrid,
     build_footprints,
 )
+from ar_relight.lighting.sources import DEFAULT_SOURCES, SOURCES
 
-__all__ = ["DEFAULT_ENV_HEIGHT", "DEFAULT_GRID", "DEFAULT_RES", "DEFAULT_SUBSAMPLES", "Lighting",
-           "LightingGrid", "build_footprints"]
+__all__ = ["DEFAULT_ENV_HEIGHT", "DEFAULT_GRID", "DEFAULT_RES", "DEFAULT_SOURCES",
+           "DEFAULT_SUBSAMPLES", "ENV_HEIGHT", "GRID", "KEEP", "SOURCES", "SUBSAMPLES",
+           "Lighting", "LightingGrid", "build_footprints"]

@@ -32,20 +32,33 @@ from ar_relight.core.equirect import (
     pixel_directions,
     pixel_solid_angles,
 )
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS, chart_frame, check_charts, frame
-from ar_relight.core.hemisphere import check_resolution
-from ar_relight.core.sphere_map import check_grid, encode, grid_normals
+from ar_relight.core.hemisphere import RES, check_resolution
+from ar_relight.core.params import Param
+from ar_relight.core.sphere_map import MIN_GRID, encode, grid_normals
 from ar_relight.core.validate import check_array
 from ar_relight.envmap.resample import downsample_area
 from ar_relight.lighting.kernels import footprint_kernels, lighting_kernels, truncate_kernel
 
 log = logging.getLogger(__name__)
 
-DEFAULT_GRID = 32
-DEFAULT_RES = 64
-DEFAULT_ENV_HEIGHT = 64  # 128 x 64 pixels: about one pixel per texel (both ~1.5e-3 sr)
-DEFAULT_SUBSAMPLES = 4
+# The lighting grid's settings, declared once (the relighting methods, the CLI and the
+# benchmarks read them from here). G = 32: 1,320 rows in two charts, 0.85 % from exact on the
+# bench's maps with the split-off sources (BENCHMARKS.md).
+GRID = Param("grid", 32, "lighting normal grid G (G x G octahedral normals)", lo=MIN_GRID,
+             metavar="G")
+# 128 x 64 pixels: about one pixel per texel (both ~1.5e-3 sr).
+ENV_HEIGHT = Param("env_height", 64, "rows of the map the lighting integrates", lo=2,
+                   metavar="H")
+SUBSAMPLES = Param("subsamples", 4, "sub-pixels per map pixel edge in the integration", lo=1,
+                   hi=8)
+KEEP = Param("keep", None, "lighting coefficients kept per grid normal, largest by "
+             "luminance (none: all N x N)", lo=1, metavar="K")
+DEFAULT_GRID = GRID.default
+DEFAULT_RES = RES.default
+DEFAULT_ENV_HEIGHT = ENV_HEIGHT.default
+DEFAULT_SUBSAMPLES = SUBSAMPLES.default
 
 
 @dataclass
@@ -148,15 +161,12 @@ class LightingGrid:
 
     def __init__(self, grid=DEFAULT_GRID, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,
                  subsamples=DEFAULT_SUBSAMPLES, extra_normals=None, keep=None, charts=CHARTS):
-        self.grid = check_grid(grid)
+        self.grid = GRID.check(grid)
         self.charts = check_charts(charts)
         self.res = check_resolution(res)
-        if not isinstance(env_height, (int, np.integer)) or env_height < 2:
-            raise InputError("env_height", f"must be an integer >= 2, got {env_height!r}")
-        if not isinstance(subsamples, (int, np.integer)) or not 1 <= subsamples <= 8:
-            raise InputError("subsamples", f"must be an integer in 1..8, got {subsamples!r}")
-        check_keep(keep, self.res)
-        self.env_height, self.subsamples, self.keep = int(env_height), int(subsamples), keep
+        self.env_height, self.subsamples = ENV_HEIGHT.check(env_height), \
+            SUBSAMPLES.check(subsamples)
+        self.keep = check_keep(keep, self.res)
         extra = np.zeros((0, 3)) if extra_normals is None else extra_normals
         self.extra_normals = check_array("extra_normals", np.asarray(extra, np.float64),
                                          (None, 3))
@@ -221,10 +231,12 @@ class LightingGrid:
 
 
 def check_keep(keep, res, what="keep"):
-    """Lighting coefficients kept per normal: None (all) or 1..N*N."""
-    if keep is not None and not 1 <= keep <= res * res:
-        raise InputError(what, f"must be in 1..{res * res} (coefficients per normal), "
-                               f"got {keep!r}")
+    """Lighting coefficients kept per normal: None (all) or 1..N*N (:data:`KEEP`, bounded by
+    the hemisphere's N * N)."""
+    keep = KEEP.check(keep, what)
+    if keep is not None and keep > res * res:
+        raise ParameterError(what, f"must be in 1..{res * res} (coefficients per normal), "
+                                   f"got {keep!r}")
     return keep
 
 

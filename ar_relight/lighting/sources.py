@@ -25,7 +25,13 @@ from ar_relight.core.equirect import (
     pixel_solid_angles,
     uv_to_direction,
 )
-from ar_relight.core.errors import InputError
+from ar_relight.core.params import Param
+
+# Measured (BENCHMARKS.md, bench accuracy): 16 sources lower the grid's error on every map with
+# a lamp or a sun (outdoor sun: 11 % -> 0.7 %) for about 1 ms of shading; 0 is the paper's.
+SOURCES = Param("sources", 16, "brightest pixels shaded exactly as point sources, the rest on "
+                "the grid (0: the paper's scheme)", lo=0, metavar="K")
+DEFAULT_SOURCES = SOURCES.default
 
 
 @lru_cache(maxsize=8)
@@ -37,9 +43,12 @@ def _omega(h):
 
 def split_sources(env, k):
     """Take the k brightest pixels' excess out of ``env`` as point sources (see module)."""
-    env = check_envmap(env)
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-        raise InputError("sources", f"must be an integer >= 0, got {k!r}")
+    return split_checked(check_envmap(env), SOURCES.check(k))
+
+
+def split_checked(env, k):
+    """:func:`split_sources` for a map and a count already checked (by a relighter, once at
+    its set-up, not on every change of light)."""
     h = env.shape[0]
     flat = env.reshape(-1, 3)
     if k == 0 or len(flat) <= k:

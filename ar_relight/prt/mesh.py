@@ -27,6 +27,23 @@ DEGENERATE_AREA_REL = 1e-14
 
 @dataclass
 class PreparedMesh:
+    """A mesh as every stage after loading sees it: cleaned, with normals and albedo.
+
+    Attributes
+    ----------
+    name : str, the file's stem or the demo object's name (what messages and the cache
+        file name use).
+    vertices : (V, 3) float32, the mesh's own frame, the file's units (metres for the demo
+        objects and for anything placed on the board; Z up, resting on z = 0).
+    faces : (M, 3) int32 vertex indices, counter-clockwise seen from outside (made
+        consistent and outward on closed meshes).
+    normals : (V, 3) float32, unit, the area-weighted mean of the adjacent faces' normals,
+        same frame as ``vertices``.
+    albedo : (V, 3) float32, linear RGB diffuse reflectance in [0, 1].
+    report : dict, what loading did (vertex and face counts, merged vertices, dropped
+        faces, non-manifold edges, ``watertight``, the albedo's source), for logs and files.
+    """
+
     name: str
     vertices: np.ndarray
     faces: np.ndarray

@@ -20,12 +20,27 @@ ZERO_TOL = 1e-5
 
 @dataclass
 class SparseTransfer:
+    """Every vertex's visibility transfer: its binary hemisphere image (N x N texels of the
+    octahedral map in ``frame(n_v, charts)``, 1 = open) as orthonormal 2D Haar coefficients,
+    kept sparse (module docstring for the layout).
+
+    Attributes
+    ----------
+    res : int, N (a power of two; 64 by default).
+    offsets : (V + 1,) int64, vertex i's entries are ``offsets[i]:offsets[i + 1]``.
+    index : (nnz,) uint16, each entry's position in the flattened N x N Mallat layout.
+    value : (nnz,) float32, the coefficient (dimensionless: the images are 0/1).
+    open : (V,) bool, a fully open hemisphere: no entries, its transform is one DC term N.
+    charts : int, 1 or 2, the ``core.frame.frame(n, charts)`` the images are in; the lighting
+        must be computed in the same frames.
+    """
+
     res: int
-    offsets: np.ndarray  # (V + 1,) int64
-    index: np.ndarray  # (nnz,) uint16
-    value: np.ndarray  # (nnz,) float32
-    open: np.ndarray  # (V,) bool
-    charts: int = CHARTS  # the frame(n, charts) the visibility images are in
+    offsets: np.ndarray
+    index: np.ndarray
+    value: np.ndarray
+    open: np.ndarray
+    charts: int = CHARTS
 
     @property
     def n_vertices(self):

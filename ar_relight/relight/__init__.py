@@ -1,12 +1,25 @@
 """The relight stage: per-vertex radiance from precomputed transfer and the lighting, by the
 paper's grid method, exactly per vertex, or by the classic peers (SH PRT, Ng 2003); the
-independent ground truth; the result file."""
+independent ground truth; the result file.
 
-from ar_relight.relight.methods import METHODS, make_relighter
-from ar_relight.relight.ng2003 import NgPRT
-from ar_relight.relight.paper import DEFAULT_CAP_DEG, ExactRelighter, GridRelighter
-from ar_relight.relight.result import read_result, write_result
-from ar_relight.relight.sh import SHPRT
+The names below are imported on first use (PEP 562), so that reading the methods'
+declarations (``relight.methods``, which the CLI needs to build its flags) does not load
+Embree, SciPy's sparse matrices or the peers' precompute.
+"""
 
-__all__ = ["DEFAULT_CAP_DEG", "METHODS", "SHPRT", "ExactRelighter", "GridRelighter", "NgPRT",
-           "make_relighter", "read_result", "write_result"]
+import importlib
+
+_HOME = {"METHODS": "methods", "make_relighter": "methods", "NgPRT": "ng2003",
+         "DEFAULT_CAP_DEG": "paper", "ExactRelighter": "paper", "GridRelighter": "paper",
+         "read_result": "result", "write_result": "result", "check_result_path": "result",
+         "RESULT_SUFFIXES": "result", "SHPRT": "sh", "method": "methods"}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name):
+    if name not in _HOME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_HOME[name]}"), name)
+    globals()[name] = value
+    return value

@@ -25,8 +25,10 @@ import scipy.sparse
 from ar_relight.core.equirect import REC709_LUMINANCE, check_envmap
 from ar_relight.core.errors import InputError
 from ar_relight.core.haar import haar2d
-from ar_relight.core.validate import check_array
+from ar_relight.core.params import Param
+from ar_relight.core.validate import check_array, check_int
 from ar_relight.relight.worldvis import (
+    CUBE_RES,
     check_cube_res,
     check_visibility,
     clamped_cosine,
@@ -41,6 +43,11 @@ from ar_relight.relight.worldvis import (
 # radiance by at most 1e-6 * sum |L'| over the dropped coefficients.
 TINY = 1e-6
 CHUNK_VERTICES = 512  # one chunk's dense float32 transform at res 32: 512 x 6144 x 4 B = 12 MB
+
+# The method's setting: 100 of the 6,144 coefficients of a 32^2 cube map (Ng et al. used
+# 100..200). More than a cube map holds is refused: it would only repeat "all".
+K = Param("k", 100, "largest cube-map Haar coefficients of the light kept", lo=1,
+          hi=6 * CUBE_RES ** 2)
 
 
 def _sparsify_rows(coeffs, keep):
@@ -97,11 +104,7 @@ class NgPRT:
         t0 = time.perf_counter()
         res = check_cube_res(cube_res, power_of_two=True)
         k_all = 6 * res * res
-        if transfer_keep is not None and (
-                isinstance(transfer_keep, bool) or not isinstance(transfer_keep, (int, np.integer))
-                or not 1 <= transfer_keep <= k_all):
-            raise InputError("transfer_keep", f"must be None or an integer in 1..{k_all}, "
-                                              f"got {transfer_keep!r}")
+        transfer_keep = check_int(transfer_keep, "transfer_keep", 1, k_all, allow_none=True)
         n = len(mesh.vertices)
         if visibility is None:
             visibility = cube_visibility(mesh, res, workers)
@@ -165,8 +168,7 @@ class NgPRT:
         indices (k,) int64 coefficient indices, largest first (ties by index); values
         (k, 3) float32, relative radiance x steradians.
         """
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise InputError("k", f"must be a positive integer, got {k!r}")
+        k = check_int(k, "k", K.lo)
         c = self.lighting_coefficients(env, subsamples)
         mag = np.abs(c @ REC709_LUMINANCE)
         idx = np.argsort(-mag, kind="stable")[: min(int(k), len(c))]

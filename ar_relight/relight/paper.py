@@ -25,10 +25,11 @@ import time
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.equirect import check_envmap
 from ar_relight.core.frame import chart, frame
+from ar_relight.core.params import Param
 from ar_relight.core.sphere_map import bilinear
-from ar_relight.core.validate import check_array
+from ar_relight.core.validate import check_array, check_int
 from ar_relight.lighting.grid import (
     DEFAULT_ENV_HEIGHT,
     DEFAULT_GRID,
@@ -38,7 +39,7 @@ from ar_relight.lighting.grid import (
     integrate_footprints,
     resample_env,
 )
-from ar_relight.lighting.sources import split_sources
+from ar_relight.lighting.sources import SOURCES, split_checked
 from ar_relight.relight.kernels import dot_kernel, source_kernel
 
 log = logging.getLogger(__name__)
@@ -46,11 +47,11 @@ log = logging.getLogger(__name__)
 # With one chart (frame singular at -Z), measured on the torus knot under a lamp below the
 # horizon: beyond ~20 degrees from -Z the grid's error is that of its spacing, inside it the
 # frame's twist dominates; 20 is the radius to use there. Two charts need no cap.
-DEFAULT_CAP_DEG = 0.0
+CAP_DEG = Param("cap_deg", 0.0, "radius of an exactly lit cap around -Z, degrees (0: none; "
+                "the two-chart frame needs none)", kind=float, lo=0, hi=90, hi_open=True,
+                metavar="DEG")
+DEFAULT_CAP_DEG = CAP_DEG.default
 ONE_CHART_CAP_DEG = 20.0
-# Measured (BENCHMARKS.md, bench accuracy): 16 sources lower the grid's error on every map with
-# a lamp or a sun (outdoor sun: 11 % -> 0.7 %) for about 1 ms of shading; 0 is the paper's.
-DEFAULT_SOURCES = 16
 
 
 def visibility_bits(transfer, chunk=2048):
@@ -70,20 +71,6 @@ def _check_inputs(transfer, normals, albedo):
     normals = check_array("normals", np.asarray(normals, np.float64), (v, 3))
     albedo = check_array("albedo", np.asarray(albedo, np.float32), (v, 3))
     return normals, albedo
-
-
-def check_sources(sources, what="sources"):
-    """The number of split-off sources: an integer >= 0."""
-    if isinstance(sources, bool) or not isinstance(sources, (int, np.integer)) or sources < 0:
-        raise InputError(what, f"must be an integer >= 0, got {sources!r}")
-    return int(sources)
-
-
-def check_cap_deg(cap_deg, what="cap_deg"):
-    """The exactly lit cap's radius: degrees in [0, 90)."""
-    if not 0 <= cap_deg < 90:
-        raise InputError(what, f"must be in [0, 90), got {cap_deg!r}")
-    return float(cap_deg)
 
 
 def dot_products(transfer, rows, weights, coefficients, order=None, out=None):
@@ -130,14 +117,14 @@ class GridRelighter:
 
     def __init__(self, transfer, normals, albedo, grid=DEFAULT_GRID, cap_deg=DEFAULT_CAP_DEG,
                  env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None,
-                 sources=DEFAULT_SOURCES):
+                 sources=SOURCES.default):
         normals, self.albedo = _check_inputs(transfer, normals, albedo)
-        self.sources = check_sources(sources)
+        self.sources = SOURCES.check(sources)
         if self.sources:
             # What the split-off sources need: each vertex's frame and visibility image.
             self.frames = frame(normals, transfer.charts).astype(np.float32)
             self.bits = visibility_bits(transfer)
-        cap_deg = check_cap_deg(cap_deg)
+        cap_deg = CAP_DEG.check(cap_deg)
         t0 = time.perf_counter()
         self.cap = normals[:, 2] < -np.cos(np.radians(cap_deg)) if cap_deg > 0 else \
             np.zeros(len(normals), bool)
@@ -152,7 +139,7 @@ class GridRelighter:
         weights[self.cap] = (1.0, 0.0, 0.0, 0.0)
         # Shade in grid-cell order, so consecutive vertices read the same lighting rows.
         self.order = np.lexsort((rows[:, 3], rows[:, 0])).astype(np.int64)
-        self.transfer, self.budget = transfer, None
+        self.transfer, self.transfer_coeffs = transfer, None
         self.sorted = Reordered(transfer, self.order)
         self.rows = np.ascontiguousarray(rows[self.order], np.int32)
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
@@ -181,7 +168,7 @@ class GridRelighter:
         dirs = power = None
         if self.sources:
             t0 = time.perf_counter()
-            env, dirs, power = split_sources(env, self.sources)
+            env, dirs, power = split_checked(check_envmap(env), self.sources)
             split_ms = (time.perf_counter() - t0) * 1e3
         if out is None and len(self._recent) == 2:
             out = self._recent[0]  # the older of the two: the newer may still be in use
@@ -206,17 +193,14 @@ class GridRelighter:
     def relight(self, env):
         return self.shade(self.lighting(env))
 
-    def set_budget(self, k):
-        """Shade with only each vertex's ``k`` largest-magnitude transfer coefficients (the
-        coefficient budget; None: every stored one). Lightings stay valid; the split-off
+    def set_transfer_coeffs(self, k):
+        """Shade with only each vertex's ``k`` largest-magnitude transfer coefficients (None:
+        every stored one). This truncates the per-vertex visibility (the paper's sparse vertex
+        coefficients), not the lighting (``keep``). Lightings stay valid; the split-off
         sources keep the full visibility."""
-        if k is not None and (isinstance(k, bool) or not isinstance(k, int | np.integer)
-                              or not 1 <= k <= self.transfer.res ** 2):
-            raise InputError("budget", f"expected a whole number of coefficients from 1 to "
-                                       f"{self.transfer.res ** 2} per vertex, or none (all), "
-                                       f"got {k!r}")
-        tr = self.transfer if k is None else self.transfer.truncated(int(k))
-        self.sorted, self.budget = Reordered(tr, self.order), k
+        k = check_int(k, "transfer_coeffs", 1, self.transfer.res ** 2, allow_none=True)
+        tr = self.transfer if k is None else self.transfer.truncated(k)
+        self.sorted, self.transfer_coeffs = Reordered(tr, self.order), k
 
 
 class ExactRelighter:

@@ -30,7 +30,8 @@ import numpy as np
 
 from ar_relight.core.equirect import check_envmap, pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError
-from ar_relight.core.validate import check_array
+from ar_relight.core.params import Param
+from ar_relight.core.validate import check_array, check_int
 from ar_relight.relight.worldvis import (
     check_cube_res,
     check_visibility,
@@ -44,12 +45,13 @@ MAX_ORDER = 8
 CHUNK_VERTICES = 1024  # one chunk's float64 integrand at res 32: 1024 x 6144 x 8 B = 50 MB
 
 
+# The method's setting: 4 bands (16 coefficients) is the classic choice for diffuse PRT.
+ORDER = Param("order", 4, "SH bands (order^2 coefficients per channel)", lo=1, hi=MAX_ORDER)
+
+
 def check_order(order, name="order", limit=MAX_ORDER):
     """Validate an SH order (number of bands) in 1..limit; return it as int."""
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or \
-            not 1 <= order <= limit:
-        raise InputError(name, f"must be an integer in 1..{limit}, got {order!r}")
-    return int(order)
+    return check_int(order, name, ORDER.lo, limit)
 
 
 def sh_basis(d, order):

@@ -33,10 +33,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array
 from ar_relight.render.distortion import OverlayDistorter
 from ar_relight.render.projection import _projection64, _view64
+
+
+def _msaa_count(n, what):
+    if n not in MSAA_COUNTS:
+        raise ParameterError(what, f"must be one of {', '.join(map(str, MSAA_COUNTS))}, "
+                                   f"got {n!r}")
+    return n
+
+
+# The sample counts every GL 4.x driver offers for float targets (0: no multisampling).
+MSAA_COUNTS = (0, 1, 2, 4, 8)
+# 4x by default: without it the replay's object error against truth rose from 15.5 % to
+# 17.0 % relative RMS; 0 cuts live glass-to-glass p95 from 59 to 36 ms (BENCHMARKS.md).
+SAMPLES = Param("samples", 4, "MSAA samples for the object (0: none, the low-latency "
+                "setting)", lo=0, rule=_msaa_count)
 
 _MESH_VS = """
 #version 330
@@ -275,16 +291,14 @@ class Renderer:
         For an impossible sample count, a context or window that cannot be created.
     """
 
-    def __init__(self, width, height, K, dist, samples=4, near=0.01, far=20.0, window=False,
-                 *, roi=True, debug=False):
+    def __init__(self, width, height, K, dist, samples=SAMPLES.default, near=0.01, far=20.0,
+                 window=False, *, roi=True, debug=False):
         self.distorter = OverlayDistorter(K, dist, width, height)
         self.width, self.height = self.distorter.width, self.distorter.height
         _projection64(self.distorter.canvas_K, 1, 1, near, far)  # validates near and far
         self.near, self.far = float(near), float(far)
         self.roi, self.debug = bool(roi), bool(debug)
-        samples = int(samples)
-        if samples < 0:
-            raise InputError("samples", f"must be ≥ 0, got {samples}")
+        samples = SAMPLES.check(samples)
         self._ctx = None
         self._window = None
         self._geoms, self._targets, self._progs = {}, {}, {}

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ar_relight.core.errors import InputError
-from ar_relight.core.validate import check_array
+from ar_relight.core.validate import check_array, check_number
 
 # Defaults, for a hand-held camera at 30 fps about 0.5 m from the board.
 # At rest the cutoff is MIN_CUTOFF_HZ: a first-order filter at 1 Hz sampled at 30 fps
@@ -58,12 +58,7 @@ def _alpha(dt, cutoff_hz):
 
 
 def _check_param(name, value, minimum, strict):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > minimum if strict else value >= minimum)
-    if not ok:
-        rel = ">" if strict else "≥"
-        raise InputError(name, f"expected a finite number {rel} {minimum}, got {value!r}")
-    return float(value)
+    return check_number(value, name, minimum, lo_open=strict)
 
 
 def check_rigid(name, T):

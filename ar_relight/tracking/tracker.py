@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.params import Param
 from ar_relight.tracking.detect import BoardDetector
 from ar_relight.tracking.filter import BETA_S_PER_M, MIN_CUTOFF_HZ, OneEuroPose
 from ar_relight.tracking.pose import estimate_pose
@@ -67,12 +68,10 @@ class TrackState:
     pose_ms: float
 
 
-def _check_hold(value):
-    ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-          and math.isfinite(value) and value >= 0)
-    if not ok:
-        raise InputError("hold_s", f"expected a finite number of seconds ≥ 0, got {value!r}")
-    return float(value)
+# A quarter second bridges a hand passing over the board at 30 fps (about 8 frames) and is
+# short enough that a board really gone hides the object before its pose is visibly stale.
+HOLD_S = Param("hold_s", 0.25, "seconds to keep the last pose when the board is lost, then "
+               "hide the object", kind=float, lo=0, metavar="S")
 
 
 class Tracker:
@@ -94,9 +93,9 @@ class Tracker:
         The filter's cutoff increase with speed, s/m.
     """
 
-    def __init__(self, board, calibration, hold_s=0.25, filter=True,
+    def __init__(self, board, calibration, hold_s=HOLD_S.default, filter=True,
                  min_cutoff=MIN_CUTOFF_HZ, beta=BETA_S_PER_M):
-        self.hold_s = _check_hold(hold_s)
+        self.hold_s = HOLD_S.check(hold_s)
         self.calibration = calibration
         self.detector = BoardDetector(board, calibration)
         self._filter = OneEuroPose(min_cutoff=min_cutoff, beta=beta) if filter else None
