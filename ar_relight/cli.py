@@ -430,12 +430,6 @@ def _cmd_live(args):
     from ar_relight.pipeline.live import LIVE_STAGES, Live, LiveOptions
     from ar_relight.sinks import VideoSink, WebViewer, write_frames_csv
 
-    if not 1 <= args.port <= 65535 and args.port != 0:
-        raise InputError("--port", f"expected 0 (any free port) or 1..65535, got {args.port}")
-    if not 1 <= args.jpeg_quality <= 100:
-        raise InputError("--jpeg-quality", f"expected 1..100, got {args.jpeg_quality}")
-    if not (math.isfinite(args.exposure) and args.exposure > 0):
-        raise InputError("--exposure", f"expected seconds > 0, got {args.exposure}")
     if args.duration is not None and not args.duration > 0:
         raise InputError("--duration", f"expected seconds > 0, got {args.duration}")
     transfer_coeffs = None if args.transfer_coeffs in (None, "all") else _parse_int(
@@ -449,7 +443,6 @@ def _cmd_live(args):
                           keep_history=record is not None)
     viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")
     live = Live(args.camera, args.probe, args.mesh, viewer, opts)
-    viewer.on_control = live.control
     # A service manager's SIGTERM stops the session as Ctrl-C does.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     print(f"{live.camera.describe()} {live.size[0]}x{live.size[1]}; probe "
@@ -520,6 +513,8 @@ def build_parser():
     from ar_relight.capture.probe import MAP_HEIGHT
     from ar_relight.core.hemisphere import RES
     from ar_relight.relight.methods import METHODS
+    from ar_relight.render.radiometry import EXPOSURE_S
+    from ar_relight.sinks.web import DEFAULT_HOST, DEFAULT_PORT, JPEG_QUALITY
 
     p = _Parser(prog="ar-relight", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"ar-relight {__version__}")
@@ -642,21 +637,19 @@ def build_parser():
     _add_scene_args(lv)
     lv.add_argument("--calibration", help="the AR camera's calibration (.yml), for a device "
                                           "or a video file (a recording names its own)")
-    lv.add_argument("--exposure", type=_number, default=1 / 30,
-                    help="the AR camera's exposure time in seconds, for a device or a video "
-                         "file (default 1/30)")
+    _add_param(lv, EXPOSURE_S, flag="--exposure", given_only=False)
     lv.add_argument("--transfer-coeffs", metavar="K", help="each vertex's K largest transfer "
                     "(visibility) coefficients to shade with, or 'all' (default all); also a "
                     "control in the viewer")
     lv.add_argument("--loop", action="store_true", help="start a video file or recording "
                                                         "over when it ends")
-    lv.add_argument("--host", default="127.0.0.1",
-                    help="address the viewer listens on (default 127.0.0.1, this machine "
-                         "only)")
-    lv.add_argument("--port", type=int, default=8080, help="viewer port (default 8080; 0 "
-                                                           "picks a free one)")
-    lv.add_argument("--jpeg-quality", type=int, default=80, help="stream JPEG quality "
-                                                                 "(default 80)")
+    lv.add_argument("--host", default=DEFAULT_HOST,
+                    help=f"address the viewer listens on (default {DEFAULT_HOST}, this "
+                         f"machine only)")
+    lv.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"viewer port (default "
+                                                                   f"{DEFAULT_PORT}; 0 picks "
+                                                                   f"a free one)")
+    _add_param(lv, JPEG_QUALITY, given_only=False)
     lv.add_argument("--record", help="also write composite.mp4 and frames.csv into this "
                                      "folder (finished on Ctrl-C)")
     lv.add_argument("--duration", type=_number, help="stop after this many seconds")

@@ -13,10 +13,28 @@ def run(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("sub", [None, "calibrate", "make-recordings", "precompute", "bench",
-                                 "capture", "replay", "live"])
+                                 "capture", "relight", "replay", "live"])
 def test_help(sub):
     r = run(*([sub] if sub else []), "--help")
     assert r.returncode == 0 and "usage: ar-relight" in r.stdout
+    if sub == "bench":  # the list is the registry's, not a hand-written one
+        from ar_relight.bench.registry import BENCHMARKS
+
+        assert all(name in " ".join(r.stdout.split()) for name in BENCHMARKS)
+
+
+def test_a_library_parameter_error_is_shown_under_the_flag_that_set_it(tmp_path):
+    # The tracker checks hold_s, the renderer its samples, the scene the placement: none of
+    # them knows the CLI, which names its own flags.
+    rec = str(RECORDING)
+    for flags, words in ((("--hold", "-1"), ("--hold", "-1")),
+                         (("--samples", "3"), ("--samples", "3")),
+                         (("--at", "nan,0"), ("--at", "nan")),
+                         (("--grid", "1"), ("--grid", "1"))):
+        r = run("replay", rec, "--mesh", "sphere_cluster", "--out", str(tmp_path / "o"), *flags)
+        _one_line_error(r, *words)
+        assert "hold_s" not in r.stderr and "placement" not in r.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def _one_line_error(r, *words):

@@ -65,7 +65,8 @@ class Param:
         return value if self.rule is None else self.rule(value, what)
 
     def help_text(self):
-        shown = "none" if self.default is None else self.default
+        shown = "none" if self.default is None else (
+            f"{self.default:.4g}" if isinstance(self.default, float) else self.default)
         return f"{self.help} (default {shown})"
 
 

@@ -69,8 +69,9 @@ from ar_relight.pipeline.sources import (
     probe_kind,
 )
 from ar_relight.render.composite import Compositor
-from ar_relight.render.radiometry import CameraRadiometry
+from ar_relight.render.radiometry import EXPOSURE_S, CameraRadiometry
 from ar_relight.sinks.controls import Control, check_bool, control_values, run_control
+from ar_relight.sinks.web import JPEG_QUALITY
 from ar_relight.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
@@ -97,14 +98,19 @@ LIVE_STAGES = ("capture", "detect", "pose", "upload", "render", "read", "distort
 class LiveOptions(SceneOptions):
     """Settings of a live session (see ``ar-relight live --help``)."""
     loop: bool = False
-    jpeg_quality: int = 80
+    jpeg_quality: int = JPEG_QUALITY.default
     transfer_coeffs: int | None = None  # per vertex, to shade with; None: every stored one
-    exposure_s: float = 1 / 30  # for cameras without a manifest
+    exposure_s: float = EXPOSURE_S.default  # for cameras without a manifest
     # Keep every frame's row and every sent record (for --record's frames.csv and the
     # benchmark); otherwise only the last HISTORY, so a session can run for days.
     keep_history: bool = False
     calibration: str | None = None  # for cameras without a manifest
     probe_fallback: str | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.jpeg_quality = JPEG_QUALITY.check(self.jpeg_quality)
+        self.exposure_s = EXPOSURE_S.check(self.exposure_s)
 
 
 def srgb_response():

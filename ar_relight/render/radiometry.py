@@ -14,7 +14,14 @@ one number this assumes, see ARCHITECTURE.md). Levels → radiance → levels is
 import numpy as np
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array
+
+# A camera with no manifest reports no exposure: one frame period at 30 fps, the longest a
+# 30 fps camera can expose and where webcams indoors usually sit; the object's brightness
+# scales with it.
+EXPOSURE_S = Param("exposure_s", 1 / 30, "the AR camera's exposure time in seconds, for a "
+                   "device or a video file", kind=float, lo=0, lo_open=True, metavar="S")
 
 
 class CameraRadiometry:

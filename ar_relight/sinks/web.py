@@ -48,6 +48,7 @@ from collections import deque
 from pathlib import Path
 
 from ar_relight.core.errors import ArRelightError, ParameterError
+from ar_relight.core.params import Param
 from ar_relight.core.validate import check_int
 from ar_relight.sinks.controls import check_controls, describe_controls, find_control
 
@@ -67,6 +68,13 @@ LIVENESS_S = 1.0  # how often an idle stream checks that its client is still the
 HTTP_SHUTDOWN_TIMEOUT_S = 0.1  # per connection, after the streams have been ended
 
 _dumps = functools.partial(json.dumps, allow_nan=False, separators=(",", ":"))
+
+
+# This machine only unless asked: the page's controls change the session.
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8080
+# 80: what bench live's glass-to-glass figures (BENCHMARKS.md) were measured at.
+JPEG_QUALITY = Param("jpeg_quality", 80, "stream JPEG quality", lo=1, hi=100, metavar="Q")
 
 
 class WebViewer:
@@ -98,8 +106,8 @@ class WebViewer:
     (POST ``{"name": ..., "value": ...}``), ``/envmap.png`` and ``/static/...``.
     """
 
-    def __init__(self, host="127.0.0.1", port=8080, on_control=None, title="ar-relight live",
-                 controls=()):
+    def __init__(self, host=DEFAULT_HOST, port=DEFAULT_PORT, on_control=None,
+                 title="ar-relight live", controls=()):
         port = check_int(port, "port", 0, 65535)
         if on_control is not None and not callable(on_control):
             raise TypeError(f"on_control must be callable, got {on_control!r}")
