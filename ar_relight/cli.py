@@ -9,7 +9,9 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from ar_relight import __version__
@@ -425,7 +427,6 @@ def _cmd_bench(args):
 
 
 def _cmd_live(args):
-    import signal
 
     from ar_relight.pipeline.live import LIVE_STAGES, Live, LiveOptions
     from ar_relight.sinks import VideoSink, WebViewer, write_frames_csv
@@ -443,8 +444,6 @@ def _cmd_live(args):
                           keep_history=record is not None)
     viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")
     live = Live(args.camera, args.probe, args.mesh, viewer, opts)
-    # A service manager's SIGTERM stops the session as Ctrl-C does.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
     print(f"{live.camera.describe()} {live.size[0]}x{live.size[1]}; probe "
           f"{live.probe.describe()}; {live.object.mesh.name} {len(live.object.vertices):,} "
           f"vertices; shadow {'on' if live.object.plane is not None else 'skipped'}; set up "
@@ -666,6 +665,11 @@ def main(argv=None):
 def _run(args):
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    # SIGTERM (a service manager, `timeout`, a closing terminal) stops every command as Ctrl-C
+    # does: KeyboardInterrupt unwinds through the same clean-ups (temporaries removed, pools
+    # shut down, a video finished or removed).
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if main_thread else None
     try:
         return args.func(args)
     except ArRelightError as e:
@@ -676,6 +680,9 @@ def _run(args):
     except KeyboardInterrupt:
         print(f"ar-relight {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def entry(argv=None):

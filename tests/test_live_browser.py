@@ -34,6 +34,14 @@ if not CHROMIUM.is_file():
                                          f"(.ci/run installs it)")
 
 
+def _default_ctrl_c():
+    # A shell without job control starts background commands with SIGINT ignored, and a
+    # process that starts with it ignored never gets Python's Ctrl-C handler: give the
+    # child the default, as a terminal would, so the tests' Ctrl-C reaches it wherever the
+    # suite was started from.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class LiveProcess:
     """`ar-relight live` on the bundled recording, in a process of its own."""
 
@@ -41,7 +49,8 @@ class LiveProcess:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "ar_relight", "live", "--camera", str(camera),
              "--probe", str(RECORDING), "--mesh", "torus_knot", "--port", "0", *args],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            preexec_fn=_default_ctrl_c)
         self.lines = queue.Queue()
         self.output = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -84,9 +93,14 @@ class LiveProcess:
         self.close()
 
     def close(self):
-        self.proc.wait(10)
-        self._reader.join(10)
-        self.proc.stdout.close()
+        try:
+            self.proc.wait(10)
+        finally:  # a process that did not stop must not outlive the test
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait(10)
+            self._reader.join(10)
+            self.proc.stdout.close()
 
 
 @pytest.fixture
