@@ -130,3 +130,15 @@ def test_convex_mesh_casts_no_rays(tmp_path):
                    out=tmp_path / "t.npz")
     assert r.stats["rays"] == 0 and "convex" in r.stats["skipped"]
     assert r.transfer.open.all() and len(r.transfer.value) == 0
+
+
+def test_a_mesh_off_centre_precomputes_and_saves(tmp_path):
+    # Off the origin by a few of its sizes the float32-ulp term sets the ray offset; it must
+    # come out a Python float, as the transfer file's JSON stats hold it.
+    s = trimesh.creation.box((0.1, 0.1, 0.1))
+    v = s.vertices + (0.5, 0.0, 0.05)
+    off = origin_offset(v)
+    assert type(off) is float
+    # Not watertight: not taken for convex, so its rays are cast.
+    r = precompute(_prepared(v, s.faces), res=16, out=tmp_path / "t.npz")
+    assert r.path.is_file() and r.stats["rays"] > 0

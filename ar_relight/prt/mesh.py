@@ -6,23 +6,56 @@ Output arrays: vertices (N, 3) float32 in the file's units (metres for the demo 
 faces (M, 3) int32, counter-clockwise seen from outside; normals (N, 3) float32, unit,
 area-weighted means of the adjacent faces' normals; albedo (N, 3) float32, linear RGB
 diffuse reflectance in [0, 1].
+
+Files
+-----
+Before trimesh parses a file, what the file says about itself is checked
+(:mod:`ar_relight.prt.meshfile`: OBJ, PLY, STL, OFF, GLB): a file cut short or whose faces index missing vertices is refused, saying how
+much it holds, instead of loading as part of a mesh (a text file whose last record has no
+line end was cut inside it: ``f 519 511 51`` is a valid face of the wrong vertex). PLY
+triangle strips and binary PLY polygons of mixed sizes, which trimesh does not read, are
+read here. Coordinates are read in float64 and checked before the float32 cast: a mesh far
+from the origin is moved to it, one that float32 cannot hold is refused. Messages name the
+file as given (the demo object's name for those); logs and the cache file name use
+``PreparedMesh.name``, the stem.
 """
 
+import contextlib
 import hashlib
 import logging
+import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.validate import check_int
+from ar_relight.prt.meshfile import FileInfo, inspect_file
 
 log = logging.getLogger(__name__)
 
 DEFAULT_ALBEDO = (0.7, 0.7, 0.7)
+# Every tolerance is a fraction of the mesh's bounding-box diagonal, so a mesh is repaired the
+# same way at any scale (a model in micrometres keeps every vertex it keeps in metres).
 # Faces whose area is below this fraction of the squared bounding-box diagonal are dropped.
 DEGENERATE_AREA_REL = 1e-14
+# Vertices closer than this fraction of the diagonal are one vertex: about float32's
+# resolution of a coordinate near the origin (2^-23 = 1.2e-7), which the cast would merge.
+MERGE_REL = 1e-7
+# A mesh whose largest coordinate exceeds this many diagonals is moved to the origin before
+# the float32 cast: beyond it the rays' origin offset (64 float32 ulps of the largest
+# coordinate) grows past 1e-4 of the mesh's size, the thinnest wall visibility is tested on.
+RECENTRE_DIAGONALS = 10.0
+# A file whose number format steps more coarsely than this fraction of the diagonal at its
+# largest coordinate has lost the mesh's shape already (float32 at 10^6 m steps by 0.06 m).
+QUANTUM_REL = 1e-4
+# Sizes (bounding-box diagonal, metres) the float32 ray tests hold with three decades to
+# spare: they multiply three coordinates, which leaves float32's normal range near 1e-13 m
+# and 7e12 m (measured: the demo objects' visibility is exact from 1e-12 m to 1e13 m).
+SIZE_RANGE_M = (1e-9, 1e9)
 
 
 @dataclass
@@ -34,14 +67,17 @@ class PreparedMesh:
     name : str, the file's stem or the demo object's name (what messages and the cache
         file name use).
     vertices : (V, 3) float32, the mesh's own frame, the file's units (metres for the demo
-        objects and for anything placed on the board; Z up, resting on z = 0).
+        objects and for anything placed on the board; Z up, resting on z = 0); a mesh far
+        from its origin is moved to it (``report["recentred_by_m"]``).
     faces : (M, 3) int32 vertex indices, counter-clockwise seen from outside (made
         consistent and outward on closed meshes).
     normals : (V, 3) float32, unit, the area-weighted mean of the adjacent faces' normals,
         same frame as ``vertices``.
     albedo : (V, 3) float32, linear RGB diffuse reflectance in [0, 1].
-    report : dict, what loading did (vertex and face counts, merged vertices, dropped
-        faces, non-manifold edges, ``watertight``, the albedo's source), for logs and files.
+    report : dict, what loading did (the file's format and what it holds, vertex and face
+        counts, ``recentred_by_m`` when the mesh was moved to the origin, merged vertices,
+        dropped faces, non-manifold edges, ``watertight``, the albedo's source), for logs
+        and files.
     """
 
     name: str
@@ -80,7 +116,34 @@ def area_weighted_normals(vertices, faces):
     return n / np.where(length > 0, length, 1.0)
 
 
-def _vertex_albedo(mesh, albedo):
+def _check_albedo(albedo):
+    """``albedo``: None, or R, G, B linear reflectances in [0, 1]; returns a (3,) float32
+    array or None."""
+    if albedo is None:
+        return None
+    try:
+        a = np.asarray(albedo, np.float64)
+    except (TypeError, ValueError):
+        a = np.empty(0)
+    if a.shape != (3,) or not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:
+        raise ParameterError("albedo", f"must be R, G, B in [0, 1], got {albedo!r}")
+    return a.astype(np.float32)
+
+
+def _placeholder_texture(visual):
+    """Whether a texture visual holds trimesh's stand-in image, put there when the file's
+    image could not be read: its grey would pass for the mesh's albedo."""
+    from trimesh.visual.material import empty_material
+
+    image = getattr(getattr(visual, "material", None), "image", None)
+    return image is not None and np.array_equal(np.asarray(image),
+                                                np.asarray(empty_material().image))
+
+
+def _vertex_albedo(mesh, albedo, notes):
+    """(albedo (V, 3) float32 linear, its source): the given one, the vertex colours, the
+    texture sampled at the vertices, or the constant ``DEFAULT_ALBEDO``; why a file's
+    colours were not used is added to ``notes``."""
     n = len(mesh.vertices)
     if albedo is not None:
         return np.broadcast_to(np.asarray(albedo, np.float32), (n, 3)).copy(), "given"
@@ -88,12 +151,17 @@ def _vertex_albedo(mesh, albedo):
     source = "vertex colours"
     try:
         if visual is not None and visual.kind == "texture":
-            visual, source = visual.to_color(), "texture, sampled at the vertices"
+            if _placeholder_texture(visual):
+                notes.append("its texture image could not be read; using a constant albedo")
+                visual = None
+            else:
+                visual, source = visual.to_color(), "texture, sampled at the vertices"
         if visual is not None and visual.kind == "vertex":
             rgb = np.asarray(visual.vertex_colors)[:, :3] / 255.0
             return _srgb_to_linear(rgb).astype(np.float32), source
     except (AttributeError, ValueError, IndexError) as e:  # a texture trimesh cannot sample
-        log.warning("cannot read the mesh's colours (%s); using a constant albedo", e)
+        notes.append(f"cannot read the mesh's colours ({_one_line(e)}); using a constant "
+                     "albedo")
     return np.tile(np.asarray(DEFAULT_ALBEDO, np.float32), (n, 1)), "constant"
 
 
@@ -112,18 +180,158 @@ def check_memory(n_vertices, res, path):
     if need > 0.8 * avail:
         raise InputError(path, f"{n_vertices} vertices at {res}x{res} may need up to "
                                f"{need / 2**30:.1f} GiB, more than the {avail / 2**30:.1f} GiB "
-                               "free; use a lower --res or --topk on a smaller mesh")
+                               "free; use a lower resolution (res), fewer coefficients per "
+                               "vertex (topk) or a smaller mesh")
     return need
 
 
-def load_mesh(source, albedo=None, res=64):
-    """Load a mesh file (OBJ, PLY, STL, GLB/glTF, ...) or a demo object by name, and repair it.
+def _one_line(e):
+    """An exception (or any message) as one line of text."""
+    return " ".join(str(e).split())
 
-    Repairs, each counted in ``report``: duplicate vertices merged, degenerate, zero-area and
-    duplicate faces dropped, unreferenced (isolated) vertices dropped, inconsistent winding
-    made consistent (and outward where the mesh is closed). Non-manifold edges are kept and
-    counted.
+
+class _NoteHandler(logging.Handler):
+    """Keeps the log records it is given as one-line notes."""
+
+    def __init__(self, notes):
+        super().__init__(logging.WARNING)
+        self.notes = notes
+
+    def emit(self, record):
+        note = record.getMessage()
+        if record.exc_info and record.exc_info[1] is not None:
+            note += f" ({type(record.exc_info[1]).__name__}: {_one_line(record.exc_info[1])})"
+        self.notes.append(_one_line(note))
+
+
+@contextlib.contextmanager
+def _held_back():
+    """Hold back what libraries say while a mesh loads (Python warnings, trimesh's log
+    records at WARNING and above, as one-line notes in the list this yields), so that a
+    refusal stays one line: an :class:`InputError` raised inside gets the notes appended,
+    and on success the caller logs them."""
+    notes = []
+    logger = logging.getLogger("trimesh")
+    handler, propagate = _NoteHandler(notes), logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                yield notes
+            finally:
+                notes.extend(f"{w.category.__name__}: {_one_line(w.message)}" for w in caught)
+    except InputError as e:
+        seen = list(dict.fromkeys(notes))[:3]
+        raise type(e)(e.what, e.problem + (f" (while reading: {'; '.join(seen)})"
+                                           if seen else "")) from None
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+
+
+def _check_coordinates(what, v, stored):
+    """The bounding-box diagonal (mesh units) of vertices ``v`` (N, 3) float64 as read,
+    after refusing coordinates no float32 mesh can hold: NaN or Inf, all at one point, or
+    stored (``stored``, the file's float type) too coarsely for the mesh's size."""
+    bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
+    if bad:
+        raise InputError(what, f"{bad} of {len(v)} vertices have NaN or Inf coordinates")
+    largest = float(np.abs(v).max())
+    with np.errstate(over="ignore"):
+        diag = float(np.linalg.norm(np.ptp(v, axis=0)))
+    if not math.isfinite(diag):
+        raise InputError(what, f"coordinates reach {largest:.3g}: the mesh's size overflows")
+    if diag == 0:
+        raise InputError(what, f"all {len(v)} vertices are at one point "
+                               f"({', '.join(f'{c:.6g}' for c in v[0])})")
+    step = _step(stored, largest)
+    if step > QUANTUM_REL * diag:
+        raise InputError(what, f"coordinates reach {largest:.3g} m, where the file's "
+                               f"{np.dtype(stored).name} steps by {step:.3g} m: too coarse for "
+                               f"a mesh {diag:.3g} m across (store it near the origin, or as "
+                               "float64)")
+    return diag
+
+
+def _step(stored, x):
+    """The rounding step of float type ``stored`` at magnitude ``x`` (inf beyond its range;
+    0 for an integer type: a grid in the file's units is taken as meant)."""
+    if np.dtype(stored).kind in "iu":
+        return 0.0
+    return float(np.spacing(stored(x))) if x <= np.finfo(stored).max else math.inf
+
+
+def _recentre_offset(v, diag):
+    """The offset (3,) float64 to subtract from vertices ``v`` (N, 3) float64, or None.
+
+    Rule: when the largest coordinate exceeds ``RECENTRE_DIAGONALS`` bounding-box diagonals,
+    the bounding box's x/y centre and its lowest z move to the origin (in float64, before
+    the float32 cast), so the mesh still rests on z = 0 where the pipeline places it.
     """
+    if float(np.abs(v).max()) <= RECENTRE_DIAGONALS * diag:
+        return None
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+
+
+def _check_size(what, diag):
+    """Refuse a mesh whose size (bounding-box diagonal, metres) the float32 ray tests cannot
+    hold (``SIZE_RANGE_M``)."""
+    lo, hi = SIZE_RANGE_M
+    if not lo <= diag <= hi:
+        raise InputError(what, f"the mesh is {diag:.3g} m across (bounding-box diagonal), "
+                               f"outside the {lo:g}..{hi:g} m that float32 ray tests hold; "
+                               "meshes are read in metres")
+
+
+def _merge_vertices(mesh, tol):
+    """Merge vertices whose positions round to the same multiple of ``tol`` (mesh units)
+    into the first of them, in file order; returns how many were merged. Vertex attributes
+    and colours follow (trimesh's ``update_vertices``)."""
+    key = np.round(np.asarray(mesh.vertices, np.float64) / tol).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    n0 = len(mesh.vertices)
+    mesh.update_vertices(first[order], rank[inverse.reshape(-1)])
+    return n0 - len(mesh.vertices)
+
+
+def _repair(mesh, what, diag):
+    """Repair a trimesh.Trimesh in place (diag: its bounding-box diagonal, mesh units) and
+    return what was done: duplicate vertices merged, zero-area and duplicate faces dropped,
+    winding made consistent and outward where closed, non-manifold edges counted."""
+    import trimesh
+
+    report = {"merged_vertices": _merge_vertices(mesh, MERGE_REL * diag)}
+    f0 = len(mesh.faces)
+    keep = mesh.area_faces > DEGENERATE_AREA_REL * diag**2
+    keep &= mesh.unique_faces() if hasattr(mesh, "unique_faces") else True
+    mesh.update_faces(keep)
+    report["dropped_faces"] = f0 - len(mesh.faces)
+    if len(mesh.faces) == 0:
+        raise InputError(what, f"every one of its {f0} faces is degenerate (zero area)")
+    v0 = len(mesh.vertices)
+    mesh.remove_unreferenced_vertices()
+    report["dropped_isolated_vertices"] = v0 - len(mesh.vertices)
+    report["winding_consistent_before"] = bool(mesh.is_winding_consistent)
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_winding(mesh)
+    if mesh.is_watertight and mesh.volume < 0:
+        mesh.invert()
+        report["inverted"] = True
+    _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    report["non_manifold_edges"] = int(np.count_nonzero(counts > 2))
+    report["watertight"] = bool(mesh.is_watertight)
+    return report
+
+
+def _open(source, albedo):
+    """(trimesh.Trimesh as read, name, what messages name, FileInfo, albedo) of a demo
+    object's name or a mesh file."""
     import trimesh
 
     from ar_relight.objects import DEMO_OBJECTS, demo_object
@@ -132,67 +340,137 @@ def load_mesh(source, albedo=None, res=64):
     if name in DEMO_OBJECTS:
         demo = demo_object(name)
         mesh = trimesh.Trimesh(demo.vertices, demo.faces, process=False)
-        albedo = demo.albedo if albedo is None else albedo
-    else:
-        path = Path(source)
-        if not path.is_file():
-            raise InputError(path, f"mesh file not found (nor a demo object: "
-                                   f"{', '.join(DEMO_OBJECTS)})")
+        info = FileInfo("demo object", np.float32, len(demo.vertices), len(demo.faces))
+        return mesh, name, name, info, demo.albedo if albedo is None else albedo
+    path = Path(source)
+    if not path.is_file():
+        raise InputError(path, f"mesh file not found (nor a demo object: "
+                               f"{', '.join(DEMO_OBJECTS)})")
+    info = inspect_file(path)
+    mesh = info.mesh
+    if mesh is None:
         try:
             mesh = trimesh.load(str(path), force="mesh", process=False)
         except Exception as e:  # trimesh raises many kinds for a bad file
-            raise InputError(path, f"cannot read mesh ({type(e).__name__}: {e})") from None
-        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise InputError(path, "file holds no triangles")
-        name = path.stem
-    report = {"input_vertices": len(mesh.vertices), "input_faces": len(mesh.faces)}
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise InputError(name, f"{int((~np.isfinite(mesh.vertices)).any(1).sum())} vertices "
-                               "have NaN or Inf coordinates")
-    check_memory(len(mesh.vertices), res, name)
-    colours, albedo_source = _vertex_albedo(mesh, albedo)
+            raise InputError(path, f"cannot read mesh ({type(e).__name__}: "
+                                   f"{_one_line(e)})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError(path, f"file holds no triangles ({_read_text(info, mesh)})")
+    _check_indices(path, mesh)
+    return mesh, path.stem, path, info, albedo
+
+
+def _read_text(info, mesh):
+    """How much was read from a file, against what it holds where it says."""
+    text = (f"{len(getattr(mesh, 'vertices', ()))} vertices and "
+            f"{len(getattr(mesh, 'faces', ()))} triangles read")
+    held = [f"{n} {kind}" for n, kind in ((info.vertices, "vertices"), (info.faces, "faces"))
+            if n is not None]
+    source = "the demo object" if info.format == "demo object" else f"the {info.format} file"
+    return text + (f"; {source} holds {' and '.join(held)}" if held else "")
+
+
+def _check_indices(path, mesh):
+    """Refuse faces indexing vertices the mesh does not have (any format)."""
+    f = np.asarray(mesh.faces)
+    if f.min() < 0 or f.max() >= len(mesh.vertices):
+        bad = int(f.min()) if f.min() < 0 else int(f.max())
+        raise InputError(path, f"a face refers to vertex {bad}, the file holds "
+                               f"{len(mesh.vertices)} vertices (0-based): it was cut short or "
+                               "is damaged")
+
+
+def _report_text(report):
+    """The repair report as one line for the log."""
+    keys = ("merged_vertices", "dropped_faces", "dropped_isolated_vertices",
+            "non_manifold_edges")
+    done = ", ".join(f"{k.replace('_', ' ')} {report[k]}" for k in keys)
+    winding = "" if report["winding_consistent_before"] else ", winding made consistent"
+    return (f"{report['vertices']} vertices, {report['faces']} faces after repair ({done}"
+            f"{winding}{', inverted' if report.get('inverted') else ''}; watertight "
+            f"{report['watertight']}; albedo: {report['albedo_source']})")
+
+
+def _place(mesh, name, what, info, report):
+    """Check a trimesh.Trimesh's coordinates (float64, as read) and move it to the origin
+    when far from it (``recentred_by_m`` in ``report``); returns its diagonal (metres)."""
+    v = np.asarray(mesh.vertices, np.float64)
+    diag = _check_coordinates(what, v, info.stored)
+    offset = _recentre_offset(v, diag)
+    if offset is not None:
+        mesh.vertices = v - offset
+        report["recentred_by_m"] = [float(c) for c in offset]
+        log.info("%s: recentred: (%s) m subtracted, so its bounding box's x/y centre and "
+                 "lowest z are at the origin (its coordinates reached %.3g m, more than %g "
+                 "times its %.3g m size)", name, ", ".join(f"{c:.9g}" for c in offset),
+                 float(np.abs(v).max()), RECENTRE_DIAGONALS, diag)
+    _check_size(what, diag)
+    return diag
+
+
+def _carry_albedo(mesh, albedo, notes):
+    """Set the mesh's linear albedo (V, 3) float32 as a vertex attribute, which the repairs
+    carry exactly (and as 8-bit vertex colours); returns its source."""
+    import trimesh
+
+    colours, source = _vertex_albedo(mesh, albedo, notes)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.c_[
         np.clip(colours * 255, 0, 255).astype(np.uint8), np.full(len(colours), 255, np.uint8)])
-    # Keep the linear albedo exactly: carry it as a vertex attribute through the repairs.
     mesh.vertex_attributes["albedo"] = colours
+    return source
 
+
+def _prepare(mesh, name, what, info, albedo, res, notes):
+    """The PreparedMesh of a trimesh.Trimesh as read: coordinates checked and recentred,
+    memory checked, albedo carried through the repairs, normals computed."""
+    report = {"format": info.format, "file_vertices": info.vertices,
+              "file_faces": info.faces, "input_vertices": len(mesh.vertices),
+              "input_faces": len(mesh.faces)}
+    log.info("%s: %s", name, _read_text(info, mesh))
     v0 = len(mesh.vertices)
-    mesh.remove_unreferenced_vertices()
+    mesh.remove_unreferenced_vertices()  # what no face uses is neither checked nor kept
     isolated = v0 - len(mesh.vertices)
-    n0 = len(mesh.vertices)
-    mesh.merge_vertices(merge_tex=True, merge_norm=True)
-    report["merged_vertices"] = n0 - len(mesh.vertices)
-    diag = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
-    f0 = len(mesh.faces)
-    keep = mesh.area_faces > DEGENERATE_AREA_REL * diag**2
-    keep &= mesh.unique_faces() if hasattr(mesh, "unique_faces") else True
-    mesh.update_faces(keep)
-    report["dropped_faces"] = f0 - len(mesh.faces)
-    if len(mesh.faces) == 0:
-        raise InputError(name, "every face is degenerate (zero area)")
-    v0 = len(mesh.vertices)
-    mesh.remove_unreferenced_vertices()
-    report["dropped_isolated_vertices"] = isolated + v0 - len(mesh.vertices)
-    report["winding_consistent_before"] = bool(mesh.is_winding_consistent)
-    if not mesh.is_winding_consistent:
-        trimesh.repair.fix_winding(mesh)
-    if mesh.is_watertight and mesh.volume < 0:
-        mesh.invert()
-        report["inverted"] = True
-    edges = mesh.edges_sorted
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    report["non_manifold_edges"] = int(np.count_nonzero(counts > 2))
-    report["watertight"] = bool(mesh.is_watertight)
-    report["albedo_source"] = albedo_source
+    diag = _place(mesh, name, what, info, report)
+    check_memory(len(mesh.vertices), res, what)
+    report["albedo_source"] = _carry_albedo(mesh, albedo, notes)
+    report.update(_repair(mesh, what, diag))
+    report["dropped_isolated_vertices"] += isolated
     vertices = np.asarray(mesh.vertices, np.float32)
     faces = np.asarray(mesh.faces, np.int32)
     normals = area_weighted_normals(vertices, faces).astype(np.float32)
-    alb = np.asarray(mesh.vertex_attributes.get("albedo", colours[: len(vertices)]), np.float32)
+    alb = np.asarray(mesh.vertex_attributes["albedo"], np.float32)
     report["vertices"], report["faces"] = len(vertices), len(faces)
-    repaired = {k: v for k, v in report.items()
-                if k in ("merged_vertices", "dropped_faces", "dropped_isolated_vertices")
-                and v}
-    if repaired or not report["winding_consistent_before"]:
-        log.info("%s: repaired %s%s", name, repaired,
-                 "" if report["winding_consistent_before"] else ", winding made consistent")
+    log.info("%s: %s", name, _report_text(report))
     return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report)
+
+
+def load_mesh(source, albedo=None, res=64):
+    """Load a mesh file (OBJ, PLY, STL, OFF, GLB/glTF, ...) or a demo object by name, check
+    it and repair it.
+
+    Parameters
+    ----------
+    source : str or path, a demo object's name or a mesh file (metres).
+    albedo : None, or R, G, B linear reflectance in [0, 1] for every vertex (default: the
+        file's vertex colours or texture, else ``DEFAULT_ALBEDO``).
+    res : int, the hemisphere resolution precompute will use (for the memory estimate).
+
+    Refused (:class:`InputError` naming the file, one line): a file cut short or indexing
+    missing vertices (see the module's "Files"), NaN/Inf coordinates, coordinates stored too
+    coarsely for the mesh's size (``QUANTUM_REL``), a size outside ``SIZE_RANGE_M``. A mesh
+    far from its origin is recentred (``_recentre_offset``), in ``report["recentred_by_m"]``.
+    Repairs, each counted in ``report`` and logged (INFO), with tolerances relative to the
+    bounding-box diagonal: duplicate vertices merged (``MERGE_REL``), zero-area
+    (``DEGENERATE_AREA_REL``) and duplicate faces dropped, unreferenced vertices dropped,
+    inconsistent winding made consistent (and outward where the mesh is closed).
+    Non-manifold edges are kept and counted. What the libraries warn about while loading is
+    logged once (WARNING) on success, and part of the message of a refusal.
+    """
+    res = check_int(res, "res", 1)
+    albedo = _check_albedo(albedo)
+    with _held_back() as notes:
+        mesh, name, what, info, albedo = _open(source, albedo)
+        prepared = _prepare(mesh, name, what, info, albedo, res, notes)
+    for note in dict.fromkeys(notes):
+        log.warning("%s: %s", name, note)
+    return prepared

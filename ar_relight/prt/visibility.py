@@ -20,8 +20,9 @@ def origin_offset(vertices):
     """The ray origin offset (mesh units) for this mesh."""
     v = np.asarray(vertices, np.float64)
     diag = float(np.linalg.norm(np.ptp(v, axis=0)))
-    ulp = float(np.abs(v).max()) * np.finfo(np.float32).eps
-    return max(ORIGIN_OFFSET_REL * diag, ORIGIN_OFFSET_ULPS * ulp)
+    ulp = float(np.abs(v).max()) * float(np.finfo(np.float32).eps)
+    # A Python float either way: it goes into the transfer file's JSON stats.
+    return float(max(ORIGIN_OFFSET_REL * diag, ORIGIN_OFFSET_ULPS * ulp))
 
 
 def ray_batch(vertices, normals, res, offset, charts=CHARTS):
