@@ -1,6 +1,7 @@
 """HDR merge: accuracy on a known radiance field, the stiff and extreme cases, motion."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -133,3 +134,49 @@ def test_a_frame_that_moved_is_left_out_and_counted(probe_brackets, probe_respon
     m = merge_bracket(moved.frames, moved.times, probe_response.table)
     assert m.rejected == (2,)
     assert merge_bracket(b.frames, b.times, probe_response.table).rejected == ()
+
+
+def _tiles(n=32, size=8, decades=5, seed=4):
+    """(n size, n size, 3) radiance: n x n flat tiles, log-uniform over 1e-1 .. 1e4, so that
+    each pair of neighbouring exposures shares a few hundred well-exposed pixel-channels on
+    the check's grid of every 8th pixel."""
+    rad = 10.0 ** np.random.default_rng(seed).uniform(-1, -1 + decades, (n, n))
+    return np.repeat(np.repeat(rad, size, 0), size, 1)[..., None].repeat(3, 2)
+
+
+@pytest.mark.parametrize(("labels", "named", "taken"), [
+    # Every frame labelled 1/125 s: equal times, brightness 8x apart from frame to frame.
+    ([1 / 125] * 5, "e0.png", None),
+    # One stop wrong: e2 labelled 1/250 s, taken at 1/125 s.
+    ([1 / 8000, 1 / 1000, 1 / 250, 1 / 15, 1 / 2], "e2.png", 1 / 125),
+    # e3 labelled 1/30 s, taken at 1/15 s.
+    ([1 / 8000, 1 / 1000, 1 / 125, 1 / 30, 1 / 2], "e3.png", 1 / 15),
+])
+def test_times_that_disagree_with_the_brightness_are_refused(labels, named, taken):
+    frames = np.stack([expose(_tiles(), t) for t in TIMES])
+    files = [f"e{i}.png" for i in range(5)]
+    b = make_bracket(list(frames), labels, files)
+    with pytest.raises(InputError, match=rf"^{re.escape(named)}: exposure [\d.e-]+ s does not "
+                                         r"match the frame: against e\d\.png") as e:
+        consistent_frames(b.frames, b.times, TABLE, files=b.files)
+    with pytest.raises(InputError, match=r"does not match the frame"):
+        merge_bracket(b.frames, b.times, TABLE)  # the merge runs the same check
+    if taken is not None:
+        said = float(str(e.value).rsplit("about ", 1)[1].removesuffix(" s"))
+        # Noise-free frames: the implied time is within the quantisation's 1.5 %.
+        assert said == pytest.approx(taken, rel=0.015)
+
+
+def test_times_within_the_tolerance_and_repeats_are_kept():
+    frames = [expose(_tiles(), t) for t in TIMES]
+    # A nominal 1/125 s shutter that really takes 1/100 s: 25 % off, within the factor 1.5
+    # a mislabel is refused at (a real camera's shutter is not exact either).
+    near = TIMES.copy()
+    near[2] = 1 / 100
+    active, _ = consistent_frames(np.stack(frames), near, TABLE)
+    assert active.all()
+    dup = make_bracket(frames + [frames[2]], list(TIMES) + [TIMES[2]])
+    assert consistent_frames(dup.frames, dup.times, TABLE)[0].all()
+    # Frames without a neighbour to compare with (all black) cannot be judged: kept.
+    black = np.zeros((5, 32, 48, 3), np.uint8)
+    assert consistent_frames(black, TIMES, TABLE)[0].all()

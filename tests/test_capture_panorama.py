@@ -1,6 +1,7 @@
 """Panorama assembly: accuracy against the truth maps, energy, holes, the light monitor."""
 
 import logging
+import re
 
 import numpy as np
 import pytest
@@ -118,3 +119,118 @@ def test_monitor_ignores_new_noise_and_sees_the_lamps_switch(captured, probe_cal
     assert not same.changed, same
     assert switched.changed, switched
     assert switched.relative_change > 10 * same.relative_change
+
+
+# -- what a capture refuses before its work, and what it reports ----------------------------
+
+def test_memory_estimate_bounds_the_operator_build(probe_calibration, recording):
+    """The estimate is made from the geometry alone; it must not fall below what building
+    the operator takes (tracemalloc sees NumPy's and SciPy's arrays), nor be so far above
+    that it refuses sizes that fit."""
+    import tracemalloc
+
+    from ar_relight.capture.panorama import operator_bytes
+
+    K, d = probe_calibration.camera_matrix, probe_calibration.dist_coeffs
+    rig = [(v.yaw_deg, v.pitch_deg) for v in recording.probe_sequences[0].views]
+    tracemalloc.start()
+    build_operator(K, d, (480, 640), rig, 64)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    estimate, _ = operator_bytes(K, d, (480, 640), rig, 64)
+    assert peak <= estimate <= 1.5 * peak, (peak, estimate)  # measured 122 vs 138 MB
+
+
+@pytest.mark.parametrize("size", [(8192, 4096), (100000, 50000)])
+def test_a_map_that_cannot_fit_is_refused_before_any_frame_is_read(recording,
+                                                                   probe_calibration, size):
+    import time
+
+    from ar_relight.capture.probe import check_capture
+    from ar_relight.core.errors import ParameterError
+
+    t0 = time.perf_counter()
+    with pytest.raises(ParameterError, match=rf"^height: a {size[0]}x{size[1]} map from 12 "
+                                             r"views of 640x480 frames needs about [\d,.]+ "
+                                             r"GiB .*more than 80% of the [\d,.]+ GiB "
+                                             r"available"):
+        check_capture(probe_calibration, recording.probe_sequences[0], size[1])
+    # Geometry only, on a coarse grid, and one frame decoded for its size.
+    assert time.perf_counter() - t0 < 0.5
+    assert check_capture(probe_calibration, recording.probe_sequences[0], 64) > 0
+
+
+@pytest.mark.parametrize("value", [-1.0, 1.5, float("nan"), True, "0.1"])
+def test_max_hole_fraction_outside_0_1_is_named(probe_calibration, probe_response, value):
+    from ar_relight.core.errors import ParameterError
+
+    with pytest.raises(ParameterError, match=rf"^max_hole_fraction: must be a finite number "
+                                             rf">= 0.0 and <= 1.0, got {re.escape(repr(value))}"):
+        ProbeCapture(probe_calibration, probe_response, 32, max_hole_fraction=value)
+    with pytest.raises(ParameterError, match=r"^max_hole_fraction: "):
+        build_operator(probe_calibration.camera_matrix, probe_calibration.dist_coeffs,
+                       (480, 640), [(0.0, 0.0)], 16, max_hole_fraction=value)
+    with pytest.raises(ParameterError, match=r"^height: must be an integer >= 8, got 4"):
+        ProbeCapture(probe_calibration, probe_response, 4)
+
+
+def test_frames_of_another_size_than_the_calibration_are_refused(probe_calibration,
+                                                                 probe_response, recording):
+    import dataclasses
+
+    from ar_relight.capture.probe import check_capture
+
+    small = dataclasses.replace(probe_calibration, width=320, height=240)
+    f = np.full((480, 640, 3), 100, np.uint8)
+    cap = ProbeCapture(small, probe_response, 16, max_hole_fraction=1.0)
+    words = r"tabletop_default_probe\.yml: made for 320x240 images, but the frames of .* are " \
+            r"640x480"
+    with pytest.raises(InputError, match=words):
+        cap.capture([make_bracket([f, f], [0.001, 0.01])])
+    with pytest.raises(InputError, match=words):
+        check_capture(small, recording.probe_sequences[0], 16)
+
+
+def test_empty_views_are_reported_and_all_black_is_refused(probe_brackets, probe_response,
+                                                           probe_calibration, caplog):
+    import dataclasses
+
+    views = list(probe_brackets["seq_000"])
+    cap = ProbeCapture(probe_calibration, probe_response, 32)
+    black = [dataclasses.replace(b, frames=np.zeros_like(b.frames)) for b in views]
+    with caplog.at_level(logging.WARNING, logger="ar_relight.capture.probe"):
+        res = cap.capture(views[:5] + [black[5]] + views[6:], "seq_b")
+    assert res.stats["empty_views"] == [{"view": 5, "file": views[5].files[0],
+                                         "kind": "black"}]
+    assert "view 5" in caplog.text and "black in every exposure" in caplog.text
+    assert cap.capture(views).stats["empty_views"] == []
+    with pytest.raises(InputError, match=r"^seq_b: all 12 views are black \(levels <= 2\) in "
+                                         r"every exposure"):
+        cap.capture(black, "seq_b")
+    # Every view clipped is a lower bound everywhere: made, flagged, not refused.
+    white = [dataclasses.replace(b, frames=np.full_like(b.frames, 255)) for b in views]
+    res = cap.capture(white)
+    assert {e["kind"] for e in res.stats["empty_views"]} == {"clipped"}
+    assert res.lower_bound.all() and res.stats["lower_bound_power_fraction"] == 1.0
+
+
+def test_power_in_pixels_clipped_in_every_exposure_is_said(probe_brackets, probe_response,
+                                                           probe_calibration, caplog):
+    """A lamp clipped in every exposure: its pixels' share of the map's power (a lower
+    bound) is in the stats and the log, equal to the share computed from the map."""
+    import dataclasses
+
+    from ar_relight.core.equirect import REC709_LUMINANCE, pixel_solid_angles
+
+    views = list(probe_brackets["seq_000"])
+    frames = views[4].frames.copy()
+    frames[:, 200:216, 300:316] = 255  # a bare bulb: 255 from 1/8000 s to 1/2 s
+    views[4] = dataclasses.replace(views[4], frames=frames)
+    cap = ProbeCapture(probe_calibration, probe_response, 64)
+    with caplog.at_level(logging.WARNING, logger="ar_relight.capture.probe"):
+        res = cap.capture(views)
+    power = (res.env @ REC709_LUMINANCE) * pixel_solid_angles(64)
+    share = power[res.lower_bound].sum() / power.sum()
+    assert res.lower_bound.any() and 0.05 < share < 1
+    assert res.stats["lower_bound_power_fraction"] == pytest.approx(share, rel=1e-6)
+    assert f"holds {100 * share:.1f}% of the map's power as a lower bound" in caplog.text

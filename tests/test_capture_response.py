@@ -90,3 +90,27 @@ def test_a_single_exposure_time_cannot_fix_a_response():
 def test_inverse_response_rejects_bad_tables():
     with pytest.raises(InputError, match=r"\(256, 3\)"):
         InverseResponse(np.zeros((10, 3)))
+
+
+def test_a_source_clipped_in_every_exposure_does_not_break_the_solve():
+    """A bare bulb metered for the room reads 255 from the shortest exposure to the longest:
+    its flat patches give their radiance no equation. Kept out of the solve, they leave it
+    regular; the merge then flags the bulb as a lower bound."""
+    from test_capture_merge import CURVE, TIMES, _tiles, expose
+
+    from ar_relight.capture import merge_bracket
+
+    rad = _tiles()
+    rad[100:124, 60:84] = 1e6  # X = 125 x full well at 1/8000 s
+    b = make_bracket([expose(rad, t) for t in TIMES], TIMES)
+    r = recover_response([b])
+    assert np.all(np.isfinite(r.table)) and np.all(np.diff(r.table[1:], axis=0) > 0)
+    true = CURVE.inverse_table()
+    # As for the stand-in's probe (above): the 3-stop wiggle sets the max, 3 %.
+    assert np.abs(r.table[WELL] / true[WELL] - 1).max() <= 0.03
+    assert min(r.info["unconstraining_samples"]) > 0  # the bulb's samples, left out
+    m = merge_bracket(b.frames, b.times, r.table, check_motion=False)
+    bulb = (slice(102, 122), slice(62, 82))  # inside the block, away from its edges
+    assert np.all(m.clipped[bulb] == 1.0)
+    # f^-1(255) / t_min = 1 / t_min, to float32 rounding.
+    np.testing.assert_allclose(m.radiance[bulb], 1 / TIMES[0], rtol=2 ** -23)

@@ -133,3 +133,26 @@ def test_an_integer_map_is_levels_not_radiance():
     for dtype in (np.float16, np.float32, np.float64):
         out = check_envmap(np.ones((4, 8, 3), dtype))
         assert out.dtype == np.float32 and np.all(out == 1)
+
+
+def test_maps_other_tools_write_are_read_and_broken_ones_named(tmp_path, capfd):
+    """read_envmap reads what core.imageio reads (alpha, half floats, mixed pixel types) and
+    refuses a truncated file of either format on one line, naming it."""
+    import OpenEXR
+
+    env = np.full((16, 32, 3), 0.25, np.float32)
+    env[3, 5] = [8.0, 4.0, 2.0]
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    planes = {c: np.ascontiguousarray(env[..., i].astype(np.float16)) for i, c in enumerate("RGB")}
+    planes["A"] = np.ones((16, 32), np.float32)  # alpha float, colour half: mixed types
+    with OpenEXR.File(header, planes) as f:
+        f.write(str(tmp_path / "rgba.exr"))
+    np.testing.assert_array_equal(read_envmap(tmp_path / "rgba.exr"), env)  # exact in half
+    for suffix in (".exr", ".hdr"):
+        write_envmap(tmp_path / f"full{suffix}", env * 3)
+        data = (tmp_path / f"full{suffix}").read_bytes()
+        (tmp_path / f"cut{suffix}").write_bytes(data[: len(data) * 2 // 3])
+        capfd.readouterr()
+        with pytest.raises(InputError, match=rf"cut\{suffix}: .*truncated"):
+            read_envmap(tmp_path / f"cut{suffix}")
+        assert capfd.readouterr() == ("", "")

@@ -13,7 +13,10 @@ clipped lamp also lands), and 1 over 16..240. Where no exposure has weight:
 
 So every output is finite and non-negative. Frames that moved between exposures are found
 by comparing each frame's radiance with its accepted neighbour's on a subsampled grid, and
-left out of the merge (counted in the result).
+left out of the merge (counted in the result). Exposure times that contradict the frames'
+brightness (a mislabelled frame, or a bracket whose frames all carry one time) would scale
+the radiance wrongly without a trace, so they are refused, naming the frame
+(:func:`consistent_frames`).
 
 The merge runs in one pass per view (table lookups, weighted sum, and an r x r box average
 when the consumer needs less resolution; averaging *radiance* after the per-pixel merge is
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ar_relight.core.errors import InputError
 from ar_relight.core.validate import check_array
 
 log = logging.getLogger(__name__)
@@ -48,6 +52,11 @@ _EDGE_LEVELS = 24
 _EDGE_STEP = 2
 _CHECK_STRIDE = 8
 _CHECK_MIN_PIXELS = 30
+# Exposure check: neighbouring frames' radiance (f^-1(Z) / t) over pixel-channels at levels
+# 24..230 in both must agree in the median within a factor 1.5. Measured on the 24 stand-in
+# views with their stored response: at most 1.5 % apart (median 0.2 %); a time off by one
+# stop is a factor 2, a bracket labelled with one time a factor 8 per 3-stop step.
+_TIME_TOLERANCE_LN = float(np.log(1.5))
 
 
 def merge_window(z):
@@ -145,30 +154,98 @@ def _edge(f, y, x):
     return (np.abs(at(0, g) - at(0, -g)) + np.abs(at(g, 0) - at(-g, 0))) >= _EDGE_LEVELS
 
 
-def consistent_frames(frames, times, table):
-    """Which frames of a bracket agree with each other (did not move between exposures).
+def _exposure_offsets(ln_r, good):
+    """How much brighter each frame is than its exposure time says, against its neighbours.
 
-    Starting from the frame with the most well-exposed pixels, each frame is compared with
-    its nearest accepted frame in exposure order on a grid of every 8th pixel, at edges
-    only (see the constants above); it is accepted when at most 10 % of the compared
-    pixel-channels disagree. Pairs with fewer than 30 comparable pixels (a dark frame of a
-    view without lamps) cannot be judged and are kept: such a frame carries almost no
-    weight in the merge.
+    Neighbouring frames (in exposure order) with at least 30 pixel-channels well exposed in
+    both are compared by the median of their ln radiance difference; chained, those steps
+    give each frame's ln offset, taken relative to the median frame of its chain (a scale
+    common to every time cannot be seen in the frames).
+
+    Returns
+    -------
+    offsets : (E,) float64, ln of (brightness / time), relative; 0 where unjudged.
+    steps : list of (i, step, count): the compared pairs (i, i + 1).
+    """
+    offsets, chain, steps = np.zeros(len(ln_r)), np.zeros(len(ln_r), int), []
+    for i in range(len(ln_r) - 1):
+        both = good[i] & good[i + 1]
+        chain[i + 1] = chain[i]
+        if both.sum() < _CHECK_MIN_PIXELS:
+            chain[i + 1] += 1
+            continue
+        step = float(np.median((ln_r[i + 1] - ln_r[i])[both]))
+        offsets[i + 1] = offsets[i] + step
+        steps.append((i, step, int(both.sum())))
+    for c in np.unique(chain):
+        offsets[chain == c] -= np.median(offsets[chain == c])
+    return offsets, steps
+
+
+def _check_times(ln_r, good, times, files):
+    """Refuse exposure times that contradict the frames' brightness (see
+    :func:`consistent_frames`)."""
+    offsets, steps = _exposure_offsets(ln_r, good)
+    bad = [(i, step, n) for i, step, n in steps if abs(step) > _TIME_TOLERANCE_LN]
+    if not bad:
+        return
+    i, step, n = bad[0]
+    # Of the pair, name the frame further from its chain's consensus.
+    k = i + int(np.argmax(np.abs(offsets[i:i + 2])))
+    j = 2 * i + 1 - k
+    names = files if files is not None else [f"frame {e}" for e in range(len(times))]
+    off = step if k > i else -step  # ln of frame k's brightness over what the times say
+    raise InputError(names[k], f"exposure {times[k]:g} s does not match the frame: against "
+                               f"{names[j]} ({times[j]:g} s) it is {np.exp(off):.3g}x as "
+                               f"bright as the times say (median of {n} pixel-channels; "
+                               f"{np.exp(_TIME_TOLERANCE_LN):g}x allowed), as if taken at "
+                               f"about {times[k] * np.exp(off):.3g} s")
+
+
+def consistent_frames(frames, times, table, files=None):
+    """Which frames of a bracket agree with each other (did not move between exposures),
+    once their exposure times are found to agree with their brightness.
+
+    *Times, refused when wrong*: neighbouring frames in exposure order must be as much
+    brighter than each other as their times say, within a factor 1.5, in the median over
+    pixel-channels well exposed in both (levels 24..230, every 8th pixel). This catches a
+    mislabelled frame and frames with equal times but clearly different brightness (a
+    bracket whose frames all carry one time). A wrong scale common to all times cannot be
+    seen in the frames and is not caught.
+
+    *Motion, left out*: starting from the frame with the most well-exposed pixels, each
+    frame is compared with its nearest accepted frame in exposure order on a grid of every
+    8th pixel, at edges only (see the constants above); it is accepted when at most 10 % of
+    the compared pixel-channels disagree. Pairs with fewer than 30 comparable pixels (a dark
+    frame of a view without lamps) cannot be judged and are kept: such a frame carries
+    almost no weight in the merge.
+
+    Parameters
+    ----------
+    frames : (E, H, W, 3) uint8, sorted by time; times : (E,) float64 seconds, ascending.
+    table : (256, 3) float, the inverse response.
+    files : sequence of str, optional, the frames' names for messages.
 
     Returns
     -------
     active : (E,) bool
     disagreement : (E,) float64, each frame's fraction (0 for the anchor and unjudged).
+
+    Raises
+    ------
+    InputError
+        Naming the frame whose time contradicts its brightness, with both numbers.
     """
     g = _EDGE_STEP
     h, w = frames.shape[1:3]
     y = np.arange(g, h - g, _CHECK_STRIDE)[:, None]
     x = np.arange(g, w - g, _CHECK_STRIDE)[None, :]
     sub = frames[:, y, x]
-    edge = np.stack([_edge(f, y, x) for f in frames])
     good = (sub >= _CHECK_LEVELS[0]) & (sub <= _CHECK_LEVELS[1])
     ln_table = np.log(np.maximum(table, 1e-12))
     ln_r = ln_table[sub, np.arange(3)] - np.log(times)[:, None, None, None]
+    _check_times(ln_r, good, np.asarray(times, np.float64), files)
+    edge = np.stack([_edge(f, y, x) for f in frames])
     anchor = int(np.argmax(((sub >= 16) & (sub <= 240)).sum(axis=(1, 2, 3))))
     active = np.zeros(len(frames), bool)
     active[anchor] = True

@@ -24,6 +24,7 @@ import numpy as np
 from ar_relight.core.camera import project_rays, rig_rotation
 from ar_relight.core.equirect import pixel_solid_angles, uv_to_direction
 from ar_relight.core.errors import InputError
+from ar_relight.core.validate import check_number
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,21 @@ FEATHER = 0.15
 _MAX_OFF_AXIS_DEG = 75.0
 #: Unseen share of the sphere above which a capture is refused rather than filled.
 MAX_HOLE_FRACTION = 0.02
+# Peak memory of build_operator, measured with tracemalloc on the stand-in's 12-view rig at
+# heights 32..256 (872 B per sub-sample, coverage 2.87) and on 4- and 24-view rigs: about
+# 50 B per sub-sample (directions, weights, rows) plus about 290 B per view that sees it
+# (its four bilinear COO entries, their concatenation and the CSR conversion), and some
+# 8-12 MB whatever the size (small tables, SciPy's own). Rounded up.
+_BUILD_BYTES_PER_SUBSAMPLE = 64
+_BUILD_BYTES_PER_SEEN = 300
+_BUILD_BYTES_FIXED = 16 * 2**20
+# Height of the coarse grid on which the views' coverage is counted for the estimate.
+_COVERAGE_HEIGHT = 8
+
+
+def check_max_hole_fraction(value):
+    """``max_hole_fraction``: a share of the sphere, 0..1 (ParameterError otherwise)."""
+    return check_number(value, "max_hole_fraction", 0.0, 1.0)
 
 
 def choose_reduce(fx, frame_shape, height):
@@ -152,6 +168,50 @@ def _fill_holes(a, holes, height):
     return a
 
 
+def _subsamples(height):
+    """Sub-samples of every map pixel: directions (n, 3) float64, solid-angle weights (n,)
+    float64 (~ sin theta) and the map pixel each belongs to (n,) int64, n = 2 H^2 s^2."""
+    w_map = 2 * height
+    s = SUBSAMPLES
+    offsets = (np.arange(s) + 0.5) / s
+    u = (np.arange(w_map)[:, None] + offsets[None, :]).ravel() / w_map
+    v = (np.arange(height)[:, None] + offsets[None, :]).ravel() / height
+    d = uv_to_direction(u[None, :], v[:, None]).reshape(-1, 3)  # (H s, W s) sub-samples
+    weight = np.repeat(np.sin(np.pi * v), w_map * s)  # solid angle within a pixel ~ sin(theta)
+    sub_row = (np.arange(height * s)[:, None] // s * w_map
+               + np.arange(w_map * s)[None, :] // s).ravel()
+    return d, weight, sub_row
+
+
+def view_coverage(K, dist, frame_shape, rig_deg):
+    """How many views see a sub-sample, on average over the sphere's sub-samples (float):
+    what the operator's size scales with. Counted on a coarse map (milliseconds)."""
+    K = np.asarray(K, np.float64)
+    d, weight, _ = _subsamples(_COVERAGE_HEIGHT)
+    seen = 0
+    for k, (yaw, pitch) in enumerate(rig_deg):
+        rows, _, _ = _view_entries(k, d, weight, rig_rotation(yaw, pitch), K, dist,
+                                   frame_shape, 1, frame_shape)
+        seen += rows.size // 4  # four bilinear entries per sub-sample seen
+    return seen / len(d)
+
+
+def operator_bytes(K, dist, frame_shape, rig_deg, height):
+    """Memory :func:`build_operator` needs, from the geometry alone (no map-sized array is
+    made, so any ``height`` is estimated in milliseconds).
+
+    Returns
+    -------
+    peak : int, bytes at the peak of the build.
+    kept : int, bytes of the finished operator (an upper bound: every bilinear entry kept).
+    """
+    n_sub = 2 * int(height) ** 2 * SUBSAMPLES ** 2
+    seen = view_coverage(K, dist, frame_shape, rig_deg) * n_sub
+    peak = _BUILD_BYTES_FIXED + n_sub * _BUILD_BYTES_PER_SUBSAMPLE + seen * _BUILD_BYTES_PER_SEEN
+    kept = 4 * seen * 8 + 2 * int(height) ** 2 * 8  # float32 + int32 per entry, row starts
+    return int(peak), int(kept)
+
+
 def build_operator(K, dist, frame_shape, rig_deg, height, reduce=None,
                    max_hole_fraction=MAX_HOLE_FRACTION, where="probe sequence"):
     """Build the sparse reprojection operator for one camera, rig and map size.
@@ -164,29 +224,28 @@ def build_operator(K, dist, frame_shape, rig_deg, height, reduce=None,
     height : int, map height H (width 2H).
     reduce : int, optional, box-average factor of the merged views (default
         :func:`choose_reduce`).
-    max_hole_fraction : float, unseen share of the sphere above which to refuse.
+    max_hole_fraction : float in 0..1, unseen share of the sphere above which to refuse.
     where : str, named in errors (the sequence or manifest).
+
+    Memory: see :func:`operator_bytes` (the caller checks it against what is available,
+    ``capture.probe.check_memory``, before anything map-sized is made).
 
     Raises
     ------
+    ParameterError
+        ``max_hole_fraction`` outside 0..1.
     InputError
         When the rig leaves more than ``max_hole_fraction`` of the sphere unseen.
     """
     import scipy.sparse as sp
 
+    max_hole_fraction = check_max_hole_fraction(max_hole_fraction)
     K = np.asarray(K, np.float64)
     if reduce is None:
         reduce = choose_reduce(K[0, 0], frame_shape, height)
     view_shape = (frame_shape[0] // reduce, frame_shape[1] // reduce)
     w_map = 2 * height
-    s = SUBSAMPLES
-    offsets = (np.arange(s) + 0.5) / s
-    u = (np.arange(w_map)[:, None] + offsets[None, :]).ravel() / w_map
-    v = (np.arange(height)[:, None] + offsets[None, :]).ravel() / height
-    d = uv_to_direction(u[None, :], v[:, None]).reshape(-1, 3)  # (H s, W s) sub-samples
-    weight = np.repeat(np.sin(np.pi * v), w_map * s)  # solid angle within a pixel ~ sin(theta)
-    sub_row = (np.arange(height * s)[:, None] // s * w_map
-               + np.arange(w_map * s)[None, :] // s).ravel()
+    d, weight, sub_row = _subsamples(height)
     rows, cols, vals = [], [], []
     for k, (yaw, pitch) in enumerate(rig_deg):
         r_, c_, v_ = _view_entries(k, d, weight, rig_rotation(yaw, pitch), K, dist,

@@ -147,11 +147,22 @@ def response_samples(brackets, n=6000, seed=0):
     return out, times
 
 
+def _constraining(z):
+    """(N,) bool: samples with at least two levels inside the solve's range. A sample
+    clipped (or black) in every exposure but one gives its own radiance one equation and the
+    curve none; clipped in every exposure (a lamp, the sun), it would give its unknown no
+    equation at all and make the system singular."""
+    inside = (z >= _SOLVE_RANGE[0]) & (z <= _SOLVE_RANGE[1])
+    return inside.sum(axis=1) >= 2
+
+
 def _solve_debevec(z, times, smoothness):
-    """ln f^-1 (256,) for one channel from samples (N, E) uint8 (up to an additive constant)."""
+    """ln f^-1 (256,) for one channel from samples (N, E) uint8 (up to an additive constant).
+    Only samples that constrain the curve (:func:`_constraining`) enter the system."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
 
+    z = z[_constraining(z)]
     n, e = z.shape
     zi = z.ravel().astype(np.int64)
     ii = np.repeat(np.arange(n), e)
@@ -172,6 +183,22 @@ def _solve_debevec(z, times, smoothness):
     b = np.r_[w * ln_t, np.zeros(k.size), 0.0]
     # Normal equations: (256 + N) unknowns, sparse apart from the 256 x 256 curve block.
     return spsolve((a.T @ a).tocsc(), a.T @ b)[:LEVELS]
+
+
+def _check_constraining(z, where):
+    """Enough samples per channel must see two exposures inside the solve's range; the rest
+    (clipped or black in every exposure but one) are logged and kept out of the solve."""
+    for c, s in enumerate(z):
+        ok = _constraining(s)
+        if ok.sum() < 100:
+            raise InputError(where, f"only {int(ok.sum())} flat samples in channel "
+                                    f"{'RGB'[c]} are well exposed in two or more exposures; "
+                                    "the bracket cannot fix a response (add exposures "
+                                    "between its shortest and longest)")
+        if not ok.all():
+            log.info("response: channel %s: %d of %d samples are clipped or black in all but "
+                     "at most one exposure and are kept out of the solve", "RGB"[c],
+                     int((~ok).sum()), len(s))
 
 
 def _opencv_tiles(samples):
@@ -275,13 +302,18 @@ def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOT
         brackets = [replace(b, frames=np.stack([cv2.blur(f, (blur, blur)) for f in b.frames]))
                     for b in brackets]
     z, times = response_samples(brackets, samples, seed)
+    _check_constraining(z, brackets[0].files[0])
     if method == "debevec":
         g = np.stack([_solve_debevec(z[c], times, smoothness) for c in range(3)])
     else:
         g = _opencv(z, times, method.removeprefix("opencv-"))
+    if not np.all(np.isfinite(g)):
+        raise InputError(brackets[0].files[0], f"response recovery ({method}) found no "
+                                               "curve: its samples do not constrain one")
     table = np.empty((LEVELS, 3))
     info = {"method": method, "views": len(brackets), "exposures": len(times), "blur": blur,
-            "samples": [len(s) for s in z], "seed": seed}
+            "samples": [len(s) for s in z], "seed": seed,
+            "unconstraining_samples": [int((~_constraining(s)).sum()) for s in z]}
     misfit = []
     for c in range(3):
         x_clip, wrong, pairs = _clip_scale(g[c], z[c], times)

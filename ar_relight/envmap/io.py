@@ -12,7 +12,7 @@ import numpy as np
 
 from ar_relight.core.equirect import check_envmap
 from ar_relight.core.errors import InputError, ParameterError
-from ar_relight.core.imageio import read_exr, read_hdr, write_exr, write_hdr
+from ar_relight.core.imageio import read_hdr_image, write_exr, write_hdr
 from ar_relight.core.validate import check_array
 
 log = logging.getLogger(__name__)
@@ -76,18 +76,17 @@ def read_envmap(path, repair=False):
     Raises
     ------
     InputError
-        Naming the file: unknown suffix, missing or unreadable file, W != 2H (with the actual
-        shape), or NaN/Inf/negative pixels without ``repair`` (with their counts).
+        Naming the file: unknown suffix, missing, empty, truncated or unreadable file (see
+        :func:`ar_relight.core.imageio.read_hdr_image`: what other tools add, alpha, half
+        floats, layers, is read or left out, not refused), W != 2H (with the actual shape),
+        or NaN/Inf/negative pixels without ``repair`` (with their counts).
     """
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix == ".exr":
-        env = read_exr(path)
-    elif suffix == ".hdr":
-        env = read_hdr(path)
-    else:
+    if suffix not in ACCEPTED_SUFFIXES:
         raise InputError(path, f"unknown environment map type {suffix!r} (accepted: "
                                f"{', '.join(ACCEPTED_SUFFIXES)})")
+    env = read_hdr_image(path)  # any EXR pixel type, alpha and layers left out (logged)
     h, w = env.shape[:2]
     if w != 2 * h:
         raise InputError(path, f"an equirectangular map must be twice as wide as high "
