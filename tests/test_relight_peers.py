@@ -414,7 +414,8 @@ def test_truncation_and_sizes(ball_over_plane, ball_vis):
     assert np.diff(few.transfer.tocsr().indptr).max() <= 64
     assert few.nbytes < ng.nbytes
     idx, vals = ng.lighting(env, k=10)
-    assert idx.shape == (10,) and vals.shape == (10, 3) and vals.dtype == np.float32
+    # float64: a float32 map's coefficients can exceed float32 (4 pi x 3.4e38).
+    assert idx.shape == (10,) and vals.shape == (10, 3) and vals.dtype == np.float64
     lum = np.abs(ng.lighting_coefficients(env) @ [0.2126, 0.7152, 0.0722])
     assert np.isclose(np.abs(vals @ [0.2126, 0.7152, 0.0722]).min(), np.sort(lum)[-10],
                       rtol=1e-6)

@@ -506,9 +506,10 @@ def test_port_in_use_is_an_input_error():
 
 
 def test_address_of_another_machine_is_a_host_error():
-    v = WebViewer(host="192.0.2.1", port=0)  # TEST-NET-1: no interface of this machine
+    # TEST-NET-1: no interface of this machine. Refused when the viewer is made, before a
+    # session's set-up, not when it starts.
     with pytest.raises(ParameterError) as e:
-        v.start()
+        WebViewer(host="192.0.2.1", port=0)
     assert e.value.what == "host" and "192.0.2.1" in str(e.value)
 
 

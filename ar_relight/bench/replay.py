@@ -8,6 +8,8 @@ whole loop, per-stage median and p95, and the lighting-change latency.
 """
 
 import json
+import math
+import numbers
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +24,26 @@ from ar_relight.tracking.pose import rotation_error_deg, translation_error_m
 # Truth shadow images store radiance-with / radiance-without as 0..255; below this the table
 # is shadowed (2 %: above the 8-bit step and the path tracer's noise in that ratio).
 SHADOW_PIXEL_RATIO = 0.98
+
+
+def finite_json(value):
+    """A copy of ``value`` that strict JSON holds: every NaN or infinite number becomes None
+    (JSON's null: "no value"), NumPy numbers and arrays become Python ones. A ratio over an
+    empty or black region has no value; it must not reach a file as ``NaN``, which is not
+    JSON and which many readers refuse."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    if hasattr(value, "tolist"):
+        return finite_json(value.tolist())
+    return value
 
 
 def read_truth(recording):
@@ -52,6 +74,11 @@ def pose_errors(rows, truth):
 
 def _luminance(rgb):
     return rgb @ REC709_LUMINANCE.astype(np.float32)
+
+
+def _ratio(num, den):
+    """num / den as a float, None when the truth it is relative to is black (den 0)."""
+    return float(num) / float(den) if den > 0 else None
 
 
 def composite_errors(kept, truth, recording, radiometry, frames_rgb):
@@ -89,14 +116,15 @@ def composite_errors(kept, truth, recording, radiometry, frames_rgb):
             if not m.any():
                 continue
             denom = float(np.sqrt(np.mean(lt[m] ** 2)))
-            row[f"{name}_rel_rms"] = float(np.sqrt(np.mean((lo[m] - lt[m]) ** 2))) / denom
+            row[f"{name}_rel_rms"] = _ratio(np.sqrt(np.mean((lo[m] - lt[m]) ** 2)), denom)
             row[f"{name}_levels"] = float(np.abs(ours[m].astype(int) - ref[m]).mean())
             # The truth is path-traced at 16 spp: its noise dominates the RMS; the bias of
             # the mean is what the relighting gets right or wrong.
-            row[f"{name}_mean_rel"] = float(lo[m].mean() / lt[m].mean() - 1.0)
+            mean_ratio = _ratio(lo[m].mean(), lt[m].mean())
+            row[f"{name}_mean_rel"] = None if mean_ratio is None else mean_ratio - 1.0
             if name == "shadow":
-                row["shadow_bare_rel_rms"] = float(np.sqrt(np.mean((lb[m] - lt[m]) ** 2))) \
-                    / denom
+                row["shadow_bare_rel_rms"] = _ratio(np.sqrt(np.mean((lb[m] - lt[m]) ** 2)),
+                                                    denom)
                 row["shadow_bare_levels"] = float(np.abs(bare[m].astype(int) - ref[m]).mean())
         out.append(row)
     return out
@@ -104,7 +132,8 @@ def composite_errors(kept, truth, recording, radiometry, frames_rgb):
 
 def evaluate(replay, result):
     """Pose and composite errors of a finished replay (``pipeline.Replay`` and its result);
-    None without truth. Adds ``pose_errors`` to ``result.summary`` for the report."""
+    None without truth. Adds ``pose_errors`` to ``result.summary`` for the report. Every
+    number is finite or None (:func:`finite_json`), ready for ``truth_errors.json``."""
     import cv2
 
     truth = read_truth(replay.rec)
@@ -135,10 +164,10 @@ def evaluate(replay, result):
     ev["composites"] = rows
     for key in ("object_rel_rms", "object_levels", "object_mean_rel", "shadow_rel_rms",
                 "shadow_levels", "shadow_mean_rel", "shadow_bare_rel_rms", "shadow_bare_levels"):
-        vals = [r[key] for r in rows if key in r]
+        vals = [r[key] for r in rows if r.get(key) is not None and math.isfinite(r[key])]
         if vals:
             ev[f"{key}_median"] = float(np.median(vals))
-    return ev
+    return finite_json(ev)
 
 
 def truth_frames(recording):
@@ -203,4 +232,4 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
              f"{len(replay.vertices):,} vertices; setup {replay.setup_s:.1f} s (once)."]
     columns = [("stage", "stage", "{}"), ("median ms", "median_ms", "{:.2f}"),
                ("p95 ms", "p95_ms", "{:.2f}")]
-    return write_report(out_dir, "replay", rows, columns, meta, notes)
+    return write_report(out_dir, "replay", finite_json(rows), columns, finite_json(meta), notes)

@@ -40,7 +40,7 @@ _BUFFER_ENTRIES = 262144
 MONITOR_HEIGHT = 128
 
 
-def irradiance(env, normals):
+def irradiance(env, normals, dtype=np.float32):
     """Irradiance at surface normals from an environment map, summed over every pixel.
 
     E(n) = sum_p L_p max(0, n . d_p) Omega_p, with d_p the pixel centre's direction and
@@ -51,9 +51,12 @@ def irradiance(env, normals):
     env : (H, 2H, 3) float array, scene-linear RGB radiance, world frame; finite.
     normals : (K, 3) float array, unit normals, world frame.
 
+    dtype : of the result; the sums are float64 (the monitor keeps them so: a map near
+        float32's largest value has an irradiance beyond it).
+
     Returns
     -------
-    (K, 3) float32, irradiance in the map's relative units (radiance x sr), RGB.
+    (K, 3) ``dtype``, irradiance in the map's relative units (radiance x sr), RGB.
     """
     env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
     normals = check_array("normals", normals, (None, 3), finite=True).astype(np.float64)
@@ -70,7 +73,7 @@ def irradiance(env, normals):
         np.matmul(normals, dirs[:, start:stop], out=cos)
         np.maximum(cos, 0.0, out=cos)
         out += cos @ power[start:stop]
-    return out.astype(np.float32)
+    return out.astype(dtype)
 
 
 def fibonacci_normals(k=256):
@@ -180,8 +183,7 @@ class LightMonitor:
         self._reference_y = None  # (height, its irradiance luminance at that height)
 
     def _luminance(self, env, h):
-        e = irradiance(downsample_area(env, h), self.normals)
-        return e.astype(np.float64) @ REC709_LUMINANCE
+        return irradiance(downsample_area(env, h), self.normals, np.float64) @ REC709_LUMINANCE
 
     def change(self, previous, current):
         """Compare two maps.

@@ -18,9 +18,17 @@ sub-pixel's power lands in exactly one texel, wherever it is: a lamp smaller tha
 its power, and a sun moving across texel borders moves its power, it does not flicker.
 The footprints (pixel, texel, weight) depend only on the geometry; they are built once per
 :class:`LightingGrid` and each change of light is one pass over them.
+
+*Sizes*: footprints and lighting grow with the G² rows times the N² texels (and the footprints
+with env_height² too). The memory a set-up needs is estimated from its settings alone
+(:func:`check_grid_memory`, microseconds) and a set-up that cannot fit is refused, naming the
+setting with the memory needed and available, before any normal or array exists.
+*Range*: any finite map is integrated; one bright enough to overflow float32 sums is scaled
+by a power of two first (:mod:`ar_relight.lighting.power`, :attr:`Lighting.scale`).
 """
 
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -39,7 +47,7 @@ from ar_relight.core.params import Param
 from ar_relight.core.sphere_map import MIN_GRID, encode, grid_normals
 from ar_relight.core.validate import check_array
 from ar_relight.envmap.resample import downsample_area
-from ar_relight.lighting.kernels import footprint_kernels, lighting_kernels, truncate_kernel
+from ar_relight.lighting.power import scaled_map
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +67,146 @@ DEFAULT_GRID = GRID.default
 DEFAULT_RES = RES.default
 DEFAULT_ENV_HEIGHT = ENV_HEIGHT.default
 DEFAULT_SUBSAMPLES = SUBSAMPLES.default
+
+# Memory is estimated from the settings alone, before anything is allocated, and a set-up that
+# cannot fit is refused at once (as ``prt.mesh`` does): above this share of what is available.
+MEMORY_SHARE = 0.8
+
+
+def footprint_entries(res, env_height, subsamples):
+    """Upper estimate of one normal's footprint entries: about one per pixel above its horizon
+    (h² of the 2h²) times the texels a pixel's sub-pixels reach, (1 + N/h)², at most
+    subsamples², plus 10 % for the pixels across the horizon. Measured: 0.68..0.93 of it over
+    N 2..256, h 2..128, subsamples 1..8 (at most 14,161 of 18,022 at the defaults)."""
+    return 1.1 * env_height**2 * min(subsamples**2, (1 + res / env_height) ** 2)
+
+
+def grid_rows(grid, charts=CHARTS):
+    """Upper bound of a :class:`LightingGrid`'s rows without building its normals: G² in one
+    chart; in two, the cells that reach each chart, G² + 8G plus rounding (at most G² + 10G,
+    counted for G = 2..1000) and never more than 2G²."""
+    return grid * grid if charts == 1 else min(2 * grid * grid, grid * grid + 10 * grid)
+
+
+def lighting_bytes(n_normals, res, env_height, subsamples, lightings=1):
+    """Peak bytes of the lighting of ``n_normals`` normals, by part (and ``total``).
+
+    ``tables``: the sub-pixel directions and solid angles; ``setup``: normals, frames and
+    offsets per normal; ``footprints``: the lists kept (16-bit indices where they fit);
+    ``lighting``: ``lightings`` coefficient arrays (K, N², 3) float32. The footprints are
+    built as int32 lists and then copied, so the peak is the larger of that build and the
+    footprints kept with their lightings.
+    """
+    entries = n_normals * footprint_entries(res, env_height, subsamples)
+    index_bytes = (2 if 2 * env_height**2 <= 1 << 16 else 4) + (2 if res * res <= 1 << 16
+                                                                else 4)
+    parts = {"tables": 2 * (env_height * subsamples) ** 2 * 96,  # float64 twice, float32 once
+             "setup": n_normals * 192,
+             "footprints": entries * (index_bytes + 4),
+             "lighting": n_normals * res * res * 12 * lightings}
+    build = entries * 12 + parts["footprints"]
+    parts["total"] = parts["tables"] + parts["setup"] + max(
+        build, parts["footprints"] + parts["lighting"])
+    return parts
+
+
+def _meminfo_available():
+    """MemAvailable of /proc/meminfo (free plus reclaimable cache) in bytes, or None."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _cgroup_room():
+    """What the process's cgroup (v2) still allows, in bytes, or None without a limit."""
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
+            limit = f.read().strip()
+        with open("/sys/fs/cgroup/memory.current") as f:
+            used = int(f.read())
+        return None if limit == "max" else int(limit) - used
+    except (OSError, ValueError):
+        return None
+
+
+def available_memory():
+    """Bytes this process can still allocate, or None when unknown: the kernel's estimate
+    of available memory, or less where a cgroup limits the process."""
+    avail, room = _meminfo_available(), _cgroup_room()
+    if avail is None or room is None:
+        return avail if room is None else max(room, 0)
+    return max(min(avail, room), 0)
+
+
+def _gib(n):
+    return f"{n / 2**30:,.1f} GiB"
+
+
+def _refuse_if_too_big(given, defaults, need, label):
+    """Raise ParameterError when ``need(given)`` bytes exceed :data:`MEMORY_SHARE` of the
+    available memory. It names the first setting of ``given`` (in order) that alone, at its
+    default, would make it fit, else the first; returns the bytes needed."""
+    total, avail = need(given), available_memory()
+    if avail is None or total <= MEMORY_SHARE * avail:
+        return total
+    fits = [k for k in given if given[k] > defaults[k] and
+            need({**given, k: defaults[k]}) <= MEMORY_SHARE * avail]
+    what = fits[0] if fits else next(iter(given))
+    settings = ", ".join(f"{k} {v}" for k, v in given.items())
+    raise ParameterError(what, f"{given[what]} would need about {_gib(total)} of memory for "
+                               f"the {label} ({settings}), more than {MEMORY_SHARE:.0%} of the "
+                               f"{_gib(avail)} available; use a smaller {what} (default "
+                               f"{defaults[what]})")
+
+
+def check_grid_memory(grid, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,
+                      subsamples=DEFAULT_SUBSAMPLES, charts=CHARTS, n_extra=0, lightings=2,
+                      extra_bytes=0):
+    """Refuse a :class:`LightingGrid` that cannot fit in memory, from its settings alone: no
+    normal, footprint or array is made (microseconds; callable before any file is read).
+
+    ``lightings``: coefficient arrays alive at once (a ``GridRelighter`` keeps two);
+    ``extra_bytes``: what the caller holds besides (its transfer, say). Returns the bytes
+    needed; raises :class:`ParameterError` naming ``grid`` (or ``env_height``,
+    ``subsamples``, ``res`` when that one alone is what does not fit) with the memory needed
+    and available.
+    """
+    given = {"grid": GRID.check(grid), "env_height": ENV_HEIGHT.check(env_height),
+             "subsamples": SUBSAMPLES.check(subsamples), "res": check_resolution(res)}
+    charts = check_charts(charts)
+    defaults = {"grid": DEFAULT_GRID, "env_height": DEFAULT_ENV_HEIGHT,
+                "subsamples": DEFAULT_SUBSAMPLES, "res": DEFAULT_RES}
+
+    def need(v):
+        rows = grid_rows(v["grid"], charts) + n_extra
+        return lighting_bytes(rows, v["res"], v["env_height"], v["subsamples"],
+                              lightings)["total"] + extra_bytes
+
+    return _refuse_if_too_big(given, defaults, need, f"{charts}-chart lighting grid")
+
+
+def check_normals_memory(n_normals, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,
+                         subsamples=DEFAULT_SUBSAMPLES, extra_bytes=0):
+    """:func:`check_grid_memory` for the lighting of ``n_normals`` given normals (one chunk
+    of exact per-vertex lighting); names ``env_height``, ``subsamples`` or ``res``."""
+    given = {"env_height": ENV_HEIGHT.check(env_height),
+             "subsamples": SUBSAMPLES.check(subsamples), "res": check_resolution(res)}
+    defaults = {"env_height": DEFAULT_ENV_HEIGHT, "subsamples": DEFAULT_SUBSAMPLES,
+                "res": DEFAULT_RES}
+
+    def need(v):
+        return lighting_bytes(n_normals, v["res"], v["env_height"], v["subsamples"])[
+            "total"] + extra_bytes
+
+    return _refuse_if_too_big(given, defaults, need, f"lighting of {n_normals} normals")
 
 
 @dataclass
@@ -100,6 +248,8 @@ def build_footprints(normals, res, env_height, subsamples, charts=CHARTS, frames
     frames = frame(normals, charts) if frames is None else frames
     frames = np.ascontiguousarray(check_array("frames", frames, (len(normals), 3, 3)),
                                   np.float32)
+    from ar_relight.lighting.kernels import footprint_kernels  # numba, when first needed
+
     count, fill = footprint_kernels()
     counts = count(frames, centre, reach, sub_dir, res)
     offsets = np.zeros(len(normals) + 1, np.int64)
@@ -134,6 +284,9 @@ class Lighting:
     # Point sources split off the map (``lighting.sources``), shaded apart: (S, 3) each.
     source_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
     source_power: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    # Everything above is the lighting of the map times this power of two (1 but for maps
+    # bright enough to overflow float32 sums: ``lighting.power``); shading divides by it.
+    scale: float = 1.0
 
     @property
     def extra(self):
@@ -170,6 +323,9 @@ class LightingGrid:
         extra = np.zeros((0, 3)) if extra_normals is None else extra_normals
         self.extra_normals = check_array("extra_normals", np.asarray(extra, np.float64),
                                          (None, 3))
+        # Before the G² normals exist: a grid that cannot fit is refused in microseconds.
+        check_grid_memory(self.grid, self.res, self.env_height, self.subsamples, self.charts,
+                          len(self.extra_normals), lightings=1)
         gn = grid_normals(self.grid)
         u, v = encode(gn)
         l1 = np.abs(u) + np.abs(v)
@@ -203,7 +359,8 @@ class LightingGrid:
 
         Parameters
         ----------
-        env : (H, 2H, 3) float32, scene-linear, world frame; any H (resampled, power kept).
+        env : (H, 2H, 3) float32, scene-linear, world frame; any H (resampled, power kept);
+            any finite values (scaled for headroom, see :attr:`Lighting.scale`).
         out : a previous :class:`Lighting` of this grid whose array is reused (a fresh 50 MB
             array costs more in page faults than the integration itself).
         stages : run integration and Haar as two passes, to time them apart (slower).
@@ -214,6 +371,7 @@ class LightingGrid:
         """
         t = {}
         t0 = time.perf_counter()
+        env, scale = scaled_map(check_envmap(env))
         small = resample_env(env, self.env_height)
         t1 = time.perf_counter()
         t["resample"] = (t1 - t0) * 1e3
@@ -227,7 +385,7 @@ class LightingGrid:
             t["truncate"] = (time.perf_counter() - t3) * 1e3
         self._version += 1
         return Lighting(coef, self.row_of, self.grid, self.res, len(self.extra_normals),
-                        self._version, t)
+                        self._version, t, scale=scale)
 
 
 def check_keep(keep, res, what="keep"):
@@ -262,6 +420,8 @@ def integrate_footprints(footprints, env, res, out, stages=False, timings=None):
     ``timings``; otherwise one fused pass, recorded as ``integrate+haar``.
     """
     fp, timings = footprints, {} if timings is None else timings
+    from ar_relight.lighting.kernels import lighting_kernels
+
     integrate, haar, fused = lighting_kernels()
     t0 = time.perf_counter()
     if stages:
@@ -278,4 +438,6 @@ def integrate_footprints(footprints, env, res, out, stages=False, timings=None):
 def truncate(coef, keep):
     """Zero all but the ``keep`` largest coefficients (by luminance magnitude) of each row of
     (K, M, 3) coefficients, in place."""
+    from ar_relight.lighting.kernels import truncate_kernel
+
     truncate_kernel()(coef, int(keep), REC709_LUMINANCE.astype(np.float32))

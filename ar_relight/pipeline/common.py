@@ -4,7 +4,10 @@ Convention
 ----------
 The object's mesh is in its own frame, metres, Z up, z = 0 its resting plane; it is placed
 with its origin at ``placement`` on the board (world frame, default the board's centre),
-translated only, so its normals (and transfer) hold in the world frame unchanged.
+translated only, so its normals (and transfer) hold in the world frame unchanged. The
+placement must lie within one board diagonal of the board's rectangle (x in [0, W], y in
+[-H, 0]): the board is what the camera tracks, and an object farther from it is drawn where
+a camera looking at the board does not look (:func:`check_placement`).
 """
 
 import contextlib
@@ -21,7 +24,7 @@ import numpy as np
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.validate import check_int, check_number
-from ar_relight.lighting.grid import GRID
+from ar_relight.lighting.grid import GRID, check_grid_memory
 from ar_relight.lighting.sources import SOURCES
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.plane import rests_on_table, support_plane
@@ -35,6 +38,8 @@ log = logging.getLogger(__name__)
 
 # A mesh more than this many board diagonals across is almost surely not in metres.
 MAX_MESH_BOARD_RATIO = 10.0
+# How far from the board (in board diagonals) an object may stand and still be seen with it.
+MAX_PLACEMENT_BOARD_DIAGONALS = 1.0
 
 
 def check_video_size(calibration, width, height, where):
@@ -48,9 +53,32 @@ def check_video_size(calibration, width, height, where):
                                 f"images but the video's frames are {width}x{height}")
 
 
-def place_mesh(mesh, board, placement=None):
-    """The mesh's vertices in the world frame (V, 3) float32, origin at ``placement``."""
+def check_placement(placement, board):
+    """``placement`` (x, y) metres, world frame, or None (the board's centre): refused with
+    ``ParameterError("placement")`` when it lies more than ``MAX_PLACEMENT_BOARD_DIAGONALS``
+    board diagonals from the board's rectangle. Returns it as a tuple of floats (or None)."""
+    if placement is None:
+        return None
+    x, y = (check_number(v, "placement") for v in placement)
     bw, bh = board.size_m
+    # Distance from the point to the rectangle x in [0, W], y in [-H, 0] (0 inside it).
+    dist = math.hypot(max(-x, 0.0, x - bw), max(-bh - y, 0.0, y))
+    diag = math.hypot(bw, bh)
+    if dist > MAX_PLACEMENT_BOARD_DIAGONALS * diag:
+        raise ParameterError("placement", f"({x:g}, {y:g}) m is {dist:.3g} m from the "
+                                          f"{bw:g} x {bh:g} m board (x 0..{bw:g}, y "
+                                          f"-{bh:g}..0); the object must stand within "
+                                          f"{MAX_PLACEMENT_BOARD_DIAGONALS:g} board diagonal "
+                                          f"({MAX_PLACEMENT_BOARD_DIAGONALS * diag:.3g} m) of "
+                                          f"it to be seen with the board that places it")
+    return x, y
+
+
+def place_mesh(mesh, board, placement=None):
+    """The mesh's vertices in the world frame (V, 3) float32, origin at ``placement``
+    (checked by :func:`check_placement`)."""
+    bw, bh = board.size_m
+    placement = check_placement(placement, board)
     xy = (bw / 2, -bh / 2) if placement is None else placement
     extent = float(np.max(np.ptp(mesh.vertices, axis=0)))
     diag = math.hypot(bw, bh)
@@ -78,7 +106,10 @@ class SceneOptions:
 
     Every default is its owner's declaration (the lighting grid's ``GRID``, the source
     split's ``SOURCES``, the tracker's ``HOLD_S``, the renderer's ``SAMPLES``, the capture's
-    ``MAP_HEIGHT``), and every value is checked here, once, before any set-up.
+    ``MAP_HEIGHT``), and every value is checked here, once, before any set-up: a grid that
+    cannot fit in memory too (``check_grid_memory``, at the default transfer resolution the
+    object's precompute uses). The placement is checked against the board once it is known
+    (:func:`check_placement`).
     """
 
     grid: int = GRID.default
@@ -92,6 +123,7 @@ class SceneOptions:
 
     def __post_init__(self):
         self.grid, self.sources = GRID.check(self.grid), SOURCES.check(self.sources)
+        check_grid_memory(self.grid)
         self.hold_s, self.samples = HOLD_S.check(self.hold_s), SAMPLES.check(self.samples)
         self.env_height = check_int(self.env_height, "env_height", 8)
         if self.placement is not None:

@@ -48,6 +48,7 @@ from ar_relight.pipeline.common import (
     FrameCompositor,
     SceneOptions,
     VirtualObject,
+    check_placement,
     check_video_size,
     lower_priority,
     one_blas_thread,
@@ -111,6 +112,10 @@ class LiveOptions(SceneOptions):
         super().__post_init__()
         self.jpeg_quality = JPEG_QUALITY.check(self.jpeg_quality)
         self.exposure_s = EXPOSURE_S.check(self.exposure_s)
+        # At least 1 here, before any set-up; at most N² once the transfer is known
+        # (GridRelighter.set_transfer_coeffs).
+        self.transfer_coeffs = check_int(self.transfer_coeffs, "transfer_coeffs", 1,
+                                         allow_none=True)
 
 
 def srgb_response():
@@ -153,6 +158,7 @@ class Live:
         self.viewer = viewer
         self._events = collections.deque(maxlen=20)  # before set-up: it may note a fallback
         self._setup_camera(camera, o)
+        check_placement(o.placement, self.board)  # the board is known: before the probe
         self._setup_probe(probe, o)  # before the object: bad input is said in a moment
         self.object = VirtualObject(mesh, self.board, o.grid, o.sources, o.shadow, o.placement)
         self.worker = LightingWorker(self.probe_capture, self.object.relighter,

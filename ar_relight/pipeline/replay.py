@@ -13,6 +13,7 @@ The object is placed as :mod:`ar_relight.pipeline.common` says.
 """
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -25,11 +26,13 @@ from ar_relight.capture.response import ar_camera_response, probe_camera_respons
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import load_recording
+from ar_relight.core.validate import check_int
 from ar_relight.pipeline.common import (
     VIDEO_NICE,
     FrameCompositor,
     SceneOptions,
     VirtualObject,
+    check_placement,
     check_video_size,
     lower_priority,
     one_blas_thread,
@@ -50,9 +53,14 @@ STAGES = ("decode", "detect", "pose", "upload", "render", "read", "distort", "co
 
 @dataclass
 class ReplayOptions(SceneOptions):
-    """Settings of a replay (see ``ar-relight replay --help``)."""
+    """Settings of a replay (see ``ar-relight replay --help``). ``max_frames``: the first N
+    frames only (None, or more than the recording has: all of them)."""
     max_frames: int | None = None
     keep_frames: tuple = ()  # frame indices whose composites are returned (for evaluation)
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.max_frames = check_int(self.max_frames, "max_frames", 1, allow_none=True)
 
 
 @dataclass
@@ -70,6 +78,10 @@ class Replay:
         self.options = o = options or ReplayOptions()
         self.rec = rec = load_recording(recording) if not hasattr(recording, "root") else \
             recording
+        check_placement(o.placement, rec.board)  # before any set-up
+        if o.max_frames is not None and o.max_frames > len(rec.ar_frames):
+            log.info("max_frames %d: the recording has %d frames, all played", o.max_frames,
+                     len(rec.ar_frames))
         t0 = time.perf_counter()
         self.calibration = read_calibration(rec.ar_calibration)
         self.size, self.fps = video_size(rec.ar_video)
@@ -223,14 +235,22 @@ class Replay:
         return ReplayResult(rows, events, summary, kept)
 
 
+def _shown(value):
+    """A summary value as the report prints it: floats to 4 digits, a dash for NaN/Inf."""
+    if isinstance(value, float):
+        return f"{value:.4g}" if math.isfinite(value) else "–"
+    return value
+
+
 def write_outputs(result, out_dir, title):
     """frames.csv and report.html of a replay into ``out_dir`` (the video is written live)."""
     from ar_relight.sinks import write_frames_csv, write_report
 
     out_dir = Path(out_dir)
     write_frames_csv(out_dir / "frames.csv", result.rows, STAGES)
-    summary = [(k, f"{v:.4g}" if isinstance(v, float) else v)
-               for k, v in result.summary.items()]
+    # Scalars only (the pose errors are plotted); a number without a value shows as a dash.
+    summary = [(k, _shown(v)) for k, v in result.summary.items()
+               if not isinstance(v, (dict, list, tuple))]
     for ev in result.lighting:
         label = f"lighting {ev['sequence']}"
         if ev.get("skipped"):

@@ -13,6 +13,9 @@ radiance = albedo / pi * sum over texels of T_v L' equals the same sum over coef
   solid angle inside L' is Ng's area weighting: coefficients are ranked by the light they
   carry, not by radiance.
 - Coefficient index = face * res^2 + (row, col) position in that face's Mallat layout.
+- Range: the lighting and the sums are float64 (a float32 map's power can exceed float32),
+  and the radiance, a sum of non-negative terms but for the light's truncation and the
+  transfer's rounding, is clipped at 0.
 """
 
 import time
@@ -27,6 +30,7 @@ from ar_relight.core.errors import InputError
 from ar_relight.core.haar import haar2d
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
+from ar_relight.lighting.power import F32_MAX, peak_radiance
 from ar_relight.relight.worldvis import (
     CUBE_RES,
     check_cube_res,
@@ -145,6 +149,7 @@ class NgPRT:
             :func:`~ar_relight.relight.worldvis.cube_lighting_operator`).
         """
         env = check_envmap(env)
+        peak_radiance(env)  # NaN and Inf refused
         res = self.cube_res
         if subsamples is None:
             subsamples = max(4, -(-8 * res // env.shape[0]))
@@ -166,16 +171,17 @@ class NgPRT:
         Returns
         -------
         indices (k,) int64 coefficient indices, largest first (ties by index); values
-        (k, 3) float32, relative radiance x steradians.
+        (k, 3) float64, relative radiance x steradians.
         """
         k = check_int(k, "k", K.lo)
         c = self.lighting_coefficients(env, subsamples)
         mag = np.abs(c @ REC709_LUMINANCE)
         idx = np.argsort(-mag, kind="stable")[: min(int(k), len(c))]
-        return idx.astype(np.int64), c[idx].astype(np.float32)
+        return idx.astype(np.int64), c[idx]
 
     def shade(self, lighting):
-        """Outgoing radiance per vertex: (V, 3) float32, albedo / pi * sum_j T_v[j] L'_j.
+        """Outgoing radiance per vertex: (V, 3) float32, albedo / pi * sum_j T_v[j] L'_j,
+        summed in float64 and clipped at 0 (see the module's range).
 
         Parameters
         ----------
@@ -192,5 +198,5 @@ class NgPRT:
         if len(idx) and (idx.min() < 0 or idx.max() >= k_all):
             raise InputError("lighting indices", f"must lie in 0..{k_all - 1}, got "
                                                  f"{idx.min()}..{idx.max()}")
-        rad = self.transfer[:, idx] @ np.asarray(vals, np.float32)
-        return (np.asarray(rad, np.float32) * (self.albedo / np.float32(pi))).astype(np.float32)
+        rad = np.asarray(self.transfer[:, idx] @ np.asarray(vals, np.float64))
+        return np.clip(rad * (self.albedo / pi), 0.0, F32_MAX).astype(np.float32)

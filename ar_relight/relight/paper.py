@@ -18,10 +18,16 @@ one-chart transfer (the paper's scheme), vertices within ``cap_deg`` of -Z can i
 their own lighting, integrated exactly at their normal, as extra rows of the same pass.
 *Exact* (:class:`ExactRelighter`): every vertex's own lighting, in chunks, the reference for
 the grid's error.
+
+*Range*: both are sums of non-negative terms, finite for any finite map (an extreme one is
+shaded scaled by a power of two, :mod:`ar_relight.lighting.power`), and clipped at 0: a
+negative value is only float32 rounding or truncated coefficients, below the method's error.
+A set-up that cannot fit in memory is refused from its settings before anything is built.
 """
 
 import logging
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,13 +40,17 @@ from ar_relight.lighting.grid import (
     DEFAULT_ENV_HEIGHT,
     DEFAULT_GRID,
     DEFAULT_SUBSAMPLES,
+    ENV_HEIGHT,
+    SUBSAMPLES,
     LightingGrid,
     build_footprints,
+    check_grid_memory,
+    check_normals_memory,
     integrate_footprints,
     resample_env,
 )
+from ar_relight.lighting.power import finish_radiance, scaled_map
 from ar_relight.lighting.sources import SOURCES, split_checked
-from ar_relight.relight.kernels import dot_kernel, source_kernel
 
 log = logging.getLogger(__name__)
 
@@ -80,9 +90,18 @@ def dot_products(transfer, rows, weights, coefficients, order=None, out=None):
     v = transfer.n_vertices
     out = np.empty((v, 3), np.float32) if out is None else out
     order = np.arange(v, dtype=np.int64) if order is None else order
+    from ar_relight.relight.kernels import dot_kernel  # numba, when first needed
+
     dot_kernel()(transfer.offsets, transfer.index, transfer.value, transfer.open, rows,
                  weights, coefficients, transfer.res, order, out)
     return out
+
+
+def _mesh_bytes(transfer, sources):
+    """Bytes a GridRelighter holds per mesh: the transfer reordered, the interpolation
+    tables and, with sources, each vertex's frame and bit-packed visibility."""
+    v, n2 = transfer.n_vertices, transfer.res ** 2
+    return int(transfer.nbytes + v * 40 + (v * (n2 // 8 + 36) if sources else 0))
 
 
 class Reordered:
@@ -120,14 +139,17 @@ class GridRelighter:
                  sources=SOURCES.default):
         normals, self.albedo = _check_inputs(transfer, normals, albedo)
         self.sources = SOURCES.check(sources)
+        cap_deg = CAP_DEG.check(cap_deg)
+        self.cap = normals[:, 2] < -np.cos(np.radians(cap_deg)) if cap_deg > 0 else \
+            np.zeros(len(normals), bool)
+        check_grid_memory(grid, transfer.res, env_height, subsamples, transfer.charts,
+                          int(self.cap.sum()), lightings=2,
+                          extra_bytes=_mesh_bytes(transfer, self.sources))
         if self.sources:
             # What the split-off sources need: each vertex's frame and visibility image.
             self.frames = frame(normals, transfer.charts).astype(np.float32)
             self.bits = visibility_bits(transfer)
-        cap_deg = CAP_DEG.check(cap_deg)
         t0 = time.perf_counter()
-        self.cap = normals[:, 2] < -np.cos(np.radians(cap_deg)) if cap_deg > 0 else \
-            np.zeros(len(normals), bool)
         self.grid = LightingGrid(grid, transfer.res, env_height, subsamples,
                                  extra_normals=normals[self.cap], keep=keep,
                                  charts=transfer.charts)
@@ -166,29 +188,33 @@ class GridRelighter:
         call after next, so one lighting can be shaded while the next is built. With
         ``sources``, the brightest pixels are split off first (``lighting.sources``)."""
         dirs = power = None
+        env, scale = scaled_map(check_envmap(env))  # before the split: its sums too
         if self.sources:
             t0 = time.perf_counter()
-            env, dirs, power = split_checked(check_envmap(env), self.sources)
+            env, dirs, power = split_checked(env, self.sources)
             split_ms = (time.perf_counter() - t0) * 1e3
         if out is None and len(self._recent) == 2:
             out = self._recent[0]  # the older of the two: the newer may still be in use
         lit = self.grid.compute(env, out=out, stages=stages)
         self._recent = [b for b in self._recent
                         if b.coefficients is not lit.coefficients][-1:] + [lit]
+        lit.scale *= scale
         if self.sources:
             lit.source_dirs, lit.source_power = dirs, power
             lit.timings_ms["sources"] = split_ms
         return lit
 
     def shade(self, lighting, out=None):
-        """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result."""
+        """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result, >= 0."""
         out = dot_products(self.sorted, self.rows, self.weights, lighting.coefficients,
                             self.order, out)
         if self.sources and len(lighting.source_dirs):
+            from ar_relight.relight.kernels import source_kernel
+
             source_kernel()(self.frames, self.bits, lighting.source_dirs,
                             lighting.source_power, self.sorted.res, out)
         out *= self._kd_over_pi
-        return out
+        return finish_radiance(out, lighting.scale)
 
     def relight(self, env):
         return self.shade(self.lighting(env))
@@ -203,12 +229,23 @@ class GridRelighter:
         self.sorted, self.transfer_coeffs = Reordered(tr, self.order), k
 
 
+@dataclass
+class ExactLighting:
+    """What :class:`ExactRelighter` shades: the map resampled for the integration,
+    (env_height * 2 env_height, 3) float32, times ``scale`` (a power of two, see
+    :mod:`ar_relight.lighting.power`)."""
+
+    pixels: np.ndarray
+    scale: float = 1.0
+
+
 class ExactRelighter:
     """Every vertex's own hemisphere lighting (no grid): the reference for the grid's error.
 
     Same integration and dot products as :class:`GridRelighter`, in chunks of ``chunk``
     vertices (footprints are built per chunk and dropped: ~ 0.1 MB per vertex). ``rows``
     shades only those vertices (an int array), in that order: (len(rows), 3).
+    :meth:`lighting` gives an :class:`ExactLighting`.
     """
 
     name = "exact"
@@ -220,8 +257,11 @@ class ExactRelighter:
             rows = np.asarray(rows, np.int64)
             transfer = Reordered(transfer, rows)
             self.normals, self.albedo = self.normals[rows], self.albedo[rows]
-        self.transfer, self.env_height, self.subsamples = transfer, env_height, subsamples
-        self.chunk = int(chunk)
+        self.env_height, self.subsamples = ENV_HEIGHT.check(env_height), \
+            SUBSAMPLES.check(subsamples)
+        self.transfer, self.chunk = transfer, check_int(chunk, "chunk", 1)
+        check_normals_memory(min(self.chunk, transfer.n_vertices), transfer.res,
+                             self.env_height, self.subsamples, extra_bytes=transfer.nbytes)
         self.setup_s = 0.0
 
     @property
@@ -230,9 +270,15 @@ class ExactRelighter:
 
     def lighting(self, env, out=None, stages=False):
         # The lighting of every vertex does not fit in memory: keep the map, shade in chunks.
-        return resample_env(env, self.env_height)
+        env, scale = scaled_map(check_envmap(env))
+        return ExactLighting(resample_env(env, self.env_height), scale)
 
-    def shade(self, env_small, out=None):
+    def shade(self, lighting, out=None):
+        """Per-vertex radiance (V, 3) float32, >= 0, for a :meth:`lighting` result (or a
+        map already resampled by ``resample_env``, unscaled)."""
+        if not isinstance(lighting, ExactLighting):
+            lighting = ExactLighting(lighting, 1.0)
+        env_small = lighting.pixels
         tr, res = self.transfer, self.transfer.res
         v = tr.n_vertices
         out = np.empty((v, 3), np.float32) if out is None else out
@@ -248,7 +294,7 @@ class ExactRelighter:
             weights[:, 0] = 1.0
             dot_products(Reordered(tr, np.arange(a, b)), rows, weights, coef, out=out[a:b])
             out[a:b] *= self.albedo[a:b] / np.float32(np.pi)
-        return out
+        return finish_radiance(out, lighting.scale)
 
     def relight(self, env):
         return self.shade(self.lighting(env))

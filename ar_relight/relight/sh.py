@@ -5,6 +5,8 @@ Omega_texel Y_i(omega) (visibility from :func:`~ar_relight.relight.worldvis.cube
 the lighting vector L_i = sum over env pixels of L_p Omega_p Y_i(omega_p); outgoing radiance
 = albedo / pi * T . L. A band-limited projection rings: radiance may come out negative, and
 is returned as it is (not clipped); :func:`negative_count` counts the vertices where it does.
+The lighting and the dot products are float64, so any finite map gives finite radiance (only
+beyond float32's range, which no map's ringing reaches in practice, is it clipped to it).
 
 SH convention
 -------------
@@ -32,6 +34,7 @@ from ar_relight.core.equirect import check_envmap, pixel_directions, pixel_solid
 from ar_relight.core.errors import InputError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
+from ar_relight.lighting.power import F32_MAX, peak_radiance
 from ar_relight.relight.worldvis import (
     check_cube_res,
     check_visibility,
@@ -163,7 +166,8 @@ class SHPRT:
         return int(self.transfer.nbytes)
 
     def lighting(self, env, order=None):
-        """SH coefficients of an environment map: (order^2, 3) float32.
+        """SH coefficients of an environment map: (order^2, 3) float64 (a float32 map's
+        power can exceed float32: 4 pi x 3.4e38).
 
         Parameters
         ----------
@@ -173,9 +177,10 @@ class SHPRT:
         The sum runs over pixel centres with exact pixel solid angles.
         """
         env = check_envmap(env)
+        peak_radiance(env)  # NaN and Inf refused
         order = self.order if order is None else check_order(order)
         w = _env_projection(env.shape[0], order)
-        return (w.T @ env.reshape(-1, 3).astype(np.float64)).astype(np.float32)
+        return w.T @ env.reshape(-1, 3).astype(np.float64)
 
     def shade(self, lighting, order=None):
         """Outgoing radiance per vertex: (V, 3) float32, albedo / pi * T . L, not clipped.
@@ -193,5 +198,5 @@ class SHPRT:
                                          f"order {order}, got {len(lighting)}")
         k = order * order
         t = self.transfer[:, :k]
-        rad = t @ np.asarray(lighting[:k], np.float32)
-        return (rad * (self.albedo / np.float32(pi))).astype(np.float32)
+        rad = (t @ np.asarray(lighting[:k], np.float64)) * (self.albedo / pi)
+        return np.clip(rad, -F32_MAX, F32_MAX).astype(np.float32)  # ringing kept

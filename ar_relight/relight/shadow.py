@@ -12,7 +12,7 @@ integrated once, exactly (no grid), with the lighting stage's footprints.
 
 import numpy as np
 
-from ar_relight.core.equirect import REC709_LUMINANCE
+from ar_relight.core.equirect import REC709_LUMINANCE, check_envmap
 from ar_relight.lighting.grid import (
     DEFAULT_ENV_HEIGHT,
     DEFAULT_SUBSAMPLES,
@@ -20,6 +20,7 @@ from ar_relight.lighting.grid import (
     integrate_footprints,
     resample_env,
 )
+from ar_relight.lighting.power import scaled_map
 from ar_relight.relight.paper import Reordered, dot_products
 
 _UP = np.array([[0.0, 0.0, 1.0]])
@@ -43,6 +44,9 @@ class ShadowRatio:
 
     def ratio(self, env):
         """(M,) float32 shadow ratio per plane vertex, for ``env`` (H, 2H, 3) float32."""
+        # A ratio is scale-free: a map near float32's limit is scaled (exactly, by a power of
+        # two) so its integration cannot overflow.
+        env, _ = scaled_map(check_envmap(env))
         integrate_footprints(self.footprints, resample_env(env, self.env_height), self.res,
                              self._coef)
         open_y = float(self.res * self._coef[0, 0] @ _Y)  # <1, L>: the DC term of an open sky

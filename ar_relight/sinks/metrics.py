@@ -1,7 +1,17 @@
-"""The per-frame metrics file (``frames.csv``), written atomically."""
+"""The per-frame metrics file (``frames.csv``), written atomically.
+
+Convention
+----------
+Every field is a finite number or empty: a value that is missing (a held frame has no
+reprojection error), None, NaN or infinite is written as an empty field, which CSV readers
+take as missing (pandas: NaN, ``numpy.genfromtxt``: its filling value); ``nan`` or ``inf``
+would be read back as numbers by some and as text by others.
+"""
 
 import csv
 import io
+import math
+import numbers
 
 from ar_relight.core.atomic import write_text
 
@@ -11,6 +21,18 @@ BASE_COLUMNS = ("frame", "timestamp_s", "status", "lighting_version", "rvec_x", 
                 "composited_px")
 
 
+def cell(value, spec=".6g"):
+    """One CSV field: a real number formatted with ``spec``, empty when it is missing (None)
+    or not finite; integers as they are; anything else as text."""
+    if value is None or isinstance(value, bool):
+        return "" if value is None else str(value)
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):  # Python and NumPy floats alike
+        return format(float(value), spec) if math.isfinite(value) else ""
+    return value
+
+
 def write_frames_csv(path, rows, stages):
     """Write one row per frame: ``rows`` are dicts with the base columns (missing: empty) and
     ``stages`` their timing keys, written as ``<stage>_ms`` with 3 decimals."""
@@ -18,11 +40,8 @@ def write_frames_csv(path, rows, stages):
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([*BASE_COLUMNS, *(f"{s}_ms" for s in stages)])
     for r in rows:
-        out = []
-        for c in BASE_COLUMNS:
-            v = r.get(c, "")
-            out.append(f"{v:.6g}" if isinstance(v, float) else v)
+        out = [cell(r.get(c)) for c in BASE_COLUMNS]
         times = r.get("timings_ms", {})
-        out += [f"{times[s]:.3f}" if s in times else "" for s in stages]
+        out += [cell(times.get(s), ".3f") for s in stages]
         w.writerow(out)
     write_text(path, buf.getvalue())

@@ -83,8 +83,9 @@ class WebViewer:
     Parameters
     ----------
     host : str
-        Address to listen on. Anything but a loopback address makes the viewer reachable
-        from other machines, which :meth:`start` warns about.
+        Address to listen on, checked at once by :func:`check_host` (a literal address of
+        this machine, or a name known without the network). Anything but a loopback address
+        makes the viewer reachable from other machines, which is warned about then.
     port : int
         TCP port; 0 picks a free one (see :attr:`url`).
     on_control : callable, optional
@@ -109,9 +110,13 @@ class WebViewer:
     def __init__(self, host=DEFAULT_HOST, port=DEFAULT_PORT, on_control=None,
                  title="ar-relight live", controls=()):
         port = check_int(port, "port", 0, 65535)
+        addresses = check_host(host)
         if on_control is not None and not callable(on_control):
             raise TypeError(f"on_control must be callable, got {on_control!r}")
-        self.host, self.port = str(host), port
+        self.host, self.port = _literal(host) or host.strip(), port  # [::1] as ::1
+        if not all(ipaddress.ip_address(a).is_loopback for a in addresses):
+            log.warning("the live viewer listens on %s: it is reachable from other machines "
+                        "on the network, without any authentication", self.host or "*")
         self.on_control = on_control
         self.title = str(title)
         self._controls = check_controls(controls)
@@ -159,9 +164,6 @@ class WebViewer:
         if self._thread is not None:
             raise RuntimeError("WebViewer.start() may be called once")
         self._page_html = _page(self.title)
-        if not _is_loopback(self.host):
-            log.warning("the live viewer listens on %s: it is reachable from other machines "
-                        "on the network, without any authentication", self.host or "*")
         loop = asyncio.new_event_loop()
         ready, outcome = threading.Event(), {}
         self._loop = loop
@@ -671,13 +673,82 @@ def _page(title):
                 .replace("{{version}}", digest.hexdigest()[:12]))
 
 
-def _is_loopback(host):
-    if host.lower() == "localhost":
-        return True
+HOSTS_FILE = Path("/etc/hosts")
+_ALL_INTERFACES = ("", "0.0.0.0", "::")
+
+
+def _hosts_file_addresses(name):
+    """The addresses ``name`` has in the hosts file (no network), lower-case match; localhost
+    is 127.0.0.1 even without one."""
+    found = []
     try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
+        lines = HOSTS_FILE.read_text(errors="replace").splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        fields = line.split("#", 1)[0].split()
+        if len(fields) >= 2 and name.lower() in (f.lower() for f in fields[1:]):
+            found.append(fields[0])
+    if not found and name.lower() == "localhost":
+        found = ["127.0.0.1"]
+    return [a for a in found if _literal(a) is not None]
+
+
+def _literal(text):
+    """``text`` as an IPv4 or IPv6 address (brackets and a zone allowed), else None."""
+    try:
+        return str(ipaddress.ip_address(text.strip().removeprefix("[").removesuffix("]")))
     except ValueError:
-        return False
+        return None
+
+
+def _bindable(address):
+    """The reason ``address`` cannot be listened on here (not one of this machine's, no IPv6),
+    or None. Binds port 0 and closes: no port is taken."""
+    family = socket.AF_INET6 if ":" in address else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.bind((address, 0))
+    except OSError as e:
+        if e.errno == errno.EADDRNOTAVAIL:
+            return "it is not an address of this machine"
+        return os.strerror(e.errno).lower() if e.errno else str(e)
+    return None
+
+
+def check_host(host, what="host"):
+    """The addresses the viewer would listen on for ``host``, checked at once: a list of
+    literal addresses; raises ``ParameterError(what)`` quoting the value.
+
+    Accepted: a literal IPv4 or IPv6 address of this machine (``[::1]`` as well), ``""``,
+    ``0.0.0.0`` or ``::`` for every interface, and names the hosts file gives an address
+    (``localhost`` always). *Decision*: other names are refused rather than looked up,
+    because a DNS lookup can hang for many seconds on a machine without the network; give
+    the address instead. Each address is bound once on port 0 and closed, so one that is
+    not this machine's is refused here, before any set-up, not when the server starts.
+    """
+    if not isinstance(host, str):
+        raise ParameterError(what, f"must be an address such as 127.0.0.1, got {host!r}")
+    text = host.strip()
+    if "/" in text or "://" in text:
+        raise ParameterError(what, f"{host!r} is a URL; give the address alone, e.g. "
+                                   f"127.0.0.1 (and the port with port)")
+    head, _, tail = text.rpartition(":")
+    if tail.isdigit() and _literal(head) is not None and _literal(text) is None:
+        raise ParameterError(what, f"{host!r} has a port; give the address alone ({head}) "
+                                   f"and the port with port")
+    literal = "0.0.0.0" if text == "" else _literal(text)
+    addresses = [literal] if literal is not None else _hosts_file_addresses(text)
+    if not addresses:
+        raise ParameterError(what, f"{host!r} is neither an IPv4 or IPv6 address nor a name "
+                                   f"{HOSTS_FILE} gives an address (names are not looked up "
+                                   f"in DNS); give an address of this machine, e.g. 127.0.0.1")
+    for a in addresses:
+        why = None if a in _ALL_INTERFACES else _bindable(a)
+        if why is not None:
+            shown = host if a == text else f"{host} ({a})"
+            raise ParameterError(what, f"cannot listen on {shown}: {why}")
+    return addresses
 
 
 def _accepts_images(request):
