@@ -10,9 +10,10 @@ diffuse reflectance in [0, 1].
 Files
 -----
 Before trimesh parses a file, what the file says about itself is checked
-(:mod:`ar_relight.prt.meshfile`: OBJ, PLY, STL, OFF, GLB): a file cut short or whose faces index missing vertices is refused, saying how
-much it holds, instead of loading as part of a mesh (a text file whose last record has no
-line end was cut inside it: ``f 519 511 51`` is a valid face of the wrong vertex). PLY
+(:mod:`ar_relight.prt.meshfile`: OBJ, PLY, STL, OFF, GLB): a file cut short or whose faces
+index missing vertices is refused, saying how much it holds, instead of loading as part of
+a mesh (a text file whose last record has no line end was cut inside it: ``f 519 511 51``
+is a valid face of the wrong vertex). PLY
 triangle strips and binary PLY polygons of mixed sizes, which trimesh does not read, are
 read here. Coordinates are read in float64 and checked before the float32 cast: a mesh far
 from the origin is moved to it, one that float32 cannot hold is refused. Messages name the
