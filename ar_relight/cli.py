@@ -83,10 +83,11 @@ def _parse_board(text):
 
 
 def _cmd_calibrate(args):
-    from ar_relight.core.calibration import write_calibration
+    from ar_relight.core.calibration import check_calibration_path, write_calibration
     from ar_relight.core.recording import MANIFEST, load_recording
     from ar_relight.tracking.calibrate import calibrate_charuco
 
+    check_calibration_path(args.out)  # .yml or .yaml, before any image is read
     source = Path(args.source)
     if (source / MANIFEST).is_file():
         rec = load_recording(source)
@@ -164,6 +165,9 @@ def _cmd_precompute(args):
           f"(merged {rep['merged_vertices']} duplicate vertices, dropped {rep['dropped_faces']} "
           f"degenerate faces and {rep['dropped_isolated_vertices']} isolated vertices, "
           f"{rep['non_manifold_edges']} non-manifold edges; albedo: {rep['albedo_source']})")
+    if rep.get("recentred_by_m"):
+        print(f"  far from the origin: moved by {rep['recentred_by_m']} (metres) before the "
+              f"float32 cast; the transfer's vertices are the moved ones")
     result = precompute(mesh, res=args.res, topk=args.topk,
                         out=Path(args.out) if args.out else None, use_cache=not args.no_cache,
                         workers=args.workers, scheduler=args.scheduler)
@@ -218,6 +222,7 @@ def _cmd_capture(args):
     import time
 
     from ar_relight.capture import MAX_HOLE_FRACTION, ProbeCapture, load_sequence, read_response
+    from ar_relight.capture.probe import check_capture
     from ar_relight.capture.response import probe_camera_response
     from ar_relight.core.calibration import read_calibration
     from ar_relight.core.recording import MANIFEST
@@ -225,20 +230,22 @@ def _cmd_capture(args):
 
     check_envmap_path(args.out)
     height = _parse_size(args.size)
+    max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
     rec, seq = _resolve_sequence(args.probe_sequence, args.sequence)
     calib = read_calibration(rec.probe_calibration)
+    where = f"{rec.root / MANIFEST}: probe sequence {seq.id}"
+    # Settings, the calibration's image size and the memory at this size, before decoding.
+    check_capture(calib, seq, height, max_hole, where)
     t0 = time.perf_counter()
     brackets = load_sequence(seq)
     decode_ms = 1e3 * (time.perf_counter() - t0)
-    where = f"{rec.root / MANIFEST}: probe sequence {seq.id}"
     if args.response:
         response = read_response(args.response)
         source = args.response
     else:
         response, source = probe_camera_response(rec, brackets, args.recover_response,
                                                  args.response_method)
-    cap = ProbeCapture(calib, response, height, max_hole_fraction=(
-        MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole))
+    cap = ProbeCapture(calib, response, height, max_hole_fraction=max_hole)
     result = cap.capture(brackets, where)
     write_envmap(args.out, result.env)
     st, tm = result.stats, result.timings_ms
@@ -249,10 +256,14 @@ def _cmd_capture(args):
           f"consistency {tm['consistency_ms']:.0f} ms | merge {tm['merge_ms']:.0f} ms | "
           f"reprojection+blend {tm['reproject_blend_ms']:.0f} ms")
     print(f"  rejected frames (moved): {len(st['rejected_frames'])}; clipped in every exposure "
-          f"(lower bound): {st['lower_bound_sphere_fraction']:.3%} of the sphere; unseen and "
+          f"(lower bound): {st['lower_bound_sphere_fraction']:.3%} of the sphere, "
+          f"{st['lower_bound_power_fraction']:.1%} of the map's power; unseen and "
           f"filled: {st['filled_sphere_fraction']:.3%}")
     for f in st["rejected_frames"]:
         print(f"    left out: {f}")
+    print(f"  empty views (black or clipped in every exposure): {len(st['empty_views'])}")
+    for e in st["empty_views"]:
+        print(f"    {e['kind']}: view {e['view']} ({e['file']})")
     if args.preview:
         write_preview(args.preview, result.env)
         print(f"  preview: {args.preview}")
@@ -291,7 +302,7 @@ def _cmd_relight(args):
     from ar_relight.core.equirect import REC709_LUMINANCE
     from ar_relight.core.hemisphere import check_resolution
     from ar_relight.envmap import read_envmap
-    from ar_relight.lighting.grid import check_keep
+    from ar_relight.lighting.grid import check_grid_memory, check_keep
     from ar_relight.prt.mesh import load_mesh
     from ar_relight.prt.precompute import precompute
     from ar_relight.relight.methods import method
@@ -304,6 +315,9 @@ def _cmd_relight(args):
     settings = _method_settings(args, m)
     if settings.get("keep") is not None:
         check_keep(settings["keep"], res, "light_coeffs")
+    if "grid" in settings:  # a grid that cannot fit is refused now, not after precompute
+        check_grid_memory(settings["grid"], res, settings["env_height"],
+                          settings["subsamples"])
     env = read_envmap(args.env)
     mesh = load_mesh(args.mesh, albedo=_parse_albedo(args.albedo), res=res)
     transfer = None
@@ -325,11 +339,12 @@ def _cmd_relight(args):
     meta = {"method": m.name, "light_coeffs": m.light_coeffs_of(settings),
             "settings": settings, "mesh": str(args.mesh), "env": str(args.env),
             "env_size": list(env.shape[:2]), "res": res, "negative_vertices": negative,
+            "recentred_by_m": mesh.report.get("recentred_by_m"),
             "timings_ms": {"lighting": (t1 - t0) * 1e3, "shade": (t2 - t1) * 1e3,
                            "precompute_s": relighter.precompute_s}}
     write_result(args.out, mesh.vertices, mesh.normals, radiance, mesh.albedo, meta,
                  faces=mesh.faces)
-    lum = radiance @ REC709_LUMINANCE.astype(np.float32)
+    lum = radiance.astype(np.float64) @ REC709_LUMINANCE  # float32 sums overflow near 3e38
     print(f"{m.name}: lighting {meta['timings_ms']['lighting']:.0f} ms, shading "
           f"{meta['timings_ms']['shade']:.0f} ms (one cold call: compiled kernels load and "
           f"buffers fault in; see bench relight for steady state)")
