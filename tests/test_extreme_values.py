@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from test_cli import _one_line_error
 
+from ar_relight.core import memory
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.recording import load_recording
 from ar_relight.lighting import grid as lgrid
@@ -78,7 +79,7 @@ def test_a_grid_that_cannot_fit_is_refused_before_anything_is_built(monkeypatch)
 ])
 def test_the_memory_check_names_the_setting_that_does_not_fit(monkeypatch, settings, what,
                                                               value):
-    monkeypatch.setattr(lgrid, "available_memory", lambda: 4 * 2**30)
+    monkeypatch.setattr(memory, "available_bytes", lambda: 4 * 2**30)
     assert check_grid_memory(32) < 0.8 * 4 * 2**30  # the defaults fit in 4 GiB
     with pytest.raises(ParameterError) as e:
         check_grid_memory(settings.pop("grid", 32), **settings)
@@ -87,7 +88,7 @@ def test_the_memory_check_names_the_setting_that_does_not_fit(monkeypatch, setti
 
 
 def test_exact_lighting_chunks_are_checked_too(monkeypatch):
-    monkeypatch.setattr(lgrid, "available_memory", lambda: 4 * 2**30)
+    monkeypatch.setattr(memory, "available_bytes", lambda: 4 * 2**30)
     check_normals_memory(512)
     with pytest.raises(ParameterError, match=r"^env_height: 4096 would need"):
         check_normals_memory(512, env_height=4096)
@@ -241,23 +242,31 @@ def _kernel_cache_files(folder):
     return sorted(str(p.relative_to(folder)) for p in folder.rglob("*.nb[ic]"))
 
 
-def test_identical_runs_add_no_compiled_kernels_and_none_in_the_package(tmp_path):
+def test_identical_runs_add_no_compiled_kernels_and_none_in_the_package(tmp_path,
+                                                                        monkeypatch):
+    """Twice the same ``relight`` (lighting and relight kernels) and ``replay`` (those, the
+    HDR merge's and the compositor's): the second pair finds every kernel and adds none, and
+    nothing is written inside the package."""
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)  # it would win over the user cache
     start = time.time()
     env = str(RECORDING / "truth" / "env_lamp_left.exr")
     seen = []
     for i in range(2):
-        r = run("relight", "sphere_cluster", env, "--out", str(tmp_path / f"r{i}.npz"),
-                cache=tmp_path / "cache")
-        assert r.returncode == 0, r.stderr
+        for args in (("relight", "sphere_cluster", env, "--out", str(tmp_path / f"r{i}.npz")),
+                     ("replay", str(RECORDING), "--mesh", "sphere_cluster", "--out",
+                      str(tmp_path / f"o{i}"), "--max-frames", "5", "--no-truth")):
+            r = run(*args, cache=tmp_path / "cache")
+            assert r.returncode == 0, r.stderr
         seen.append(_kernel_cache_files(tmp_path / "cache" / "numba"))
     assert seen[0] and seen[0] == seen[1]  # compiled once, found again, nothing added
     names = " ".join(seen[0])
-    for kernel in ("kernels.count", "kernels.fill", "kernels.fused", "kernels.shade"):
+    for kernel in ("kernels.count", "kernels.fill", "kernels.fused", "kernels.shade",
+                   "kernels.composite", "kernels.encode", "merge._kernel.locals.merge_reduce"):
         assert kernel in names, names
     package = ROOT / "ar_relight"
-    for folder in (package / "lighting" / "__pycache__", package / "relight" / "__pycache__"):
-        written = [p.name for p in folder.glob("*.nb[ic]") if p.stat().st_mtime >= start]
-        assert not written, written
+    written = [str(p.relative_to(package)) for p in package.rglob("*.nb[ic]")
+               if p.stat().st_mtime >= start]
+    assert not written, written
 
 
 # 4 and 6. Non-finite numbers in output files -------------------------------------------------

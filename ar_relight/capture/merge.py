@@ -89,10 +89,13 @@ class MergeResult:
 
 @functools.cache
 def _kernel():
-    """The numba kernel, compiled on first use (importing this module stays cheap)."""
-    from numba import njit, prange
+    """The numba kernel, compiled on first use (importing this module stays cheap) and cached
+    in the user's cache folder (:mod:`ar_relight.core.numba_cache`)."""
+    from ar_relight.core.numba_cache import numba
 
-    @njit(parallel=True, nogil=True, cache=True)
+    nb = numba()  # before the decorator: the cache locator is chosen when a kernel is made
+
+    @nb.njit(parallel=True, nogil=True, cache=True)
     def merge_reduce(frames, active, num, den, lin, clip_level, r, out, clipped, dark):
         n_exp, h, w, _ = frames.shape
         first = 0
@@ -100,7 +103,7 @@ def _kernel():
             first += 1
         inv = 1.0 / (r * r)
         wo = w // r
-        for by in prange(h // r):
+        for by in nb.prange(h // r):
             acc = np.zeros((wo, 3))
             n_clip = np.zeros((wo, 3))
             n_dark = np.zeros((wo, 3))

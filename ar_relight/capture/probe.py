@@ -19,7 +19,6 @@ power that is known; the true power there is higher).
 
 import functools
 import logging
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -34,9 +33,11 @@ from ar_relight.capture.panorama import (
     choose_reduce,
     operator_bytes,
 )
+from ar_relight.core import memory
 from ar_relight.core.equirect import REC709_LUMINANCE, pixel_solid_angles
-from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import read_image8
+from ar_relight.core.memory import gib
 from ar_relight.core.validate import check_int
 
 log = logging.getLogger(__name__)
@@ -44,9 +45,6 @@ log = logging.getLogger(__name__)
 # Rows of the captured map (256 x 128): a pixel is 1.4 degrees, finer than the 64 x 64
 # hemisphere's texels (about 2.5 degrees) that the lighting integrates it into.
 MAP_HEIGHT = 128
-#: Share of the available memory a capture may plan to use (as precompute and the lighting
-#: grid decide).
-MEMORY_SHARE = 0.8
 #: A view with at least this share of its pixel-channels black or clipped in every exposure
 #: measured nothing (a covered lens, a failed camera, a frame of the sun alone).
 EMPTY_VIEW_SHARE = 0.999
@@ -56,32 +54,6 @@ def check_settings(height, max_hole_fraction):
     """The capture's own settings, checked: ``height`` an integer >= 8 (the CLI's
     ``--size``), ``max_hole_fraction`` in 0..1. Raises ParameterError naming the parameter."""
     return check_int(height, "height", lo=8), check_max_hole_fraction(max_hole_fraction)
-
-
-def _available_bytes():
-    """Bytes this process can still allocate, or None when unknown: MemAvailable (free plus
-    reclaimable cache), or less where a cgroup (v2) limits the process."""
-    avail = room = None
-    try:
-        with open("/proc/meminfo") as f:
-            avail = next((int(line.split()[1]) * 1024 for line in f
-                          if line.startswith("MemAvailable:")), None)
-    except (OSError, ValueError, IndexError):
-        pass
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            pass
-    try:
-        with open("/sys/fs/cgroup/memory.max") as f:
-            limit = f.read().strip()
-        with open("/sys/fs/cgroup/memory.current") as f:
-            room = None if limit == "max" else max(int(limit) - int(f.read()), 0)
-    except (OSError, ValueError):
-        pass
-    known = [v for v in (avail, room) if v is not None]
-    return min(known) if known else None
 
 
 def capture_bytes(calibration, frame_shape, rig_deg, n_frames, height):
@@ -103,29 +75,23 @@ def capture_bytes(calibration, frame_shape, rig_deg, n_frames, height):
     return parts
 
 
-def _gib(n):
-    return f"{n / 2**30:,.1f} GiB"
-
-
 def check_memory(calibration, frame_shape, rig_deg, n_frames, height):
     """Refuse a map size whose capture would not fit in memory (:func:`capture_bytes`
-    above :data:`MEMORY_SHARE` of what is available); milliseconds, nothing map-sized made.
+    above :data:`ar_relight.core.memory.MEMORY_SHARE` of what is available); milliseconds,
+    nothing map-sized made.
 
     Raises
     ------
     ParameterError
         Naming ``height`` (the CLI's ``--size``), with the memory needed and available.
     """
-    need, avail = capture_bytes(calibration, frame_shape, rig_deg, n_frames, height), \
-        _available_bytes()
-    if avail is not None and need["total"] > MEMORY_SHARE * avail:
-        raise ParameterError("height", (
-            f"a {2 * height}x{height} map from {len(rig_deg)} views of {frame_shape[1]}x"
-            f"{frame_shape[0]} frames needs about {_gib(need['total'])} of memory (panorama "
-            f"operator {_gib(need['operator_build'])} while built, merged views "
-            f"{_gib(need['merge'])}, frames {_gib(need['frames'])}), more than "
-            f"{MEMORY_SHARE:.0%} of the {_gib(avail)} available; choose a smaller map"))
-    return need["total"]
+    need = capture_bytes(calibration, frame_shape, rig_deg, n_frames, height)
+    return memory.refuse_if_too_big(
+        need["total"], "height",
+        f"a {2 * height}x{height} map from {len(rig_deg)} views of {frame_shape[1]}x"
+        f"{frame_shape[0]} frames needs about {gib(need['total'])} of memory (panorama "
+        f"operator {gib(need['operator_build'])} while built, merged views "
+        f"{gib(need['merge'])}, frames {gib(need['frames'])})", "choose a smaller map")
 
 
 def check_capture(calibration, sequence, height=MAP_HEIGHT, max_hole_fraction=MAX_HOLE_FRACTION,

@@ -5,13 +5,13 @@ weights) and int32/uint16 (indices), cast once by the callers.
 
 Importing this module imports numba (about half a second): the lighting stage imports it when
 a kernel is first needed. The kernels are module-level functions, compiled once and cached in
-the user's cache folder (:mod:`ar_relight.lighting.numba_cache`, which says why no kernel may
+the user's cache folder (:mod:`ar_relight.core.numba_cache`, which says why no kernel may
 close over another).
 """
 
 import numpy as np
 
-from ar_relight.lighting.numba_cache import numba
+from ar_relight.core.numba_cache import numba
 
 nb = numba()  # before any decorator: the cache locator is chosen when a kernel is made
 

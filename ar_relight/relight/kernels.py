@@ -3,12 +3,12 @@ and of the split-off point sources.
 
 Importing this module imports numba: the relighters import it when they first shade. The
 kernels are module-level functions, compiled once and cached in the user's cache folder
-(:mod:`ar_relight.lighting.numba_cache`).
+(:mod:`ar_relight.core.numba_cache`).
 """
 
 import numpy as np
 
-from ar_relight.lighting.numba_cache import numba
+from ar_relight.core.numba_cache import numba
 
 nb = numba()  # before any decorator: the cache locator is chosen when a kernel is made
 

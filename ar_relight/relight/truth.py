@@ -225,8 +225,11 @@ def _open_sums(lights, normals, batch):
 
 @cache
 def _kernels():
-    """numba kernels of the ray loop (compiled once and cached on disk)."""
-    import numba as nb
+    """numba kernels of the ray loop (compiled once and cached in the user's cache folder,
+    :mod:`ar_relight.core.numba_cache`; none calls another, so none closes over one)."""
+    from ar_relight.core.numba_cache import numba
+
+    nb = numba()  # before any decorator: the cache locator is chosen when a kernel is made
 
     @nb.njit(cache=True)
     def hemisphere(dirs, n, idx, cos):

@@ -9,8 +9,6 @@ shadow), then encoded back to levels through the same camera's response at the f
 exposure. Pixels with ``alpha == 0`` and ``ratio == 1`` are the frame's own bytes, untouched.
 """
 
-import math
-
 import numpy as np
 
 from ar_relight.core.validate import check_array
@@ -26,39 +24,10 @@ def _lut(mid):
 
 
 def _kernel():
-    import numba as nb
-
-    @nb.njit(nogil=True, cache=True)
-    def encode(x, mid_c, lut_c):
-        # The number of level midpoints at or below x is the nearest level: a table on
-        # sqrt(x) gives a lower bound (exactly, see _lut) and a short walk finishes it.
-        q = min(int(math.sqrt(max(x, 0.0)) * _LUT_SCALE), lut_c.shape[0] - 1)
-        lo = lut_c[q]
-        while lo < mid_c.shape[0] and mid_c[lo] <= x:
-            lo += 1
-        return lo
-
-    @nb.njit(nogil=True, cache=True)
-    def composite(frame, box, table, mid, lut, t, obj, alpha, ratio, out):
-        y0, y1, x0, x1 = box
-        changed = 0
-        for y in range(y0, y1):
-            for x in range(x0, x1):
-                a = alpha[y, x]
-                r = ratio[y, x]
-                if a <= 0.0 and r >= 1.0:
-                    continue
-                changed += 1
-                for c in range(3):
-                    bg = table[frame[y, x, c], c] / t
-                    out[y, x, c] = encode((obj[y, x, c] + (1.0 - a) * r * bg) * t, mid[c],
-                                           lut[c])
-        return changed
+    """The compositing kernel (numba is imported here, when a compositor is first made)."""
+    from ar_relight.render.kernels import composite
 
     return composite
-
-
-_KERNEL = []
 
 
 class Compositor:
@@ -75,8 +44,7 @@ class Compositor:
         self.radiometry = radiometry
         self._ones = None
         self._lut = _lut(radiometry._mid)
-        if not _KERNEL:
-            _KERNEL.append(_kernel())
+        self._kernel = _kernel()  # numba imported at set-up, not in the first frame
 
     def composite(self, frame, exposure_s, radiance, alpha, shadow=None, bbox=None, out=None):
         """The composited frame.
@@ -111,7 +79,6 @@ class Compositor:
         x0, y0, x1, y1 = (0, 0, w, h) if bbox is None else bbox
         box = np.array([max(y0, 0), min(y1, h), max(x0, 0), min(x1, w)], np.int64)
         rm = self.radiometry
-        changed = _KERNEL[0](frame, box, rm.table, rm._mid, self._lut, np.float32(exposure_s),
-                             radiance,
-                             alpha, shadow, out)
+        changed = self._kernel(frame, box, rm.table, rm._mid, self._lut, _LUT_SCALE,
+                               np.float32(exposure_s), radiance, alpha, shadow, out)
         return out, int(changed)

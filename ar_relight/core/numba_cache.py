@@ -3,7 +3,10 @@
 numba's default for ``cache=True`` is the ``__pycache__`` beside the source, inside the
 installed package (read-only for most users, shared by every user where it is not). This
 module registers a cache locator, before any kernel is decorated, that puts every function
-of the ``ar_relight`` package under the user's cache folder instead.
+of the ``ar_relight`` package under the user's cache folder instead. The locator is chosen
+when a kernel is decorated, so every stage takes numba from :func:`numba` (no other module
+of the package imports numba itself: a test reads the source for it), and only where a
+kernel is first needed: importing the package does not import numba.
 
 Convention
 ----------
@@ -17,7 +20,9 @@ renames it, so an interrupted run leaves no partial entry under the final name.
 A cached kernel is found again only if its index key is the same in the next process: the
 key hashes the function's closure, and a closure holding another jitted function (whose
 pickle carries a fresh id each time) is a new key in every process, a new entry on every
-run. The kernels are therefore module-level functions that call each other as globals.
+run. Kernels that call each other are therefore module-level functions (of a module imported
+when they are first needed), calling each other as globals; a kernel made inside a function
+calls no other kernel.
 """
 
 import os
