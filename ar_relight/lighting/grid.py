@@ -28,12 +28,12 @@ by a power of two first (:mod:`ar_relight.lighting.power`, :attr:`Lighting.scale
 """
 
 import logging
-import os
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ar_relight.core import memory
 from ar_relight.core.equirect import (
     REC709_LUMINANCE,
     check_envmap,
@@ -43,6 +43,7 @@ from ar_relight.core.equirect import (
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS, chart_frame, check_charts, frame
 from ar_relight.core.hemisphere import RES, check_resolution
+from ar_relight.core.memory import gib
 from ar_relight.core.params import Param
 from ar_relight.core.sphere_map import MIN_GRID, encode, grid_normals
 from ar_relight.core.validate import check_array
@@ -69,8 +70,7 @@ DEFAULT_ENV_HEIGHT = ENV_HEIGHT.default
 DEFAULT_SUBSAMPLES = SUBSAMPLES.default
 
 # Memory is estimated from the settings alone, before anything is allocated, and a set-up that
-# cannot fit is refused at once (as ``prt.mesh`` does): above this share of what is available.
-MEMORY_SHARE = 0.8
+# cannot fit is refused at once (as ``prt.mesh`` and ``capture.probe`` do, ``core.memory``).
 
 
 def footprint_entries(res, env_height, subsamples):
@@ -110,61 +110,22 @@ def lighting_bytes(n_normals, res, env_height, subsamples, lightings=1):
     return parts
 
 
-def _meminfo_available():
-    """MemAvailable of /proc/meminfo (free plus reclaimable cache) in bytes, or None."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _cgroup_room():
-    """What the process's cgroup (v2) still allows, in bytes, or None without a limit."""
-    try:
-        with open("/sys/fs/cgroup/memory.max") as f:
-            limit = f.read().strip()
-        with open("/sys/fs/cgroup/memory.current") as f:
-            used = int(f.read())
-        return None if limit == "max" else int(limit) - used
-    except (OSError, ValueError):
-        return None
-
-
-def available_memory():
-    """Bytes this process can still allocate, or None when unknown: the kernel's estimate
-    of available memory, or less where a cgroup limits the process."""
-    avail, room = _meminfo_available(), _cgroup_room()
-    if avail is None or room is None:
-        return avail if room is None else max(room, 0)
-    return max(min(avail, room), 0)
-
-
-def _gib(n):
-    return f"{n / 2**30:,.1f} GiB"
-
-
 def _refuse_if_too_big(given, defaults, need, label):
-    """Raise ParameterError when ``need(given)`` bytes exceed :data:`MEMORY_SHARE` of the
-    available memory. It names the first setting of ``given`` (in order) that alone, at its
-    default, would make it fit, else the first; returns the bytes needed."""
-    total, avail = need(given), available_memory()
-    if avail is None or total <= MEMORY_SHARE * avail:
+    """Raise ParameterError when ``need(given)`` bytes exceed the share of the available memory
+    a stage may plan with (:mod:`ar_relight.core.memory`). It names the first setting of
+    ``given`` (in order) that alone, at its default, would make it fit, else the first; returns
+    the bytes needed."""
+    total, avail = need(given), memory.available_bytes()
+    if avail is None or memory.fits(total, avail):
         return total
-    fits = [k for k in given if given[k] > defaults[k] and
-            need({**given, k: defaults[k]}) <= MEMORY_SHARE * avail]
-    what = fits[0] if fits else next(iter(given))
+    alone = [k for k in given if given[k] > defaults[k] and
+             memory.fits(need({**given, k: defaults[k]}), avail)]
+    what = alone[0] if alone else next(iter(given))
     settings = ", ".join(f"{k} {v}" for k, v in given.items())
-    raise ParameterError(what, f"{given[what]} would need about {_gib(total)} of memory for "
-                               f"the {label} ({settings}), more than {MEMORY_SHARE:.0%} of the "
-                               f"{_gib(avail)} available; use a smaller {what} (default "
-                               f"{defaults[what]})")
+    return memory.refuse_if_too_big(
+        total, what, f"{given[what]} would need about {gib(total)} of memory for the {label} "
+                     f"({settings})", f"use a smaller {what} (default {defaults[what]})",
+        available=avail)
 
 
 def check_grid_memory(grid, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,

@@ -25,14 +25,15 @@ import contextlib
 import hashlib
 import logging
 import math
-import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ar_relight.core import memory
 from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.memory import gib
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
 
@@ -173,17 +174,14 @@ def estimate_bytes(n_vertices, res):
 
 
 def check_memory(n_vertices, res, path):
+    """Refuse a mesh whose precompute (:func:`estimate_bytes`) would not fit in memory: an
+    InputError naming ``path``, with the memory needed and available
+    (:mod:`ar_relight.core.memory`). Returns the bytes needed."""
     need = estimate_bytes(n_vertices, res)
-    try:
-        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError):
-        return need
-    if need > 0.8 * avail:
-        raise InputError(path, f"{n_vertices} vertices at {res}x{res} may need up to "
-                               f"{need / 2**30:.1f} GiB, more than the {avail / 2**30:.1f} GiB "
-                               "free; use a lower resolution (res), fewer coefficients per "
-                               "vertex (topk) or a smaller mesh")
-    return need
+    return memory.refuse_if_too_big(
+        need, path, f"{n_vertices} vertices at {res}x{res} may need up to {gib(need)} of memory",
+        "use a lower resolution (res), fewer coefficients per vertex (topk) or a smaller mesh",
+        error=InputError)
 
 
 def _one_line(e):
