@@ -24,6 +24,30 @@ def truth(recording):
 
 
 @pytest.fixture
+def recording_copy(tmp_path):
+    """The bundled recording's manifest as a dict, to be broken by a test, with its frames
+    linked and its calibration folder copied (a capture may store a recovered response
+    there: the repository's must stay as it is). Returns (manifest, write(manifest) ->
+    the copy's folder, the copied calibration folder)."""
+    import json
+    import os
+    import shutil
+
+    rec = tmp_path / "recordings" / "copy"
+    rec.mkdir(parents=True)
+    for name in ("ar", "probe", "calibration", "response", "truth"):
+        os.symlink(RECORDING / name, rec / name)
+    shutil.copytree(ROOT / "calibration", tmp_path / "calibration")
+    manifest = json.loads((RECORDING / "manifest.json").read_text())
+
+    def write(m):
+        (rec / "manifest.json").write_text(json.dumps(m))
+        return rec
+
+    return manifest, write, tmp_path / "calibration"
+
+
+@pytest.fixture
 def shared_data():
     if not SHARED_DATA.is_dir():
         pytest.skip(f"shared test data not present at {SHARED_DATA}")

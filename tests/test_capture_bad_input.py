@@ -7,11 +7,10 @@ A refusal is exit status 2 and one stderr line naming the thing and its value, w
 traceback and no output file left; what is read anyway says in the log what it left out.
 """
 
-import json
 import os
 import re
-import shutil
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -27,22 +26,8 @@ AR_CAL = "tabletop_default_ar.yml"
 
 
 @pytest.fixture
-def rec_copy(tmp_path):
-    """A copy of the bundled recording's manifest, its frames linked and its calibration
-    folder copied (a capture may store a recovered response there), to be broken by each
-    test: returns (manifest, write(manifest) -> folder, the copied calibration folder)."""
-    rec = tmp_path / "recordings" / "copy"
-    rec.mkdir(parents=True)
-    for name in ("ar", "probe", "calibration", "response", "truth"):
-        os.symlink(RECORDING / name, rec / name)
-    shutil.copytree(ROOT / "calibration", tmp_path / "calibration")
-    manifest = json.loads((RECORDING / "manifest.json").read_text())
-
-    def write(m):
-        (rec / "manifest.json").write_text(json.dumps(m))
-        return rec
-
-    return manifest, write, tmp_path / "calibration"
+def rec_copy(recording_copy):
+    return recording_copy
 
 
 def _capture(rec, out, *extra):
@@ -115,6 +100,30 @@ def test_live_refuses_a_truncated_map_as_its_probe_on_one_line(tmp_path):
     _one_line_error(r, "cut.exr", "cannot read EXR", "truncated or corrupt")
 
 
+def _live(probe, mesh):
+    return run("live", "--camera", str(RECORDING), "--probe", str(probe), "--mesh", str(mesh),
+               "--port", "0", "--duration", "5")
+
+
+@pytest.mark.parametrize("name", ["cut.exr", "cut.hdr", "text.exr", "text.hdr", "depth.exr"])
+def test_live_reads_its_probe_map_before_the_object(tmp_path, name):
+    """The map is read (and refused) before the object's mesh and transfer are: with a mesh
+    that cannot be read either, the one line names the map."""
+    cases = _broken_maps(tmp_path)
+    (tmp_path / "broken.obj").write_text("v 0 0 0\nf 1 2 3\n")  # a face of missing vertices
+    r = _live(tmp_path / name, tmp_path / "broken.obj")
+    _one_line_error(r, name, cases[name])
+    assert "broken.obj" not in r.stderr
+
+
+def test_live_with_a_good_probe_map_then_refuses_the_broken_mesh(tmp_path):
+    # The other order's witness: the mesh of the test above is refused once the map is read.
+    _broken_maps(tmp_path)
+    (tmp_path / "broken.obj").write_text("v 0 0 0\nf 1 2 3\n")
+    _one_line_error(_live(tmp_path / "full.exr", tmp_path / "broken.obj"), "broken.obj",
+                    "refers to no vertex")
+
+
 # -- calibrations -------------------------------------------------------------------------
 
 BAD_CALIBRATIONS = {
@@ -166,6 +175,43 @@ def test_capture_refuses_a_calibration_made_for_another_size(rec_copy):
 
 
 # -- sizes and settings -------------------------------------------------------------------
+
+def _small_calibration(path, source):
+    """``source``'s calibration, said to be made for 320 x 240 images, written at ``path``."""
+    path.write_text(Path(source).read_text().replace("image_width: 640", "image_width: 320")
+                    .replace("image_height: 480", "image_height: 240"))
+    return path
+
+
+@pytest.mark.parametrize("camera", ["recording", "video file"])
+def test_live_names_its_calibration_made_for_another_size(tmp_path, camera):
+    """The AR video's size is checked by the calibration's one rule (the probe's too, above):
+    the file given is named, with both sizes."""
+    cal = _small_calibration(tmp_path / "small.yml", ROOT / "calibration" / AR_CAL)
+    source = RECORDING
+    if camera == "video file":
+        source = tmp_path / "v.avi"
+        os.symlink(RECORDING / "ar" / "frames.avi", source)
+    out = tmp_path / "out"
+    r = run("live", "--camera", str(source), "--calibration", str(cal), "--probe",
+            str(RECORDING), "--mesh", "sphere_cluster", "--port", "0", "--duration", "5",
+            "--record", str(out))
+    _one_line_error(r, "small.yml: made for 320x240 images, but the video's frames are "
+                       "640x480")
+    assert not out.exists()
+
+
+def test_replay_names_its_calibration_made_for_another_size(rec_copy):
+    m, write, cal = rec_copy
+    _small_calibration(cal / AR_CAL, cal / AR_CAL)
+    rec = write(m)
+    out = rec.parent / "o"
+    r = run("replay", str(rec), "--mesh", "sphere_cluster", "--out", str(out), "--max-frames",
+            "2")
+    _one_line_error(r, f"{AR_CAL}: made for 320x240 images, but the video's frames are "
+                       "640x480")
+    assert not out.exists()
+
 
 @pytest.mark.parametrize("size", ["8192x4096", "100000x50000"])
 def test_capture_refuses_a_map_that_cannot_fit_with_the_numbers(tmp_path, size):

@@ -1,7 +1,6 @@
 """``ar-relight capture`` and ``bench capture`` end to end, and their errors on bad input."""
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -28,20 +27,9 @@ def test_capture_writes_a_map_a_preview_and_timings(tmp_path):
 
 
 @pytest.fixture
-def broken_recording(tmp_path):
-    """A copy of the bundled recording's manifest whose files are the bundled ones (linked),
-    to be broken by each test."""
-    rec = tmp_path / "recordings" / "copy"
-    rec.mkdir(parents=True)
-    for name in ("ar", "probe", "calibration", "response", "truth"):
-        os.symlink(RECORDING / name, rec / name)
-    os.symlink(ROOT / "calibration", tmp_path / "calibration")
-    manifest = json.loads((RECORDING / "manifest.json").read_text())
-
-    def write(m):
-        (rec / "manifest.json").write_text(json.dumps(m))
-        return rec
-
+def broken_recording(recording_copy, tmp_path):
+    """The bundled recording's manifest to be broken by each test (see conftest)."""
+    manifest, write, _ = recording_copy
     return manifest, write, tmp_path
 
 

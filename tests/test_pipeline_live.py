@@ -322,3 +322,60 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     assert summary["frames"] > 10 and summary["stop_s"] < 1.0
     shown = {r["lighting_version"] for r in live.frame_rows}
     assert shown <= {0, 1, 2} and 1 in shown
+
+
+def _cut_exr(folder):
+    from ar_relight.core.imageio import write_exr
+
+    write_exr(folder / "full.exr", np.full((32, 64, 3), 0.5, np.float32))
+    data = (folder / "full.exr").read_bytes()
+    (folder / "cut.exr").write_bytes(data[: len(data) - 16])
+    return folder / "cut.exr"
+
+
+@pytest.mark.parametrize("how", ["probe", "fallback"])
+def test_a_broken_probe_map_is_refused_before_the_object_is_set_up(monkeypatch, tmp_path, how):
+    from ar_relight.pipeline import live as live_module
+
+    def never(*args, **kwargs):
+        raise AssertionError("the object was set up before the probe map was read")
+
+    monkeypatch.setattr(live_module, "VirtualObject", never)
+    monkeypatch.setattr(live_module, "probe_camera_controls",
+                        lambda index: f"probe camera {index} cannot be opened")
+    cut = _cut_exr(tmp_path)
+    probe, fallback = (cut, None) if how == "probe" else ("camera:57", str(cut))
+    with pytest.raises(InputError, match=r"cannot read EXR.*truncated or corrupt") as e:
+        live_module.Live(str(RECORDING), str(probe), "torus_knot", None,
+                         live_module.LiveOptions(probe_fallback=fallback))
+    assert str(e.value.what) == str(cut)
+
+
+class _Worker:
+    def __init__(self):
+        self.submitted = []
+
+    def submit_env(self, env, label, **kwargs):
+        self.submitted.append((env, label))
+
+
+def test_an_env_probe_uses_the_map_read_at_set_up_once_and_reads_the_file_on_recapture(
+        monkeypatch, tmp_path):
+    from ar_relight.envmap import write_envmap
+    from ar_relight.pipeline import sources
+
+    env = np.full((16, 32, 3), 0.25, np.float32)
+    write_envmap(tmp_path / "room.exr", env)
+    first = sources.read_env_probe(tmp_path / "room.exr", 8)
+    assert first.shape == (8, 16, 3)  # taken down to the height asked for
+    reads = []
+    read = sources.read_env_probe
+    monkeypatch.setattr(sources, "read_env_probe", lambda *a: reads.append(a) or read(*a))
+    worker = _Worker()
+    probe = sources.EnvProbe(tmp_path / "room.exr", worker, 8, first=first)
+    probe.initial()
+    assert worker.submitted[0][0] is first and reads == []  # no second read
+    probe.recapture()
+    assert len(reads) == 1 and worker.submitted[1][0].shape == (8, 16, 3)
+    probe.initial()  # the map read at set-up serves once: the file is read again
+    assert len(reads) == 2

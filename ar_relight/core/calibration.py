@@ -48,18 +48,19 @@ class CameraCalibration:
     extra: dict = field(default_factory=dict)
     source: Path | None = None
 
-    def check_image_size(self, width, height, what):
+    def check_image_size(self, width, height, what, name=None):
         """Refuse frames of another size than the one the intrinsics (pixels) were made for;
         ``what`` names the frames in the message. Nothing to check when the size is unknown.
+        The one rule for every camera's frames (probe views, AR video).
 
         Raises
         ------
         InputError
-            Naming the calibration file (or ``calibration``) and both sizes.
+            Naming the calibration file (else ``name``, else ``calibration``) and both sizes.
         """
         if self.width is None or (self.width, self.height) == (width, height):
             return
-        raise InputError(self.source or "calibration",
+        raise InputError(self.source or name or "calibration",
                          f"made for {self.width}x{self.height} images, but {what} are "
                          f"{width}x{height}; calibrate the camera at the size it captures")
 

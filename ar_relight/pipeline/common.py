@@ -43,14 +43,16 @@ MAX_PLACEMENT_BOARD_DIAGONALS = 1.0
 
 
 def check_video_size(calibration, width, height, where):
-    """The calibration must belong to frames of this size (the intrinsics are in pixels)."""
+    """The calibration must belong to the video's frames of ``width`` x ``height`` pixels
+    (the intrinsics are in pixels): the rule of
+    :meth:`~ar_relight.core.calibration.CameraCalibration.check_image_size`, naming the
+    calibration's file (``where`` for one read from no file). A calibration without an image
+    size is assumed to be the video's, and a warning says so."""
+    name = calibration.source or where
     if calibration.width is None:
         log.warning("%s: calibration has no image size; assuming it is the video's %dx%d",
-                    where, width, height)
-        return
-    if (calibration.width, calibration.height) != (width, height):
-        raise InputError(where, f"calibration is for {calibration.width}x{calibration.height} "
-                                f"images but the video's frames are {width}x{height}")
+                    name, width, height)
+    calibration.check_image_size(width, height, "the video's frames", name)
 
 
 def check_placement(placement, board):

@@ -68,6 +68,7 @@ from ar_relight.pipeline.sources import (
     open_recording,
     probe_camera_controls,
     probe_kind,
+    read_env_probe,
 )
 from ar_relight.render.composite import Compositor
 from ar_relight.render.radiometry import EXPOSURE_S, CameraRadiometry
@@ -248,13 +249,16 @@ class Live:
             period = self.camera.period if prec is self.rec and o.loop else None
             self._probe_args = ("recording", prec, period)
         else:
-            self._probe_args = ("env", Path(probe), None)
+            # Read (and so checked) now, before the object's set-up: a map that cannot be
+            # read is refused in a moment, not after the transfer; kept for the first lighting.
+            self._probe_args = ("env", Path(probe), read_env_probe(probe, o.env_height))
 
     def _make_probe(self):
-        kind, what, period = self._probe_args
+        # Made once: the map read at set-up lives on in the probe alone.
+        (kind, what, extra), self._probe_args = self._probe_args, None
         if kind == "recording":
-            return RecordingProbe(what, self.worker, self.clock, period)
-        return EnvProbe(what, self.worker, self.options.env_height)
+            return RecordingProbe(what, self.worker, self.clock, extra)
+        return EnvProbe(what, self.worker, self.options.env_height, first=extra)
 
     # -- controls (run on the web server's executor threads) -------------------------------
 

@@ -356,28 +356,46 @@ class RecordingProbe(_Thread):
         return {"message": f"recapturing from {seq.id}"}
 
 
+def read_env_probe(path, height):
+    """The map of an environment map file as the probe hands it on: (h, 2h, 3) float32, h at
+    most ``height`` (taken down by area), what cannot be used repaired (``envmap.read_envmap``).
+
+    Raises
+    ------
+    InputError
+        Naming the file, for one that cannot be read as a map.
+    """
+    from ar_relight.envmap import downsample_area, read_envmap
+
+    env = read_envmap(path, repair=True)
+    if env.shape[0] > height:
+        env = downsample_area(env, height)
+    return env
+
+
 class EnvProbe(_Thread):
-    """An environment map file as the probe: read at the start and again on recapture."""
+    """An environment map file as the probe: read at the start and again on recapture.
+
+    ``first``: the map already read (:func:`read_env_probe`, by a set-up that checks it before
+    anything slow), used for the first lighting instead of reading the file again.
+    """
 
     name = "probe"
 
-    def __init__(self, path, worker, height):
+    def __init__(self, path, worker, height, first=None):
         self.path, self.worker, self.height = Path(path), worker, height
+        self._first = first
         super().__init__()
 
     def describe(self):
         return f"environment map {self.path.name}"
 
     def _read(self):
-        from ar_relight.envmap import downsample_area, read_envmap
-
-        env = read_envmap(self.path, repair=True)
-        if env.shape[0] > self.height:
-            env = downsample_area(env, self.height)
-        return env
+        return read_env_probe(self.path, self.height)
 
     def initial(self):
-        self.worker.submit_env(self._read(), self.path.name)
+        env, self._first = self._first, None  # the map is not kept past its first use
+        self.worker.submit_env(self._read() if env is None else env, self.path.name)
         return True
 
     def start(self):  # nothing runs between recaptures
