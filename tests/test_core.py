@@ -1,3 +1,4 @@
+import errno
 import os
 
 import numpy as np
@@ -25,12 +26,27 @@ def test_check_array_names_expected_and_actual():
     assert check_array("a", a, (2, None), dtype=np.float32) is a
 
 
-def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+def _masking_an_interrupt():
+    """What np.savez raises when Ctrl-C lands mid-entry: its zip file refuses to close."""
+    error = ValueError("Can't close the ZIP file while there is an open writing handle on it")
+    error.__context__ = KeyboardInterrupt()
+    return error
+
+
+@pytest.mark.parametrize("error, raised", [
+    (RuntimeError("a bug"), RuntimeError),
+    (KeyboardInterrupt(), KeyboardInterrupt),  # Ctrl-C, and SIGTERM as the CLI handles it
+    (_masking_an_interrupt(), KeyboardInterrupt),
+    (OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), InputError),  # the disk is full
+], ids=["bug", "interrupt", "masked-interrupt", "disk-full"])
+def test_atomic_write_leaves_nothing_on_failure(tmp_path, error, raised):
     target = tmp_path / "out.txt"
     write_text(target, "old")
-    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+    with pytest.raises(raised) as e, atomic_path(target) as tmp:
         tmp.write_text("half")
-        raise RuntimeError("interrupted")
+        raise error
+    if raised is InputError:
+        assert e.value.what == str(target) and "No space left on device" in e.value.problem
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
     assert oct(os.stat(target).st_mode & 0o044) != "0o0"  # readable by others, not 0600

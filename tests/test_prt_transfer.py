@@ -10,7 +10,7 @@ import trimesh
 
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.haar import haar2d
-from ar_relight.prt.cache import TransferFileError, load_transfer
+from ar_relight.prt.cache import TransferFileError, _checksum, load_transfer
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
 from ar_relight.prt.sparse import assemble, sparsify
@@ -72,6 +72,52 @@ def test_transfer_file_cache_and_damage(tmp_path, caplog):
     # Other parameters: another key, not reused.
     with pytest.raises(TransferFileError, match="other inputs"):
         load_transfer(out, key="0" * 64)
+
+
+def _set(name, index, value):
+    def damage(arrays):
+        arrays[name][index] = value
+    return damage
+
+
+def _shift_offsets(arrays):
+    arrays["offsets"][1:] += 1  # one more coefficient than the file holds
+
+
+@pytest.mark.parametrize("damage, why", [
+    (_set("value", slice(None), np.nan), "entries are NaN or Inf"),
+    (_set("value", 3, np.inf), "1 of"),
+    (_set("vertices", (0, 2), np.nan), "vertices entries are NaN or Inf"),
+    (_set("normals", (5, 0), -np.inf), "normals entries are NaN or Inf"),
+    (_set("albedo", (7, 1), np.nan), "albedo entries are NaN or Inf"),
+    (_set("index", 0, 16 * 16), "outside the 16x16 map"),
+    (_shift_offsets, "offsets do not index"),
+    (_set("faces", (0, 0), 10**6), "do not index its"),
+], ids=["values-nan", "value-inf", "vertices", "normals", "albedo", "index", "offsets",
+        "faces"])
+def test_a_transfer_rewritten_with_its_checksum_is_checked_and_recomputed(tmp_path, caplog,
+                                                                          damage, why):
+    """The checksum proves only that the arrays are those it was computed from: a file whose
+    arrays were replaced and checksum recomputed (as the writer computes it) is caught by the
+    checks of its contents, logged with the reason and recomputed."""
+    mesh = load_mesh("sphere_cluster")
+    out = tmp_path / "t.npz"
+    first = precompute(mesh, res=16, out=out, workers=1)
+    with np.load(out, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays.pop("meta")))
+    damage(arrays)
+    meta["checksum"] = _checksum(arrays)
+    with open(out, "wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(TransferFileError, match=why):
+        load_transfer(out)
+    redo = precompute(mesh, res=16, out=out, workers=1)
+    assert not redo.from_cache
+    assert why in caplog.text and "recomputing" in caplog.text, caplog.text
+    np.testing.assert_array_equal(redo.transfer.value, first.transfer.value)
+    again = load_transfer(out)[0]  # the file was rewritten whole and valid
+    assert np.isfinite(again.value).all()
 
 
 def test_local_pool_matches_single_process(tmp_path):

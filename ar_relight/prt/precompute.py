@@ -1,14 +1,22 @@
 """Precompute: per-vertex visibility → 2D Haar → sparse coefficients, over a process pool or
-a Dask cluster, cached on disk."""
+a Dask cluster, cached on disk.
 
+Where the transfer goes is checked before any ray is cast (a folder in its place, a read-only
+cache: one line, not a traceback after the work); an interrupted run (Ctrl-C, SIGTERM) stops
+its workers and leaves no temporary in the cache, whose stale ones it sweeps.
+"""
+
+import contextlib
 import logging
 import multiprocessing
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from ar_relight.core.atomic import check_target, sweep_stale
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS, check_charts
 from ar_relight.core.hemisphere import check_resolution
@@ -18,6 +26,7 @@ from ar_relight.core.validate import check_int
 from ar_relight.prt.cache import (
     TransferFileError,
     cache_key,
+    check_cache_dir,
     default_cache_dir,
     load_transfer,
     save_transfer,
@@ -67,6 +76,16 @@ def vertex_chunks(n):
     return [np.arange(i, min(i + CHUNK_VERTICES, n)) for i in range(0, n, CHUNK_VERTICES)]
 
 
+def _transfer_path(out, name, key):
+    """The file a transfer is read from and written to: ``out``, else the cache's file for
+    this content and these parameters (the cache's stale temporaries swept first)."""
+    if out is not None:
+        return Path(out)
+    folder = default_cache_dir()
+    sweep_stale(folder)
+    return folder / f"{name}-{key[:16]}.npz"
+
+
 @dataclass
 class PrecomputeResult:
     transfer: object
@@ -80,7 +99,8 @@ def _run_local(mesh, key, chunks, res, offset, topk, charts, workers):
     tasks = [(mesh.vertices[c], mesh.normals[c], res, offset, topk, charts) for c in chunks]
     results = map_with_state(_pool_task, tasks, _pool_mesh, (key, mesh.vertices, mesh.faces),
                              workers)
-    return list(progress(results, desc="visibility", total=len(tasks), unit="chunk"))
+    with contextlib.closing(results):  # an interrupt in the progress bar stops the pool too
+        return list(progress(results, desc="visibility", total=len(tasks), unit="chunk"))
 
 
 def _run_dask(mesh, key, chunks, res, offset, topk, charts, scheduler):
@@ -95,7 +115,11 @@ def _run_dask(mesh, key, chunks, res, offset, topk, charts, scheduler):
         futures = [client.submit(_chunk_task, (key, v, f, mesh.vertices[c], mesh.normals[c],
                                                res, offset, topk, charts), pure=False)
                    for c in chunks]
-        return client.gather(futures)
+        try:
+            return client.gather(futures)
+        except BaseException:  # an interrupt: the cluster stops this run's chunks too
+            client.cancel(futures)
+            raise
     finally:
         if client is not scheduler:
             client.close()
@@ -115,6 +139,13 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
     scheduler : Dask scheduler address (``tcp://host:port``) or a ``distributed.Client``.
     charts : the ``frame(n, charts)`` the visibility is expressed in (``core.frame``); the
         lighting must use the same, which the transfer records.
+
+    Raises
+    ------
+    InputError
+        Before any ray is cast, when the transfer cannot be written where it goes (a folder
+        in its place, a file for its folder, a read-only folder, the cache folder
+        ``$AR_RELIGHT_CACHE`` a file or not writable); while writing, when the disk is full.
     """
     res = check_resolution(res)
     topk = check_int(topk, "topk", 1, res * res, allow_none=True)
@@ -122,14 +153,17 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
     params = {"res": res, "topk": topk, "origin_offset_rel": ORIGIN_OFFSET_REL,
               "charts": charts}
     key = cache_key(mesh, params)
-    path = out or default_cache_dir() / f"{mesh.name}-{key[:16]}.npz"
-    if use_cache and path.exists():
+    path = _transfer_path(out, mesh.name, key)
+    if use_cache and path.is_file():
         try:
             transfer, _, meta = load_transfer(path, key)
             log.info("transfer from cache %s", path)
             return PrecomputeResult(transfer, mesh, meta["stats"], path, True)
         except TransferFileError as e:
             log.warning("%s; recomputing", e)
+    if out is None:
+        check_cache_dir(path.parent)
+    check_target(path, "the transfer file")  # before the work, not after it
 
     t0 = time.perf_counter()
     n = len(mesh.vertices)
