@@ -54,6 +54,20 @@ def _as_flag(error, parser):
     return error
 
 
+def _check_outputs(*targets, folder=None, flag="--out"):
+    """Every file a command will write, checked before any work: a folder in the way, a file
+    where its folder should be, a folder that cannot be written (``core.atomic``). ``folder``:
+    the output folder the ``targets`` (names) go into."""
+    from ar_relight.core.atomic import check_folder, check_target
+
+    if folder is not None:
+        check_folder(folder, flag)
+        targets = [Path(folder) / t for t in targets]
+    for t in targets:
+        if t is not None:
+            check_target(t, flag)
+
+
 def _add_param(parser, param, owner=None, flag=None, given_only=True):
     """A flag for a declared parameter: its name, type, metavar and help from the
     declaration. Its default is None ("not given", the declaration fills it in where the
@@ -88,6 +102,7 @@ def _cmd_calibrate(args):
     from ar_relight.tracking.calibrate import calibrate_charuco
 
     check_calibration_path(args.out)  # .yml or .yaml, before any image is read
+    _check_outputs(args.out)
     source = Path(args.source)
     if (source / MANIFEST).is_file():
         rec = load_recording(source)
@@ -121,6 +136,8 @@ def _cmd_make_recordings(args):
     from ar_relight.world.config import WorldConfig
     from ar_relight.world.generate import make_recording
 
+    if args.summary:
+        _check_outputs(args.summary, flag="--summary")
     config = WorldConfig.small(args.seed) if args.small else WorldConfig(seed=args.seed)
     out = Path(args.out or f"recordings/{config.name}")
     summary = make_recording(config, out, args.calibration_dir)
@@ -157,6 +174,8 @@ def _cmd_precompute(args):
     from ar_relight.prt.mesh import load_mesh
     from ar_relight.prt.precompute import precompute
 
+    if args.out:
+        _check_outputs(args.out)
     albedo = _parse_albedo(args.albedo)
     check_resolution(args.res)
     mesh = load_mesh(args.mesh, albedo=albedo, res=args.res)
@@ -229,6 +248,9 @@ def _cmd_capture(args):
     from ar_relight.envmap import check_envmap_path, write_envmap, write_preview
 
     check_envmap_path(args.out)
+    _check_outputs(args.out)
+    if args.preview:
+        _check_outputs(args.preview, flag="--preview")
     height = _parse_size(args.size)
     max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
     rec, seq = _resolve_sequence(args.probe_sequence, args.sequence)
@@ -311,6 +333,7 @@ def _cmd_relight(args):
     # Every flag is checked before any file is read or transfer computed.
     res = check_resolution(args.res)
     check_result_path(args.out)
+    _check_outputs(args.out)
     m = method(args.method)
     settings = _method_settings(args, m)
     if settings.get("keep") is not None:
@@ -374,8 +397,7 @@ def _cmd_replay(args):
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError("--max-frames", f"expected at least 1, got {args.max_frames}")
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError("--out", f"{out} exists and is not a folder")
+    _check_outputs(*REPLAY_OUTPUTS, folder=out)
     rec = load_recording(args.recording)
     opts.keep_frames = truth_frames(rec) if not args.no_truth else ()
     replay = Replay(rec, args.mesh, opts)
@@ -410,29 +432,44 @@ def _cmd_replay(args):
                   f"{e['timings_ms']['lighting_ms']:.0f} ms, shading "
                   f"{e['timings_ms']['shade_ms']:.0f} ms)")
     if ev:
+        def f(key, spec, scale=1.0):  # a value the evaluation could not give is "–"
+            v = ev.get(key)
+            return "–" if v is None else format(v * scale, spec)
+
         if "rotation_median_deg" in ev:
             print(f"  pose vs truth ({ev['pose_frames']} frames): rotation median "
-                  f"{ev['rotation_median_deg']:.3f} deg, translation median "
-                  f"{ev['translation_median_m'] * 1e3:.2f} mm")
+                  f"{f('rotation_median_deg', '.3f')} deg, translation median "
+                  f"{f('translation_median_m', '.2f', 1e3)} mm")
         if "object_rel_rms_median" in ev:
             print(f"  composite vs truth ({len(ev['composites'])} frames, median): object "
-                  f"{ev['object_rel_rms_median']:.1%} rel. RMS, "
-                  f"{ev['object_levels_median']:.1f} levels, mean "
-                  f"{ev['object_mean_rel_median']:+.1%}; shadow "
-                  f"{ev.get('shadow_rel_rms_median', float('nan')):.1%}, "
-                  f"{ev.get('shadow_levels_median', float('nan')):.1f} levels (bare frame "
-                  f"{ev.get('shadow_bare_rel_rms_median', float('nan')):.1%})")
+                  f"{f('object_rel_rms_median', '.1%')} rel. RMS, "
+                  f"{f('object_levels_median', '.1f')} levels, mean "
+                  f"{f('object_mean_rel_median', '+.1%')}; shadow "
+                  f"{f('shadow_rel_rms_median', '.1%')}, "
+                  f"{f('shadow_levels_median', '.1f')} levels (bare frame "
+                  f"{f('shadow_bare_rel_rms_median', '.1%')})")
         from ar_relight.core.atomic import write_json
 
         write_json(out / "truth_errors.json", ev)
-    print(f"wrote {out / 'composite.mp4'}, {out / 'frames.csv'}, {out / 'report.html'}")
+    _print_written(out / n for n in REPLAY_OUTPUTS)
     return 0
+
+
+# What replay writes into its --out folder.
+REPLAY_OUTPUTS = ("composite.mp4", "frames.csv", "report.html", "truth_errors.json")
+
+
+def _print_written(paths):
+    """Name the files written (a session without frames leaves no video: it is not named)."""
+    written = [str(p) for p in paths if Path(p).is_file()]
+    print(f"wrote {', '.join(written)}" if written else "wrote nothing")
 
 
 def _cmd_bench(args):
     from ar_relight.bench import run_benchmark
 
     out = Path(args.out)
+    _check_outputs(folder=out)
     if args.shared_data is None:
         guess = Path(__file__).resolve().parents[1].parent / "shared" / "data"
         args.shared_data = guess if guess.is_dir() else None
@@ -451,8 +488,8 @@ def _cmd_live(args):
     transfer_coeffs = None if args.transfer_coeffs in (None, "all") else _parse_int(
         args.transfer_coeffs, "--transfer-coeffs")
     record = Path(args.record) if args.record else None
-    if record is not None and record.exists() and not record.is_dir():
-        raise InputError("--record", f"{record} exists and is not a folder")
+    if record is not None:
+        _check_outputs("composite.mp4", "frames.csv", folder=record, flag="--record")
     opts = _scene_options(args, LiveOptions, loop=args.loop, jpeg_quality=args.jpeg_quality,
                           transfer_coeffs=transfer_coeffs, exposure_s=args.exposure,
                           calibration=args.calibration, probe_fallback=args.probe_fallback,
@@ -484,7 +521,7 @@ def _cmd_live(args):
     for v, ms in sorted(summary["lighting_latency_ms"].items()):
         print(f"  lighting v{v} first sent {ms:.0f} ms after its input was available")
     if record is not None:
-        print(f"wrote {record / 'composite.mp4'}, {record / 'frames.csv'}")
+        _print_written((record / "composite.mp4", record / "frames.csv"))
     return 0
 
 
@@ -703,18 +740,17 @@ def _run(args):
 def entry(argv=None):
     """The ``ar-relight`` program: :func:`main`, then the process's exit.
 
-    After a live session the process leaves with ``os._exit`` once its output is flushed:
-    by then every file is closed and every thread of the session joined, but the native
-    thread pools it used (oneTBB under Embree, llvmpipe's rasteriser, numba's) are torn down
-    by static destructors at interpreter exit, which was seen to abort the process
-    ("terminate called without an active exception") on a loaded machine, turning a clean
-    stop into a crash.
+    Once its output is flushed the process leaves with ``os._exit``: by then every file is
+    closed and every thread and pool of the command joined, but the native thread pools it
+    used (oneTBB under Embree, llvmpipe's rasteriser, numba's, OpenCV's) are torn down by
+    static destructors at interpreter exit, which was seen to abort the process
+    ("terminate called without an active exception", status 134) after a live session on a
+    loaded machine and after a replay stopped by SIGTERM (2 of 6 runs; 0 of 8 with
+    ``os._exit``), turning a clean stop into a crash.
     """
     args = build_parser().parse_args(argv)
     code = _run(args)
-    if args.command == "live":
-        sys.stdout.flush()
-        sys.stderr.flush()
-        logging.shutdown()
-        os._exit(code)
-    return code
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)

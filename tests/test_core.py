@@ -104,3 +104,18 @@ def test_board_spec_errors_name_the_field():
         BoardSpec.from_dict(dict(good, marker_length_m=0.05))
     with pytest.raises(InputError, match=r"board.squares_x: missing"):
         BoardSpec.from_dict({k: v for k, v in good.items() if k != "squares_x"})
+
+
+def test_json_outputs_are_strict_json(tmp_path):
+    # No file the tools write holds NaN or Infinity (not JSON; many readers refuse them).
+    import json
+    import math
+
+    from ar_relight.core.atomic import write_json
+
+    write_json(tmp_path / "x.json", {"a": math.nan, "b": [1.0, -math.inf, np.float32(2)],
+                                     "c": {"d": np.array([np.nan, 3.0])}, "e": np.int64(4)})
+    text = (tmp_path / "x.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [1.0, None, 2.0], "c": {"d": [None, 3.0]},
+                                "e": 4}

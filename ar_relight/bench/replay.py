@@ -9,7 +9,6 @@ whole loop, per-stage median and p95, and the lighting-change latency.
 
 import json
 import math
-import numbers
 import tempfile
 import time
 from pathlib import Path
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, write_report
+from ar_relight.core.atomic import finite_json
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.imageio import read_image8
 from ar_relight.tracking.pose import rotation_error_deg, translation_error_m
@@ -24,26 +24,6 @@ from ar_relight.tracking.pose import rotation_error_deg, translation_error_m
 # Truth shadow images store radiance-with / radiance-without as 0..255; below this the table
 # is shadowed (2 %: above the 8-bit step and the path tracer's noise in that ratio).
 SHADOW_PIXEL_RATIO = 0.98
-
-
-def finite_json(value):
-    """A copy of ``value`` that strict JSON holds: every NaN or infinite number becomes None
-    (JSON's null: "no value"), NumPy numbers and arrays become Python ones. A ratio over an
-    empty or black region has no value; it must not reach a file as ``NaN``, which is not
-    JSON and which many readers refuse."""
-    if value is None or isinstance(value, (bool, str)):
-        return value
-    if isinstance(value, numbers.Integral):
-        return int(value)
-    if isinstance(value, numbers.Real):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): finite_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [finite_json(v) for v in value]
-    if hasattr(value, "tolist"):
-        return finite_json(value.tolist())
-    return value
 
 
 def read_truth(recording):

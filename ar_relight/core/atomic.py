@@ -15,6 +15,8 @@ import contextlib
 import errno
 import json
 import logging
+import math
+import numbers
 import os
 import re
 import secrets
@@ -339,6 +341,28 @@ def write_text(path, text):
     write_bytes(path, text.encode("utf-8"))
 
 
+def finite_json(value):
+    """A copy of ``value`` that strict JSON holds: every NaN or infinite number becomes None
+    (JSON's null: "no value"), NumPy numbers and arrays become Python ones. A ratio over an
+    empty or black region has no value; it must not reach a file as ``NaN``, which is not
+    JSON and which many readers refuse."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    if hasattr(value, "tolist"):
+        return finite_json(value.tolist())
+    return value
+
+
 def write_json(path, obj):
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    write_text(path, json.dumps(obj, indent=1, sort_keys=False) + "\n")
+    """Write ``obj`` as indented, strict JSON to ``path`` atomically: through
+    :func:`finite_json`, so no output file ever holds ``NaN`` or ``Infinity``."""
+    write_text(path, json.dumps(finite_json(obj), indent=1, sort_keys=False,
+                                allow_nan=False) + "\n")

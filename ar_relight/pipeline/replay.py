@@ -128,8 +128,8 @@ class Replay:
                 box["error"] = e
 
         thread = threading.Thread(target=loop, name="video")
+        blas = one_blas_thread()  # before the try: its finally restores it
         try:
-            blas = one_blas_thread()
             thread.start()
             while thread.is_alive():
                 thread.join(0.1)

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.core.atomic import write_bytes
+from ar_relight.core.atomic import interrupts_deferred, write_bytes
 from ar_relight.core.errors import InputError, ParameterError, ShapeError
 from ar_relight.core.validate import check_array
 
@@ -160,7 +160,10 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None):
 
 def _npz_bytes(arrays, meta):
     buf = io.BytesIO()
-    np.savez(buf, **arrays, meta=np.array(json.dumps(meta)))
+    # np.savez cannot be interrupted cleanly (its zip file's clean-up raises over the
+    # interrupt): Ctrl-C and SIGTERM wait for it, a moment.
+    with interrupts_deferred():
+        np.savez(buf, **arrays, meta=np.array(json.dumps(meta)))
     return buf.getvalue()
 
 
