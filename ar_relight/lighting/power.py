@@ -46,6 +46,18 @@ def headroom_scale(env, what="env"):
     return 2.0 ** -math.ceil(math.log2(peak / _SAFE_MAX))
 
 
+def float32_operand(values):
+    """``(values / s, s)``: lighting coefficients (any shape, float64) as the float32 operand
+    of a transfer product, with ``s`` the power of two that brings their largest magnitude
+    under the module's bound (the peers' sums: at most 6,144 terms of transfer coefficients
+    below 32, far inside the 2^20 headroom). ``s`` is 1 for every ordinary light, whose sums
+    are then those of a plain float32 product, at its speed (a float64 product copies the
+    whole transfer on every call)."""
+    peak = float(np.max(np.abs(values))) if np.size(values) else 0.0
+    s = 1.0 if peak <= _SAFE_MAX else 2.0 ** math.ceil(math.log2(peak / _SAFE_MAX))
+    return (np.asarray(values, np.float64) / s).astype(np.float32), s
+
+
 def scaled_map(env, what="env"):
     """``(env * s, s)``: the float32 map (H, 2H, 3) scaled by :func:`headroom_scale` (the
     same array when ``s`` is 1)."""

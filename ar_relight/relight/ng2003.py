@@ -13,9 +13,11 @@ radiance = albedo / pi * sum over texels of T_v L' equals the same sum over coef
   solid angle inside L' is Ng's area weighting: coefficients are ranked by the light they
   carry, not by radiance.
 - Coefficient index = face * res^2 + (row, col) position in that face's Mallat layout.
-- Range: the lighting and the sums are float64 (a float32 map's power can exceed float32),
-  and the radiance, a sum of non-negative terms but for the light's truncation and the
-  transfer's rounding, is clipped at 0.
+- Range: the lighting is float64 (a float32 map's power can exceed float32); the shading
+  sums are float32, of the lighting divided by a power of two when it is extreme
+  (``lighting.power.float32_operand``; 1 for every ordinary light, so no float64 copy of
+  the transfer per call), and the radiance, a sum of non-negative terms but for the
+  light's truncation and the transfer's rounding, is clipped at 0.
 """
 
 import time
@@ -30,7 +32,7 @@ from ar_relight.core.errors import InputError
 from ar_relight.core.haar import haar2d
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
-from ar_relight.lighting.power import F32_MAX, peak_radiance
+from ar_relight.lighting.power import F32_MAX, float32_operand, peak_radiance
 from ar_relight.relight.worldvis import (
     CUBE_RES,
     check_cube_res,
@@ -181,7 +183,7 @@ class NgPRT:
 
     def shade(self, lighting):
         """Outgoing radiance per vertex: (V, 3) float32, albedo / pi * sum_j T_v[j] L'_j,
-        summed in float64 and clipped at 0 (see the module's range).
+        clipped at 0 (see the module's range).
 
         Parameters
         ----------
@@ -198,5 +200,9 @@ class NgPRT:
         if len(idx) and (idx.min() < 0 or idx.max() >= k_all):
             raise InputError("lighting indices", f"must lie in 0..{k_all - 1}, got "
                                                  f"{idx.min()}..{idx.max()}")
-        rad = np.asarray(self.transfer[:, idx] @ np.asarray(vals, np.float64))
-        return np.clip(rad * (self.albedo / pi), 0.0, F32_MAX).astype(np.float32)
+        light, s = float32_operand(vals)
+        rad = np.asarray(self.transfer[:, idx] @ light, np.float32)
+        rad *= self.albedo / np.float32(pi)
+        if s != 1.0:  # an extreme light: the product scaled back in float64
+            rad = (rad.astype(np.float64) * s).clip(-F32_MAX, F32_MAX).astype(np.float32)
+        return np.clip(rad, 0.0, None, out=rad)

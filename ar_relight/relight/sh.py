@@ -5,8 +5,10 @@ Omega_texel Y_i(omega) (visibility from :func:`~ar_relight.relight.worldvis.cube
 the lighting vector L_i = sum over env pixels of L_p Omega_p Y_i(omega_p); outgoing radiance
 = albedo / pi * T . L. A band-limited projection rings: radiance may come out negative, and
 is returned as it is (not clipped); :func:`negative_count` counts the vertices where it does.
-The lighting and the dot products are float64, so any finite map gives finite radiance (only
-beyond float32's range, which no map's ringing reaches in practice, is it clipped to it).
+The lighting is float64; the dot products are float32, of the lighting divided by a power of
+two when it is extreme (``lighting.power.float32_operand``), so any finite map gives finite
+radiance (only beyond float32's range, which no map's ringing reaches in practice, is it
+clipped to it) at a plain float32 product's speed.
 
 SH convention
 -------------
@@ -34,7 +36,7 @@ from ar_relight.core.equirect import check_envmap, pixel_directions, pixel_solid
 from ar_relight.core.errors import InputError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
-from ar_relight.lighting.power import F32_MAX, peak_radiance
+from ar_relight.lighting.power import F32_MAX, float32_operand, peak_radiance
 from ar_relight.relight.worldvis import (
     check_cube_res,
     check_visibility,
@@ -198,5 +200,8 @@ class SHPRT:
                                          f"order {order}, got {len(lighting)}")
         k = order * order
         t = self.transfer[:, :k]
-        rad = (t @ np.asarray(lighting[:k], np.float64)) * (self.albedo / pi)
-        return np.clip(rad, -F32_MAX, F32_MAX).astype(np.float32)  # ringing kept
+        light, s = float32_operand(lighting[:k])
+        rad = (t @ light) * (self.albedo / np.float32(pi))
+        if s != 1.0:  # an extreme light: the product scaled back in float64, then clipped
+            rad = np.clip(rad.astype(np.float64) * s, -F32_MAX, F32_MAX).astype(np.float32)
+        return rad  # ringing kept
