@@ -9,6 +9,17 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 RECORDING = ROOT / "recordings" / "tabletop_default"
 
 
+def one_line_error(r, *words):
+    """The user-error rule for a finished ``subprocess.run``: status 2, one stderr line, no
+    traceback, each of ``words`` in the line."""
+    assert r.returncode == 2, r
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
 @pytest.fixture(scope="session")
 def recording():
     from ar_relight.core.recording import load_recording

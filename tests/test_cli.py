@@ -4,7 +4,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import RECORDING, ROOT
+from conftest import RECORDING, ROOT, one_line_error
 
 
 def run(*args, cwd=ROOT):
@@ -37,13 +37,7 @@ def test_a_library_parameter_error_is_shown_under_the_flag_that_set_it(tmp_path)
     assert not (tmp_path / "o").exists()
 
 
-def _one_line_error(r, *words):
-    assert r.returncode == 2, r
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1, r.stderr
-    assert "Traceback" not in r.stderr
-    for w in words:
-        assert w in lines[0], (w, lines[0])
+_one_line_error = one_line_error
 
 
 def test_user_errors_are_one_line_exit_2(tmp_path):

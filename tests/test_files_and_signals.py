@@ -23,7 +23,7 @@ from ar_relight.core import atomic
 from ar_relight.core.atomic import atomic_path, check_folder, check_target, write_json, write_text
 from ar_relight.core.errors import InputError
 
-from conftest import RECORDING, ROOT
+from conftest import RECORDING, ROOT, one_line_error
 
 # The one numba cache of this session's commands (it follows AR_RELIGHT_CACHE otherwise, and
 # every test's own cache would compile the kernels again).
@@ -42,15 +42,7 @@ def run(*args, cache, prefix=(), timeout=300):
                           env=_env(cache), capture_output=True, text=True, timeout=timeout)
 
 
-def _one_line_error(r, *words):
-    """The user-error rule (as ``test_cli`` checks it): status 2, one stderr line, no
-    traceback, each of ``words`` in the line."""
-    assert r.returncode == 2, r
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1, r.stderr
-    assert "Traceback" not in r.stderr
-    for w in words:
-        assert w in lines[0], (w, lines[0])
+_one_line_error = one_line_error
 
 
 class Launched:
