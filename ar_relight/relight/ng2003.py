@@ -91,7 +91,7 @@ class NgPRT:
     precompute_s: float = 0.0
 
     @classmethod
-    def precompute(cls, mesh, cube_res=32, transfer_keep=None, visibility=None, workers=None):
+    def precompute(cls, mesh, cube_res=CUBE_RES, transfer_keep=None, visibility=None, workers=None):
         """Sparse Haar transfer of a :class:`~ar_relight.prt.mesh.PreparedMesh`.
 
         Parameters

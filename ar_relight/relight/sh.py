@@ -38,6 +38,7 @@ from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
 from ar_relight.lighting.power import F32_MAX, float32_operand, peak_radiance
 from ar_relight.relight.worldvis import (
+    CUBE_RES,
     check_cube_res,
     check_visibility,
     clamped_cosine,
@@ -135,7 +136,8 @@ class SHPRT:
     precompute_s: float = 0.0
 
     @classmethod
-    def precompute(cls, mesh, order=4, cube_res=32, visibility=None, workers=None):
+    def precompute(cls, mesh, order=ORDER.default, cube_res=CUBE_RES, visibility=None,
+                   workers=None):
         """Transfer vectors of a :class:`~ar_relight.prt.mesh.PreparedMesh`.
 
         Parameters

@@ -91,7 +91,7 @@ def _texel_directions(cube_res):
     return d
 
 
-def texel_directions(cube_res=32):
+def texel_directions(cube_res=CUBE_RES):
     """Unit directions of the texel centres: (6 * res * res, 3) float64, world frame.
 
     The array is cached and read-only. Built from exact dyadic face coordinates, so a 90
@@ -116,7 +116,7 @@ def _texel_solid_angles(cube_res):
     return w
 
 
-def texel_solid_angles(cube_res=32):
+def texel_solid_angles(cube_res=CUBE_RES):
     """Exact solid angle of each texel: (6 * res * res,) float64 steradians, sums to 4 pi.
 
     Each face texel is a rectangle on the face plane at distance 1, whose solid angle is the
@@ -126,7 +126,7 @@ def texel_solid_angles(cube_res=32):
     return _texel_solid_angles(check_cube_res(cube_res))
 
 
-def direction_to_texel(d, cube_res=32):
+def direction_to_texel(d, cube_res=CUBE_RES):
     """Flat texel index of unit (or any non-zero) directions.
 
     Parameters
@@ -152,7 +152,7 @@ def direction_to_texel(d, cube_res=32):
     return (face * res + row) * res + col
 
 
-def clamped_cosine(normals, cube_res=32):
+def clamped_cosine(normals, cube_res=CUBE_RES):
     """max(0, n . omega) of each vertex at each texel centre: (V, 6 res^2) float32.
 
     The horizon test of :func:`cube_visibility` is ``clamped_cosine(...) > 0``: both are
@@ -196,7 +196,7 @@ def _chunk_visibility(job, args):
     return vis
 
 
-def cube_visibility(mesh, cube_res=32, workers=None):
+def cube_visibility(mesh, cube_res=CUBE_RES, workers=None):
     """Per-vertex visibility of every cube-map texel direction, world frame.
 
     Parameters
@@ -258,7 +258,7 @@ def _lighting_operator(env_height, cube_res, subsamples):
     return op.tocsr()  # duplicates (sub-samples of one pixel in one texel) summed
 
 
-def cube_lighting_operator(env_height, cube_res=32, subsamples=4):
+def cube_lighting_operator(env_height, cube_res=CUBE_RES, subsamples=4):
     """Sparse operator integrating an equirect map over each cube texel.
 
     Each env pixel is split into ``subsamples`` x ``subsamples`` sub-pixels of the equirect
