@@ -315,7 +315,7 @@ class LightingGrid:
                  self.res, self.res, len(self.footprints.weight),
                  self.footprints.nbytes / 1e6, self.build_s)
 
-    def compute(self, env, out=None, stages=False):
+    def compute(self, env, out=None, stages=False, scale=None):
         """Lighting coefficients for an environment map.
 
         Parameters
@@ -325,6 +325,9 @@ class LightingGrid:
         out : a previous :class:`Lighting` of this grid whose array is reused (a fresh 50 MB
             array costs more in page faults than the integration itself).
         stages : run integration and Haar as two passes, to time them apart (slower).
+        scale : the power of two a caller has already checked and scaled ``env`` by
+            (``lighting.power.scaled_map``), so the map is not checked and scanned again;
+            None: done here.
 
         Returns
         -------
@@ -332,7 +335,8 @@ class LightingGrid:
         """
         t = {}
         t0 = time.perf_counter()
-        env, scale = scaled_map(check_envmap(env))
+        if scale is None:
+            env, scale = scaled_map(check_envmap(env))
         small = resample_env(env, self.env_height)
         t1 = time.perf_counter()
         t["resample"] = (t1 - t0) * 1e3

@@ -87,9 +87,6 @@ class Method:
     def param(self, name):
         return next(p for p in self.params if p.name == name)
 
-    def defaults(self):
-        return {p.name: p.default for p in self.params}
-
     def settings(self, light_coeffs=None, **given):
         """Every setting of this method, checked, defaults filled in. ``light_coeffs`` (a
         count) sets the parameter it maps to; giving both is refused."""

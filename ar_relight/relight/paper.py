@@ -195,10 +195,9 @@ class GridRelighter:
             split_ms = (time.perf_counter() - t0) * 1e3
         if out is None and len(self._recent) == 2:
             out = self._recent[0]  # the older of the two: the newer may still be in use
-        lit = self.grid.compute(env, out=out, stages=stages)
+        lit = self.grid.compute(env, out=out, stages=stages, scale=scale)
         self._recent = [b for b in self._recent
                         if b.coefficients is not lit.coefficients][-1:] + [lit]
-        lit.scale *= scale
         if self.sources:
             lit.source_dirs, lit.source_power = dirs, power
             lit.timings_ms["sources"] = split_ms
