@@ -330,6 +330,21 @@ def process_alive(pid):
     return not fields or fields[0] != "Z"
 
 
+def npz_bytes(arrays, meta):
+    """The bytes of an ``.npz`` holding ``arrays`` (name -> array, no objects) and ``meta``
+    (JSON, stored as the string array ``meta``): what the tools' NumPy files hold, read back
+    with ``allow_pickle=False``. ``np.savez`` cannot be interrupted cleanly (its zip file's
+    clean-up raises over the interrupt), so Ctrl-C and SIGTERM wait for it, a moment."""
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    with interrupts_deferred():
+        np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+    return buf.getvalue()
+
+
 def write_bytes(path, data):
     """Write ``data`` (bytes) to ``path`` atomically."""
     with atomic_path(path) as tmp:

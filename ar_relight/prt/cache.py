@@ -7,7 +7,6 @@ of its contents (every value finite, sizes and indices consistent).
 """
 
 import hashlib
-import io
 import json
 import logging
 import os
@@ -16,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.core.atomic import atomic_path, check_folder, interrupts_deferred
+from ar_relight.core.atomic import atomic_path, check_folder, npz_bytes
 from ar_relight.prt.sparse import SparseTransfer
 
 log = logging.getLogger(__name__)
@@ -79,10 +78,7 @@ def save_transfer(path, transfer, mesh, params, key, stats):
             "mesh": mesh.name, "report": mesh.report, "stats": stats,
             "checksum": _checksum(arrays)}
     with atomic_path(path, "the transfer file") as tmp:
-        buf = io.BytesIO()
-        with interrupts_deferred():  # np.savez cannot be interrupted cleanly (core.atomic)
-            np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
-        tmp.write_bytes(buf.getbuffer())
+        tmp.write_bytes(npz_bytes(arrays, meta))
 
 
 class TransferFileError(Exception):

@@ -39,14 +39,13 @@ each channel is clipped to [0, 1]; for PLY it is sRGB-encoded (IEC 61966-2-1) an
 8 bits, alpha 255. ``meta["display"]`` records the rule and the scale used.
 """
 
-import io
 import json
 import struct
 from pathlib import Path
 
 import numpy as np
 
-from ar_relight.core.atomic import interrupts_deferred, write_bytes
+from ar_relight.core.atomic import npz_bytes, write_bytes
 from ar_relight.core.errors import InputError, ParameterError, ShapeError
 from ar_relight.core.validate import check_array
 
@@ -145,7 +144,7 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None):
     arrays = _check_arrays(vertices, normals, radiance, albedo, faces)
     meta = {"format": FORMAT, "version": VERSION, **meta}
     if suffix == ".npz":
-        data = _npz_bytes(arrays, meta)
+        data = npz_bytes(arrays, meta)
     else:
         linear, rgba8, scale = display_colors(arrays["radiance"])
         meta["display"] = {"rule": DISPLAY_RULE, "exposure_scale": scale,
@@ -156,15 +155,6 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None):
         data = (_ply_bytes(arrays, rgba8, meta) if suffix == ".ply"
                 else _glb_bytes(arrays, linear, meta))
     write_bytes(path, data)
-
-
-def _npz_bytes(arrays, meta):
-    buf = io.BytesIO()
-    # np.savez cannot be interrupted cleanly (its zip file's clean-up raises over the
-    # interrupt): Ctrl-C and SIGTERM wait for it, a moment.
-    with interrupts_deferred():
-        np.savez(buf, **arrays, meta=np.array(json.dumps(meta)))
-    return buf.getvalue()
 
 
 def _per_channel(arrays):
