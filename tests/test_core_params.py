@@ -67,3 +67,10 @@ def test_resolve_fills_defaults_and_refuses_names_nobody_declared():
         resolve(params, {"order": 3}, "method paper")
     with pytest.raises(ParameterError, match=r"^grid: "):
         resolve(params, {"grid": 1}, "x")
+
+
+def test_a_str_setting_takes_only_its_choices():
+    p = Param("shading", "cpu", "where shading runs", kind=str, choices=("cpu", "gl"))
+    assert p.check("gl") == "gl"
+    with pytest.raises(ParameterError, match=r"shading: must be one of cpu, gl, got 'vulkan'"):
+        p.check("vulkan")

@@ -29,12 +29,13 @@ class Param:
     name : the keyword it is passed as, and (dashed) its flag.
     default : used when it is not given; None may mean "all" or "off" (say so in ``help``).
     help : one line for ``--help`` (the default is appended).
-    kind : ``int`` or ``float``.
+    kind : ``int``, ``float`` or ``str`` (a ``str`` setting names one of ``choices``).
     lo, hi : bounds (inclusive unless ``lo_open``/``hi_open``), None for none.
     allow_none : None is a valid value (not only the default).
     rule : an extra check ``rule(value, name) -> value`` after the type and bounds, for
         domains a range does not describe (a square number, a power of two).
     metavar : what ``--help`` shows for the value.
+    choices : the valid values of a ``str`` setting, in the order ``--help`` lists them.
     """
 
     name: str
@@ -48,6 +49,7 @@ class Param:
     allow_none: bool = False
     rule: Callable | None = None
     metavar: str | None = None
+    choices: tuple = ()
 
     @property
     def flag(self):
@@ -58,7 +60,13 @@ class Param:
         what = what or self.name
         if value is None and (self.allow_none or self.default is None):
             return None
-        if self.kind is int:
+        if self.kind is str:
+            if value not in self.choices:
+                from ar_relight.core.errors import ParameterError
+
+                raise ParameterError(what, f"must be one of {', '.join(self.choices)}, "
+                                           f"got {value!r}")
+        elif self.kind is int:
             value = check_int(value, what, self.lo, self.hi)
         else:
             value = check_number(value, what, self.lo, self.hi, self.lo_open, self.hi_open)
