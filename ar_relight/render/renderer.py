@@ -329,11 +329,13 @@ class Renderer:
     def _create_context(self, window):
         mgl = self._mgl
         if not window:
+            from ar_relight.core.gl import GLUnavailable, create_context
+
             try:
-                return mgl.create_context(standalone=True, backend="egl", require=330)
-            except Exception as e:  # the driver's own words are the useful part
+                return create_context(330, compute=False)
+            except GLUnavailable as e:  # the driver's own words are the useful part
                 raise InputError("renderer", f"cannot create an offscreen EGL OpenGL 3.3 "
-                                             f"context: {e}") from None
+                                             f"context: {e.reason}") from None
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise InputError("window", "no display (DISPLAY and WAYLAND_DISPLAY are unset); "
                                        "render offscreen with window=False")
