@@ -16,6 +16,15 @@ Why the floor: normals facing away from every light (towards a dark floor) have 
 and a relative change there is mostly noise; the denominator is therefore at least
 ``floor`` x the mean E over the normals, so those normals count relative to the scene's
 typical level instead.
+
+Why it is fast: the monitor needs E at the same normals for every map of a given height, so
+the sum is regrouped once per height (:class:`IrradianceTable`). Where a whole block of
+pixels lies in front of a normal, max(0, n.d) = n.d is linear over the block and the block
+enters as n . (sum of its power x direction); where it lies behind, it adds nothing; only the
+blocks the normal's horizon crosses are summed pixel by pixel. That is the same sum as
+:func:`irradiance`'s, not an approximation of it: in float64 they agree to better than
+1e-10 in the monitor's units (the bound is argued in :class:`IrradianceTable`; measured
+~1e-15), so the verdicts are the same.
 """
 
 import math
@@ -38,6 +47,14 @@ _BUFFER_ENTRIES = 262144
 
 # Common height the monitor compares maps at (see LightMonitor's docstring for the measure).
 MONITOR_HEIGHT = 128
+
+# Side (pixels) of the blocks IrradianceTable regroups. At 128 rows and 256 normals, sides 2,
+# 4, 8 and 16 measured 1.6, 0.66, 0.63 and 0.80 ms per map, tables of 18.5, 7.2, 6.6 and
+# 10.9 MB (fewer blocks, more pixels on the horizons: 54 k, 161 k, 377 k and 801 k entries).
+_BLOCK = 4
+# Normals whose cosines IrradianceTable's build holds at once: (16, pixels) float64, 4 MB
+# at 128 rows.
+_BUILD_NORMALS = 16
 
 
 def irradiance(env, normals, dtype=np.float32):
@@ -74,6 +91,88 @@ def irradiance(env, normals, dtype=np.float32):
         np.maximum(cos, 0.0, out=cos)
         out += cos @ power[start:stop]
     return out.astype(dtype)
+
+
+class IrradianceTable:
+    """The luminance of irradiance at fixed normals, for maps of one height, precomputed.
+
+    Y(E(n_k)) = sum_p y_p max(0, n_k . d_p), y_p = Y(L_p) Omega_p, is :func:`irradiance`'s sum
+    (luminance taken first: both are linear), grouped by square blocks of ``_BLOCK`` pixels:
+
+    - blocks whose every pixel centre has n_k . d_p >= 0 add n_k . m_b, with
+      m_b = sum_(p in b) y_p d_p (3 numbers per block, computed once per map for all normals);
+    - blocks whose every centre has n_k . d_p <= 0 add 0;
+    - the others (the horizon of n_k crosses them) add their pixels' y_p max(0, n_k . d_p)
+      one by one, from a sparse table.
+
+    Every term is the reference's term, so only float64 rounding separates the two (u =
+    2^-53): the pixel sums are of non-negative terms (relative error <= P u, P pixels); the
+    block moments' components are signed, each at most sum_(p in b) y_p in size, so the
+    three sums over C blocks err by <= 3 C u sum_p y_p. Over normals spread evenly (the
+    default) the mean irradiance is ~ sum_p y_p / 4, so against the monitor's scale (at
+    least ``floor`` x that mean) the error is <= 12 C u / floor: 3e-11 at 128 rows
+    (P = 32768, C = 2048) and the default floor 0.1. A black hemisphere has black blocks
+    in front of it: its irradiance is exactly 0 in both.
+
+    Parameters
+    ----------
+    height : int >= 1, the maps' height H (width 2H).
+    normals : (K, 3) float array, unit normals, world frame.
+
+    Memory: (K, blocks) float64, 12 bytes per horizon pixel entry and 32 bytes per pixel:
+    7.2 MB at 128 rows and 256 normals, built in 0.15-0.4 s; :meth:`luminance` then takes
+    ~0.7 ms there, against ~10-50 ms for :func:`irradiance` (2 cores).
+    """
+
+    def __init__(self, height, normals):
+        self.height = check_int(height, "height", 1)
+        normals = check_array("normals", normals, (None, 3), finite=True).astype(np.float64)
+        h, w, b = self.height, 2 * self.height, _BLOCK
+        self._hb, self._wb = -(-h // b), -(-w // b)  # blocks down and across (last ones cut)
+        dirs = pixel_directions(h)  # (h, w, 3) float64
+        # Pixel index of every place of the block grid; places past the map's edge repeat its
+        # last row or column, which leaves each block's min and max of n.d unchanged.
+        rows = np.minimum(np.arange(self._hb * b), h - 1)
+        cols = np.minimum(np.arange(self._wb * b), w - 1)
+        self._pad = (self._hb * b - h, self._wb * b - w)
+        self._dirs = np.zeros((3, self._hb * b, self._wb * b))  # pixel directions, 0 past edge
+        self._dirs[:, :h, :w] = dirs.transpose(2, 0, 1)
+        self._omega = pixel_solid_angles(h)
+        self._normals = normals
+        front, s_rows, s_cols, s_vals = [], [], [], []
+        flat = dirs.reshape(-1, 3).T
+        for start in range(0, len(normals), _BUILD_NORMALS):
+            cos = (normals[start:start + _BUILD_NORMALS] @ flat).reshape(-1, h, w)
+            grid = cos[:, rows][:, :, cols].reshape(-1, self._hb, b, self._wb, b)
+            lo, hi = grid.min(axis=(2, 4)), grid.max(axis=(2, 4))  # (k, hb, wb)
+            front.append((lo >= 0).reshape(len(cos), -1))
+            horizon = np.repeat(np.repeat((lo < 0) & (hi > 0), b, axis=1), b, axis=2)
+            k, i, j = np.nonzero(horizon[:, :h, :w] & (cos > 0))
+            s_rows.append(k + start)
+            s_cols.append(i * w + j)
+            s_vals.append(cos[k, i, j])
+        import scipy.sparse as sp
+
+        self._front = np.concatenate(front).astype(np.float64)  # (K, blocks) 0 / 1
+        self._horizon = sp.csr_matrix(
+            (np.concatenate(s_vals), (np.concatenate(s_rows), np.concatenate(s_cols))),
+            shape=(len(normals), h * w))
+
+    def luminance(self, env):
+        """Y(E(n_k)) for one map: (K,) float64, radiance x sr (the map's relative units).
+
+        ``env``: (H, 2H, 3) float array, this table's height, scene-linear RGB, world frame,
+        finite (checked by the caller).
+        """
+        y = (env @ REC709_LUMINANCE) * self._omega  # (h, w) float64 power, luminance
+        grid = np.pad(y, ((0, self._pad[0]), (0, self._pad[1]))) if any(self._pad) else y
+        b, n = _BLOCK, self._normals
+        # Block sums of power x direction, rows then columns (one 5-axis sum is 2x slower).
+        rows = (self._dirs * grid).reshape(3 * self._hb, b, -1).sum(axis=1)
+        moments = rows.reshape(3, self._hb * self._wb, b).sum(axis=2)  # (3, blocks)
+        # One product per component: 2-4x faster here than the (K, blocks) @ (blocks, 3) GEMM.
+        seen = sum(n[:, a] * (self._front @ moments[a]) for a in range(3))
+        return seen + self._horizon @ y.ravel()
 
 
 def fibonacci_normals(k=256):
@@ -128,8 +227,11 @@ class LightMonitor:
     maps (see the module docstring for why irradiance and why the floor). Maps are first
     brought to a common height ``min(height, H_prev, H_cur)`` with :func:`downsample_area`:
     irradiance is a low-pass quantity, so a smaller map gives nearly the same E for less
-    work (at 128, :meth:`change` takes ~50 ms for two 256 x 512 maps here, ~160 ms for two
-    512 x 1024 ones).
+    work. At that height the sum runs on a precomputed :class:`IrradianceTable` (the same
+    sum as :func:`irradiance`'s, to float64 rounding): :meth:`update` on a 128-row map takes
+    ~1 ms here, and :meth:`change` ~11 ms for two 256 x 512 maps, ~28 ms for two 512 x 1024
+    ones, nearly all of it the resampling. The first map of each height builds its table
+    (0.15-0.4 s at 128).
 
     How small the height can be was measured at the 256 Fibonacci normals against the
     full-resolution sum, on Y(E), on the bundled truth maps (256 x 512, lamp_left /
@@ -181,9 +283,13 @@ class LightMonitor:
                         .astype(np.float32))
         self._reference = None  # the last map that triggered a relight, reduced
         self._reference_y = None  # (height, its irradiance luminance at that height)
+        self._tables = {}  # height -> IrradianceTable at self.normals
 
     def _luminance(self, env, h):
-        return irradiance(downsample_area(env, h), self.normals, np.float64) @ REC709_LUMINANCE
+        """Y(E) at :attr:`normals` of ``env`` brought to ``h`` rows: (K,) float64."""
+        if h not in self._tables:
+            self._tables[h] = IrradianceTable(h, self.normals)
+        return self._tables[h].luminance(_reduce(env, h))
 
     def change(self, previous, current):
         """Compare two maps.
@@ -222,7 +328,8 @@ class LightMonitor:
         """Judge a new map against the last one that triggered a relight.
 
         The first call has nothing to compare with: it returns ``changed=True`` with
-        ``relative_change=inf`` and a NaN ``worst_normal``, and keeps ``env``. Later calls
+        ``relative_change=inf`` and a NaN ``worst_normal``, and keeps ``env`` and its
+        irradiance (the table of its height is built then, not at the next map). Later calls
         keep ``env`` as the new reference only when it is judged changed, so a slow drift is
         caught once it adds up to the threshold.
 
@@ -236,9 +343,12 @@ class LightMonitor:
         """
         env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
         # Keep only the reduced map: all later comparisons happen at or below this height.
-        reduced = downsample_area(env, min(self.height, env.shape[0]))
+        reduced = _reduce(env, min(self.height, env.shape[0]))
         if self._reference is None:
-            self._reference, self._reference_y = reduced, None
+            # Its irradiance now (the first map of a height also builds the table, 0.15-0.4 s):
+            # this map is relit anyway, and the next one is then compared in ~1 ms.
+            h = reduced.shape[0]
+            self._reference, self._reference_y = reduced, (h, self._luminance(reduced, h))
             none = np.full(3, np.nan, np.float32)
             none.flags.writeable = False
             return LightChange(math.inf, none, True, self.threshold)
@@ -256,3 +366,10 @@ class LightMonitor:
     def reset(self):
         """Forget the reference map: the next :meth:`update` counts as the first."""
         self._reference = self._reference_y = None
+
+
+def _reduce(env, h):
+    """:func:`downsample_area` of a float32 map to ``h`` rows: a new array. A map of ``h``
+    rows already is copied, not multiplied by weights that are then exactly 1 and 0 (the
+    same values; the product costs ~3 ms at 128 rows)."""
+    return downsample_area(env, h) if env.shape[0] != h else env.copy()
