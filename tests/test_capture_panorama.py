@@ -234,3 +234,68 @@ def test_power_in_pixels_clipped_in_every_exposure_is_said(probe_brackets, probe
     assert res.lower_bound.any() and 0.05 < share < 1
     assert res.stats["lower_bound_power_fraction"] == pytest.approx(share, rel=1e-6)
     assert f"holds {100 * share:.1f}% of the map's power as a lower bound" in caplog.text
+
+
+# -- the operator split by view (the map assembled ahead) -------------------------------------
+
+@pytest.fixture(scope="module")
+def holed_operator(probe_calibration):
+    """Four views without pitch rows at 32 rows: the poles are filled from neighbours, so
+    filled rows hold entries of several views."""
+    return build_operator(probe_calibration.camera_matrix, probe_calibration.dist_coeffs,
+                          (480, 640), [(yaw, 0.0) for yaw in (0, 90, 180, 270)], 32,
+                          max_hole_fraction=1.0)
+
+
+def test_view_shares_split_the_operator_exactly(holed_operator):
+    import scipy.sparse as sp
+
+    op = holed_operator
+    assert op.filled.any()
+    shares = op.view_shares
+    assert len(shares) == op.n_views and op.view_shares is shares  # made once
+    blocks = []
+    for share in shares:
+        assert np.all(np.diff(share.rows) > 0) and share.matrix.dtype == np.float32
+        full = sp.csr_matrix((share.matrix.data, share.matrix.indices, share.matrix.indptr),
+                             shape=share.matrix.shape)
+        scatter = sp.csr_matrix((np.ones(share.rows.size, np.float32),
+                                 (share.rows, np.arange(share.rows.size))),
+                                shape=(op.matrix.shape[0], share.rows.size))
+        blocks.append(scatter @ full)
+    joined = sp.hstack(blocks).tocsr()
+    # Every entry of the operator in exactly one share, bit for bit (x 1.0 is exact).
+    assert joined.nnz == op.matrix.nnz
+    assert (joined != op.matrix).nnz == 0
+    from ar_relight.capture.panorama import view_shares_bytes
+
+    held = sum(s.matrix.data.nbytes + s.matrix.indices.nbytes + s.matrix.indptr.nbytes
+               + s.rows.nbytes for s in shares)
+    assert held <= view_shares_bytes(op)
+
+
+@pytest.mark.parametrize("channels", [3, 1])
+def test_view_shares_sum_to_the_assembled_map(holed_operator, channels):
+    from ar_relight.capture import assemble
+    from ar_relight.capture.panorama import add_view
+
+    op = holed_operator
+    h, w = op.view_shape
+    rng = np.random.default_rng(channels)
+    # Radiance over 6 decades, as a lamp and a dark wall in one view.
+    views = [np.exp(rng.uniform(-7, 7, (h, w, channels))).astype(np.float32)
+             for _ in range(op.n_views)]
+    today = assemble(op, views)
+    out = np.zeros((op.height * 2 * op.height, channels), np.float32)
+    for k in (2, 0, 3, 1):
+        add_view(op, out, k, views[k])
+    # The same non-negative float32 products, grouped per view: a float32 sum of m such
+    # terms is within gamma_m = m u / (1 - m u) of the exact one (u = 2^-24, m at most the
+    # row's entries plus the views), so the two differ by <= 2 gamma / (1 - gamma).
+    k = np.diff(op.matrix.indptr) + op.n_views
+    g = k * 2.0 ** -24 / (1 - k * 2.0 ** -24)
+    bound = (2 * g / (1 - g))[:, None]
+    flat = today.reshape(-1, channels)
+    assert np.all(np.abs(out - flat) <= bound * flat)
+    with pytest.raises(InputError, match=r"^views\[1\]: expected \d+x\d+ reduced radiance"):
+        add_view(op, out, 1, views[1][:-1])

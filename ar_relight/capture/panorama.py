@@ -13,9 +13,13 @@ half a map pixel, see :func:`choose_reduce`), weighted by a feather that falls s
 at the image border, so seams between views blend. Since the geometry does not change
 between captures, all of this, including the filling of holes (directions no view saw) by
 averaging their neighbours, is one sparse matrix built once per (camera, rig, map size):
-assembling a capture is then a single sparse product.
+assembling a capture is then a single sparse product. The product is linear in the views, so
+it also splits into one share per view (that view's columns, :class:`ViewShare`): a live
+session adds each view's share as soon as that view is merged (:func:`add_view`), and at the
+sequence's end only the last view's share remains.
 """
 
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -96,6 +100,42 @@ class PanoramaOperator:
     n_views: int
     filled: np.ndarray
     hole_fraction: float
+
+    @functools.cached_property
+    def view_shares(self):
+        """Each view's share of :attr:`matrix`: a list of :class:`ViewShare` in rig order,
+        made on first use (tens of ms) and kept; a second copy of the matrix's entries
+        (:func:`view_shares_bytes`)."""
+        n = self.view_shape[0] * self.view_shape[1]
+        shares = []
+        for k in range(self.n_views):
+            block = self.matrix[:, k * n:(k + 1) * n]
+            rows = np.flatnonzero(np.diff(block.indptr))
+            shares.append(ViewShare(rows, block[rows]))
+        return shares
+
+
+@dataclass(frozen=True)
+class ViewShare:
+    """One view's columns of a :class:`PanoramaOperator`, on the map pixels the view reaches.
+
+    Attributes
+    ----------
+    rows : (R,) int64, flat map pixels (row-major over H x 2H) whose operator row has an entry
+        in this view's columns; each once, ascending.
+    matrix : scipy.sparse.csr_matrix (R, h * w) float32, those rows' entries in this view's
+        columns, in the full row's column order.
+    """
+
+    rows: np.ndarray
+    matrix: object
+
+
+def view_shares_bytes(operator):
+    """Bytes :attr:`PanoramaOperator.view_shares` takes: one value and one column index
+    (float32, int32) per entry, a row start and a map pixel index per row reached."""
+    n_rows = operator.matrix.shape[0]
+    return int(operator.matrix.nnz * 8 + operator.n_views * n_rows * 16)
 
 
 def _view_entries(k, d_world, weight, rot, K, dist, frame_shape, r, view_shape):
@@ -287,14 +327,41 @@ def assemble(operator, views):
     -------
     (H, 2H, 3) float32, scene-linear, world frame.
     """
-    h, w = operator.view_shape
     if len(views) != operator.n_views:
         raise InputError("views", f"operator built for {operator.n_views} views, got "
                                   f"{len(views)}")
     for i, v in enumerate(views):
-        if v.shape[:2] != (h, w):
-            raise InputError(f"views[{i}]", f"expected {w}x{h} reduced radiance, got "
-                                            f"{v.shape[1]}x{v.shape[0]}")
+        _check_view(operator, i, v)
     src = np.concatenate([np.asarray(v, np.float32).reshape(-1, v.shape[-1]) for v in views])
     out = operator.matrix @ src
     return out.reshape(operator.height, 2 * operator.height, -1).astype(np.float32, copy=False)
+
+
+def _check_view(operator, index, view):
+    """Refuse a view that is not the operator's reduced view size (InputError naming it)."""
+    h, w = operator.view_shape
+    if view.shape[:2] != (h, w):
+        raise InputError(f"views[{index}]", f"expected {w}x{h} reduced radiance, got "
+                                            f"{view.shape[1]}x{view.shape[0]}")
+
+
+def add_view(operator, out, index, view):
+    """Add one view's share of the map to a running sum, in place.
+
+    Parameters
+    ----------
+    operator : PanoramaOperator
+    out : (H * 2H, C) float32, the running sum (map pixels row-major), written in place.
+    index : int, the view's place in the rig, 0 <= index < ``operator.n_views``.
+    view : (h, w, C) float array, that view as :func:`assemble` takes it.
+
+    Adding every view's share once, in any order, to zeros gives :func:`assemble`'s map up to
+    float32 rounding: both sum the same float32 products (every entry and every radiance is
+    >= 0), grouped differently. A sum of m non-negative terms, however grouped, is within
+    gamma_m = m u / (1 - m u) of the exact sum (u = 2^-24), so the two differ per pixel by
+    at most 2 gamma_(m + V) of the value, m the row's entries and V the views.
+    """
+    _check_view(operator, index, view)
+    share = operator.view_shares[index]
+    part = share.matrix @ np.asarray(view, np.float32).reshape(-1, view.shape[-1])
+    out[share.rows] += part
