@@ -154,3 +154,102 @@ def test_bad_parameters_are_refused():
         LightingGrid(grid=2, res=8, keep=65)
     with pytest.raises(Exception, match=r"env.*\(8, 16, 3\)"):
         LightingGrid(grid=2, res=8, env_height=8).compute(np.zeros((8, 10, 3), np.float32))
+
+
+def _max_entries_per_texel(fp, res):
+    k = len(fp.offsets) - 1
+    normal = np.repeat(np.arange(k), np.diff(fp.offsets))
+    return int(np.bincount(normal * res * res + fp.texel.astype(np.int64)).max())
+
+
+@pytest.mark.parametrize(("res", "env_height", "subsamples"), [(64, 32, 4), (16, 16, 2)])
+def test_the_vector_kernels_match_their_numpy_reference(res, env_height, subsamples):
+    """The four-lane integration and Haar (fused and as two passes) against NumPy in float64,
+    entry by entry. Each texel is a float32 sum of at most m non-negative terms (relative
+    error <= m u, u = 2^-24), and each of the log2 N Haar levels adds at most 2 u of the
+    magnitudes it combines; a coefficient's magnitudes are at most N x the largest texel."""
+    from ar_relight.lighting.grid import integrate_reference
+
+    rng = np.random.default_rng(7)
+    env = (rng.random((env_height, 2 * env_height, 3)) ** 4 * 30).astype(np.float32)
+    normals = np.concatenate([_unit(rng.normal(size=(9, 3))), [[0, 0, 1], [0, 0, -1]]])
+    fp = build_footprints(normals, res, env_height, subsamples)
+    small = resample_env(env, env_height)
+    ref = integrate_reference(fp, small.astype(np.float64), res)
+    img = np.zeros((len(normals), res * res, 3))
+    np.add.at(img, (np.repeat(np.arange(len(normals)), np.diff(fp.offsets)),
+                    fp.texel.astype(np.int64)),
+              fp.weight[:, None].astype(np.float64) * small[fp.pixel.astype(np.int64)])
+    m = _max_entries_per_texel(fp, res)
+    tol = (m + 2 * np.log2(res)) * 2.0**-24 * res * img.max()
+    for stages in (False, True):
+        out = np.empty((len(normals), res * res, 3), np.float32)
+        integrate_footprints(fp, small, res, out, stages=stages)
+        np.testing.assert_allclose(out, ref, rtol=0, atol=tol)
+
+
+def test_rows_are_written_through_masked_stores_only():
+    """The kernels write a (K, N*N, 3) array three floats per texel: the float after the last
+    row (a sentinel) is never touched, and a row's neighbours are not clobbered."""
+    from ar_relight.lighting.grid import integrate_reference
+
+    fp = build_footprints([[0, 0, 1.0], [1.0, 0, 0]], 8, 8, 2)
+    small = resample_env(np.random.default_rng(1).random((8, 16, 3)).astype(np.float32), 8)
+    ref = integrate_reference(fp, small.astype(np.float64), 8)
+    for stages in (False, True):
+        buf = np.full(2 * 64 * 3 + 1, -7.0, np.float32)
+        out = buf[:-1].reshape(2, 64, 3)
+        integrate_footprints(fp, small, 8, out, stages=stages)
+        assert buf[-1] == -7.0
+        # float32 rounding of a few terms per texel (the test above argues the bound).
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-6 * np.abs(ref).max())
+
+
+def test_only_the_cells_asked_for_get_rows_and_they_are_the_same_rows():
+    g = 8
+    env = np.random.default_rng(2).random((16, 32, 3)).astype(np.float32)
+    full = LightingGrid(grid=g, res=8, env_height=16, charts=2)
+    used = np.zeros((2, g * g), bool)
+    used[0, [0, 5, 17, 40]] = True
+    used[1, [3, 5, 63]] = True
+    part = LightingGrid(grid=g, res=8, env_height=16, charts=2, used_cells=used)
+    assert part.n_reach_rows == full.n_grid_rows
+    reach = full.row_of >= 0
+    assert part.n_grid_rows == int((reach & used).sum()) < full.n_grid_rows
+    assert np.all((part.row_of >= 0) == (reach & used))
+    a, b = full.compute(env).coefficients, part.compute(env).coefficients
+    c, cell = np.nonzero(part.row_of >= 0)
+    # The same footprints through the same kernel: the same numbers, bit for bit.
+    np.testing.assert_array_equal(b[part.row_of[c, cell]], a[full.row_of[c, cell]])
+
+
+def test_the_coarse_hemisphere_is_the_corner_of_the_full_transform():
+    """Integrated into an n x n hemisphere, the lighting's Haar transform times n / N is the
+    n x n corner of the N x N one's Mallat layout (each coarse texel is exactly 4 x 4 fine
+    ones: the texel of a direction at N is floor(N x) and at n = N/4 floor(N x) // 4).
+    Both are float32 sums of the same terms in another order: m u relative of the texels."""
+    rng = np.random.default_rng(11)
+    env = (rng.random((16, 32, 3)) ** 3 * 10).astype(np.float32)
+    normals = np.concatenate([_unit(rng.normal(size=(6, 3))), [[0, 0, 1.0]]])
+    fine = LightingGrid(grid=2, res=64, env_height=16, extra_normals=normals).compute(env)
+    coarse = LightingGrid(grid=2, res=16, env_height=16, extra_normals=normals).compute(env)
+    corner = fine.coefficients.reshape(-1, 64, 64, 3)[:, :16, :16].reshape(-1, 256, 3)
+    np.testing.assert_allclose(coarse.coefficients * 0.25, corner, rtol=0,
+                               atol=1e-5 * np.abs(corner).max())
+
+
+def test_arrays_the_vector_kernels_cannot_address_are_refused():
+    """The kernels step through rows of 3 (or 4) floats by a constant stride: any other layout
+    is refused before a kernel runs, naming the array."""
+    from ar_relight.core.errors import ArRelightError
+
+    fp = build_footprints([[0, 0, 1.0]], 8, 8, 1)
+    small = resample_env(np.ones((8, 16, 3), np.float32), 8)
+    for out, what in ((np.empty((1, 64, 4), np.float32), "out"),
+                      (np.empty((1, 64, 6), np.float32)[:, :, ::2], "out"),
+                      (np.empty((1, 64, 3), np.float64), "out")):
+        with pytest.raises(ArRelightError, match=f"^{what}"):
+            integrate_footprints(fp, small, 8, out)
+    with pytest.raises(ArRelightError, match=r"^env"):
+        integrate_footprints(fp, np.ones((len(small), 5), np.float32), 8,
+                             np.empty((1, 64, 3), np.float32))

@@ -232,7 +232,9 @@ class Lighting:
     ``coefficients`` is (K, N * N, 3) float32, row k the flattened Mallat layout of normal k's
     lighting (units: radiance x sr): the grid's rows first, then the extra normals in the order
     given. ``row_of[c, g]`` is the row of grid normal g (= row * G + col) in chart c (-1 where
-    that chart does not reach). ``timings_ms`` per stage of :meth:`LightingGrid.compute`.
+    that chart does not reach, or that no vertex interpolates: see ``used_cells``).
+    ``timings_ms`` per stage of :meth:`LightingGrid.compute`. ``fidelity`` names the version
+    of the light this is (``"full"``; a relighter's coarser versions name themselves).
     """
 
     coefficients: np.ndarray
@@ -248,6 +250,7 @@ class Lighting:
     # Everything above is the lighting of the map times this power of two (1 but for maps
     # bright enough to overflow float32 sums: ``lighting.power``); shading divides by it.
     scale: float = 1.0
+    fidelity: str = "full"
 
     @property
     def extra(self):
@@ -271,10 +274,15 @@ class LightingGrid:
         grid normals whose bilinear footprint reaches a chart get a row in it: the upper
         chart's cells satisfy |u| + |v| <= 1 + 4/G, the lower's |u| + |v| >= 1 - 4/G (a point's
         four neighbours lie within one cell, 2/G, in u and v), about 8 G cells in both.
+    used_cells : (charts, G * G) bool, the cells some caller interpolates in each chart (a
+        mesh's vertices: a relighter knows them); only those get a row, footprints and work
+        (``row_of`` -1 elsewhere). None: every cell its chart reaches. ``n_reach_rows`` counts
+        the rows the charts reach, ``n_grid_rows`` those made.
     """
 
     def __init__(self, grid=DEFAULT_GRID, res=DEFAULT_RES, env_height=DEFAULT_ENV_HEIGHT,
-                 subsamples=DEFAULT_SUBSAMPLES, extra_normals=None, keep=None, charts=CHARTS):
+                 subsamples=DEFAULT_SUBSAMPLES, extra_normals=None, keep=None, charts=CHARTS,
+                 used_cells=None):
         self.grid = GRID.check(grid)
         self.charts = check_charts(charts)
         self.res = check_resolution(res)
@@ -292,6 +300,10 @@ class LightingGrid:
         l1 = np.abs(u) + np.abs(v)
         reach = [l1 <= 1 + 4 / self.grid, l1 >= 1 - 4 / self.grid] if self.charts == 2 else \
             [np.ones(len(gn), bool)]
+        self.n_reach_rows = int(sum(c.sum() for c in reach))
+        if used_cells is not None:
+            used = check_array("used_cells", np.asarray(used_cells), (self.charts, len(gn)))
+            reach = [c & u.astype(bool) for c, u in zip(reach, used, strict=True)]
         self.row_of = np.full((self.charts, len(gn)), -1, np.int32)
         normals, frames, k = [], [], 0
         for c, cells in enumerate(reach):
@@ -333,13 +345,25 @@ class LightingGrid:
         -------
         :class:`Lighting`, coefficients (K, N * N, 3) float32.
         """
-        t = {}
         t0 = time.perf_counter()
         if scale is None:
             env, scale = scaled_map(check_envmap(env))
         small = resample_env(env, self.env_height)
-        t1 = time.perf_counter()
-        t["resample"] = (t1 - t0) * 1e3
+        resample_ms = (time.perf_counter() - t0) * 1e3
+        lit = self.compute_resampled(small, out, stages, scale)
+        lit.timings_ms["resample"] = resample_ms
+        return lit
+
+    def compute_resampled(self, small, out=None, stages=False, scale=1.0, fidelity="full"):
+        """:meth:`compute` for a map already resampled to this grid's ``env_height``: ``small``
+        (env_height * 2 env_height, 3) float32 (``resample_env``, or a
+        :class:`ar_relight.lighting.prepare.PreparedMap`'s ``small``) or that map
+        :func:`padded`, times ``scale``; the result says ``fidelity``."""
+        want = 2 * self.env_height ** 2
+        if small.ndim != 2 or len(small) != want or small.shape[1] not in (3, 4):
+            raise ParameterError("small", f"expected ({want}, 3) pixels at env_height "
+                                          f"{self.env_height}, got shape {small.shape}")
+        t = {}
         shape = (self.n_normals, self.res * self.res, 3)
         coef = out.coefficients if out is not None and out.coefficients.shape == shape else \
             np.empty(shape, np.float32)
@@ -350,7 +374,7 @@ class LightingGrid:
             t["truncate"] = (time.perf_counter() - t3) * 1e3
         self._version += 1
         return Lighting(coef, self.row_of, self.grid, self.res, len(self.extra_normals),
-                        self._version, t, scale=scale)
+                        self._version, t, scale=scale, fidelity=fidelity)
 
 
 def check_keep(keep, res, what="keep"):
@@ -363,10 +387,11 @@ def check_keep(keep, res, what="keep"):
     return keep
 
 
-def resample_env(env, env_height):
+def resample_env(env, env_height, checked=False):
     """The map at the integration's resolution, flattened: (env_height * 2 env_height, 3)
-    float32, scene-linear, world frame; power kept (exact solid-angle weights)."""
-    env = check_envmap(env)
+    float32, scene-linear, world frame; power kept (exact solid-angle weights). ``checked``:
+    the map has already been through ``check_envmap`` (``lighting.prepare``)."""
+    env = env if checked else check_envmap(env)
     if env.shape[0] < env_height:
         reps = -(-env_height // env.shape[0])
         # Nearest up-sampling by an integer factor keeps every pixel's radiance over its own
@@ -377,18 +402,42 @@ def resample_env(env, env_height):
     return np.ascontiguousarray(env.reshape(-1, 3), np.float32)
 
 
+def padded(env, gain=1.0):
+    """A flattened map (P, 3) as the kernels read it: (P, 4) float32, RGB times ``gain`` and a
+    fourth lane 0 (one 16-byte load per pixel)."""
+    out = np.zeros((len(env), 4), np.float32)
+    out[:, :3] = env
+    if gain != 1.0:
+        out *= np.float32(gain)
+    return out
+
+
+def check_rows(name, a, shape):
+    """``a`` as the vector kernels address it: a C-contiguous float32 array of ``shape``
+    (they step through rows of 3 or 4 floats by a constant stride)."""
+    a = check_array(name, a, shape)
+    if a.dtype != np.float32 or not a.flags.c_contiguous:
+        raise ParameterError(name, f"must be a C-contiguous float32 array, got {a.dtype}"
+                                   f"{'' if a.flags.c_contiguous else ' (not contiguous)'}")
+    return a
+
+
 def integrate_footprints(footprints, env, res, out, stages=False, timings=None):
     """Integrate a map over footprints and Haar-transform: out (K, N * N, 3) float32.
 
     ``env`` is the flattened (env_height * 2 env_height, 3) float32 map the footprints were built
-    for. ``stages`` runs the two steps as separate passes and records their times (ms) in
-    ``timings``; otherwise one fused pass, recorded as ``integrate+haar``.
+    for, or that map already :func:`padded` (P, 4). ``stages`` runs the two steps as separate
+    passes and records their times (ms) in ``timings``; otherwise one fused pass, recorded as
+    ``integrate+haar``.
     """
     fp, timings = footprints, {} if timings is None else timings
     from ar_relight.lighting.kernels import lighting_kernels
 
     integrate, haar, fused = lighting_kernels()
     t0 = time.perf_counter()
+    check_rows("out", out, (len(fp.offsets) - 1, res * res, 3))
+    env = padded(check_array("env", env, (None, 3))) if env.shape[-1] == 3 else \
+        check_rows("env", env, (None, 4))
     if stages:
         integrate(fp.offsets, fp.pixel, fp.texel, fp.weight, env, out)
         t1 = time.perf_counter()
@@ -398,6 +447,22 @@ def integrate_footprints(footprints, env, res, out, stages=False, timings=None):
         fused(fp.offsets, fp.pixel, fp.texel, fp.weight, env, out, res)
         timings["integrate+haar"] = (time.perf_counter() - t0) * 1e3
     return out
+
+
+def integrate_reference(footprints, env, res):
+    """NumPy reference of :func:`integrate_footprints`: (K, N * N, 3) float64 Haar
+    coefficients of ``env`` (P, 3) integrated over the footprints (every entry's
+    weight * radiance added into its texel, then :func:`ar_relight.core.haar.haar2d`)."""
+    from ar_relight.core.haar import haar2d
+
+    fp = footprints
+    k = len(fp.offsets) - 1
+    normal = np.repeat(np.arange(k), np.diff(fp.offsets))
+    img = np.zeros((k, res * res, 3))
+    np.add.at(img, (normal, fp.texel.astype(np.int64)),
+              fp.weight[:, None].astype(np.float64) * env[fp.pixel.astype(np.int64)])
+    planes = img.reshape(k, res, res, 3).transpose(0, 3, 1, 2).reshape(-1, res, res)
+    return haar2d(planes).reshape(k, 3, res * res).transpose(0, 2, 1)
 
 
 def truncate(coef, keep):

@@ -9,56 +9,179 @@ kernels are module-level functions, compiled once and cached in the user's cache
 import numpy as np
 
 from ar_relight.core.numba_cache import numba
+from ar_relight.lighting.kernels import v_fma, v_lane, v_load3, v_mul, v_zero
 
 nb = numba()  # before any decorator: the cache locator is chosen when a kernel is made
 
 
-@nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
+@nb.njit(inline="always")
+def _blend(a0, a1, a2, a3, b0, b1, b2, b3, w0, w1, w2, w3):
+    """sum_j w_j (a_j + b_j)."""
+    acc = v_fma(v_fma(v_mul(a0, w0), w0, b0), w1, a1)
+    acc = v_fma(v_fma(acc, w1, b1), w2, a2)
+    return v_fma(v_fma(v_fma(acc, w2, b2), w3, a3), w3, b3)
+
+
+@nb.njit(inline="always")
+def _dots(lo, hi, index, value, l0, l1, l2, l3, w0, w1, w2, w3):
+    """sum_j w_j <V, L_j> over entries lo:hi. Two sets of accumulators (even and odd
+    entries) halve the chain of dependent FMAs."""
+    a0, a1, a2, a3 = v_zero(), v_zero(), v_zero(), v_zero()
+    b0, b1, b2, b3 = v_zero(), v_zero(), v_zero(), v_zero()
+    # Unsigned entry indices: numba adds no negative-index wrap-around to each access.
+    lo, hi = np.uint64(lo), np.uint64(hi)
+    mid = lo + (hi - lo) // np.uint64(2) * np.uint64(2)
+    for e in range(lo, mid, np.uint64(2)):
+        i, j = index[e], index[e + np.uint64(1)]
+        c = value[e]
+        d = value[e + np.uint64(1)]
+        a0 = v_fma(a0, c, v_load3(l0, i))
+        b0 = v_fma(b0, d, v_load3(l0, j))
+        a1 = v_fma(a1, c, v_load3(l1, i))
+        b1 = v_fma(b1, d, v_load3(l1, j))
+        a2 = v_fma(a2, c, v_load3(l2, i))
+        b2 = v_fma(b2, d, v_load3(l2, j))
+        a3 = v_fma(a3, c, v_load3(l3, i))
+        b3 = v_fma(b3, d, v_load3(l3, j))
+    for e in range(mid, hi):
+        i = index[e]
+        c = value[e]
+        a0 = v_fma(a0, c, v_load3(l0, i))
+        a1 = v_fma(a1, c, v_load3(l1, i))
+        a2 = v_fma(a2, c, v_load3(l2, i))
+        a3 = v_fma(a3, c, v_load3(l3, i))
+    return _blend(a0, a1, a2, a3, b0, b1, b2, b3, w0, w1, w2, w3)
+
+
+@nb.njit(inline="always")
+def _dots_coarse(lo, hi, index, value, l0, l1, l2, l3, w0, w1, w2, w3, shift, cshift):
+    """:func:`_dots` with each position i of the N x N layout (N = 2^shift) read at its
+    place in the n x n corner's own layout (n = 2^cshift)."""
+    shift, cshift = np.uint64(shift), np.uint64(cshift)
+    mask = (np.uint64(1) << cshift) - np.uint64(1)
+    a0, a1, a2, a3 = v_zero(), v_zero(), v_zero(), v_zero()
+    b0, b1, b2, b3 = v_zero(), v_zero(), v_zero(), v_zero()
+    # Unsigned entry indices: numba adds no negative-index wrap-around to each access.
+    lo, hi = np.uint64(lo), np.uint64(hi)
+    mid = lo + (hi - lo) // np.uint64(2) * np.uint64(2)
+    for e in range(lo, mid, np.uint64(2)):
+        i, j = np.uint64(index[e]), np.uint64(index[e + np.uint64(1)])
+        c = value[e]
+        d = value[e + np.uint64(1)]
+        i = ((i >> shift) << cshift) | (i & mask)
+        j = ((j >> shift) << cshift) | (j & mask)
+        a0 = v_fma(a0, c, v_load3(l0, i))
+        b0 = v_fma(b0, d, v_load3(l0, j))
+        a1 = v_fma(a1, c, v_load3(l1, i))
+        b1 = v_fma(b1, d, v_load3(l1, j))
+        a2 = v_fma(a2, c, v_load3(l2, i))
+        b2 = v_fma(b2, d, v_load3(l2, j))
+        a3 = v_fma(a3, c, v_load3(l3, i))
+        b3 = v_fma(b3, d, v_load3(l3, j))
+    for e in range(mid, hi):
+        i = np.uint64(index[e])
+        c = value[e]
+        i = ((i >> shift) << cshift) | (i & mask)
+        a0 = v_fma(a0, c, v_load3(l0, i))
+        a1 = v_fma(a1, c, v_load3(l1, i))
+        a2 = v_fma(a2, c, v_load3(l2, i))
+        a3 = v_fma(a3, c, v_load3(l3, i))
+    return _blend(a0, a1, a2, a3, b0, b1, b2, b3, w0, w1, w2, w3)
+
+
+@nb.njit(inline="always")
+def _open_dc(l0, l1, l2, l3, w0, w1, w2, w3, res):
+    """An open vertex's only coefficient, the DC term N, against the four rows."""
+    dc = np.float32(res)
+    acc = v_mul(v_load3(l0, 0), w0 * dc)
+    acc = v_fma(acc, w1 * dc, v_load3(l1, 0))
+    acc = v_fma(acc, w2 * dc, v_load3(l2, 0))
+    return v_fma(acc, w3 * dc, v_load3(l3, 0))
+
+
+@nb.njit(parallel=True, nogil=True, cache=True)
 def shade(offsets, index, value, open_, rows, weights, lighting, res, order, out):
     for v in nb.prange(out.shape[0]):
         l0, l1 = lighting[rows[v, 0]], lighting[rows[v, 1]]
         l2, l3 = lighting[rows[v, 2]], lighting[rows[v, 3]]
         w0, w1, w2, w3 = weights[v, 0], weights[v, 1], weights[v, 2], weights[v, 3]
-        o = order[v]
         if open_[v]:
-            for ch in range(3):
-                out[o, ch] = res * (w0 * l0[0, ch] + w1 * l1[0, ch] + w2 * l2[0, ch]
-                                    + w3 * l3[0, ch])
-            continue
-        z = np.float32(0.0)
-        a00, a01, a02, a10, a11, a12 = z, z, z, z, z, z
-        a20, a21, a22, a30, a31, a32 = z, z, z, z, z, z
-        for e in range(offsets[v], offsets[v + 1]):
-            i, c = index[e], value[e]
-            a00 += c * l0[i, 0]
-            a01 += c * l0[i, 1]
-            a02 += c * l0[i, 2]
-            a10 += c * l1[i, 0]
-            a11 += c * l1[i, 1]
-            a12 += c * l1[i, 2]
-            a20 += c * l2[i, 0]
-            a21 += c * l2[i, 1]
-            a22 += c * l2[i, 2]
-            a30 += c * l3[i, 0]
-            a31 += c * l3[i, 1]
-            a32 += c * l3[i, 2]
-        out[o, 0] = w0 * a00 + w1 * a10 + w2 * a20 + w3 * a30
-        out[o, 1] = w0 * a01 + w1 * a11 + w2 * a21 + w3 * a31
-        out[o, 2] = w0 * a02 + w1 * a12 + w2 * a22 + w3 * a32
+            acc = _open_dc(l0, l1, l2, l3, w0, w1, w2, w3, res)
+        else:
+            acc = _dots(offsets[v], offsets[v + 1], index, value, l0, l1, l2, l3, w0, w1,
+                        w2, w3)
+        o = order[v]
+        out[o, 0] = v_lane(acc, 0)
+        out[o, 1] = v_lane(acc, 1)
+        out[o, 2] = v_lane(acc, 2)
+
+
+@nb.njit(parallel=True, nogil=True, cache=True)
+def shade_coarse(offsets, count, index, value, open_, rows, weights, lighting, res, shift,
+                 cshift, order, out):
+    for v in nb.prange(out.shape[0]):
+        l0, l1 = lighting[rows[v, 0]], lighting[rows[v, 1]]
+        l2, l3 = lighting[rows[v, 2]], lighting[rows[v, 3]]
+        w0, w1, w2, w3 = weights[v, 0], weights[v, 1], weights[v, 2], weights[v, 3]
+        if open_[v]:
+            acc = _open_dc(l0, l1, l2, l3, w0, w1, w2, w3, res)
+        else:
+            acc = _dots_coarse(offsets[v], offsets[v] + count[v], index, value, l0, l1, l2,
+                               l3, w0, w1, w2, w3, shift, cshift)
+        o = order[v]
+        out[o, 0] = v_lane(acc, 0)
+        out[o, 1] = v_lane(acc, 1)
+        out[o, 2] = v_lane(acc, 2)
 
 
 def dot_kernel():
-    """shade(offsets, index, value, open_, rows, weights, lighting, res, order, out).
+    """(shade, shade_coarse): the per-vertex dot products.
 
-    For entry v: out[order[v]] = sum_j w_vj * <V_v, L[rows[v, j]]>, j over its 4 lighting rows,
-    with V_v the sparse Haar coefficients ``index/value[offsets[v]:offsets[v+1]]``; an open
-    vertex's only coefficient is the DC term ``res`` at index 0. The four dot products are
-    accumulated apart in float32 and blended at the end: a few hundred terms, relative
-    rounding ~ sqrt(terms) * 6e-8 < 1e-5. Entries sorted by grid cell (``order`` maps them
-    back to vertices) read the same four 48 KB rows in turn, from cache: twice as fast as
-    mesh order on the torus knot.
+    ``shade(offsets, index, value, open_, rows, weights, lighting, res, order, out)``: for
+    entry v, out[order[v]] = sum_j w_vj * <V_v, L[rows[v, j]]>, j over its 4 lighting rows
+    (lighting (K, N*N, 3) float32), with V_v the sparse Haar coefficients
+    ``index/value[offsets[v]:offsets[v+1]]``; an open vertex's only coefficient is the DC
+    term ``res`` (N) at index 0.
+
+    ``shade_coarse(offsets, count, index, value, open_, rows, weights, lighting, res, shift,
+    cshift, order, out)``: the same over only each vertex's first ``count[v]`` entries (its
+    coarse ones), position i of the N x N layout (N = 2^shift) read at row
+    ``((i >> shift) << cshift) | (i & (2^cshift - 1))`` of a coarse lighting (K, n*n, 3),
+    n = 2^cshift.
+
+    The four dot products are accumulated apart in float32, each as one four-lane FMA per
+    coefficient (RGB and an unused lane), and blended at the end: a few hundred terms,
+    relative rounding ~ sqrt(terms) * 6e-8 < 1e-5. Entries sorted by grid cell (``order``
+    maps them back to vertices) read the same four rows in turn, from cache.
     """
-    return shade
+    return shade, shade_coarse
+
+
+@nb.njit(parallel=True, nogil=True, cache=True)
+def coarse_first(offsets, index, res_shift, coarse_res, perm, n_coarse):
+    for v in nb.prange(len(offsets) - 1):
+        lo, hi = offsets[v], offsets[v + 1]
+        k = lo
+        for e in range(lo, hi):
+            i = np.int64(index[e])
+            if (i >> res_shift) < coarse_res and (i & ((1 << res_shift) - 1)) < coarse_res:
+                perm[k] = e
+                k += 1
+        n_coarse[v] = k - lo
+        for e in range(lo, hi):
+            i = np.int64(index[e])
+            if not ((i >> res_shift) < coarse_res and
+                    (i & ((1 << res_shift) - 1)) < coarse_res):
+                perm[k] = e
+                k += 1
+
+
+def coarse_first_kernel():
+    """coarse_first(offsets, index, res_shift, coarse_res, perm, n_coarse): per vertex v of a
+    CSR transfer (N = 2^res_shift), perm[offsets[v]:offsets[v+1]] lists its entries whose
+    position (row, col) lies in the coarse_res x coarse_res corner first, then the rest, each
+    group in its stored order; n_coarse[v] counts the first group."""
+    return coarse_first
 
 
 @nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
