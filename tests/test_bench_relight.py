@@ -30,9 +30,19 @@ def test_bench_relight_quick_reports_stages_and_error(tmp_path):
     assert r.returncode == 0, r.stderr
     rows = json.loads((tmp_path / "relight.json").read_text())["rows"]
     paper = [row for row in rows if row["method"] == "paper"]
-    assert len(paper) == 2 and {row["method"] for row in rows} == {"paper", "sh", "ng2003"}
+    assert {row["method"] for row in rows} == {"paper", "sh", "ng2003"}
+    # Two settings, each in both versions and as the progressive rebuild.
+    assert [row["fidelity"] for row in paper] == ["coarse", "full", "coarse, then full"] * 2
     for row in paper:
-        for stage in ("resample", "integrate", "haar", "shade", "total"):
+        stages = ("prepare", "resample", "integrate", "haar", "shade", "total") if \
+            row["fidelity"] != "coarse, then full" else ("first", "total")
+        for stage in stages:
             assert row[f"{stage}_median_ms"] > 0 and row[f"{stage}_p95_ms"] >= row[
                 f"{stage}_median_ms"]
+    with_sources = [row for row in paper if "sources" in row["setting"]]
+    assert all(row.get("shade sources_median_ms", 0) > 0 for row in with_sources[:2])
+    both, full = with_sources[2], with_sources[1]
+    assert both["total_median_ms"] > both["first_median_ms"]
+    assert both["rel_rms_error"] == full["rel_rms_error"]
     assert all(math.isfinite(row["rel_rms_error"]) for row in rows)
+    assert "| method | setting | version |" in (tmp_path / "relight.md").read_text()
