@@ -2,17 +2,26 @@
 
 Every method is a class built once per mesh (its precompute) with
 
-- ``lighting(env)``: the light's representation for this method (Haar grid, SH vector, the k
-  largest cube-map wavelet coefficients), from an (H, 2H, 3) float32 map, world frame;
+- ``prepare(env)``: the (H, 2H, 3) float32 map, world frame, checked once per change of light,
+  with the work every later step shares (the paper's ``PreparedMap``; the peers' checked map);
+- ``fidelities``: the lighting versions one change of light produces, coarse first, the last
+  one exact for the method;
+- ``lighting(prepared, fidelity=None)``: the light's representation for this method (Haar
+  grid, SH vector, the k largest cube-map wavelet coefficients), with its ``fidelity``; a raw
+  map is prepared on the spot;
 - ``shade(lighting)``: per-vertex outgoing radiance (V, 3) float32, scene-linear, albedo
   included, not clipped;
+- the *budget* the viewer changes at run time: ``budget``, ``set_budget(value)`` and
+  ``budget_keeps_lighting`` (the last lighting can be shaded again after a change, or must be
+  recomputed from the last prepared map);
 - ``nbytes`` (what shading holds per mesh) and ``precompute_s``.
 
 ``METHODS`` maps each name to its :class:`Method`: what it needs (the mesh's transfer or not),
-its settings as :class:`~ar_relight.core.params.Param` declarations (default, domain, help), and
-what a count of *lighting coefficients* means for it (:class:`LightCoeffs`). The CLI builds its
-flags and help from these, the benchmarks name settings by them, and
-:func:`make_relighter` checks every setting against them once.
+its settings as :class:`~ar_relight.core.params.Param` declarations (default, domain, help),
+what a count of *lighting coefficients* means for it (:class:`LightCoeffs`) and its budget (a
+``Param``). The CLI builds its flags and help from these, the viewer its budget control, the
+benchmarks name settings by them, and :func:`make_relighter` checks every setting against them
+once.
 
 Convention
 ----------
@@ -27,13 +36,23 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ar_relight.core.equirect import check_envmap
 from ar_relight.core.errors import ParameterError
-from ar_relight.core.params import resolve
+from ar_relight.core.params import Param, resolve
+from ar_relight.core.validate import check_int
 from ar_relight.lighting.grid import ENV_HEIGHT, GRID, KEEP, SUBSAMPLES
+from ar_relight.lighting.power import peak_radiance
 from ar_relight.lighting.sources import SOURCES
 from ar_relight.relight.ng2003 import K as NG_K
-from ar_relight.relight.paper import CAP_DEG, ExactRelighter, GridRelighter
+from ar_relight.relight.paper import CAP_DEG, SHADING, ExactRelighter, GridRelighter
 from ar_relight.relight.sh import ORDER
+
+# The paper's budget: each vertex's largest transfer coefficients shaded with (the Haar
+# visibility truncated, ``GridRelighter.set_transfer_coeffs``); at most N * N.
+TRANSFER_COEFFS = Param("transfer_coeffs", None, "transfer coefficients per vertex", lo=1,
+                        allow_none=True, metavar="K")
+# A budget with more values than this offers every power of two in its range, not each value.
+_EVERY_VALUE_UP_TO = 16
 
 
 @dataclass(frozen=True)
@@ -75,6 +94,12 @@ class Method:
     needs_transfer : it shades from the mesh's precomputed Haar transfer (``prt.precompute``).
     params : its settings, declared with their defaults and domains.
     light_coeffs : what a count of lighting coefficients sets, or None (no such setting).
+    budget : what the viewer's budget control changes at run time (``relighter.set_budget``),
+        or None; its name, default, domain and help are the control's.
+    budget_limit : ``budget_limit(relighter)`` → the largest budget that relighter takes (what
+        its precompute holds), or None for the declaration's own bound.
+    not_live : why the method cannot follow a changing light in replay and live ("" if it
+        can).
     """
 
     name: str
@@ -83,9 +108,43 @@ class Method:
     needs_transfer: bool
     params: tuple = ()
     light_coeffs: LightCoeffs | None = None
+    budget: Param | None = None
+    budget_limit: Callable | None = None
+    not_live: str = ""
 
     def param(self, name):
         return next(p for p in self.params if p.name == name)
+
+    def check_budget(self, relighter, value):
+        """``value`` as a budget of ``relighter`` (built by this method), checked against the
+        declaration and what the relighter holds; a ParameterError names the budget."""
+        b = self.budget
+        if b is None:
+            raise ParameterError("budget", f"method {self.name} has no budget, got {value!r}")
+        value = b.check(value)
+        hi = self._budget_hi(relighter)
+        if value is not None and value > hi:
+            raise ParameterError(b.name, f"must be at most {hi} for this object "
+                                         f"({b.help}), got {value!r}")
+        return value
+
+    def budget_choices(self, relighter):
+        """What the viewer offers as ``relighter``'s budget: ((value, label), ...), "all"
+        (None) first where the budget allows it, then from the largest value down: every one
+        of a short range, else the powers of two in it, the largest and the default."""
+        b = self.budget
+        hi, lo = self._budget_hi(relighter), int(b.lo or 1)
+        if hi - lo < _EVERY_VALUE_UP_TO:
+            values = range(hi, lo - 1, -1)
+        else:
+            twos = {1 << i for i in range(hi.bit_length()) if lo <= 1 << i <= hi}
+            values = sorted(twos | {hi} | ({b.default} if b.default else set()), reverse=True)
+        none = [(None, "all")] if b.allow_none or b.default is None else []
+        return tuple(none + [(v, str(v)) for v in values])
+
+    def _budget_hi(self, relighter):
+        hi = self.budget_limit(relighter) if self.budget_limit is not None else None
+        return int(min(v for v in (hi, self.budget.hi) if v is not None))
 
     def settings(self, light_coeffs=None, **given):
         """Every setting of this method, checked, defaults filled in. ``light_coeffs`` (a
@@ -117,50 +176,113 @@ def _make_exact(mesh, transfer, prt, **s):
     return ExactRelighter(transfer, mesh.normals, mesh.albedo, **s)
 
 
+@dataclass(frozen=True)
+class PeerLighting:
+    """A peer method's lighting: ``data`` as its PRT class gives it (sh: (order^2, 3) float64
+    coefficients; ng2003: (indices (k,), values (k, 3))), the ``budget`` (order, k) it was
+    built with and its ``fidelity``."""
+
+    data: object
+    budget: int
+    fidelity: str = "full"
+
+
+def _peer_prepare(env):
+    """The peers' prepared map: the (H, 2H, 3) float32 map checked once (shape, dtype, NaN and
+    Inf) per change of light."""
+    env = check_envmap(env)
+    peak_radiance(env)
+    return env
+
+
+def _check_fidelity(relighter, fidelity):
+    if fidelity is not None and fidelity not in relighter.fidelities:
+        raise ParameterError("fidelity", f"{relighter.name} builds "
+                                         f"{', '.join(relighter.fidelities)}, got {fidelity!r}")
+
+
+def _into(out, radiance):
+    """``radiance`` (V, 3) float32, written into ``out`` when given."""
+    if out is None:
+        return radiance
+    out[...] = radiance
+    return out
+
+
 class _SH:
-    """Sloan et al. 2002 at a given order (the precompute holds up to its own order)."""
+    """Sloan et al. 2002 at a given order (the precompute holds up to its own order). Its
+    budget is the order: a new one needs the lighting projected again."""
 
     name = "sh"
+    fidelities = ("full",)
+    budget_keeps_lighting = False
 
     def __init__(self, mesh, order, prt=None):
         from ar_relight.relight.sh import SHPRT
 
-        self.order = order
         self.prt = prt or SHPRT.precompute(mesh, order=order)
+        self.set_budget(order)
         self.precompute_s = self.prt.precompute_s
 
     @property
     def nbytes(self):
         return self.prt.transfer[:, : self.order**2].nbytes
 
-    def lighting(self, env):
-        return self.prt.lighting(env, order=self.order)
+    @property
+    def budget(self):
+        return self.order
 
-    def shade(self, lighting):
-        return self.prt.shade(lighting, order=self.order)
+    def set_budget(self, order):
+        """Shade with ``order`` bands from the next lighting on (1..the precompute's)."""
+        self.order = check_int(order, "order", ORDER.lo, self.prt.order)
+
+    def prepare(self, env):
+        return _peer_prepare(env)
+
+    def lighting(self, prepared, fidelity=None, out=None):
+        _check_fidelity(self, fidelity)
+        return PeerLighting(self.prt.lighting(prepared, order=self.order), self.order)
+
+    def shade(self, lighting, out=None):
+        return _into(out, self.prt.shade(lighting.data, order=lighting.budget))
 
 
 class _Ng:
-    """Ng et al. 2003: the k largest cube-map Haar coefficients of the light."""
+    """Ng et al. 2003: the k largest cube-map Haar coefficients of the light. Its budget is k:
+    a new one needs the lighting's coefficients ranked again."""
 
     name = "ng2003"
+    fidelities = ("full",)
+    budget_keeps_lighting = False
 
     def __init__(self, mesh, k, prt=None):
         from ar_relight.relight.ng2003 import NgPRT
 
-        self.k = k
         self.prt = prt or NgPRT.precompute(mesh)
+        self.set_budget(k)
         self.precompute_s = self.prt.precompute_s
 
     @property
     def nbytes(self):
         return self.prt.nbytes
 
-    def lighting(self, env):
-        return self.prt.lighting(env, k=self.k)
+    @property
+    def budget(self):
+        return self.k
 
-    def shade(self, lighting):
-        return self.prt.shade(lighting)
+    def set_budget(self, k):
+        """Keep the ``k`` largest coefficients from the next lighting on (1..all of them)."""
+        self.k = check_int(k, "k", NG_K.lo, self.prt.transfer.shape[1])
+
+    def prepare(self, env):
+        return _peer_prepare(env)
+
+    def lighting(self, prepared, fidelity=None, out=None):
+        _check_fidelity(self, fidelity)
+        return PeerLighting(self.prt.lighting(prepared, k=self.k), self.k)
+
+    def shade(self, lighting, out=None):
+        return _into(out, self.prt.shade(lighting.data))
 
 
 def _make_sh(mesh, transfer, prt, order):
@@ -174,20 +296,26 @@ def _make_ng(mesh, transfer, prt, k):
 METHODS = {m.name: m for m in (
     Method("paper", "the paper's Haar lighting grid, interpolated per vertex, bright pixels "
            "shaded exactly as point sources", _make_paper, True,
-           (GRID, SOURCES, CAP_DEG, KEEP, ENV_HEIGHT, SUBSAMPLES),
+           (GRID, SOURCES, CAP_DEG, KEEP, ENV_HEIGHT, SUBSAMPLES, SHADING),
            LightCoeffs("keep", "lighting coefficients kept per grid normal (default: all "
-                       "N x N)", _same, lambda v: v)),
+                       "N x N)", _same, lambda v: v),
+           budget=TRANSFER_COEFFS, budget_limit=lambda r: r.transfer.res ** 2),
+    # Measured on the 20,000-vertex torus knot, 2 cores: 29 s for one map (128 rows).
     Method("exact", "every vertex's own Haar lighting, integrated at its normal (the grid's "
-           "reference)", _make_exact, True, (ENV_HEIGHT, SUBSAMPLES)),
+           "reference)", _make_exact, True, (ENV_HEIGHT, SUBSAMPLES),
+           not_live="it integrates every vertex's own lighting, about 30 s per change of "
+                    "light for a 20,000-vertex mesh"),
     Method("sh", "spherical-harmonic PRT (Sloan et al. 2002) on world-frame visibility",
            _make_sh, False, (ORDER,),
            LightCoeffs("order", f"SH coefficients per channel, order^2: a square "
                        f"{ORDER.lo ** 2}..{ORDER.hi ** 2} (default {ORDER.default ** 2})",
-                       _sh_order, lambda n: n * n)),
+                       _sh_order, lambda n: n * n),
+           budget=ORDER, budget_limit=lambda r: r.prt.order),
     Method("ng2003", "Ng et al. 2003 wavelet PRT: the k largest cube-map Haar coefficients "
            "of the light", _make_ng, False, (NG_K,),
            LightCoeffs("k", f"largest cube-map wavelet coefficients of the light kept "
-                       f"(default {NG_K.default})", _same, lambda k: k)),
+                       f"(default {NG_K.default})", _same, lambda k: k),
+           budget=NG_K, budget_limit=lambda r: r.prt.transfer.shape[1]),
 )}
 
 
@@ -197,6 +325,29 @@ def method(name):
         raise ParameterError("method", f"unknown method {name!r}; valid names: "
                                        f"{', '.join(METHODS)}")
     return METHODS[name]
+
+
+def live_method(name):
+    """The :class:`Method` called ``name`` for replay and live, which follow a changing light:
+    a method too slow for that is refused, saying why."""
+    m = method(name)
+    if m.not_live:
+        usable = ", ".join(n for n, x in METHODS.items() if not x.not_live)
+        raise ParameterError("method", f"{name} is too slow for replay and live: "
+                                       f"{m.not_live}; use {usable}")
+    return m
+
+
+def budget_prt(name, mesh):
+    """The peers' precompute for ``mesh`` holding every budget the method declares (sh: up to
+    its highest order, so the viewer can raise it), or None (the method makes its own).
+    Computed each time: nothing caches the peers' cube-map visibility (Embree rays, about
+    20 s for a 20,000-vertex mesh on 2 cores)."""
+    if name == "sh":
+        from ar_relight.relight.sh import SHPRT
+
+        return SHPRT.precompute(mesh, order=ORDER.hi)
+    return None
 
 
 def make_relighter(name, mesh, transfer=None, prt=None, light_coeffs=None, **settings):
