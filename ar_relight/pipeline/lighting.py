@@ -10,22 +10,47 @@ Jobs:
   while the rest of the sequence is still being taken (live sessions).
 - ``sequence``: a sequence is complete: merge what is not merged yet, assemble the map, ask
   the light monitor whether the light changed (not changed: nothing rebuilt, said in the log
-  and the events), then lighting grid → per-vertex radiance → shadow ratios.
+  and the events), then the rebuild (below).
 - ``env``: a given environment map (an EXR probe), treated like a captured one.
-- ``transfer_coeffs``: shade the last lighting again with another number of transfer
-  coefficients per vertex.
+- ``budget``: the relighter's budget changed (``set_budget``): the last lighting is shaded
+  again where the method keeps it valid (``budget_keeps_lighting``), else the lighting is
+  computed again from the last prepared map.
+
+*Rebuild*: ``prepared = relighter.prepare(env)`` once, the shadow ratios once from it, then for
+each of ``relighter.fidelities`` (coarse first, the method's exact one last) lighting →
+per-vertex radiance → a published version, so the object follows a change of light at the
+coarse version's cost and reaches full accuracy after.
+
+*Superseded*: sequence and env jobs say the light is as in their map. A newer one makes every
+older one stale: queued ones are dropped unrun (views of their sequences too), and a rebuild
+already running stops before its next stage (a budget job's too, once its budget is set); each
+is logged and recorded as an event with ``superseded``. Versions are published in the order of
+their maps, never going back to an older one. A rebuild stopped before its last version leaves
+the next light job owed a rebuild even if the monitor finds it unchanged: otherwise the coarse
+version would stay.
 
 A ``force``\\ d job (a recapture asked for by the user) is rebuilt even when the monitor sees
-no change. With ``keep_going`` (live), a job that fails is reported in :attr:`status` and the
-events, and the last good lighting stays; without it (replay), the error is raised to the
-caller of :meth:`latest`.
+no change; a newer job that supersedes it while queued is forced in its place. With
+``keep_going`` (live), a job that fails is reported in :attr:`status` and the events, and the
+last good lighting stays; without it (replay), the error is raised to the caller of
+:meth:`latest`.
+
+Events (:attr:`events`, one dict per light or budget job): ``sequence``, ``method``,
+``reason``, ``timings_ms`` (stages, ms), ``version`` (the first version it published, None:
+none), ``full_version`` (the last fidelity's), ``versions`` (per published version:
+``version``, ``fidelity``, ``budget``, ``ready_ms`` from the input's availability to its
+publication, ``lighting_ms``, ``shade_ms``, and once shown ``first_frame`` and ``latency_ms``),
+``latency_ms`` / ``first_frame`` (the first frame showing any of its versions) and
+``full_latency_ms`` / ``full_first_frame`` (the first showing the full one), filled by the
+caller through :meth:`LightingWorker.shown`; and ``skipped``, ``superseded`` or ``failed``
+where it says so.
 """
 
+import collections
 import logging
-import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +58,7 @@ from ar_relight.capture import load_sequence
 from ar_relight.capture.bracket import load_view
 from ar_relight.core.errors import ArRelightError
 from ar_relight.envmap import LightMonitor
+from ar_relight.relight.methods import METHODS
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +75,33 @@ class LightingState:
     timings_ms: dict
     reason: str = ""
     env: np.ndarray | None = None  # (H, 2H, 3) float32 the map it was built from
-    transfer_coeffs: int | None = None  # per vertex, shaded with; None: every stored one
+    method: str = ""  # the relighter's method name
+    fidelity: str = ""  # which of the method's lighting versions (``relighter.fidelities``)
+    budget: int | None = None  # the relighter's budget it was shaded with; None: all
+
+
+# Jobs that say what the light is: a newer one supersedes every older one.
+LIGHT_JOBS = ("sequence", "env")
+# Versions whose first frame :meth:`LightingWorker.shown` still records (older ones are
+# shown long ago or never).
+SHOWN_VERSIONS = 64
+
+
+@dataclass(eq=False)
+class _Job:
+    kind: str  # view, sequence, env, budget, close
+    key: str
+    payload: object
+    available: float  # perf_counter time its input became available
+    force: bool = False
+    reason: str | None = None
+    index: int | None = None  # a view's, in its sequence
+    serial: int = 0  # order of submission
+    event: dict | None = field(default=None, repr=False)
+
+
+class _Superseded(Exception):
+    """A newer light job came: the running rebuild stops here."""
 
 
 class LightingWorker:
@@ -58,8 +110,9 @@ class LightingWorker:
     Parameters
     ----------
     probe_capture : capture.ProbeCapture, or None when only ``env`` jobs come.
-    relighter : relight.paper.GridRelighter (``lighting``, ``shade``,
-        ``set_transfer_coeffs``, ``transfer_coeffs``).
+    relighter : a relighter of :mod:`ar_relight.relight.methods` (``prepare``,
+        ``fidelities``, ``lighting``, ``shade``, ``budget``, ``set_budget``,
+        ``budget_keeps_lighting``, ``name``).
     shadow : relight.shadow.ShadowRatio or None (no support plane).
     keep_going : bool, report failed jobs and keep the last lighting instead of raising.
     on_publish : callable(LightingState) or None, called on the worker's thread after each
@@ -75,10 +128,17 @@ class LightingWorker:
         self.building = False
         self._latest = None
         self._version = 0
-        self._views = {}  # sequence key -> {view index: (Bracket, MergeResult)}
-        self._last_lighting = None  # the newest lighting.Lighting, to shade it again
-        self._lock = threading.Lock()
-        self._queue = queue.Queue()
+        self._views = {}  # sequence key -> capture.MapAhead, its map summed view by view
+        self._last = None  # (prepared map, lighting) of the newest version, to build again
+        self._owed = None  # why the next light job is rebuilt even if unchanged, or None
+        self._shown = {}  # version -> (its event, its entry in the event's versions)
+        self._lock = threading.Lock()  # the latest state and the events' shown fields
+        self._cv = threading.Condition()  # the job queue and its counts
+        self._jobs = collections.deque()
+        self._unfinished = 0
+        self._serial = self._newest = 0  # the newest light job's serial
+        self._newest_key = None
+        self._dropped = []  # (job, key of the job that superseded it), to report
         self._error = None
         self._thread = threading.Thread(target=self._run, name="lighting", daemon=True)
         self._thread.start()
@@ -99,14 +159,40 @@ class LightingWorker:
         """An environment map (H, 2H, 3) float32, scene-linear, world frame."""
         self._put("env", label, env, available, force=force, reason=reason)
 
-    def set_transfer_coeffs(self, k):
-        """Shade the last lighting again with each vertex's ``k`` largest transfer
-        coefficients (None: every stored one); later lightings are shaded so too."""
-        self._put("transfer_coeffs", transfer_coeffs_text(k), k, None)
+    def set_budget(self, value):
+        """The relighter's budget (its method's ``budget``, e.g. the paper's transfer
+        coefficients per vertex, SH's order, Ng 2003's k; None: all) from now on: the last
+        lighting is shaded again, or computed again where the budget changes it; later
+        lightings use it too. Checked by the caller (``Method.check_budget``)."""
+        self._put("budget", budget_text(self.relighter, value), value, None)
 
     def _put(self, kind, key, payload, available, **kw):
         available = time.perf_counter() if available is None else available
-        self._queue.put((kind, key, payload, available, kw))
+        job = _Job(kind, key, payload, available, **kw)
+        with self._cv:
+            self._serial += 1
+            job.serial = self._serial
+            if kind in LIGHT_JOBS:
+                self._supersede_queued(job)
+                self._newest, self._newest_key = job.serial, job.key
+            self._jobs.append(job)
+            self._unfinished += 1
+            self._cv.notify_all()
+
+    def _supersede_queued(self, job):
+        """Drop the queued light jobs ``job`` makes stale, and the views of their sequences
+        (called with the queue's lock held; reported by the worker's thread)."""
+        stale = [j for j in self._jobs if j.kind in LIGHT_JOBS]
+        keys = {j.key for j in stale} - {job.key}
+        gone = [j for j in self._jobs if j.kind in LIGHT_JOBS
+                or (j.kind == "view" and j.key in keys)]
+        for j in gone:
+            self._jobs.remove(j)
+        self._unfinished -= len(gone)
+        forced = [j for j in stale if j.force]
+        if forced and not job.force:  # what the user asked for is not lost
+            job.force, job.reason = True, job.reason or forced[-1].reason
+        self._dropped += [(j, job.key) for j in gone]
 
     # -- results ----------------------------------------------------------------------------
 
@@ -116,148 +202,291 @@ class LightingWorker:
         with self._lock:
             return self._latest
 
+    def shown(self, version, frame, t_shown):
+        """Version ``version`` was first shown in ``frame`` at ``t_shown`` (perf_counter): its
+        entry's and its event's latencies (first shown, full accuracy) are filled once.
+        Returns its latency (ms from its input's availability), None if already known or
+        the version is not (or no longer) recorded."""
+        with self._lock:
+            found = self._shown.get(version)
+            if found is None:
+                return None
+            ev, entry = found
+            if entry["first_frame"] is not None:
+                return None
+            ms = (t_shown - ev["available_wall"]) * 1e3
+            entry["first_frame"], entry["latency_ms"] = frame, ms
+            if ev["first_frame"] is None:
+                ev["first_frame"], ev["latency_ms"] = frame, ms
+            if entry["fidelity"] == self.relighter.fidelities[-1] and \
+                    ev["full_first_frame"] is None:
+                ev["full_first_frame"], ev["full_latency_ms"] = frame, ms
+            return ms
+
     def drain(self):
-        """Wait until every submitted job is done."""
-        self._queue.join()
+        """Wait until every submitted job is done (or dropped)."""
+        with self._cv:
+            while self._unfinished:
+                self._cv.wait()
         if self._error is not None:
             raise self._error
 
     def close(self, timeout=None):
-        self._queue.put(None)
+        with self._cv:
+            self._jobs.append(_Job("close", "", None, 0.0))
+            self._unfinished += 1
+            self._cv.notify_all()
         self._thread.join(timeout)
 
     # -- the thread -------------------------------------------------------------------------
 
     def _run(self):
-        while (item := self._queue.get()) is not None:
-            kind, key, payload, available, kw = item
+        while True:
+            with self._cv:
+                while not self._jobs:
+                    self._cv.wait()
+                job = self._jobs.popleft()
+                dropped, self._dropped = self._dropped, []
             try:
-                if kind == "view":
-                    self._merge_view(key, payload, kw["index"])
+                self._report_dropped(dropped)
+                if job.kind == "close":
+                    return
+                if job.kind == "view":
+                    self._merge_view(job.key, job.payload, job.index)
                 else:
                     self.building = True
-                    self._build(kind, key, payload, available, **kw)
+                    self._build(job)
             except Exception as e:
-                self._views.pop(key, None)
+                self._views.pop(job.key, None)
                 if not self.keep_going:
                     self._error = e
                 else:
-                    self._failed(kind, key, e)
+                    self._failed(job, e)
             finally:
                 self.building = False
-                self._queue.task_done()
-        self._queue.task_done()
+                with self._cv:
+                    self._unfinished -= 1
+                    self._cv.notify_all()
 
-    def _failed(self, kind, key, e):
+    def _report_dropped(self, dropped):
+        for job, by in dropped:
+            self._views.pop(job.key, None)
+            if job.kind == "view":
+                continue
+            why = f"by {by}: dropped before it started"
+            log.info("%s: superseded %s", job.key, why)
+            self.events.append(_event(job.key, job.available, {}, self.relighter.name,
+                                      superseded=why))
+
+    def _failed(self, job, e):
         if not isinstance(e, ArRelightError):  # a bug, not bad input: keep its traceback
-            log.error("lighting job %s %s failed", kind, key, exc_info=e)
+            log.error("lighting job %s %s failed", job.kind, job.key, exc_info=e)
         with self._lock:
             kept = self._latest.version if self._latest is not None else None
         keeping = f"keeping lighting v{kept}" if kept else "no lighting yet"
-        msg = f"{key}: {e}; {keeping}"
+        msg = f"{job.key}: {e}; {keeping}"
         log.warning("probe failed: %s", msg)
         self.status = {"status": "failing", "message": msg}
-        self.events.append({"sequence": key, "failed": str(e), "version": None,
-                            "latency_ms": None, "first_frame": None})
+        if job.event is None:
+            job.event = _event(job.key, job.available, {}, self.relighter.name)
+            self.events.append(job.event)
+        job.event["failed"] = str(e)
 
     def _merge_view(self, key, seq, index):
-        op_views = self._views.setdefault(key, {})
         bracket = load_view(seq.views[index])
-        # The operator needs every view's angles: all of them are in the manifest.
-        op = self.capture.operator(_rig_brackets(seq, bracket), f"probe sequence {seq.id}")
-        op_views[index] = (bracket, self.capture.merge_view(bracket, op))
+        acc = self._views.get(key)
+        if acc is None:  # the operator needs every view's angles: all are in the manifest
+            acc = self._views[key] = self.capture.ahead(_rig_brackets(seq, bracket),
+                                                        f"probe sequence {seq.id}")
+        if index not in acc.added:  # a view submitted twice is merged once
+            acc.add(index, bracket, self.capture.merge_view(bracket, acc.operator))
         self.status = {"status": "building",
-                       "message": f"{key}: view {len(op_views)} of {len(seq.views)} merged"}
+                       "message": f"{key}: view {len(acc.added)} of {len(seq.views)} merged"}
 
-    def _build(self, kind, key, payload, available, force=False, reason=None):
+    def _check(self, job, stage):
+        """Raise :class:`_Superseded` when a light job newer than ``job`` was submitted."""
+        if job.serial < self._newest:
+            raise _Superseded(stage)
+
+    def _build(self, job):
         t, t0 = {}, time.perf_counter()
-        if kind == "transfer_coeffs":
-            self._reshade(payload, available, t0)
+        if job.kind == "budget":
+            self._rebudget(job, t, t0)
             return
-        if kind == "env":
-            env, label = np.asarray(payload, np.float32), key
-        else:
-            seq, label = payload, key
-            done = self._views.pop(key, {})
-            todo = [i for i in range(len(seq.views)) if i not in done]
-            brackets = {i: b for i, (b, _) in done.items()}
-            if len(todo) == len(seq.views):
-                brackets.update(enumerate(load_sequence(seq)))
-            else:
-                brackets.update({i: load_view(seq.views[i]) for i in todo})
-            t["decode_ms"] = (time.perf_counter() - t0) * 1e3
-            cap = self.capture.capture([brackets[i] for i in range(len(seq.views))],
-                                       f"probe sequence {seq.id}",
-                                       merged={i: m for i, (_, m) in done.items()})
-            env = cap.env
-            t["merged_ahead"] = len(done)
-        t1 = time.perf_counter()
-        t["capture_ms"] = (t1 - t0) * 1e3
-        change = self.monitor.update(env)
-        t2 = time.perf_counter()
-        t["monitor_ms"] = (t2 - t1) * 1e3
-        event = {"sequence": label, "available_wall": available, "timings_ms": t,
-                 "relative_change": change.relative_change, "version": None,
-                 "latency_ms": None, "first_frame": None}
-        if not change.changed and not force:
-            event["skipped"] = (f"light changed by {change.relative_change:.2%} "
-                                f"(threshold {change.threshold:.0%}): no relighting")
-            log.info("%s: %s", label, event["skipped"])
-            self.events.append(event)
-            self.status = {"status": "ok", "message": f"{label}: {event['skipped']}"}
-            return
-        lighting = self.relighter.lighting(env)
-        t3 = time.perf_counter()
-        radiance = self.relighter.shade(lighting)
-        t4 = time.perf_counter()
-        ratio = self.shadow.ratio(env) if self.shadow is not None else None
-        t5 = time.perf_counter()
-        t.update(lighting_ms=(t3 - t2) * 1e3, shade_ms=(t4 - t3) * 1e3,
-                 shadow_ms=(t5 - t4) * 1e3, total_ms=(t5 - t0) * 1e3)
-        why = reason or ("light changed" if change.changed else "forced")
-        state = self._publish(label, radiance, ratio, available, t, why, env, lighting)
-        event["version"] = state.version
-        event["reason"] = why
-        self.events.append(event)
-        log.info("%s: lighting v%d (%s) ready %.0f ms after its input was available "
-                 "(capture %.0f, lighting %.0f, shading %.0f, shadow %.0f)", label,
-                 state.version, why, (t5 - available) * 1e3, t["capture_ms"],
-                 t["lighting_ms"], t["shade_ms"], t["shadow_ms"])
+        try:
+            env = self._input_map(job, t, t0)
+            self._check(job, "the light monitor")
+            t1 = time.perf_counter()
+            change = self.monitor.update(env)
+            t["monitor_ms"] = (time.perf_counter() - t1) * 1e3
+            job.event = _event(job.key, job.available, t, self.relighter.name,
+                               relative_change=change.relative_change)
+            self.events.append(job.event)
+            if not change.changed and not job.force and self._owed is None:
+                self._skipped(job, change)
+                return
+            why = job.reason or ("light changed" if change.changed else
+                                 "forced" if job.force else self._owed)
+            job.event["reason"] = why
+            self._rebuild(job, env, t, t0, why)
+        except _Superseded as s:
+            self._superseded(job, t, t0, str(s))
 
-    def _reshade(self, k, available, t0):
-        self.relighter.set_transfer_coeffs(k)
-        why = transfer_coeffs_text(k)
+    def _input_map(self, job, t, t0):
+        """The job's map (H, 2H, 3) float32: given, or captured from its sequence."""
+        if job.kind == "env":
+            env = np.asarray(job.payload, np.float32)
+        else:
+            seq, key = job.payload, job.key
+            where = f"probe sequence {seq.id}"
+            acc = self._views.pop(key, None)
+            if acc is None:  # nothing merged ahead
+                brackets = load_sequence(seq)
+                t["decode_ms"] = (time.perf_counter() - t0) * 1e3
+                cap = self.capture.capture(brackets, where)
+                t["merged_ahead"] = 0
+            else:  # the map is summed view by view: only the views not in yet remain
+                rest = {i: load_view(seq.views[i]) for i in range(len(seq.views))
+                        if i not in acc.added}
+                t["decode_ms"] = (time.perf_counter() - t0) * 1e3
+                t["merged_ahead"] = len(seq.views) - len(rest)
+                cap = acc.finish(rest)
+            env = cap.env
+        t["capture_ms"] = (time.perf_counter() - t0) * 1e3
+        return env
+
+    def _skipped(self, job, change):
+        ev = job.event
+        ev["skipped"] = (f"light changed by {change.relative_change:.2%} "
+                         f"(threshold {change.threshold:.0%}): no relighting")
+        log.info("%s: %s", job.key, ev["skipped"])
+        self.status = {"status": "ok", "message": f"{job.key}: {ev['skipped']}"}
+
+    def _rebuild(self, job, env, t, t0, why):
+        """prepare → shadow ratios → each fidelity's lighting, shading and version."""
+        self._owed = f"rebuilt after the superseded {job.key}"  # until the full version
+        a = time.perf_counter()
+        prepared = self.relighter.prepare(env)
+        t["prepare_ms"] = (time.perf_counter() - a) * 1e3
+        self._check(job, "the shadow")
+        a = time.perf_counter()
+        ratio = self.shadow.ratio(prepared) if self.shadow is not None else None
+        t["shadow_ms"] = (time.perf_counter() - a) * 1e3
+        self._versions(job, prepared, ratio, env, t, t0, why)
+        self._owed = None
+        ev = job.event
+        log.info("%s: lighting %s (%s, %s) ready %.0f ms after its input was available "
+                 "(capture %.0f, prepare %.0f, shadow %.0f, %s)", job.key,
+                 _version_list(ev), self.relighter.name, why,
+                 ev["versions"][-1]["ready_ms"], t.get("capture_ms", 0.0), t["prepare_ms"],
+                 t["shadow_ms"], ", ".join(f"{e['fidelity']} lighting {e['lighting_ms']:.0f} "
+                                           f"+ shading {e['shade_ms']:.0f}"
+                                           for e in ev["versions"]))
+
+    def _versions(self, job, prepared, ratio, env, t, t0, why):
+        """A version per fidelity of the relighter, coarse first, from ``prepared``."""
+        t["lighting_ms"] = t["shade_ms"] = 0.0
+        for fid in self.relighter.fidelities:
+            self._check(job, f"the {fid} lighting")
+            a = time.perf_counter()
+            lighting = self.relighter.lighting(prepared, fidelity=fid)
+            b = time.perf_counter()
+            self._check(job, f"the {fid} shading")
+            radiance = self.relighter.shade(lighting)
+            c = time.perf_counter()
+            times = {"lighting_ms": (b - a) * 1e3, "shade_ms": (c - b) * 1e3}
+            t[f"{fid}_lighting_ms"], t[f"{fid}_shade_ms"] = times.values()
+            t["lighting_ms"] += times["lighting_ms"]
+            t["shade_ms"] += times["shade_ms"]
+            t["total_ms"] = (c - t0) * 1e3
+            self._publish(job, radiance, ratio, t, why, env, prepared, lighting, times)
+
+    def _superseded(self, job, t, t0, stage):
+        why = f"by {self._newest_key} before {stage}"
+        t["total_ms"] = (time.perf_counter() - t0) * 1e3
+        if job.event is None:
+            job.event = _event(job.key, job.available, t, self.relighter.name)
+            self.events.append(job.event)
+        job.event["superseded"] = why
+        log.info("%s: superseded %s (%s)", job.key, why,
+                 f"published {_version_list(job.event)}" if job.event["versions"]
+                 else "nothing published")
+        self.status = {"status": "building", "message": f"{job.key}: superseded {why}"}
+
+    def _rebudget(self, job, t, t0):
+        """The budget job: set it, then shade the last lighting again (or compute it again
+        from the last prepared map), unless a newer light job will build it anyway."""
+        r, why = self.relighter, job.key
+        r.set_budget(job.payload)
         with self._lock:
             last = self._latest
-        if last is None or self._last_lighting is None:
+        if last is None or self._last is None:
             self.status = {"status": "ok", "message": why}
             return
-        radiance = self.relighter.shade(self._last_lighting)
-        t = {"shade_ms": (time.perf_counter() - t0) * 1e3}
-        t["total_ms"] = t["shade_ms"]
-        state = self._publish(last.sequence, radiance, last.shadow, available, t, why,
-                              last.env, self._last_lighting)
-        self.events.append({"sequence": last.sequence, "available_wall": available,
-                            "timings_ms": t, "version": state.version, "reason": why,
-                            "latency_ms": None, "first_frame": None})
-        log.info("lighting v%d: %s (shading %.0f ms)", state.version, why, t["shade_ms"])
+        job.event = _event(last.sequence, job.available, t, r.name, reason=why)
+        self.events.append(job.event)
+        prepared, lighting = self._last
+        try:
+            if not r.budget_keeps_lighting:
+                self._owed = f"rebuilt after the superseded change of budget ({why})"
+                self._versions(job, prepared, last.shadow, last.env, t, t0, why)
+                self._owed = None
+            else:
+                self._check(job, "shading")
+                radiance = r.shade(lighting)
+                t["shade_ms"] = t["total_ms"] = (time.perf_counter() - t0) * 1e3
+                self._publish(job, radiance, last.shadow, t, why, last.env, prepared,
+                              lighting, {"lighting_ms": 0.0, "shade_ms": t["shade_ms"]})
+        except _Superseded as s:
+            self._superseded(job, t, t0, str(s))
+            return
+        log.info("lighting %s: %s (%s %.0f ms)", _version_list(job.event), why,
+                 "shading" if r.budget_keeps_lighting else "lighting and shading",
+                 t["total_ms"])
 
-    def _publish(self, label, radiance, ratio, available, timings, reason, env, lighting):
+    def _publish(self, job, radiance, ratio, timings, reason, env, prepared, lighting,
+                 times):
         self._version += 1
-        self._last_lighting = lighting
-        state = LightingState(self._version, label, radiance, ratio, available, timings,
-                              reason, env, self.relighter.transfer_coeffs)
+        r, ev = self.relighter, job.event
+        state = LightingState(self._version, ev["sequence"], radiance, ratio, job.available,
+                              dict(timings), reason, env, r.name, lighting.fidelity, r.budget)
+        entry = {"version": state.version, "fidelity": state.fidelity,
+                 "budget": state.budget,
+                 "ready_ms": (time.perf_counter() - job.available) * 1e3, **times,
+                 "first_frame": None, "latency_ms": None}
+        self._last = (prepared, lighting)
         with self._lock:
             self._latest = state
-        self.status = {"status": "ok", "message": f"lighting v{state.version} from {label}"}
+            ev["versions"].append(entry)
+            self._shown[state.version] = (ev, entry)
+            self._shown.pop(state.version - SHOWN_VERSIONS, None)  # a session runs for days
+            ev["version"] = ev["version"] or state.version
+            if state.fidelity == r.fidelities[-1]:
+                ev["full_version"] = state.version
+        self.status = {"status": "ok", "message": f"lighting v{state.version} "
+                                                  f"({state.fidelity}) from {ev['sequence']}"}
         if self.on_publish is not None:
             self.on_publish(state)
         return state
 
 
-def transfer_coeffs_text(k):
-    """How a number of transfer coefficients per vertex is said in reasons and messages."""
-    return f"transfer coefficients per vertex: {'all' if k is None else k}"
+def _event(label, available, timings, method, **more):
+    """A job's event with nothing published or shown yet (see the module docstring)."""
+    return {"sequence": label, "available_wall": available, "timings_ms": timings,
+            "method": method, "version": None, "full_version": None, "versions": [],
+            "latency_ms": None, "first_frame": None, "full_latency_ms": None,
+            "full_first_frame": None, **more}
+
+
+def _version_list(event):
+    return ", ".join(f"v{e['version']} {e['fidelity']}" for e in event["versions"]) or "none"
+
+
+def budget_text(relighter, value):
+    """How a relighter's budget is said in reasons and messages, by its method's declaration
+    (the paper's: ``transfer coefficients per vertex: 32``)."""
+    b = METHODS[relighter.name].budget
+    return f"{b.help}: {'all' if value is None else value}"
 
 
 def _rig_brackets(seq, bracket):
