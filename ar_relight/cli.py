@@ -73,9 +73,30 @@ def _add_param(parser, param, owner=None, flag=None, given_only=True):
     declaration. Its default is None ("not given", the declaration fills it in where the
     value is checked) unless ``given_only`` is False."""
     text = param.help_text()
-    parser.add_argument(flag or param.flag, type=_number if param.kind is float else int,
+    kind = {float: _number, int: int, str: str}[param.kind]
+    parser.add_argument(flag or param.flag, type=kind, choices=param.choices or None,
                         default=None if given_only else param.default,
                         metavar=param.metavar, help=f"{owner}: {text}" if owner else text)
+
+
+def _add_method_args(parser, live=False):
+    """``--method``, ``--light-coeffs`` and every method's own settings as flags, from the
+    registry (a setting several methods share is one flag); ``live``: for replay and live,
+    whose help names only the methods that can follow a changing light."""
+    from ar_relight.relight.methods import METHODS
+
+    shown = [m for m in METHODS.values() if not (live and m.not_live)]
+    parser.add_argument("--method", default="paper", choices=tuple(METHODS), help="; ".join(
+        f"{m.name}: {m.summary}" for m in shown) + " (default paper)")
+    parser.add_argument("--light-coeffs", type=int, metavar="K", help="lighting "
+                        "coefficients: " + "; ".join(f"{m.name}: {m.light_coeffs.meaning}"
+                                                     for m in shown if m.light_coeffs))
+    seen = {}
+    for m in shown:
+        for prm in _cli_params(m):
+            seen.setdefault(prm.name, (prm, []))[1].append(m.name)
+    for prm, owners in seen.values():
+        _add_param(parser, prm, ", ".join(owners))
 
 
 def _parse_board(text):
@@ -423,14 +444,12 @@ def _cmd_replay(args):
           f"tracked {s['tracked']}, held {s['held']}, lost {s['lost']}, behind the camera "
           f"{s['behind_camera']}, not decodable {s['decode_failed']}")
     for e in result.lighting:
-        if e.get("skipped"):
-            print(f"  {e['sequence']}: {e['skipped']}")
-        elif e.get("latency_ms") is not None:
-            print(f"  {e['sequence']}: lighting v{e['version']} first shown at frame "
-                  f"{e['first_frame']}, {e['latency_ms']:.0f} ms after the sequence was "
-                  f"available (capture {e['timings_ms']['capture_ms']:.0f} ms, lighting "
-                  f"{e['timings_ms']['lighting_ms']:.0f} ms, shading "
-                  f"{e['timings_ms']['shade_ms']:.0f} ms)")
+        if e.get("skipped") or (e.get("superseded") and not e.get("version")):
+            print(f"  {e['sequence']}: {e.get('skipped') or 'superseded ' + e['superseded']}")
+        elif e.get("version"):
+            t = e["timings_ms"]
+            print(f"  {_lighting_line(e)} (capture {t.get('capture_ms', 0):.0f} ms, lighting "
+                  f"{t.get('lighting_ms', 0):.0f} ms, shading {t.get('shade_ms', 0):.0f} ms)")
     if ev:
         def f(key, spec, scale=1.0):  # a value the evaluation could not give is "–"
             v = ev.get(key)
@@ -485,6 +504,7 @@ def _cmd_live(args):
 
     if args.duration is not None and not args.duration > 0:
         raise InputError("--duration", f"expected seconds > 0, got {args.duration}")
+    _paper_budget_only(args)
     transfer_coeffs = None if args.transfer_coeffs in (None, "all") else _parse_int(
         args.transfer_coeffs, "--transfer-coeffs")
     record = Path(args.record) if args.record else None
@@ -518,11 +538,47 @@ def _cmd_live(args):
           f"{summary['dropped']} dropped as stale, {summary['sent']} sent; capture to sent "
           + (f"median {g['median']:.0f} ms, p95 {g['p95']:.0f} ms" if g["median"] is not None
              else "-"), flush=True)
-    for v, ms in sorted(summary["lighting_latency_ms"].items()):
-        print(f"  lighting v{v} first sent {ms:.0f} ms after its input was available")
+    for ev in summary["lighting"]:
+        if ev.get("version"):
+            print(f"  {_lighting_line(ev, 'sent')}")
     if record is not None:
         _print_written((record / "composite.mp4", record / "frames.csv"))
     return 0
+
+
+def _paper_budget_only(args):
+    """``--transfer-coeffs`` is the paper's budget: with another method, refused naming how
+    that method's budget is set."""
+    from ar_relight.relight.methods import METHODS
+
+    b = METHODS[args.method].budget
+    if args.transfer_coeffs is not None and b is not None and b.name != "transfer_coeffs":
+        raise InputError("--transfer-coeffs", f"not a setting of method {args.method} (its "
+                                              f"budget, {b.help}, starts from "
+                                              f"--light-coeffs), got {args.transfer_coeffs!r}")
+
+
+def _lighting_line(ev, shown="shown"):
+    """One change of light: the first of its versions shown (a later one may be the first:
+    frames take the newest) and when its full version was."""
+    def at(frame, ms):
+        return f"frame {frame}, {ms:.0f} ms"
+
+    seen = [e for e in ev["versions"] if e["first_frame"] is not None]
+    if not seen:
+        return f"{ev['sequence']}: lighting v{ev['version']} never {shown}"
+    first = seen[0]
+    text = (f"{ev['sequence']}: lighting v{first['version']} ({first['fidelity']}) first "
+            f"{shown} at {at(first['first_frame'], first['latency_ms'])}")
+    if first["version"] != ev.get("full_version"):
+        if ev.get("full_first_frame") is not None:
+            text += f"; full v{ev['full_version']} at " \
+                    f"{at(ev['full_first_frame'], ev['full_latency_ms'])}"
+        elif ev.get("full_version"):
+            text += f"; full v{ev['full_version']} never {shown}"
+        else:
+            text += "; no full version (superseded)"
+    return text + " after the input was available"
 
 
 def _parse_int(text, flag):
@@ -533,9 +589,8 @@ def _parse_int(text, flag):
 
 
 def _add_scene_args(p):
-    """The object, lighting and rendering flags that replay and live share."""
-    from ar_relight.lighting.grid import GRID
-    from ar_relight.lighting.sources import SOURCES
+    """The object, lighting and rendering flags that replay and live share (the relighting
+    method's from the registry, as for relight)."""
     from ar_relight.render.renderer import SAMPLES
     from ar_relight.tracking.tracker import HOLD_S
 
@@ -543,8 +598,7 @@ def _add_scene_args(p):
                                                  "or a demo object name")
     p.add_argument("--at", help="where the mesh's origin goes on the board, X,Y metres in the "
                                 "world frame (default: the board's centre)")
-    _add_param(p, GRID, given_only=False)
-    _add_param(p, SOURCES, given_only=False)
+    _add_method_args(p, live=True)
     _add_param(p, SAMPLES, given_only=False)
     _add_param(p, HOLD_S, flag="--hold", given_only=False)
     p.add_argument("--no-filter", action="store_true", help="render raw poses (no One-Euro "
@@ -553,17 +607,21 @@ def _add_scene_args(p):
 
 
 def _scene_options(args, cls, **more):
-    """Replay's or live's options from the shared flags (checked by the options, once)."""
-    return cls(grid=args.grid, sources=args.sources, shadow=not args.no_shadow,
-               hold_s=args.hold, filter=not args.no_filter, samples=args.samples,
-               placement=_parse_xy(args.at, "--at") if args.at else None, **more)
+    """Replay's or live's options from the shared flags (checked by the options, once): the
+    method's settings as for relight, a flag of another method's refused."""
+    from ar_relight.relight.methods import live_method
+
+    m = live_method(args.method)  # exact is refused before its flags are looked at
+    return cls(method=m.name, method_settings=_method_settings(args, m),
+               shadow=not args.no_shadow, hold_s=args.hold, filter=not args.no_filter,
+               samples=args.samples, placement=_parse_xy(args.at, "--at") if args.at else None,
+               **more)
 
 
 def build_parser():
     from ar_relight.bench.registry import BENCHMARKS
     from ar_relight.capture.probe import MAP_HEIGHT
     from ar_relight.core.hemisphere import RES
-    from ar_relight.relight.methods import METHODS
     from ar_relight.render.radiometry import EXPOSURE_S
     from ar_relight.sinks.web import DEFAULT_HOST, DEFAULT_PORT, JPEG_QUALITY
 
@@ -638,19 +696,9 @@ def build_parser():
     rl.add_argument("--out", required=True, help="result file to write: .npz (every array, "
                     "NumPy), .ply or .glb (the mesh with linear radiance as float vertex "
                     "attributes and display colours for viewers)")
-    rl.add_argument("--method", default="paper", choices=tuple(METHODS), help="; ".join(
-        f"{m.name}: {m.summary}" for m in METHODS.values()) + " (default paper)")
-    rl.add_argument("--light-coeffs", type=int, metavar="K", help="lighting coefficients: " + (
-        "; ".join(f"{m.name}: {m.light_coeffs.meaning}" for m in METHODS.values()
-                  if m.light_coeffs)))
+    _add_method_args(rl)
     rl.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
     _add_param(rl, RES, given_only=False)
-    seen = {}
-    for m in METHODS.values():
-        for prm in _cli_params(m):
-            seen.setdefault(prm.name, (prm, []))[1].append(m.name)
-    for prm, owners in seen.values():
-        _add_param(rl, prm, ", ".join(owners))
     rl.set_defaults(func=_cmd_relight)
 
     rp = sub.add_parser("replay", help="track, relight, render and composite a recorded "

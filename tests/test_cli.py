@@ -90,3 +90,31 @@ def test_calibrate_reproduces_the_committed_calibration(tmp_path, recording):
 
 def test_replay_missing_arguments_one_line():
     _one_line_error(run("replay"), "recording", "--mesh", "--out")
+
+
+@pytest.mark.parametrize(("cmd", "flags", "words"), [
+    ("replay", ("--method", "exact"), ("--method", "exact is too slow", "use paper, sh")),
+    ("live", ("--method", "exact"), ("--method", "exact is too slow", "30 s per change")),
+    ("replay", ("--method", "sh", "--grid", "16"),
+     ("--grid", "not a setting of method sh", "--light-coeffs")),
+    ("live", ("--method", "ng2003", "--cap-deg", "10"),
+     ("--cap-deg", "not a setting of method ng2003")),
+    ("live", ("--method", "sh", "--transfer-coeffs", "8"),
+     ("--transfer-coeffs", "not a setting of method sh", "--light-coeffs", "'8'")),
+    ("replay", ("--method", "sh", "--shading", "gl"),
+     ("--shading", "not a setting of method sh")),
+    ("live", ("--shading", "vulkan"), ("--shading", "invalid choice: 'vulkan'", "cpu")),
+    ("replay", ("--method", "sh", "--light-coeffs", "10"),
+     ("--light-coeffs", "square number", "got 10")),
+    ("live", ("--method", "paper", "--light-coeffs", "5000"),
+     ("--light-coeffs", "1..4096", "got 5000")),
+])
+def test_replay_and_live_take_each_methods_own_settings_only(tmp_path, cmd, flags, words):
+    """Every method in replay and live through the registry: a flag of another method, a
+    method too slow to follow the light, or a bad setting is one line before any set-up,
+    and nothing is written."""
+    rec, out = str(RECORDING), tmp_path / "o"
+    where = ["--out", str(out), rec] if cmd == "replay" else [
+        "--camera", rec, "--probe", rec, "--port", "0", "--record", str(out)]
+    _one_line_error(run(cmd, "--mesh", "sphere_cluster", *where, *flags), *words)
+    assert not out.exists()

@@ -17,7 +17,13 @@ import cv2
 import numpy as np
 import pytest
 
+from ar_relight.relight.paper import GridRelighter
+
 from conftest import RECORDING, ROOT
+
+# Versions per change of light of the paper's method (coarse, full): change k (from 1) is
+# versions (k - 1) N + 1 .. k N, its full one k N.
+N = len(GridRelighter.fidelities)
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -147,19 +153,20 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         # apart under one lighting (the screenshot may be a frame or two newer than the
         # stats, so the windows end well before 4.07 s)...
         st = live.wait_stats(lambda s: s.get("timestamp_s") is not None and
-                             3.1 <= s["timestamp_s"] <= 3.4 and s["shown_version"] == 1,
-                             30, "a frame at 3.1–3.4 s under lighting 1")
+                             3.1 <= s["timestamp_s"] <= 3.4 and s["shown_version"] == N,
+                             30, "a frame at 3.1–3.4 s under the first light, in full")
         a1, box1 = _shot(page, st)
         st = live.wait_stats(lambda s: (s.get("timestamp_s") or 0) >= 3.5, 10,
                              "a frame after 3.5 s")
-        assert st["timestamp_s"] < 3.9 and st["shown_version"] == 1, st
+        assert st["timestamp_s"] < 3.9 and st["shown_version"] == N, st
         a2, box2 = _shot(page, st)
         # ...and one after the video ended, its last frame under the new lighting.
         # (Should the new lighting come after the last frame, that frame is shown again
         # under it: the picture follows the light even when the video has stopped.)
         st = live.wait_stats(lambda s: s["camera"]["status"] == "ended" and
-                             s["shown_version"] == 2, 30,
-                             "the recording to end, its last frame under lighting 2")
+                             s["shown_version"] == 2 * N, 30,
+                             "the recording to end, its last frame under the second light, "
+                             "in full")
         page.wait_for_function("document.querySelector('#banner').textContent"
                                ".includes('ended')", timeout=5_000)
         b, box3 = _shot(page, st)
@@ -170,13 +177,20 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         # The view moves a little between the looks; the lighting switch moves the object's
         # colour far more than that (the lamps' colours differ by ~20 % in R/B).
         assert switch > 3 * same and switch > 0.01, (switch, same)
-        assert page.text_content("#lighting-version").strip() == "2"
+        assert page.text_content("#lighting-version").strip() == str(2 * N)
         assert page.text_content("#tracking").strip() == "tracked"
+        # The method, which of its versions and its budget.
+        page.wait_for_function("document.querySelector('#lighting-method').textContent === "
+                               "'paper · full · transfer coefficients per vertex: all'",
+                               timeout=5_000)
+        ev = live.stats()["lighting"]
+        assert (ev["method"], ev["fidelity"], ev["budget"]) == ("paper", "full", None)
 
-        # Recapture: the same light again, rebuilt anyway, and the stats say so.
+        # Recapture: the same light again, rebuilt anyway (coarse, then full), and the stats
+        # say so.
         page.click("#control-recapture")
         page.wait_for_function("document.querySelector('#lighting-version').textContent"
-                               ".trim() === '3'", timeout=30_000)
+                               f".trim() === '{3 * N}'", timeout=30_000)
         assert "recapture" in page.text_content("#lighting-reason")
         assert live.stats()["lighting"]["reason"] == "recapture"
     finally:
@@ -247,7 +261,11 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
                              == "transfer coefficients per vertex: 32", 30,
                              "the lighting shaded again with 32 coefficients")
         assert st["controls"]["transfer_coeffs"] == 32
-        assert st["lighting"]["transfer_coeffs"] == 32
+        assert (st["lighting"]["budget_name"], st["lighting"]["budget"]) == \
+            ("transfer_coeffs", 32)
+        again.wait_for_function("document.querySelector('#lighting-method').textContent"
+                                ".endsWith('transfer coefficients per vertex: 32')",
+                                timeout=5_000)
         assert pages[1].text_content("#fps").strip() not in ("", "–", "-")
         children = _children(live.proc.pid)
     except BaseException:

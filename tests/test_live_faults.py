@@ -123,7 +123,9 @@ def test_probe_files_deleted_while_live_runs_keep_the_last_lighting(tmp_path):
     # The session went on composited frames after the files were gone...
     assert summary["frames"] > frames_before[0] + 10
     # ...kept the lighting it had, and says why, naming a missing file.
-    assert live.worker.latest().version == 1
+    first = live.worker.latest()
+    assert first.sequence == live.rec.probe_sequences[0].id and first.fidelity == "full"
+    assert first.version == len(live.object.relighter.fidelities)  # its coarse, its full
     assert live.worker.status["status"] == "failing"
     assert any(str(p.name) in live.worker.status["message"] for p in doomed)
     assert RECORDING.joinpath(os.path.relpath(doomed[0], rec)).is_file()

@@ -1,11 +1,14 @@
 """The live session's parts without a browser: mailbox, probe schedule, incremental capture,
-the lighting worker's failure, recapture and transfer-coefficient paths, the control table, and
-bad input to `ar-relight live`.
+the lighting worker's failure, recapture, superseded-sequence and budget paths, the control
+table of every method, and bad input to `ar-relight live`.
 """
 
+import contextlib
 import dataclasses
+import json
 import shutil
 import threading
+import urllib.request
 
 import numpy as np
 import pytest
@@ -88,20 +91,13 @@ def test_views_merged_ahead_give_the_same_map(recording, probe_capture):
     np.testing.assert_array_equal(part.lower_bound, full.lower_bound)
 
 
-class _Relighter:
-    """Stands in for the relighter only where the worker's bookkeeping is under test: the
-    lighting is the map's mean colour, shading repeats it per vertex."""
+@pytest.fixture(scope="module")
+def sh_relighter():
+    """A real relighter that is quick to build: SH on the sphere cluster (528 vertices)."""
+    from ar_relight.prt.mesh import load_mesh
+    from ar_relight.relight.methods import make_relighter
 
-    transfer_coeffs = None
-
-    def lighting(self, env):
-        return env.reshape(-1, 3).mean(axis=0)
-
-    def shade(self, lighting):
-        return np.tile(lighting, (4, 1)).astype(np.float32) * (self.transfer_coeffs or 1)
-
-    def set_transfer_coeffs(self, k):
-        self.transfer_coeffs = k
+    return make_relighter("sh", load_mesh("sphere_cluster"))
 
 
 def _broken_sequence(seq, tmp_path):
@@ -114,9 +110,10 @@ def _broken_sequence(seq, tmp_path):
     return dataclasses.replace(seq, id="seq_broken", views=views), bad
 
 
-def test_failing_probe_keeps_the_last_lighting(recording, probe_capture, tmp_path):
+def test_failing_probe_keeps_the_last_lighting(recording, probe_capture, sh_relighter,
+                                              tmp_path):
     s0, s1 = recording.probe_sequences
-    w = LightingWorker(probe_capture, _Relighter(), None, keep_going=True)
+    w = LightingWorker(probe_capture, sh_relighter, None, keep_going=True)
     try:
         w.submit(s0)
         w.drain()
@@ -140,33 +137,72 @@ def test_failing_probe_keeps_the_last_lighting(recording, probe_capture, tmp_pat
         w.close()
 
 
-def test_recapture_rebuilds_an_unchanged_light_and_transfer_coeffs_reshade(recording,
-                                                                           probe_capture):
+def test_recapture_rebuilds_an_unchanged_light_and_a_budget_relights(recording,
+                                                                     probe_capture,
+                                                                     sh_relighter):
     s0 = recording.probe_sequences[0]
-    w = LightingWorker(probe_capture, _Relighter(), None, keep_going=True)
+    w = LightingWorker(probe_capture, sh_relighter, None, keep_going=True)
     try:
         w.submit(s0)
+        w.drain()
         w.submit(s0, key="again")  # the same light: the monitor skips it
         w.drain()
         assert w.latest().version == 1 and "no relighting" in w.events[-1]["skipped"]
         w.submit(s0, key="recaptured", force=True, reason="recapture")
         w.drain()
         assert w.latest().version == 2 and w.latest().reason == "recapture"
-        before = w.latest().radiance
-        w.set_transfer_coeffs(3)
+        before = w.latest()
+        w.set_budget(2)
         w.drain()
         st = w.latest()
-        assert st.version == 3 and st.transfer_coeffs == 3
-        assert st.reason == "transfer coefficients per vertex: 3"
-        np.testing.assert_allclose(st.radiance, 3 * before)  # re-shaded, not re-captured
-        assert before is not st.radiance and st.env is not None
+        assert (st.version, st.budget, st.method, st.fidelity) == (3, 2, "sh", "full")
+        assert st.reason == "SH bands (order^2 coefficients per channel): 2"
+        # Computed again from the same map (not captured again), at the new order.
+        assert st.env is before.env
+        prt = sh_relighter.prt
+        np.testing.assert_array_equal(st.radiance, prt.shade(prt.lighting(st.env, order=2),
+                                                             order=2))
+        assert not np.array_equal(st.radiance, before.radiance)
+    finally:
+        sh_relighter.set_budget(4)
+        w.close()
+
+
+def test_views_of_a_superseded_sequence_are_never_merged(recording, probe_capture,
+                                                         sh_relighter, monkeypatch):
+    """A sequence completed while the lighting is busy, then a newer map before it starts:
+    its queued views and the sequence are dropped unrun, said in the events."""
+    s1 = recording.probe_sequences[1]
+    merged = []
+    merge = probe_capture.merge_view
+    monkeypatch.setattr(probe_capture, "merge_view",
+                        lambda *a, **k: merged.append(1) or merge(*a, **k))
+    env = np.full((32, 64, 3), 0.5, np.float32)
+    env[8, 20] = 300.0
+    w = None
+
+    def busy(state):  # on the worker's thread: all of these queue up behind it
+        if state.sequence == "first":
+            for i in range(len(s1.views)):
+                w.submit_view(s1, i)
+            w.submit(s1)
+            w.submit_env(env * 2, "newer")
+
+    w = LightingWorker(probe_capture, sh_relighter, None, keep_going=True, on_publish=busy)
+    try:
+        w.submit_env(env, "first")
+        w.drain()
+        assert merged == [] and w._views == {}
+        ev = {e["sequence"]: e for e in w.events}
+        assert ev[s1.id]["superseded"] == "by newer: dropped before it started"
+        assert w.latest().sequence == "newer" and w.latest().version == 2
     finally:
         w.close()
 
 
-def test_worker_without_keep_going_raises(recording, probe_capture, tmp_path):
+def test_worker_without_keep_going_raises(recording, probe_capture, sh_relighter, tmp_path):
     broken, _ = _broken_sequence(recording.probe_sequences[1], tmp_path)
-    w = LightingWorker(probe_capture, _Relighter(), None)
+    w = LightingWorker(probe_capture, sh_relighter, None)
     try:
         w.submit(broken)
         with pytest.raises(InputError, match=r"broken\.jpg"):
@@ -254,8 +290,6 @@ def test_video_file_camera_needs_a_calibration_of_its_size(capsys, tmp_path, rec
 def test_bench_live_quick_measures_both_latencies(tmp_path):
     """The benchmark's short form: a real session on the recording, served to a stream
     client; its report holds frame latencies and the recorded light change's latency."""
-    import json
-
     from ar_relight.bench.live import run
 
     run(tmp_path, quick=True)
@@ -270,14 +304,12 @@ def test_bench_live_quick_measures_both_latencies(tmp_path):
 def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     """An EXR as the probe: read before the first frame, re-read on recapture (rebuilt
     though unchanged); controls check their values; frames are composited meanwhile."""
-    from ar_relight.envmap import write_envmap
-    from ar_relight.pipeline.live import TRANSFER_COEFFS_CHOICES, Live, LiveOptions
+    from ar_relight.pipeline.live import Live, LiveOptions
+    from ar_relight.relight.methods import METHODS
     from ar_relight.sinks import WebViewer
     from ar_relight.sinks.controls import control_values
 
-    env = np.full((64, 128, 3), 0.5, np.float32)
-    env[10:12, 30:32] = 400.0  # a lamp
-    write_envmap(tmp_path / "room.exr", env)
+    _room(tmp_path)
     viewer = WebViewer(port=0)
     live = Live(str(RECORDING), str(tmp_path / "room.exr"), "torus_knot", viewer,
                 LiveOptions(env_height=64, keep_history=True, transfer_coeffs=64))
@@ -288,7 +320,8 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
         ("show_envmap", "page")]
     coeffs = live.controls[2]
     assert coeffs.label == "Transfer coefficients per vertex"
-    assert [v for v, _ in coeffs.choices] == list(TRANSFER_COEFFS_CHOICES)
+    assert coeffs.choices == METHODS["paper"].budget_choices(live.object.relighter)
+    assert coeffs.choices[:2] == ((None, "all"), (4096, "4096")) and (32, "32") in coeffs.choices
     assert control_values(live.controls) == {"shadows": True, "transfer_coeffs": 64}
     with pytest.raises(ParameterError, match=r"^transfer_coeffs: .*got 'many'$"):
         live.control("transfer_coeffs", "many")
@@ -312,16 +345,112 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     summary = live.run(duration_s=2.0)
     asker.join()
     built = [e for e in live.worker.events if e.get("version")]
-    assert [e["version"] for e in built] == [1, 2]
+    n = len(live.object.relighter.fidelities)  # versions per change of light
+    assert [(e["version"], e["full_version"]) for e in built] == [(1, n), (n + 1, 2 * n)]
     assert built[0]["sequence"] == "room.exr" and built[1]["reason"] == "recapture"
     # The control came before the first lighting: every lighting is shaded with 32.
-    assert live.worker.latest().transfer_coeffs == 32
-    assert live.object.relighter.transfer_coeffs == 32
+    assert {e["budget"] for ev in built for e in ev["versions"]} == {32}
+    assert live.worker.latest().budget == 32 and live.object.relighter.budget == 32
     assert [e["text"] for e in live._events][:3] == [
         "transfer coefficients per vertex: 32", "shadows off", "shadows on"]
     assert summary["frames"] > 10 and summary["stop_s"] < 1.0
     shown = {r["lighting_version"] for r in live.frame_rows}
-    assert shown <= {0, 1, 2} and 1 in shown
+    assert shown <= set(range(2 * n + 1)) and n in shown  # from the first full version on
+    assert {r["lighting_method"] for r in live.frame_rows} == {"paper"}
+
+
+def _room(folder, h=64):
+    """An EXR probe of a grey room with one lamp, ``folder``/room.exr."""
+    from ar_relight.envmap import write_envmap
+
+    env = np.full((h, 2 * h, 3), 0.5, np.float32)
+    env[10:12, 30:32] = 400.0  # a lamp
+    write_envmap(folder / "room.exr", env)
+    return folder / "room.exr"
+
+
+def _http(url, body=None):
+    """(status, JSON answer) of a GET, or of a POST of ``body`` as JSON."""
+    import urllib.error
+
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method="GET" if data is None else "POST",
+                                 headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+@pytest.mark.parametrize(("method", "budget", "bad", "refusal"), [
+    ("sh", 2, 9, "order: must be an integer in 1..8, got 9"),
+    ("ng2003", 50, 0, "k: must be an integer in 1..6144, got 0"),
+])
+def test_live_with_a_peer_method_and_its_budget_control_from_the_page(tmp_path, method,
+                                                                      budget, bad, refusal):
+    """Live with another method than the paper's: the page's budget control is that
+    method's (from /api/controls), a bad value is a 400 naming it, a good one relights with
+    the new budget and frames show it."""
+    from ar_relight.pipeline.live import Live, LiveOptions
+    from ar_relight.relight.methods import METHODS
+    from ar_relight.sinks import WebViewer
+
+    viewer = WebViewer(port=0)
+    live = Live(str(RECORDING), str(_room(tmp_path)), "sphere_cluster", viewer,
+                LiveOptions(env_height=64, keep_history=True, method=method))
+    b, page = METHODS[method].budget, {}
+
+    def watch():  # a stream client: what is sent to it is what latencies count
+        with contextlib.suppress(OSError), \
+                urllib.request.urlopen(viewer.url + "stream.mjpg", timeout=10) as stream:
+            while not live.stop_event.is_set() and stream.read(65536):
+                pass
+
+    def use_the_page():
+        try:
+            while len(live.frame_rows) < 5 and not live.stop_event.is_set():
+                live.stop_event.wait(0.02)
+            page["watcher"] = threading.Thread(target=watch)
+            page["watcher"].start()
+            page["table"] = _http(viewer.url + "api/controls")
+            page["bad"] = _http(viewer.url + "api/control", {"name": b.name, "value": bad})
+            page["ok"] = _http(viewer.url + "api/control", {"name": b.name, "value": budget})
+            for _ in range(500):  # until a frame sent shows the new budget's version
+                light = live.worker.latest()
+                if light.budget == budget and light.version in live.lighting_latency:
+                    break
+                live.stop_event.wait(0.02)
+        finally:
+            live.stop_event.set()
+
+    user = threading.Thread(target=use_the_page)
+    user.start()
+    summary = live.run(duration_s=30.0)
+    user.join()
+    page["watcher"].join(10)
+    status, table = page["table"]
+    control = next(c for c in table if c["kind"] == "select")
+    r = live.object.relighter
+    assert status == 200 and control["name"] == b.name and control["enabled"]
+    assert control["label"] == b.help[:1].upper() + b.help[1:]
+    assert [c["value"] for c in control["choices"]] == [
+        v for v, _ in METHODS[method].budget_choices(r)]
+    assert r.budget_keeps_lighting is False and b.default in [c["value"] for c in
+                                                               control["choices"]]
+    assert page["bad"] == (400, {"error": refusal})
+    assert page["ok"] == (200, {"ok": True, b.name: budget, "message": f"{b.help}: {budget}"})
+    light = live.worker.latest()
+    assert (light.method, light.fidelity, light.budget) == (method, "full", budget)
+    assert light.reason == f"{b.help}: {budget}"
+    ev = live.worker.events[-1]
+    assert ev["reason"] == light.reason and ev["latency_ms"] == ev["full_latency_ms"] > 0
+    assert summary["lighting_changes"][-1] == {
+        "sequence": "room.exr", "version": light.version, "full_version": light.version,
+        "latency_ms": ev["latency_ms"], "full_latency_ms": ev["full_latency_ms"]}
+    rows = [row for row in live.frame_rows if row["lighting_version"] == light.version]
+    assert rows and {row["lighting_method"] for row in live.frame_rows} == {method}
+    assert {row["lighting_fidelity"] for row in rows} == {"full"}
 
 
 def _cut_exr(folder):

@@ -1,7 +1,10 @@
 """`ar-relight replay` on the bundled recording, end to end, and its handling of bad input."""
 
+import contextlib
 import csv
+import io
 import json
+import re
 
 import cv2
 import numpy as np
@@ -19,13 +22,15 @@ from conftest import RECORDING
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
     out = tmp_path_factory.mktemp("replay")
-    assert main(["replay", str(RECORDING), "--mesh", "torus_knot", "--out", str(out)]) == 0
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["replay", str(RECORDING), "--mesh", "torus_knot", "--out", str(out)]) == 0
     rows = list(csv.DictReader((out / "frames.csv").read_text().splitlines()))
-    return out, rows, json.loads((out / "truth_errors.json").read_text())
+    return out, rows, json.loads((out / "truth_errors.json").read_text()), printed.getvalue()
 
 
 def test_outputs_complete(replayed, recording):
-    out, rows, _ = replayed
+    out, rows, *_ = replayed
     assert sorted(p.name for p in out.iterdir()) == ["composite.mp4", "frames.csv",
                                                       "report.html", "truth_errors.json"]
     cap = cv2.VideoCapture(str(out / "composite.mp4"))
@@ -34,20 +39,47 @@ def test_outputs_complete(replayed, recording):
     cap.release()
     assert n == len(recording.ar_frames) == len(rows) and size == (640, 480)
     assert [int(r["frame"]) for r in rows] == list(range(len(rows)))
-    for key in ("timestamp_s", "status", "lighting_version", "rvec_x", "tvec_z_m",
-                "detect_ms", "render_ms", "composite_ms", "encode_ms"):
+    for key in ("timestamp_s", "status", "lighting_version", "lighting_fidelity",
+                "lighting_method", "rvec_x", "tvec_z_m", "detect_ms", "render_ms",
+                "composite_ms", "encode_ms"):
         assert key in rows[0]
     html = (out / "report.html").read_text()
     assert html.count("<img") >= 3  # frame time, lighting latency, pose error
+    # The lighting table: a row per change of light, both latencies.
+    assert "<th>latency (first)</th>" in html and "<th>latency (full)</th>" in html
+    assert html.count("<td>built</td>") == 2
+
+
+def _first_of_the_second_light(rows):
+    """The first frame showing a version of the second change of light (the paper's method
+    publishes a coarse and a full version per change: the first frames show the first
+    change's full one)."""
+    first = int(rows[0]["lighting_version"])
+    return min(int(r["frame"]) for r in rows if int(r["lighting_version"] or 0) > first)
 
 
 def test_lighting_changes_once_and_in_order(replayed, recording):
-    _, rows, _ = replayed
-    versions = [int(r["lighting_version"]) for r in rows if r["status"] == "tracked"]
-    assert versions[0] == 1 and versions[-1] == 2
+    _, rows, *_ = replayed
+    tracked = [r for r in rows if r["status"] == "tracked"]
+    versions = [int(r["lighting_version"]) for r in tracked]
     assert np.all(np.diff(versions) >= 0)  # never back to an older lighting
+    assert {r["lighting_method"] for r in rows} == {"paper"}
+    # The first change's full version from the start; the second's full version at the end.
+    assert tracked[0]["lighting_fidelity"] == tracked[-1]["lighting_fidelity"] == "full"
+    full = sorted({int(r["lighting_version"]) for r in tracked
+                   if r["lighting_fidelity"] == "full"})
+    assert len(full) == 2 and versions[0] == full[0] and versions[-1] == full[1]
+    # What the command says: the first change's full version from frame 0 (its coarse one
+    # was never shown), the second's first version shown (coarse, or full if the full one
+    # was ready by the next frame) and its full one.
+    printed = replayed[3]
+    assert f"seq_000: lighting v{full[0]} (full) first shown at frame 0, " in printed
+    first, fv = re.search(r"seq_001: lighting v(\d) \((?:coarse|full)\) first shown at frame "
+                          r"\d+, \d+ ms(?:; full v(\d) at frame \d+, \d+ ms)? after",
+                          printed).groups()
+    assert full[1] == int(fv or first)
     second = recording.probe_sequences[1]
-    first_v2 = min(int(r["frame"]) for r in rows if r["lighting_version"] == "2")
+    first_v2 = _first_of_the_second_light(rows)
     # Not before the sequence was complete; within the lighting rebuild's time after it
     # (a few hundred ms is ten frames at 30 fps; 30 frames = 1 s is a broken worker).
     assert recording.ar_frames[first_v2].timestamp_s >= second.complete_s
@@ -55,7 +87,7 @@ def test_lighting_changes_once_and_in_order(replayed, recording):
 
 
 def test_object_changes_colour_with_the_light(replayed):
-    out, rows, _ = replayed
+    out, rows, *_ = replayed
     cap = cv2.VideoCapture(str(out / "composite.mp4"))
     frames = []
     for _ in range(len(rows)):
@@ -66,7 +98,7 @@ def test_object_changes_colour_with_the_light(replayed):
     bare = cv2.VideoCapture(str(RECORDING / "ar" / "frames.avi"))
     raw = [bare.read()[1] for _ in range(len(rows))]
     bare.release()
-    first_v2 = min(int(r["frame"]) for r in rows if r["lighting_version"] == "2")
+    first_v2 = _first_of_the_second_light(rows)
 
     def chroma(i):  # mean colour of the object's pixels, as shares of B + G + R
         mask = np.abs(frames[i].astype(int) - raw[i]).sum(axis=2) > 40
@@ -82,7 +114,7 @@ def test_object_changes_colour_with_the_light(replayed):
 
 
 def test_pose_and_composite_against_truth(replayed):
-    _, _, ev = replayed
+    _, _, ev, _ = replayed
     # Issue targets at ~0.5 m: median rotation <= 0.5 deg, translation <= 2 mm.
     assert ev["rotation_median_deg"] <= 0.5
     assert ev["translation_median_m"] <= 0.002
@@ -93,6 +125,31 @@ def test_pose_and_composite_against_truth(replayed):
     # Shadow: the composite is closer to the truth than the bare frame by a wide margin.
     assert ev["shadow_rel_rms_median"] < 0.5 * ev["shadow_bare_rel_rms_median"]
     assert len(ev["composites"]) >= 10
+
+
+@pytest.mark.parametrize(("method", "frames", "changes"), [("sh", 170, 2), ("ng2003", 30, 1)])
+def test_replay_with_a_peer_method(tmp_path, recording, capsys, method, frames, changes):
+    """sh and ng2003 replay the recording end to end: every frame shows their (one, full)
+    version of the light; sh's run is long enough for the recorded change (frame 152)."""
+    out = tmp_path / "out"
+    assert main(["replay", str(RECORDING), "--mesh", "sphere_cluster", "--out", str(out),
+                 "--method", method, "--max-frames", str(frames), "--no-truth"]) == 0
+    printed = capsys.readouterr().out
+    rows = list(csv.DictReader((out / "frames.csv").read_text().splitlines()))
+    assert len(rows) == frames and {r["lighting_method"] for r in rows} == {method}
+    shown = [r for r in rows if r["lighting_version"] not in ("", "0")]
+    assert len(shown) > frames - 5 and {r["lighting_fidelity"] for r in shown} == {"full"}
+    versions = [int(r["lighting_version"]) for r in shown]
+    assert sorted(set(versions)) == list(range(1, changes + 1))
+    assert versions == sorted(versions)
+    if changes == 2:
+        t = recording.ar_frames[_first_of_the_second_light(rows)].timestamp_s
+        assert recording.probe_sequences[1].complete_s <= t < \
+            recording.probe_sequences[1].complete_s + 1.0
+    html = (out / "report.html").read_text()
+    assert html.count(f"<td>{method}</td><td>light changed</td>") == changes
+    assert html.count("<td>built</td>") == changes
+    assert printed.count("(full) first shown at frame") == changes
 
 
 def test_mesh_far_larger_than_the_board(recording):
@@ -176,6 +233,9 @@ def test_calibration_of_another_size(tmp_path, recording, capsys):
     (["--at", "left"], "--at"),
     (["--grid", "1"], "--grid"),
     (["--max-frames", "0"], "--max-frames"),
+    (["--method", "exact"], "--method: exact is too slow for replay and live"),
+    (["--method", "sh", "--grid", "16"], "--grid: not a setting of method sh"),
+    (["--method", "ng2003", "--light-coeffs", "0"], "--light-coeffs: must be an integer"),
 ])
 def test_bad_flags(tmp_path, capsys, args, message):
     code = main(["replay", str(RECORDING), "--mesh", "torus_knot", "--out",

@@ -41,7 +41,9 @@ STATS = {
     "frame_latency_ms": {"median": 41.0, "p95": 55.5},
     "tracking": {"status": "held", "points": 48, "reprojection_px": 0.41},
     "lighting": {"version": 7, "age_s": 2.1, "sequence": "probe_b", "reason": "scheduled",
-                 "rebuild_ms": 180.0, "building": False, "latency_ms": 240.0},
+                 "rebuild_ms": 180.0, "building": False, "latency_ms": 240.0,
+                 "method": "sh", "fidelity": "full", "budget": 4, "budget_name": "order",
+                 "budget_label": "SH bands"},
     "probe": {"status": "ok", "message": "3 brackets merged", "source": "recording"},
     "camera": {"status": "live", "message": "", "source": "recordings/tabletop_default"},
     "controls": {"shadows": True, "level": None},
@@ -713,6 +715,8 @@ def test_page_in_chromium(controls):
                     timeout=10_000)
                 assert page.text_content("#tracking") == "held"
                 assert page.get_attribute("#tracking", "data-status") == "held"
+                # Which method lit the object, which of its versions, with which budget.
+                assert page.text_content("#lighting-method") == "sh · full · SH bands: 4"
                 page.wait_for_function(
                     f"document.getElementById('stream').naturalWidth === {W}", timeout=10_000)
                 shows(page, images[0])

@@ -16,20 +16,21 @@ import math
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.frame import CHARTS
+from ar_relight.core.hemisphere import RES
 from ar_relight.core.validate import check_int, check_number
-from ar_relight.lighting.grid import GRID, check_grid_memory
-from ar_relight.lighting.sources import SOURCES
+from ar_relight.lighting.grid import check_grid_memory, check_keep
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.plane import rests_on_table, support_plane
 from ar_relight.prt.precompute import precompute
-from ar_relight.relight.paper import GridRelighter
+from ar_relight.relight.methods import budget_prt, live_method, make_relighter
 from ar_relight.relight.shadow import ShadowRatio
 from ar_relight.render.renderer import SAMPLES
 from ar_relight.tracking.tracker import HOLD_S
@@ -106,53 +107,81 @@ def behind_camera(vertices, T_cam_world):
 class SceneOptions:
     """Object, lighting and rendering settings shared by replay and live.
 
-    Every default is its owner's declaration (the lighting grid's ``GRID``, the source
-    split's ``SOURCES``, the tracker's ``HOLD_S``, the renderer's ``SAMPLES``, the capture's
-    ``MAP_HEIGHT``), and every value is checked here, once, before any set-up: a grid that
-    cannot fit in memory too (``check_grid_memory``, at the default transfer resolution the
-    object's precompute uses). The placement is checked against the board once it is known
-    (:func:`check_placement`).
+    ``method`` is a relighting method of :data:`ar_relight.relight.methods.METHODS` that can
+    follow a changing light (``exact`` is refused, saying why); ``method_settings`` its
+    settings by their declared names, checked by the method's declaration and completed with
+    its defaults (``grid`` and ``sources`` are the paper's two most used, also fields of their
+    own: None, not given). Every other default is its owner's declaration (the tracker's
+    ``HOLD_S``, the renderer's ``SAMPLES``, the capture's ``MAP_HEIGHT``), and every value is
+    checked here, once, before any set-up: a grid that cannot fit in memory too
+    (``check_grid_memory``, at the default transfer resolution the object's precompute uses).
+    The placement is checked against the board once it is known (:func:`check_placement`).
     """
 
-    grid: int = GRID.default
-    sources: int = SOURCES.default
+    grid: int | None = None  # the paper's lighting grid (its method_settings["grid"])
+    sources: int | None = None  # the paper's split-off sources
     env_height: int = MAP_HEIGHT  # rows of the captured map (not the lighting's integration)
     shadow: bool = True
     hold_s: float = HOLD_S.default
     filter: bool = True
     samples: int = SAMPLES.default
     placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
+    method: str = "paper"
+    method_settings: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        self.grid, self.sources = GRID.check(self.grid), SOURCES.check(self.sources)
-        check_grid_memory(self.grid)
+        self._check_method()
         self.hold_s, self.samples = HOLD_S.check(self.hold_s), SAMPLES.check(self.samples)
         self.env_height = check_int(self.env_height, "env_height", 8)
         if self.placement is not None:
             x, y = (check_number(v, "placement") for v in self.placement)
             self.placement = (x, y)
 
+    def _check_method(self):
+        m = live_method(self.method)
+        given = dict(self.method_settings)
+        for name in ("grid", "sources"):
+            value = getattr(self, name)
+            if value is not None:
+                if given.get(name) not in (None, value):
+                    raise ParameterError(name, f"given twice: {value!r} and "
+                                               f"{given[name]!r} in the method's settings")
+                given[name] = value
+        s = self.method_settings = m.settings(**given)
+        self.grid, self.sources = s.get("grid"), s.get("sources")
+        if "grid" in s:  # a grid that cannot fit is refused now, not after the precompute
+            check_keep(s["keep"], RES.default)
+            check_grid_memory(s["grid"], RES.default, s["env_height"], s["subsamples"])
+
 
 class VirtualObject:
-    """A mesh placed on the board with its transfer, relighter and (if it rests on the
-    table) the shadow plane.
+    """A mesh placed on the board with its relighter (and the precompute it needs) and, if it
+    rests on the table, the shadow plane.
 
     Parameters
     ----------
     mesh : str or path, a bundled object's name or a mesh file (metres).
     board : core.board.BoardSpec, where the object is placed.
-    grid, sources : see :class:`ar_relight.relight.paper.GridRelighter`.
-    shadow : bool, build the shadow plane when the object rests on the table.
+    method : a name of :data:`ar_relight.relight.methods.METHODS`; settings : its settings
+        (checked by :func:`~ar_relight.relight.methods.make_relighter`). The paper's method
+        needs the mesh's Haar transfer (``prt.precompute``, cached on disk); sh and ng2003
+        their cube-map precompute instead (computed here, at every budget they declare:
+        nothing caches it).
+    shadow : bool, build the shadow plane when the object rests on the table; its ratio is
+        the same for every method (the plane's own Haar transfer, ``relight.shadow``).
     placement : (x, y) metres, world frame, or None: the board's centre.
     """
 
-    def __init__(self, mesh, board, grid=GRID.default, sources=SOURCES.default, shadow=True,
+    def __init__(self, mesh, board, method="paper", settings=None, shadow=True,
                  placement=None):
         self.mesh = load_mesh(mesh)
         self.vertices = place_mesh(self.mesh, board, placement)
-        transfer = precompute(self.mesh).transfer
-        self.relighter = GridRelighter(transfer, self.mesh.normals, self.mesh.albedo,
-                                       grid=grid, sources=sources)
+        self.method = live_method(method)
+        transfer = precompute(self.mesh).transfer if self.method.needs_transfer else None
+        self.relighter = make_relighter(method, self.mesh, transfer,
+                                        budget_prt(method, self.mesh), **(settings or {}))
+        res, charts = (transfer.res, transfer.charts) if transfer is not None else \
+            (RES.default, CHARTS)
         self.plane = None
         if not shadow:
             log.info("shadow pass skipped: turned off")
@@ -160,8 +189,7 @@ class VirtualObject:
             log.info("shadow pass skipped: the object does not rest on the table (lowest "
                      "point %.3f m above it): no support plane", float(self.vertices[:, 2].min()))
         else:
-            self.plane = support_plane(self.vertices, self.mesh.faces, res=transfer.res,
-                                       charts=transfer.charts)
+            self.plane = support_plane(self.vertices, self.mesh.faces, res=res, charts=charts)
         self.shadow = ShadowRatio(self.plane) if self.plane is not None else None
 
     def renderer(self, size, calibration, samples):
@@ -192,6 +220,7 @@ class FrameResult:
     composited_px: int
     timings_ms: dict
     object_bbox: tuple | None = None  # the object's own pixels
+    fidelity: str | None = None  # of the lighting version shown, None if none
 
 
 class FrameCompositor:
@@ -241,7 +270,7 @@ class FrameCompositor:
                     self.renderer.update_shadow_ratio(light.shadow)
             self._version = light.version
         tm["upload"] = (time.perf_counter() - a) * 1e3
-        status, out, changed, bbox, version, obox = st.status, rgb, 0, None, 0, None
+        status, out, changed, bbox, version, obox, fid = st.status, rgb, 0, None, 0, None, None
         if light is None:
             status = "no_lighting"
         elif st.T_cam_world is not None:
@@ -257,8 +286,8 @@ class FrameCompositor:
                         r.shadow if self.shadows else None, r.bbox)
                     bbox, obox = r.bbox, r.object_bbox
                 tm["composite"] = (time.perf_counter() - a) * 1e3
-                version = light.version
-        return FrameResult(out, status, st, version, bbox, changed, tm, obox)
+                version, fid = light.version, light.fidelity
+        return FrameResult(out, status, st, version, bbox, changed, tm, obox, fid)
 
 
 def pose_fields(T_cam_world):

@@ -55,7 +55,7 @@ from ar_relight.pipeline.common import (
     pose_fields,
     video_size,
 )
-from ar_relight.pipeline.lighting import LightingWorker, transfer_coeffs_text
+from ar_relight.pipeline.lighting import LightingWorker, budget_text
 from ar_relight.pipeline.sources import (
     CameraFrame,
     EnvProbe,
@@ -70,6 +70,7 @@ from ar_relight.pipeline.sources import (
     probe_kind,
     read_env_probe,
 )
+from ar_relight.relight.methods import live_method
 from ar_relight.render.composite import Compositor
 from ar_relight.render.radiometry import EXPOSURE_S, CameraRadiometry
 from ar_relight.sinks.controls import Control, check_bool, control_values, run_control
@@ -80,9 +81,6 @@ log = logging.getLogger(__name__)
 
 # The board the project prints (and its stand-in world uses), for cameras without a manifest.
 DEFAULT_BOARD = BoardSpec("charuco", "DICT_5X5_100", 7, 5, 0.04, 0.03)
-# Transfer coefficients per vertex the viewer offers (None: every stored one), those the
-# object's transfer has.
-TRANSFER_COEFFS_CHOICES = (None, 128, 64, 32, 16)
 # Per-stage times and latencies are medians over this many recent frames.
 WINDOW = 60
 # With no camera frame for this long, the last one is shown anew when the lighting changes.
@@ -101,7 +99,7 @@ class LiveOptions(SceneOptions):
     """Settings of a live session (see ``ar-relight live --help``)."""
     loop: bool = False
     jpeg_quality: int = JPEG_QUALITY.default
-    transfer_coeffs: int | None = None  # per vertex, to shade with; None: every stored one
+    transfer_coeffs: int | None = None  # the paper's budget to start with; None: all
     exposure_s: float = EXPOSURE_S.default  # for cameras without a manifest
     # Keep every frame's row and every sent record (for --record's frames.csv and the
     # benchmark); otherwise only the last HISTORY, so a session can run for days.
@@ -117,6 +115,11 @@ class LiveOptions(SceneOptions):
         # (GridRelighter.set_transfer_coeffs).
         self.transfer_coeffs = check_int(self.transfer_coeffs, "transfer_coeffs", 1,
                                          allow_none=True)
+        b = live_method(self.method).budget
+        if self.transfer_coeffs is not None and b.name != "transfer_coeffs":
+            raise ParameterError("transfer_coeffs", f"is the paper's budget; method "
+                                                    f"{self.method} starts from its {b.name} "
+                                                    f"setting, got {self.transfer_coeffs!r}")
 
 
 def srgb_response():
@@ -161,18 +164,24 @@ class Live:
         self._setup_camera(camera, o)
         check_placement(o.placement, self.board)  # the board is known: before the probe
         self._setup_probe(probe, o)  # before the object: bad input is said in a moment
-        self.object = VirtualObject(mesh, self.board, o.grid, o.sources, o.shadow, o.placement)
+        self.object = VirtualObject(mesh, self.board, o.method, o.method_settings, o.shadow,
+                                    o.placement)
+        self.method = self.object.method
+        self._envmap_of = None  # the map last sent to the viewer
         self.worker = LightingWorker(self.probe_capture, self.object.relighter,
                                      self.object.shadow, keep_going=True,
                                      on_publish=self._publish_envmap if viewer else None)
         if o.transfer_coeffs is not None:
-            self.object.relighter.set_transfer_coeffs(o.transfer_coeffs)
+            self.object.relighter.set_budget(
+                self.method.check_budget(self.object.relighter, o.transfer_coeffs))
         self.probe = self._make_probe()
         keep = None if o.keep_history else HISTORY
         self.frame_rows = collections.deque(maxlen=keep)
         self.sent_records = collections.deque(maxlen=keep)
         self.frames_done = self.frames_sent = 0
-        self.lighting_latency = {}  # version -> ms from input available to first sent frame
+        # version -> ms from its input's availability to its first sent frame (each version:
+        # a change of light's coarse and full ones apart; per change: summary()'s)
+        self.lighting_latency = {}
         self._shadows = self.object.plane is not None
         self.controls = self._control_table()
         if viewer is not None:
@@ -263,21 +272,20 @@ class Live:
     # -- controls (run on the web server's executor threads) -------------------------------
 
     def _control_table(self):
-        """The viewer's controls, in the page's order: the only place they are listed."""
-        res2 = self.object.relighter.transfer.res ** 2
-        coeffs = tuple((k, "all" if k is None else str(k))
-                       for k in TRANSFER_COEFFS_CHOICES if k is None or k <= res2)
+        """The viewer's controls, in the page's order: the only place they are listed. The
+        budget control is the method's budget (its declared ``Param``: name, label, check;
+        the choices its relighter can take)."""
+        m, r = self.method, self.object.relighter
+        b = m.budget
         return (
             Control("recapture", "button", "Recapture lighting now", apply=self._recapture),
             Control("shadows", "switch", "Shadows", apply=self._set_shadows,
                     check=functools.partial(check_bool, what="shadows"),
                     current=lambda: self._shadows, enabled=self.object.plane is not None,
                     note="this object has no support plane: no shadow"),
-            Control("transfer_coeffs", "select", "Transfer coefficients per vertex",
-                    apply=self._set_transfer_coeffs, choices=coeffs,
-                    check=functools.partial(check_int, what="transfer_coeffs", lo=1, hi=res2,
-                                            allow_none=True),
-                    current=lambda: self.object.relighter.transfer_coeffs),
+            Control(b.name, "select", b.help[:1].upper() + b.help[1:],
+                    apply=self._set_budget, choices=m.budget_choices(r),
+                    check=functools.partial(m.check_budget, r), current=lambda: r.budget),
             Control("show_envmap", "page", "Show environment map"),
         )
 
@@ -296,11 +304,11 @@ class Live:
         self._note("info", f"shadows {'on' if on else 'off'}")
         return {"shadows": on}
 
-    def _set_transfer_coeffs(self, k):
-        self.worker.set_transfer_coeffs(k)
-        text = transfer_coeffs_text(k)
+    def _set_budget(self, value):
+        self.worker.set_budget(value)
+        text = budget_text(self.object.relighter, value)
         self._note("info", text)
-        return {"transfer_coeffs": k, "message": text}
+        return {self.method.budget.name: value, "message": text}
 
     def _note(self, level, text):
         self._events.append({"time": time.strftime("%H:%M:%S"), "level": level, "text": text})
@@ -420,7 +428,8 @@ class Live:
                 frame_ms.append((t_done - f.t_capture) * 1e3)
                 shown_at.append(t_done)
                 row = {"frame": f.index, "timestamp_s": f.timestamp_s, "status": res.status,
-                       "lighting_version": res.version, "n_points": res.track.n_points,
+                       "lighting_version": res.version, "lighting_fidelity": res.fidelity,
+                       "lighting_method": self.method.name, "n_points": res.track.n_points,
                        "reprojection_px": res.track.reprojection_rms_px,
                        "latency_ms": (t_done - f.t_capture) * 1e3, "timings_ms": tm}
                 if res.track.T_cam_world is not None:
@@ -457,8 +466,9 @@ class Live:
         """The map a lighting was built from, tone-mapped, to the viewer (worker thread)."""
         from ar_relight.envmap import tonemap
 
-        if light.env is None:
-            return
+        if light.env is None or light.env is self._envmap_of:
+            return  # a map's versions (coarse, full, another budget) share its picture
+        self._envmap_of = light.env
         img = tonemap(light.env)
         ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         if ok:
@@ -470,14 +480,12 @@ class Live:
         sent = self.viewer.sent()
         self.sent_records.extend(sent)
         self.frames_sent += len(sent)
-        for ev in self.worker.events:
-            v = ev.get("version")
+        for s in sent:  # in the order sent: the first of each version is its first shown
+            v = s["lighting_version"]
             if v and v not in self.lighting_latency:
-                first = next((s for s in sent if s["lighting_version"] == v), None)
-                if first is not None:
-                    ms = (first["t_sent"] - ev["available_wall"]) * 1e3
+                ms = self.worker.shown(v, s["index"], s["t_sent"])
+                if ms is not None:
                     self.lighting_latency[v] = ms
-                    ev["latency_ms"], ev["first_frame"] = ms, first["index"]
 
     def _publish_stats(self, last, stages, frame_ms, shown_at, force):
         now = time.perf_counter()
@@ -508,7 +516,9 @@ class Live:
                 "sequence": light.sequence, "reason": light.reason,
                 "rebuild_ms": light.timings_ms.get("total_ms"),
                 "building": self.worker.building, "latency_ms": lat,
-                "transfer_coeffs": light.transfer_coeffs},
+                "method": light.method, "fidelity": light.fidelity, "budget": light.budget,
+                "budget_name": self.method.budget.name,
+                "budget_label": self.method.budget.help},
             "probe": {**self.worker.status, "source": self.probe.describe()},
             "camera": dict(self.camera.status),
             "controls": control_values(self.controls),
@@ -531,6 +541,11 @@ class Live:
             "frames": self.frames_done, "dropped": self.slot.dropped,
             "frame_latency_ms": _recent(lat), "glass_to_glass_ms": _recent(sent),
             "sent": self.frames_sent, "lighting_latency_ms": dict(self.lighting_latency),
+            # Per change of light: to the first frame sent with any of its versions, and
+            # to the first with its full one.
+            "lighting_changes": [{k: e.get(k) for k in ("sequence", "version", "full_version",
+                                                        "latency_ms", "full_latency_ms")}
+                                 for e in self.worker.events if e.get("version")],
             "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
                          for e in self.worker.events],
             "setup_s": self.setup_s, "stop_s": getattr(self, "stop_s", None),

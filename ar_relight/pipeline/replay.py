@@ -66,7 +66,9 @@ class ReplayOptions(SceneOptions):
 @dataclass
 class ReplayResult:
     rows: list
-    lighting: list  # dicts per probe sequence: version, latency, timings, skipped
+    # The lighting worker's events (pipeline.lighting): per change of light its versions,
+    # latency_ms (to the first frame showing one) and full_latency_ms (its full one)
+    lighting: list
     summary: dict
     kept: dict = field(default_factory=dict)  # frame index -> composited (H, W, 3) uint8
 
@@ -89,7 +91,8 @@ class Replay:
         response, source = ar_camera_response(rec)
         log.info("AR camera response: %s", source)
         self.compositor = Compositor(CameraRadiometry(response.table))
-        self.object = VirtualObject(mesh, rec.board, o.grid, o.sources, o.shadow, o.placement)
+        self.object = VirtualObject(mesh, rec.board, o.method, o.method_settings, o.shadow,
+                                    o.placement)
         self.mesh, self.vertices = self.object.mesh, self.object.vertices
         self.relighter, self.plane = self.object.relighter, self.object.plane
         self.shadow = self.object.shadow
@@ -198,15 +201,13 @@ class Replay:
                 now = time.perf_counter()
                 if res.version and res.version != shown_version:
                     shown_version = res.version
-                    for ev in worker.events:
-                        if ev["version"] == res.version:
-                            ev["latency_ms"] = (now - ev["available_wall"]) * 1e3
-                            ev["first_frame"] = fr.index
+                    worker.shown(res.version, fr.index, now)
                 if fr.index in o.keep_frames:
                     kept[fr.index] = res.out.copy() if res.out is rgb else res.out
                 st = res.track
                 row = {"frame": fr.index, "timestamp_s": fr.timestamp_s, "status": res.status,
-                       "lighting_version": res.version, "n_points": st.n_points,
+                       "lighting_version": res.version, "lighting_fidelity": res.fidelity,
+                       "lighting_method": self.relighter.name, "n_points": st.n_points,
                        "reprojection_px": st.reprojection_rms_px,
                        "composited_px": res.composited_px, "timings_ms": tm,
                        "wall_s": now - t_start}
@@ -225,7 +226,7 @@ class Replay:
         shown = [r for r in rows if r["status"] != "decode_failed"]
         summary = {"frames": len(rows), "frames_written": len(shown), "wall_s": wall,
                    "fps": len(shown) / wall if wall > 0 else float("nan"),
-                   "setup_s": self.setup_s, **counts,
+                   "setup_s": self.setup_s, "method": self.relighter.name, **counts,
                    "tracked": sum(r["status"] == "tracked" for r in rows),
                    "held": sum(r["status"] == "held" for r in rows),
                    "lost": sum(r["status"] == "lost" for r in rows),
@@ -251,15 +252,5 @@ def write_outputs(result, out_dir, title):
     # Scalars only (the pose errors are plotted); a number without a value shows as a dash.
     summary = [(k, _shown(v)) for k, v in result.summary.items()
                if not isinstance(v, (dict, list, tuple))]
-    for ev in result.lighting:
-        label = f"lighting {ev['sequence']}"
-        if ev.get("skipped"):
-            summary.append((label, ev["skipped"]))
-        elif ev.get("latency_ms") is not None:
-            summary.append((label, f"v{ev['version']}: first shown at frame "
-                                   f"{ev['first_frame']}, {ev['latency_ms']:.0f} ms after "
-                                   f"the sequence was available"))
-        else:
-            summary.append((label, f"v{ev['version']}: never shown"))
     write_report(out_dir / "report.html", title, summary, result.rows, STAGES, result.lighting,
                  result.summary.get("pose_errors"))

@@ -15,10 +15,12 @@ import numbers
 
 from ar_relight.core.atomic import write_text
 
-# Columns in order; stage timings follow as ``<stage>_ms``.
-BASE_COLUMNS = ("frame", "timestamp_s", "status", "lighting_version", "rvec_x", "rvec_y",
-                "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m", "n_points", "reprojection_px",
-                "composited_px")
+# Columns in order; stage timings follow as ``<stage>_ms``. ``lighting_fidelity`` is which of
+# the method's versions of one change of light the frame shows (``coarse``, ``full``; empty
+# with no lighting), ``lighting_method`` the relighting method.
+BASE_COLUMNS = ("frame", "timestamp_s", "status", "lighting_version", "lighting_fidelity",
+                "lighting_method", "rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m",
+                "tvec_z_m", "n_points", "reprojection_px", "composited_px")
 
 
 def cell(value, spec=".6g"):

@@ -23,6 +23,7 @@
     tracking: $("tracking"), trackingDetail: $("tracking-detail"),
     lightingVersion: $("lighting-version"), lightingAge: $("lighting-age"),
     lightingReason: $("lighting-reason"), lightingRebuild: $("lighting-rebuild"),
+    lightingMethod: $("lighting-method"),
     lightingBuilding: $("lighting-building"),
     probeStatus: $("probe-status"), probeMessage: $("probe-message"),
     cameraStatus: $("camera-status"), cameraMessage: $("camera-message"),
@@ -103,6 +104,12 @@
 
     const li = state.lighting;
     setText(el.lightingVersion, isNum(get(li, "version")) ? li.version : "–");
+    // Which method shaded it, which of its versions (coarse first, then full) and its budget.
+    const how = [get(li, "method"), get(li, "fidelity")].filter((s) => typeof s === "string" && s);
+    if (typeof get(li, "budget_label") === "string") {
+      how.push(`${li.budget_label}: ${isNum(li.budget) ? li.budget : "all"}`);
+    }
+    setText(el.lightingMethod, how.join(" · "));
     const reason = [get(li, "reason"), get(li, "sequence")].filter((s) => typeof s === "string" && s);
     setText(el.lightingReason, reason.join(" · "));
     const rebuild = [];
