@@ -238,7 +238,5 @@ def test_the_shading_setting(scene):
     assert SHADING.default == "cpu" and SHADING.choices == ("cpu", "gl")
     assert GridRelighter(tr, m.normals, m.albedo, grid=4, env_height=8,
                          shading="cpu").shading == "cpu"
-    with pytest.raises(NotImplementedError, match="gl"):
-        GridRelighter(tr, m.normals, m.albedo, grid=4, env_height=8, shading="gl")
     with pytest.raises(ParameterError, match=r"^shading: must be one of cpu, gl, got 'metal'"):
         GridRelighter(tr, m.normals, m.albedo, grid=4, env_height=8, shading="metal")

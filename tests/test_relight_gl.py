@@ -450,3 +450,50 @@ def test_no_egl_library_is_a_one_line_reason(monkeypatch, tmp_path):
     ok, reason = gl_compute_available()
     assert not ok
     assert "OpenGL 4.3" in reason and str(missing) in reason and "\n" not in reason
+
+
+def _relit(relighter, env):
+    """Both versions of one change of light, shaded: {fidelity: (V, 3) radiance}."""
+    prep = relighter.prepare(env)
+    return {f: relighter.shade(relighter.lighting(prep, f)) for f in relighter.fidelities}
+
+
+def test_the_relighter_on_gl_gives_the_cpu_radiance(gl_ok, mesh_transfer):
+    """GridRelighter(shading="gl") end to end, sources split off and shaded on the CPU
+    as before: the full version equals the CPU one within the dot products' float32
+    rounding (a few hundred terms per vertex, relative ~1e-5 at most, measured ~3e-6 above);
+    the coarse version runs on the CPU in both, bit for bit. From a worker thread, as the
+    pipeline's lighting worker calls it."""
+    mesh, tr = mesh_transfer
+    kw = dict(grid=8, env_height=32, sources=4)
+    cpu = GridRelighter(tr, mesh.normals, mesh.albedo, **kw)
+    gl = GridRelighter(tr, mesh.normals, mesh.albedo, shading="gl", **kw)
+    assert gl.shading == "gl"
+    env = _room()
+    want = _relit(cpu, env)
+    got = _in_thread(lambda: _relit(gl, env))
+    np.testing.assert_array_equal(got["coarse"], want["coarse"])
+    scale = np.abs(want["full"]).max()
+    np.testing.assert_allclose(got["full"], want["full"], rtol=1e-5, atol=1e-5 * scale)
+    # The budget reaches the GPU's transfer: truncated, both paths agree again.
+    cpu.set_budget(16)
+    gl.set_budget(16)
+    a, b = _relit(cpu, env)["full"], _in_thread(lambda: _relit(gl, env))["full"]
+    assert np.abs(a - want["full"]).max() > 1e-3 * scale  # the truncation changed it
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * scale)
+
+
+def test_no_gl_falls_back_to_the_cpu_with_one_line(mesh_transfer, monkeypatch, tmp_path,
+                                                  caplog):
+    """Without EGL (for real, as above) shading="gl" shades on the CPU, saying why once."""
+    mesh, tr = mesh_transfer
+    monkeypatch.setenv("GLCONTEXT_LINUX_LIBEGL", str(tmp_path / "libEGL.so.1"))
+    with caplog.at_level("WARNING", logger="ar_relight.relight.paper"):
+        r = GridRelighter(tr, mesh.normals, mesh.albedo, grid=8, env_height=32, sources=0,
+                          shading="gl")
+    assert r.shading == "cpu"
+    lines = [rec.getMessage() for rec in caplog.records if "shading gl" in rec.getMessage()]
+    assert len(lines) == 1 and "shading on the CPU" in lines[0] and "libEGL" in lines[0]
+    cpu = GridRelighter(tr, mesh.normals, mesh.albedo, grid=8, env_height=32, sources=0)
+    env = _room()
+    np.testing.assert_array_equal(_relit(r, env)["full"], _relit(cpu, env)["full"])

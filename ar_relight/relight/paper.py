@@ -37,7 +37,7 @@ The split-off sources are shaded exactly in both.
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -219,6 +219,22 @@ def _coarse_first(offsets, index, take, res, coarse_res):
     return take[perm], n_coarse
 
 
+@dataclass
+class GLGridLighting:
+    """The full version's lighting when ``shading="gl"``: its coefficients stay on the GPU
+    (``gl``, a :class:`ar_relight.relight.gl.GLLighting`, valid until the call after next),
+    with what :meth:`GridRelighter.shade` needs besides, as a
+    :class:`ar_relight.lighting.Lighting` has it."""
+
+    gl: object
+    scale: float
+    version: int
+    timings_ms: dict
+    fidelity: str = "full"
+    source_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    source_power: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+
+
 class GridRelighter:
     """The paper's method: lighting on a G x G normal grid, in the transfer's chart(s).
 
@@ -230,7 +246,9 @@ class GridRelighter:
     grid : G. cap_deg : radius of an exactly lit cap around -Z (0: none; for one chart,
         ``ONE_CHART_CAP_DEG``).
     env_height, subsamples, keep : see :class:`ar_relight.lighting.LightingGrid`.
-    shading : :data:`SHADING`, "cpu" (numba) or "gl" (not available yet: NotImplementedError).
+    shading : :data:`SHADING`, "cpu" (numba) or "gl": the full version's lighting and dot
+        products as OpenGL compute shaders (falls back to "cpu" with one log line where no
+        GL 4.3 context can be had; :attr:`shading` says which runs).
 
     Only the grid rows some vertex interpolates are made (``used_cells`` of the grid); the
     shadow plane has its own exact +Z lighting (``relight.shadow``).
@@ -244,9 +262,6 @@ class GridRelighter:
                  env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None,
                  sources=SOURCES.default, shading=SHADING.default):
         self.shading = SHADING.check(shading)
-        if self.shading == "gl":
-            raise NotImplementedError("shading 'gl': the OpenGL compute path is not wired "
-                                      "into GridRelighter yet; use 'cpu'")
         normals, self.albedo = _check_inputs(transfer, normals, albedo)
         self.sources = SOURCES.check(sources)
         cap_deg = CAP_DEG.check(cap_deg)
@@ -294,10 +309,33 @@ class GridRelighter:
         self.weights = np.ascontiguousarray(weights[self.order], np.float32)
         self._recent = {f: [] for f in self.fidelities}  # the last two lightings of each
         self._kd_over_pi = self.albedo / np.float32(np.pi)
+        self._gl = self._gl_shader(keep) if self.shading == "gl" else None
         self.setup_s = time.perf_counter() - t0
         if cap_deg > 0:
             log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z "
                      "get their own lighting", self.cap.sum(), len(normals), cap_deg)
+
+    def _gl_shader(self, keep):
+        """The full version's lighting and dot products on OpenGL compute shaders
+        (:mod:`ar_relight.relight.gl`), or None with one log line saying why the CPU does them
+        instead (no GL 4.3 context with compute shaders; ``keep``, which the shaders do not
+        truncate). The coarse version stays on the CPU: a few ms, whatever the device."""
+        from ar_relight.core.gl import GLUnavailable
+
+        if keep is not None:
+            log.warning("shading gl: the lighting truncation keep=%d runs on the CPU only; "
+                        "shading on the CPU", keep)
+        else:
+            from ar_relight.relight.gl import GLGridShader
+
+            try:
+                shader = GLGridShader.from_relighter(self)
+                log.info("shading gl: lighting grid and dot products on %s", shader.device)
+                return shader
+            except GLUnavailable as e:
+                log.warning("shading gl: %s; shading on the CPU", e.reason)
+        self.shading = "cpu"
+        return None
 
     @property
     def nbytes(self):
@@ -342,7 +380,10 @@ class GridRelighter:
         recent = self._recent[fidelity]
         if out is None and len(recent) == 2:
             out = recent[0]  # the older of the two: the newer may still be in use
-        if fidelity == "full":
+        if fidelity == "full" and self._gl is not None:
+            gl = self._gl.lighting(prep.small, wait=stages)
+            lit = GLGridLighting(gl, prep.scale, gl.version, gl.timings_ms)
+        elif fidelity == "full":
             lit = self.grid.compute_resampled(prep.small, out, stages, prep.scale)
         else:
             t0 = time.perf_counter()
@@ -356,17 +397,21 @@ class GridRelighter:
             lit = self.coarse_grid.compute_resampled(small, out, stages, prep.scale,
                                                      fidelity="coarse")
         lit.timings_ms.update(t)
-        self._recent[fidelity] = [b for b in recent
-                                  if b.coefficients is not lit.coefficients][-1:] + [lit]
+        if not isinstance(lit, GLGridLighting):  # the GL shader keeps its own two buffers
+            self._recent[fidelity] = [b for b in recent
+                                      if b.coefficients is not lit.coefficients][-1:] + [lit]
         lit.source_dirs, lit.source_power = prep.source_dirs, prep.source_power
         return lit
 
     def shade(self, lighting, out=None):
         """Per-vertex radiance (V, 3) float32 for a :meth:`lighting` result, >= 0 (the
         coarse version from each vertex's coarse coefficients only)."""
-        coarse = self.coarse_res if lighting.fidelity == "coarse" else None
-        out = dot_products(self.sorted, self.rows, self.weights, lighting.coefficients,
-                           self.order, out, coarse_res=coarse)
+        if isinstance(lighting, GLGridLighting):
+            out = self._gl.shade(lighting.gl, out)
+        else:
+            coarse = self.coarse_res if lighting.fidelity == "coarse" else None
+            out = dot_products(self.sorted, self.rows, self.weights, lighting.coefficients,
+                               self.order, out, coarse_res=coarse)
         if len(lighting.source_dirs):
             from ar_relight.relight.kernels import source_kernel
 
@@ -386,6 +431,8 @@ class GridRelighter:
         k = check_int(k, "transfer_coeffs", 1, self.transfer.res ** 2, allow_none=True)
         tr = self.transfer if k is None else self.transfer.truncated(k)
         self.sorted, self.transfer_coeffs = Reordered(tr, self.order, self.coarse_res), k
+        if self._gl is not None:
+            self._gl.set_transfer(self.sorted)
 
     @property
     def budget(self):
