@@ -50,7 +50,7 @@ def _row_weights(h_src, h_dst):
     return overlap / band
 
 
-def downsample_area(env, height):
+def downsample_area(env, height, checked=False):
     """Resample an environment map to ``height`` rows, conserving power.
 
     Parameters
@@ -58,6 +58,8 @@ def downsample_area(env, height):
     env : (H, 2H, 3) float array, scene-linear RGB, world frame; finite.
     height : int
         Target height, 1 <= height <= H; any ratio H / height, not only integers.
+    checked : the map has been through ``check_envmap`` and its finite check already (a
+        lighting rebuild checks it once, ``lighting.prepare``): not scanned again.
 
     Returns
     -------
@@ -73,7 +75,8 @@ def downsample_area(env, height):
     ShapeError
         ``env`` is not (H, 2H, 3) or holds NaN/Inf.
     """
-    env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
+    if not checked:
+        env = check_envmap(check_array("env", env, (None, None, 3), finite=True))
     h = env.shape[0]
     if not is_integer(height) or not 1 <= height <= h:
         raise ParameterError("height", f"must be an integer from 1 to the source height {h}, "

@@ -390,7 +390,8 @@ def check_keep(keep, res, what="keep"):
 def resample_env(env, env_height, checked=False):
     """The map at the integration's resolution, flattened: (env_height * 2 env_height, 3)
     float32, scene-linear, world frame; power kept (exact solid-angle weights). ``checked``:
-    the map has already been through ``check_envmap`` (``lighting.prepare``)."""
+    the map has already been through ``check_envmap`` and its finite check
+    (``lighting.prepare``), so it is not scanned again."""
     env = env if checked else check_envmap(env)
     if env.shape[0] < env_height:
         reps = -(-env_height // env.shape[0])
@@ -398,7 +399,7 @@ def resample_env(env, env_height, checked=False):
         # area, so power is kept; then the exact resampling to the target height.
         env = np.repeat(np.repeat(env, reps, axis=0), reps, axis=1)
     if env.shape[0] != env_height:
-        env = downsample_area(env, env_height)
+        env = downsample_area(env, env_height, checked=checked)  # finite: checked before
     return np.ascontiguousarray(env.reshape(-1, 3), np.float32)
 
 
