@@ -46,3 +46,18 @@ def test_bench_relight_quick_reports_stages_and_error(tmp_path):
     assert both["rel_rms_error"] == full["rel_rms_error"]
     assert all(math.isfinite(row["rel_rms_error"]) for row in rows)
     assert "| method | setting | version |" in (tmp_path / "relight.md").read_text()
+
+
+def test_bench_follow_quick_reports_both_latencies_per_method(tmp_path):
+    """Every method named gets a row with the latency to its first and to its full version
+    (the full one cannot come first); the quick mesh is not the truth's object, so no
+    composite error is claimed for it."""
+    r = run("bench", "follow", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "follow.json").read_text())["rows"]
+    assert [row["method"] for row in rows] == ["paper", "sh"]
+    for row in rows:
+        assert row["first_n"] == 1  # the recording's one change of light
+        assert 0 < row["first_median_ms"] <= row["full_median_ms"] < 5000
+        assert row["object_rel_rms"] is None and row["fps"] > 0
+    assert "| method | setting | first median ms |" in (tmp_path / "follow.md").read_text()

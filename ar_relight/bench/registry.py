@@ -41,9 +41,15 @@ def _live(out_dir, args):
     return live.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _follow(out_dir, args):
+    from ar_relight.bench import follow
+
+    return follow.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
-              "live": _live}
+              "live": _live, "follow": _follow}
 
 
 def run_benchmark(name, out_dir, args):
