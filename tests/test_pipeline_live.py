@@ -91,6 +91,27 @@ def test_views_merged_ahead_give_the_same_map(recording, probe_capture):
     np.testing.assert_array_equal(part.lower_bound, full.lower_bound)
 
 
+def test_a_session_that_starts_with_views_merges_them_ahead(recording, sh_relighter):
+    """A live session's first job is a view, before any operator exists: the operator is
+    built from the manifest's stand-ins (angles, exposure times, frame size), and every
+    view is merged ahead, none failed (the stand-ins lacked the times its memory check
+    reads, so each first view failed and the sequence was merged whole)."""
+    cal = read_calibration(recording.probe_calibration)
+    fresh = ProbeCapture(cal, probe_camera_response(recording)[0], 64)  # no operator yet
+    seq = recording.probe_sequences[0]
+    w = LightingWorker(fresh, sh_relighter, None, keep_going=True)
+    try:
+        for i in range(len(seq.views)):
+            w.submit_view(seq, i)
+        w.submit(seq)
+        w.drain()
+    finally:
+        w.close()
+    assert not [e for e in w.events if e.get("failed")]
+    assert w.events[-1]["timings_ms"]["merged_ahead"] == len(seq.views)
+    assert w.latest().version >= 1
+
+
 @pytest.fixture(scope="module")
 def sh_relighter():
     """A real relighter that is quick to build: SH on the sphere cluster (528 vertices)."""

@@ -310,6 +310,7 @@ class LightingWorker:
 
     def _build(self, job):
         t, t0 = {}, time.perf_counter()
+        t["queued_ms"] = (t0 - job.available) * 1e3  # behind earlier jobs (the last view's)
         if job.kind == "budget":
             self._rebudget(job, t, t0)
             return
@@ -490,9 +491,11 @@ def budget_text(relighter, value):
 
 
 def _rig_brackets(seq, bracket):
-    """Stand-ins for every view of ``seq`` with its angles and ``bracket``'s frame size:
-    all that :meth:`ProbeCapture.operator` reads."""
+    """Stand-ins for every view of ``seq`` with its angles, its exposure times (from the
+    manifest) and ``bracket``'s frame size: all that :meth:`ProbeCapture.operator` reads,
+    its memory check included, before the other views' frames exist."""
     from types import SimpleNamespace
 
     return [SimpleNamespace(yaw_deg=float(v.yaw_deg), pitch_deg=float(v.pitch_deg),
-                            shape=bracket.shape) for v in seq.views]
+                            times=[f.exposure_s for f in v.frames], shape=bracket.shape)
+            for v in seq.views]
