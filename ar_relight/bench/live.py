@@ -31,6 +31,10 @@ def _stats(values):
     return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "n": int(v.size)}
 
 
+def _ms(v):
+    return "–" if v is None else f"{v:.0f} ms"
+
+
 def _reader(url, stop):
     """Read the MJPEG stream and throw it away, as a browser would show it."""
     host, port = url.split("//")[1].strip("/").split(":")
@@ -80,16 +84,20 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s):
     def row(label, lo, hi):
         w = [s for s in sent if lo <= s["t_capture"] < hi]
         ev = [e["latency_ms"] for e in events if lo <= e["available_wall"] < hi]
+        ev_full = [e["full_latency_ms"] for e in events if lo <= e["available_wall"] < hi
+                   and e.get("full_latency_ms") is not None]
         g = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in w])
         calm = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in w
                        if not rebuilding(s["t_capture"])])
-        lat = _stats(ev)
+        lat, lat_full = _stats(ev), _stats(ev_full)
         return {"samples": samples, "window": label, "frames_sent": len(w),
                 "fps": len({s["index"] for s in w}) / (hi - lo),
                 "g2g_median_ms": g["median"], "g2g_p95_ms": g["p95"],
                 "g2g_calm_p95_ms": calm["p95"], "lighting_changes": lat["n"],
                 "lighting_median_ms": lat["median"], "lighting_p95_ms": lat["p95"],
-                "lighting_max_ms": max(ev, default=None)}
+                "lighting_max_ms": max(ev, default=None),
+                "full_median_ms": lat_full["median"], "full_p95_ms": lat_full["p95"],
+                "full_max_ms": max(ev_full, default=None)}
 
     start = t0 + warmup_s
     rows = [row(k + 1, start + k * window_s, start + (k + 1) * window_s)
@@ -125,7 +133,8 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
         sessions.append(d)
     meta = {"machine": machine(), "recording": str(Path(recording)), "mesh": mesh,
             "warmup_s": warmup_s, "window_s": window_s, "windows": repeats,
-            "sessions": sessions, "targets": {"g2g_p95_ms": 60, "lighting_change_ms": 300}}
+            "sessions": sessions, "targets": {"g2g_p95_ms": 60, "lighting_first_p95_ms": 100,
+                                              "lighting_full_p95_ms": 200}}
     notes = []
     for d, r in zip(sessions, [x for x in rows if x["window"] == "all"], strict=True):
         g2g = (f"glass to glass (capture → JPEG sent) median {r['g2g_median_ms']:.1f} ms, "
@@ -134,7 +143,8 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
                if r["frames_sent"] else "no frame sent")
         light = (f"lighting change (sequence complete → first sent frame using it) median "
                  f"{r['lighting_median_ms']:.0f} ms, p95 {r['lighting_p95_ms']:.0f} ms over "
-                 f"{r['lighting_changes']} changes (target ≤ 300 ms)"
+                 f"{r['lighting_changes']} changes (target p95 ≤ 100 ms), at full accuracy "
+                 f"p95 {_ms(r['full_p95_ms'])} (target ≤ 200 ms)"
                  if r["lighting_changes"] else "no lighting change in the session")
         notes.append(f"MSAA {d['samples']}: {g2g}; {light}; {d['frames']} frames composited, "
                      f"{d['dropped']} dropped as stale.")
@@ -147,6 +157,8 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
                ("g2g p95 ms", "g2g_p95_ms", "{:.1f}"),
                ("g2g p95 outside rebuilds ms", "g2g_calm_p95_ms", "{:.1f}"),
                ("lighting changes", "lighting_changes", "{}"),
-               ("lighting median ms", "lighting_median_ms", "{:.0f}"),
-               ("lighting max ms", "lighting_max_ms", "{:.0f}")]
+               ("first version median ms", "lighting_median_ms", "{:.0f}"),
+               ("first p95 ms", "lighting_p95_ms", "{:.0f}"),
+               ("full accuracy median ms", "full_median_ms", "{:.0f}"),
+               ("full p95 ms", "full_p95_ms", "{:.0f}")]
     return write_report(out_dir, "live", rows, columns, meta, notes)

@@ -185,21 +185,27 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
     rows = []
     fps = [r.summary["fps"] for r, _ in runs]
     stage_rows = {s: [] for s in (*STAGES, "frame")}
-    latencies = []
+    latencies, full = [], []
     for r, _ in runs:
         shown = [x for x in r.rows if "timings_ms" in x]
         for s in STAGES:
             stage_rows[s] += [x["timings_ms"][s] for x in shown if s in x["timings_ms"]]
         walls = np.diff([0.0] + [x["wall_s"] for x in shown])
         stage_rows["frame"] += (walls * 1e3).tolist()
-        latencies += [ev["latency_ms"] for ev in r.lighting
-                      if ev.get("latency_ms") is not None and ev["version"] > 1]
+        changes = [ev for ev in r.lighting
+                   if ev.get("latency_ms") is not None and ev["version"] > 1]
+        latencies += [ev["latency_ms"] for ev in changes]
+        full += [ev["full_latency_ms"] for ev in changes
+                 if ev.get("full_latency_ms") is not None]
     for s, vals in stage_rows.items():
         st = _stats(vals)
         rows.append({"stage": s, "median_ms": st["median"], "p95_ms": st["p95"]})
     lat = _stats(latencies)
     rows.append({"stage": "lighting change (sequence available → first frame using it)",
                  "median_ms": lat["median"], "p95_ms": lat["p95"]})
+    lat = _stats(full)
+    rows.append({"stage": "lighting change (sequence available → first frame at full "
+                          "accuracy)", "median_ms": lat["median"], "p95_ms": lat["p95"]})
     last = runs[-1][0]
     meta = {"machine": machine(), "recording": str(rec.root), "mesh": mesh,
             "vertices": len(replay.vertices), "size": list(replay.size),
