@@ -293,7 +293,7 @@ class LightingWorker:
         job.event["failed"] = str(e)
 
     def _merge_view(self, key, seq, index):
-        bracket = load_view(seq.views[index])
+        bracket = load_view(seq.views[index], threads=2)  # the last one delays the rebuild
         acc = self._views.get(key)
         if acc is None:  # the operator needs every view's angles: all are in the manifest
             acc = self._views[key] = self.capture.ahead(_rig_brackets(seq, bracket),
@@ -347,7 +347,7 @@ class LightingWorker:
                 cap = self.capture.capture(brackets, where)
                 t["merged_ahead"] = 0
             else:  # the map is summed view by view: only the views not in yet remain
-                rest = {i: load_view(seq.views[i]) for i in range(len(seq.views))
+                rest = {i: load_view(seq.views[i], threads=2) for i in range(len(seq.views))
                         if i not in acc.added}
                 t["decode_ms"] = (time.perf_counter() - t0) * 1e3
                 t["merged_ahead"] = len(seq.views) - len(rest)
