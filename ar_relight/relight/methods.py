@@ -187,20 +187,6 @@ class PeerLighting:
     fidelity: str = "full"
 
 
-def _peer_prepare(env):
-    """The peers' prepared map: the (H, 2H, 3) float32 map checked once (shape, dtype, NaN and
-    Inf) per change of light."""
-    env = check_envmap(env)
-    peak_radiance(env)
-    return env
-
-
-def _check_fidelity(relighter, fidelity):
-    if fidelity is not None and fidelity not in relighter.fidelities:
-        raise ParameterError("fidelity", f"{relighter.name} builds "
-                                         f"{', '.join(relighter.fidelities)}, got {fidelity!r}")
-
-
 def _into(out, radiance):
     """``radiance`` (V, 3) float32, written into ``out`` when given."""
     if out is None:
@@ -209,13 +195,39 @@ def _into(out, radiance):
     return out
 
 
-class _SH:
+class _Peer:
+    """What the peers share of the relighter protocol: one version (``full``), a budget that
+    changes the lighting (``budget_keeps_lighting`` False: a new one needs the lighting built
+    again from the last prepared map) and a prepared map that is the checked map itself.
+    Subclasses set ``name`` and ``_budget`` and define ``set_budget``, ``_light(env)`` (the
+    lighting's data at the current budget) and ``shade``."""
+
+    fidelities = ("full",)
+    budget_keeps_lighting = False
+
+    @property
+    def budget(self):
+        return self._budget
+
+    def prepare(self, env):
+        """The (H, 2H, 3) float32 map checked once (shape, dtype, NaN and Inf) per change of
+        light."""
+        env = check_envmap(env)
+        peak_radiance(env)
+        return env
+
+    def lighting(self, prepared, fidelity=None, out=None):
+        if fidelity is not None and fidelity not in self.fidelities:
+            raise ParameterError("fidelity", f"{self.name} builds "
+                                             f"{', '.join(self.fidelities)}, got {fidelity!r}")
+        return PeerLighting(self._light(prepared), self._budget)
+
+
+class _SH(_Peer):
     """Sloan et al. 2002 at a given order (the precompute holds up to its own order). Its
     budget is the order: a new one needs the lighting projected again."""
 
     name = "sh"
-    fidelities = ("full",)
-    budget_keeps_lighting = False
 
     def __init__(self, mesh, order, prt=None):
         from ar_relight.relight.sh import SHPRT
@@ -225,35 +237,29 @@ class _SH:
         self.precompute_s = self.prt.precompute_s
 
     @property
+    def order(self):
+        return self._budget
+
+    @property
     def nbytes(self):
         return self.prt.transfer[:, : self.order**2].nbytes
 
-    @property
-    def budget(self):
-        return self.order
-
     def set_budget(self, order):
         """Shade with ``order`` bands from the next lighting on (1..the precompute's)."""
-        self.order = check_int(order, "order", ORDER.lo, self.prt.order)
+        self._budget = check_int(order, "order", ORDER.lo, self.prt.order)
 
-    def prepare(self, env):
-        return _peer_prepare(env)
-
-    def lighting(self, prepared, fidelity=None, out=None):
-        _check_fidelity(self, fidelity)
-        return PeerLighting(self.prt.lighting(prepared, order=self.order), self.order)
+    def _light(self, env):
+        return self.prt.lighting(env, order=self.order)
 
     def shade(self, lighting, out=None):
         return _into(out, self.prt.shade(lighting.data, order=lighting.budget))
 
 
-class _Ng:
+class _Ng(_Peer):
     """Ng et al. 2003: the k largest cube-map Haar coefficients of the light. Its budget is k:
     a new one needs the lighting's coefficients ranked again."""
 
     name = "ng2003"
-    fidelities = ("full",)
-    budget_keeps_lighting = False
 
     def __init__(self, mesh, k, prt=None):
         from ar_relight.relight.ng2003 import NgPRT
@@ -263,23 +269,19 @@ class _Ng:
         self.precompute_s = self.prt.precompute_s
 
     @property
+    def k(self):
+        return self._budget
+
+    @property
     def nbytes(self):
         return self.prt.nbytes
 
-    @property
-    def budget(self):
-        return self.k
-
     def set_budget(self, k):
         """Keep the ``k`` largest coefficients from the next lighting on (1..all of them)."""
-        self.k = check_int(k, "k", NG_K.lo, self.prt.transfer.shape[1])
+        self._budget = check_int(k, "k", NG_K.lo, self.prt.transfer.shape[1])
 
-    def prepare(self, env):
-        return _peer_prepare(env)
-
-    def lighting(self, prepared, fidelity=None, out=None):
-        _check_fidelity(self, fidelity)
-        return PeerLighting(self.prt.lighting(prepared, k=self.k), self.k)
+    def _light(self, env):
+        return self.prt.lighting(env, k=self.k)
 
     def shade(self, lighting, out=None):
         return _into(out, self.prt.shade(lighting.data))
