@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from ar_relight.core.equirect import from_file
 from ar_relight.core.errors import InputError, ParameterError, ShapeError
 from ar_relight.core.imageio import write_hdr
 from ar_relight.envmap import check_envmap_path, read_envmap, write_envmap
@@ -93,12 +94,13 @@ def test_hdr_round_trip_within_rgbe_precision(tmp_path):
     assert back.shape == env.shape and back.dtype == np.float32
     _assert_rgbe_close(back, env)
     bgr = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)
-    _assert_rgbe_close(bgr[..., ::-1], env)
-    mine = _decode_rgbe(path.read_bytes())
+    # The file is laid out clockwise (core.equirect.FILE_CONVENTION): a column permutation.
+    _assert_rgbe_close(from_file(bgr[..., ::-1]), env)
+    mine = from_file(_decode_rgbe(path.read_bytes()))
     _assert_rgbe_close(mine, env)
     np.testing.assert_array_equal(mine, back)  # both decoders see the same bytes alike
 
-    # Orientation and channel order, in the file itself.
+    # Orientation (rows) and channel order, in the file itself.
     assert mine[0, 0, 0] == pytest.approx(1e5, rel=RGBE_TOL) and mine[0, 0, 1:].max() == 0
     assert mine[15, 31, 2] == pytest.approx(3.0, rel=RGBE_TOL) and mine[15, 31, :2].max() == 0
     assert mine[0, 31, 1] == 0.25 and mine[0, 31, [0, 2]].max() == 0

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from ar_relight.core.equirect import from_file
 from ar_relight.core.errors import InputError, ShapeError
 from ar_relight.core.imageio import write_exr
 from ar_relight.envmap import read_envmap, repair_envmap, write_envmap
@@ -91,7 +92,7 @@ def test_repair_replaces_and_logs(tmp_path, caplog):
     _write_raw_exr(path, bad)
     with caplog.at_level(logging.WARNING, logger="ar_relight.envmap.io"):
         env = read_envmap(path, repair=True)
-    np.testing.assert_array_equal(env, fixed)
+    np.testing.assert_array_equal(env, from_file(fixed))  # a raw file is in the file layout
     assert "repaired 3 of 512 pixels" in caplog.text and "2 negative" in caplog.text
 
 
@@ -147,7 +148,8 @@ def test_maps_other_tools_write_are_read_and_broken_ones_named(tmp_path, capfd):
     planes["A"] = np.ones((16, 32), np.float32)  # alpha float, colour half: mixed types
     with OpenEXR.File(header, planes) as f:
         f.write(str(tmp_path / "rgba.exr"))
-    np.testing.assert_array_equal(read_envmap(tmp_path / "rgba.exr"), env)  # exact in half
+    # Exact in half; a file is in the clockwise layout (core.equirect.FILE_CONVENTION).
+    np.testing.assert_array_equal(read_envmap(tmp_path / "rgba.exr"), from_file(env))
     for suffix in (".exr", ".hdr"):
         write_envmap(tmp_path / f"full{suffix}", env * 3)
         data = (tmp_path / f"full{suffix}").read_bytes()

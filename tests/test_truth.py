@@ -9,7 +9,8 @@ import pytest
 from ar_relight.core.board import board_to_world
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.equirect import REC709_LUMINANCE
-from ar_relight.core.imageio import read_exr, read_image8
+from ar_relight.core.imageio import read_image8
+from ar_relight.envmap import read_envmap
 from ar_relight.world.geometry import project
 from ar_relight.world.probe import view_radiance
 
@@ -63,7 +64,7 @@ def test_probe_exposures_relinearise_to_true_radiance(recording, truth):
     table = _response_table(recording, "probe")
     ss = truth["render"]["probe_supersample"]
     for s, seq in enumerate(recording.probe_sequences):
-        env = read_exr(recording.truth / truth["lighting_states"][s]["env"])
+        env = read_envmap(recording.truth / truth["lighting_states"][s]["env"])
         rel = []
         for view in seq.views[::3]:
             true = view_radiance(env, cam, view.yaw_deg, view.pitch_deg, ss)
@@ -162,7 +163,7 @@ def test_composites_differ_only_around_the_object(recording, truth):
 
 def test_truth_environment_maps(recording, truth):
     for state in truth["lighting_states"]:
-        env = read_exr(recording.truth / state["env"])
+        env = read_envmap(recording.truth / state["env"])
         assert env.shape[1] == 2 * env.shape[0] and np.isfinite(env).all()
         lum = env @ REC709_LUMINANCE
         assert 1e3 <= lum.max() / np.median(lum) <= 1e5

@@ -11,12 +11,26 @@ world frame (Z up). For a unit direction d = (x, y, z)::
 Pixel (row i, column j) covers u in [j/W, (j+1)/W], v in [i/H, (i+1)/H]; its centre is at
 ((j + 0.5)/W, (i + 0.5)/H). Continuous pixel coordinates are x = u W, y = v H (pixel centres at
 half-integers). Lookups wrap in u and clamp in v.
+
+Files
+-----
+Arrays keep the convention above (u grows counter-clockwise seen from above). Map *files* follow
+the ecosystem's: 360 cameras, Blender/Cycles and Poly Haven write u growing clockwise, with +X at
+the centre column (Cycles: ``u = 0.5 - atan2(y, x) / (2 pi)``; row 0 at the zenith either way).
+Read as they are, such maps come out mirrored: the lamp on the wrong side of the object. Every
+reader and writer of a map file therefore goes through :func:`from_file` / :func:`to_file`,
+whose rule has one home, :data:`FILE_CONVENTION`. Between the two layouts the map is an exact
+permutation of columns: array column j is file column (W/2 - 1 - j) mod W.
 """
 
 import numpy as np
 
 from ar_relight.core.errors import ShapeError
 from ar_relight.core.validate import check_array
+
+CONVENTIONS = ("clockwise", "counter-clockwise")
+# How the maps we read and write as files run: clockwise, as Blender's and the 360 cameras'.
+FILE_CONVENTION = "clockwise"
 
 # Relative luminance of scene-linear Rec.709 RGB.
 REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -39,6 +53,31 @@ def check_envmap(env, name="env"):
     if w != 2 * h:
         check_array(name, env, (h, 2 * h, 3))
     return env.astype(np.float32, copy=False)
+
+
+def file_columns(w, convention=None):
+    """Column permutation between an array and a file of width ``w``: array column j is file
+    column ``k[j]`` (an involution, so the same ``k`` maps a file to an array and back)."""
+    convention = FILE_CONVENTION if convention is None else convention
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
+    j = np.arange(w)
+    if convention == "counter-clockwise":
+        return j
+    if w % 2:
+        raise ShapeError(f"an equirect map file has an even width (2 x height), got {w}")
+    return (w // 2 - 1 - j) % w
+
+
+def from_file(img, convention=None):
+    """An equirect image in a file's layout (H, W, ...) → the array convention (a copy)."""
+    img = np.asarray(img)
+    return img[:, file_columns(img.shape[1], convention)]
+
+
+def to_file(env, convention=None):
+    """An array-convention map (H, W, ...) → the layout its file is written in (a copy)."""
+    return from_file(env, convention)  # the permutation is its own inverse
 
 
 def direction_to_uv(d):

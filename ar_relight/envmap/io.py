@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.core.equirect import check_envmap
+from ar_relight.core.equirect import check_envmap, from_file, to_file
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.imageio import read_hdr_image, write_exr, write_hdr
 from ar_relight.core.validate import check_array
@@ -71,7 +71,9 @@ def read_envmap(path, repair=False):
 
     Returns
     -------
-    (H, 2H, 3) float32, scene-linear RGB, world frame; finite and non-negative.
+    (H, 2H, 3) float32, scene-linear RGB, world frame (the array convention of
+    ``core.equirect``); finite and non-negative. The file is read in the layout of
+    ``core.equirect.FILE_CONVENTION`` (clockwise, as Blender's and 360 cameras' maps).
 
     Raises
     ------
@@ -103,7 +105,7 @@ def read_envmap(path, repair=False):
         log.warning("%s: repaired %d of %d pixels that were NaN or Inf and %d negative ones "
                     "(+Inf -> largest finite value, NaN/-Inf/negative -> 0)", path,
                     counts["nonfinite"], counts["pixels"], counts["negative"])
-    return env
+    return from_file(env)
 
 
 def check_envmap_path(path, what="out"):
@@ -135,7 +137,8 @@ def check_envmap_path(path, what="out"):
 def write_envmap(path, env, half=False):
     """Write an environment map atomically, as OpenEXR or Radiance RGBE by the suffix.
 
-    ``read_envmap`` reads either back in the same orientation (row 0 at the top, RGB). OpenEXR
+    The file is laid out by ``core.equirect.FILE_CONVENTION`` (clockwise, +X at the centre
+    column, as other tools expect); ``read_envmap`` reads it back into the same array. OpenEXR
     keeps float32 (or float16, see ``half``) exactly. RGBE keeps an 8-bit mantissa per channel
     and one exponent per pixel: each channel reads back truncated by less than 2^-7 (0.8 %) of
     the pixel's brightest channel, and a pixel under 1e-32 reads back black
@@ -166,6 +169,7 @@ def write_envmap(path, env, half=False):
         raise InputError("env", f"{int(negative.sum())} of {negative.size} pixels are negative "
                                 f"(min {float(env.min()):g}); an environment map must be "
                                 "non-negative")
+    env = to_file(env)
     if suffix == ".exr":
         write_exr(path, env, half=half)
     else:
