@@ -16,9 +16,14 @@ import numpy as np
 from ar_relight import __version__
 from ar_relight.core.atomic import atomic_path, write_json
 from ar_relight.core.calibration import write_calibration
-from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
+from ar_relight.core.equirect import (
+    REC709_LUMINANCE,
+    pixel_directions,
+    pixel_solid_angles,
+    to_file,
+)
 from ar_relight.core.errors import InputError
-from ar_relight.core.imageio import write_image8
+from ar_relight.core.imageio import write_exr, write_image8
 from ar_relight.core.progress import progress
 from ar_relight.core.recording import (
     ARFrame,
@@ -28,7 +33,6 @@ from ar_relight.core.recording import (
     ProbeView,
     write_manifest,
 )
-from ar_relight.envmap import write_envmap
 from ar_relight.objects import demo_object
 from ar_relight.tracking.calibrate import calibrate_charuco
 from ar_relight.world.geometry import look_at, pixel_rays, project
@@ -164,7 +168,7 @@ def make_recording(config, out_dir, calibration_dir):
     states = default_states()
     envs = [render_room(s, config.env_height, config.env_supersample) for s in states]
     for s, env in zip(states, envs, strict=True):
-        write_envmap(staging / "truth" / f"env_{s.name}.exr", env)  # as files are: clockwise
+        write_exr(staging / "truth" / f"env_{s.name}.exr", to_file(env))  # files run clockwise
     timings["room_s"] = time.perf_counter() - t0
 
     # Probe sequences: one per lighting state, the second right after the change.
