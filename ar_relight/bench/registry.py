@@ -47,9 +47,16 @@ def _follow(out_dir, args):
     return follow.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _probes(out_dir, args):
+    from ar_relight.bench import probes
+
+    return probes.run(out_dir, repeats=args.repeat, quick=args.quick,
+                      shared_data=args.shared_data)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
-              "live": _live, "follow": _follow}
+              "live": _live, "follow": _follow, "probes": _probes}
 
 
 def run_benchmark(name, out_dir, args):

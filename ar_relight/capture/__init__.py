@@ -1,6 +1,14 @@
-"""Capture stage: bracketed probe frames → camera response, HDR merge, environment map."""
+"""Capture stage: bracketed probe frames (a recording, photos or a camera) → camera response,
+HDR merge, environment map through the probe's geometry."""
 
 from ar_relight.capture.bracket import Bracket, load_sequence, load_view, make_bracket
+from ar_relight.capture.geometry import (
+    GEOMETRIES,
+    Geometry,
+    GeometryResult,
+    fill_from_neighbours,
+    find_circle,
+)
 from ar_relight.capture.merge import MergeResult, consistent_frames, merge_bracket
 from ar_relight.capture.panorama import (
     MAX_HOLE_FRACTION,
@@ -20,12 +28,15 @@ from ar_relight.capture.response import (
 )
 
 __all__ = [
+    "GEOMETRIES",
     "MAP_HEIGHT",
     "MAX_HOLE_FRACTION",
     "RESPONSE_METHODS",
     "WELL_EXPOSED",
     "Bracket",
     "CaptureResult",
+    "Geometry",
+    "GeometryResult",
     "InverseResponse",
     "MergeResult",
     "PanoramaOperator",
@@ -33,6 +44,8 @@ __all__ = [
     "assemble",
     "build_operator",
     "consistent_frames",
+    "fill_from_neighbours",
+    "find_circle",
     "load_sequence",
     "load_view",
     "make_bracket",
