@@ -230,13 +230,14 @@ def _ball_pair(env, yaw=0.0):
 
 @pytest.mark.parametrize("scene", ["room", "grace"])
 def test_mirror_ball_pair_against_truth(scene, request):
-    """Two photos 90 deg apart, outlines given (as measured): the whole sphere, within the
-    irradiance and source targets."""
+    """Two photos 90 deg apart, outlines found in the photos: the whole sphere, within the
+    irradiance and source targets (measured with the found outlines 0.20 / 2.95 % room,
+    0.26 / 1.76 % Grace, median / max; the outlines within 0.4 px)."""
     env = request.getfixturevalue(scene)
     a, b = _ball_pair(env)
-    res = GEOMETRIES["mirror-ball"].to_envmap_pair(
-        a.radiance, None, b.radiance, None, H, circle=a.circles[0], circle_b=b.circles[0])
+    res = GEOMETRIES["mirror-ball"].to_envmap_pair(a.radiance, None, b.radiance, None, H)
     assert not res.filled.any()
+    np.testing.assert_allclose(res.stats["circles"], [a.circles[0], b.circles[0]], atol=0.5)
     check_truth(res.env, downsample_area(env, H), f"ball pair {scene}")
 
 
@@ -299,12 +300,18 @@ def test_mirror_ball_and_360_camera_agree(room):
 # --- circles, errors, lower bounds ------------------------------------------------------------
 
 def test_ball_outline_found(room):
-    """Found within 1.5 px of the rendered outline (measured <= 1.1 px on 10 room renders:
-    chrome's near-total reflection at the rim hides the outermost sliver, see find_ball)."""
+    """Found to a fraction of a pixel: within 0.5 px in centre and radius (measured <= 0.2 px
+    on these; <= 0.3 px on the 28 of 40 renders of radius 60..200 px in four rooms whose
+    coarse circle is found; the edge estimate's spread across scenes is 0.1 px sd, see
+    find_ball), and the radius not biased small as the half-level crossing alone is
+    (0.3..0.8 px)."""
+    errs = []
     for yaw, r in ((0, 100), (200, 70), (45, 120)):
         photo = pp.render_mirror_ball(room, 256, r, yaw_deg=yaw)
         got = np.array(find_circle(photo.radiance, "ball.png"))
-        assert np.abs(got - photo.circles[0]).max() < 1.5, (yaw, got, photo.circles[0])
+        errs.append(got - photo.circles[0])
+        assert np.abs(errs[-1]).max() < 0.5, (yaw, got, photo.circles[0])
+    assert abs(np.mean([e[2] for e in errs])) < 0.2, errs
 
 
 def test_no_ball_is_one_line_input_error(room):

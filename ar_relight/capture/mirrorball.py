@@ -129,13 +129,15 @@ def find_ball(radiance, where):
     searched with OpenCV's HoughCircles (gradient-alternative method, which scores how closely
     the edges follow a circle) for circles between a tenth and half the image's smaller side;
     the largest along whose outline edges run most of the way (:func:`_edge_support`) is
-    refined to a fraction of a pixel (:func:`_refine`, then :func:`_half_crossing`).
+    refined to a fraction of a pixel (:func:`_refine`, :func:`_half_crossing`, then
+    :func:`_onset_fit`: where the ball first departs from its background, which the
+    half-level crossing alone puts 0.3..0.8 px too far in, chrome reflecting nearly all of
+    what lies just behind the ball at its rim).
 
-    Accuracy: measured on rendered balls of radius 70..120 px in three rooms, within 0.9 px
-    of the true outline (centre and radius). The radius comes out 0.2..0.8 % small: at the
-    rim chrome reflects nearly everything (Fresnel) and what it reflects there is what lies
-    just behind the ball, so the outermost sliver of the ball hardly differs from the
-    background. A measured outline (``circle``) avoids it.
+    Accuracy: on 40 physical renders (room, ict_grace, ict_pisa, studio_small_03; radius
+    60..200 px, off centre) whose coarse circle is found within ~1 px: radius within 0.2 px
+    (median 0.07), centre within 0.3 px (median 0.1). A coarse circle 2 px or more off (8 of
+    40, busy or plain backgrounds) or none (4 of 40) is not mended: give ``circle``.
 
     Raises
     ------
@@ -173,7 +175,101 @@ def find_ball(radiance, where):
     y = _luminance(radiance)
     for _ in range(3):  # each crossing is measured 1 px either side of the last circle
         circle = _half_crossing(y, *circle)
+    # The onset fit measures its profiles from R - 4 to R + 6 px about the last circle: once
+    # the circle is within a pixel, a round moves it by its own error and the next by a
+    # small fraction of that; stop when the move is under 0.02 px (a fifth of the spread of
+    # the edge estimate across scenes) or after 6 rounds (a coarse circle 3 px off).
+    for _ in range(6):
+        new = _onset_fit(y, *circle)
+        moved = max(abs(new[2] - circle[2]), np.hypot(new[0] - circle[0], new[1] - circle[1]))
+        circle = new
+        if moved < 0.02:
+            break
     return circle
+
+
+#: Radial profile offsets about the current outline (px) sampled by :func:`_onset_fit`.
+_ONSET_STEPS = np.arange(-4.0, 6.001, 0.1)
+#: Where the profile's departure from the background first shows, outside the true outline
+#: (px): the pixel footprint and bilinear sampling spread the departure about 0.7 px out,
+#: the outermost sliver (which reflects what lies just behind the ball) hides about 0.3 px
+#: of it. Measured on 40 physical renders (4 rooms, radius 60..200 px, off centre):
+#: mean 0.46 px, spread 0.09 px (sd) across renders.
+_ONSET_OFFSET = 0.46
+
+
+def _onset_fit(y, cx, cy, r, samples=720):
+    """Sub-pixel outline from where the ball starts to differ from its background.
+
+    Along each ray, in log-luminance, the background just outside (1.5..4 px out) is a
+    straight line (the room seen directly: smooth at this scale); extrapolated inwards it
+    says what the pixels would record without the ball. The departure from it rises from
+    the rim inwards (chrome reflects the room compressed ever more towards the rim), so
+    its outermost onset marks the outline: the mean of where the departure first reaches a
+    tenth of its level 1.5..2.5 px inside and where it first reaches 0.02 (2 %) — the first
+    tracks the contrast, the second the Fresnel darkening; their errors across scenes
+    partly cancel — less :data:`_ONSET_OFFSET`. Rays whose background is not a line (an
+    edge in the room, residual over 3 %) or whose ball hardly differs from the background
+    (under 10 %) are skipped; a Huber-weighted circle fit (scale 0.3 px) takes the rest.
+    Keeps (cx, cy, r) when fewer than a quarter of the rays have an edge or the fit moves
+    more than 3 px (the profiles reach 4 px in)."""
+    ds = _ONSET_STEPS
+    a = np.linspace(0, 2 * np.pi, samples, endpoint=False)
+    c, s = np.cos(a), np.sin(a)
+    rr = r + ds[:, None]
+    prof = _sample(y, (cx + rr * c).ravel(), (cy + rr * s).ravel()).reshape(ds.size, samples)
+    lp = np.log(np.maximum(prof, 1e-12))
+    out = (ds >= 1.5) & (ds <= 4.0)
+    design = np.stack([ds, np.ones_like(ds)], axis=1)
+    coef, *_ = np.linalg.lstsq(design[out], lp[out], rcond=None)
+    dev = np.abs(lp - design @ coef)
+    resid = dev[out].max(axis=0)
+    inner = dev[(ds >= -2.5) & (ds <= -1.5)].mean(axis=0)
+    ok = (inner > 0.1) & (resid < 0.03) & (prof.min(axis=0) > 0)
+    if ok.sum() < samples // 4:
+        return float(cx), float(cy), float(r)
+    dev, inner = dev[:, ok], inner[ok]
+    edge = 0.5 * (_outermost(dev / inner, 0.1, ds) + _outermost(dev, 0.02, ds)) - _ONSET_OFFSET
+    good = np.isfinite(edge)
+    if good.sum() < samples // 4:
+        return float(cx), float(cy), float(r)
+    rad = r + edge[good]
+    px, py = cx + rad * c[ok][good], cy + rad * s[ok][good]
+    fit = _fit_circle_huber(px, py, 0.3)
+    if fit is None or abs(fit[2] - r) > 3 or np.hypot(fit[0] - cx, fit[1] - cy) > 3:
+        return float(cx), float(cy), float(r)
+    return fit
+
+
+def _outermost(v, level, ds):
+    """Per column of ``v`` (steps, rays), the outermost offset where v reaches ``level``,
+    interpolated between steps; NaN where it never does (or only at the last step)."""
+    n = v.shape[0]
+    above = v >= level
+    k = n - 1 - np.argmax(above[::-1], axis=0)
+    has = above.any(axis=0) & (k < n - 1)
+    k = np.minimum(k, n - 2)
+    cols = np.arange(v.shape[1])
+    v0, v1 = v[k, cols], v[k + 1, cols]
+    t = np.clip((v0 - level) / np.where(v0 != v1, v0 - v1, 1.0), 0.0, 1.0)
+    return np.where(has, ds[k] + t * (ds[1] - ds[0]), np.nan)
+
+
+def _fit_circle_huber(px, py, scale, rounds=8):
+    """Circle through points, robust: Kasa fits reweighted by Huber weights of the radial
+    residuals (``scale`` px), ``rounds`` times; None with under 20 points."""
+    fit = _fit_circle(px, py)
+    if fit is None:
+        return None
+    m = np.stack([px, py, np.ones_like(px)], axis=1)
+    rhs = -(px * px + py * py)
+    for _ in range(rounds):
+        res = np.abs(np.hypot(px - fit[0], py - fit[1]) - fit[2])
+        w = np.sqrt(np.minimum(1.0, scale / np.maximum(res, 1e-12)))
+        sol, *_ = np.linalg.lstsq(m * w[:, None], rhs * w, rcond=None)
+        ccx, ccy = -sol[0] / 2, -sol[1] / 2
+        fit = (float(ccx), float(ccy), float(np.sqrt(max(ccx * ccx + ccy * ccy - sol[2], 0.0))))
+    return fit
 
 
 #: Share of the outline along which a found circle must have a strong edge.
