@@ -314,8 +314,48 @@ def test_ball_outline_found(room):
     assert abs(np.mean([e[2] for e in errs])) < 0.2, errs
 
 
+def _map(scene, room):
+    if scene == "room":
+        return room
+    path = SHARED_DATA / "envmaps" / f"{scene}.hdr"
+    if not path.is_file():
+        pytest.skip(f"shared test data not present at {path}")
+    return read_envmap(path)
+
+
+def _ball_off_centre(env, size, r, yaw, shift):
+    """A ball of radius ``r`` px in a (size, size) photo, ``shift`` px (x, y) from its
+    centre (rendered centred in a larger photo, then cropped: same lens): (radiance, true
+    circle)."""
+    sx, sy = shift
+    big = size + 2 * max(abs(sx), abs(sy))
+    photo = pp.render_mirror_ball(env, big, r, yaw_deg=yaw)
+    x0, y0 = (big - size) // 2 + sx, (big - size) // 2 + sy
+    cx, cy, _ = photo.circles[0]
+    return photo.radiance[y0:y0 + size, x0:x0 + size], (cx - x0, cy - y0, float(r))
+
+
+@pytest.mark.parametrize("scene, size, r, yaw, shift", [
+    ("ict_pisa_256x128", 160, 60, 186, (0, 0)),     # plain walls, small ball
+    ("room", 288, 120, 147, (5, 2)),                # plain room: no ball was found
+    ("ict_grace_256x128", 288, 120, 101, (0, 0)),   # busy church: no ball was found
+])
+def test_ball_outline_found_on_hard_photos(scene, size, r, yaw, shift, room):
+    """Photos on which the strongest Hough circle is several pixels off or missing (the ball
+    fills 75..85 % of the photo, its rim against a busy or a plain background): the outline
+    within 0.5 px (measured <= 0.3 px on these; on 76 renders of seven maps, 74 found,
+    <= 0.75 px in centre, 0.4 px in radius, the other two refused)."""
+    img, truth = _ball_off_centre(_map(scene, room), size, r, yaw, shift)
+    got = np.array(find_circle(img, "ball.exr"))
+    assert np.abs(got - truth).max() < 0.5, (got, truth)
+
+
 def test_no_ball_is_one_line_input_error(room):
+    """No ball: a plain photo of the room, its 360 photo (round lamps and a window's
+    edges, but no rim; the best circle scores at most 0.26 of the 0.35 needed on 14 such
+    photos of seven maps) and a black frame."""
     for img in (pp.render_mirror_ball(room, 200, 0.01, yaw_deg=30).radiance,
+                pp.render_360_equirect(room, 128).radiance,
                 np.zeros((120, 160, 3), np.float32)):
         with pytest.raises(InputError) as e:
             GEOMETRIES["mirror-ball"].to_envmap(img, None, H, where="shots/ball_0001.jpg")

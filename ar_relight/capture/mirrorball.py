@@ -125,19 +125,24 @@ def find_ball(radiance, where):
     """The ball's outline in a photo: (cx, cy, r) in pixels (centres at integers).
 
     A chrome ball shows the whole room compressed into a disc, so its outline is a circle of
-    strong edges against whatever is behind it (dark or busy). The log-luminance image is
-    searched with OpenCV's HoughCircles (gradient-alternative method, which scores how closely
-    the edges follow a circle) for circles between a tenth and half the image's smaller side;
-    the largest along whose outline edges run most of the way (:func:`_edge_support`) is
-    refined to a fraction of a pixel (:func:`_refine`, :func:`_half_crossing`, then
-    :func:`_onset_fit`: where the ball first departs from its background, which the
-    half-level crossing alone puts 0.3..0.8 px too far in, chrome reflecting nearly all of
-    what lies just behind the ball at its rim).
+    edges against whatever is behind it. Candidates come from OpenCV's HoughCircles on the
+    log-luminance image (:func:`_candidates`: both gradient methods, radii a tenth to half
+    the image's smaller side); each is brought to the outline (:func:`_polish`: the
+    outermost strong step, :func:`_refine`, then :func:`_onset_fit`: where the ball first
+    departs from its background, started at three radii since the step lies up to 3 px
+    inside the rim, chrome reflecting nearly all of what lies just behind the ball there)
+    and scored by the share of its rim along which that onset is clean and on the circle
+    (:func:`_rim_score`); the best one is the outline, none when the best scores under
+    :data:`MIN_RIM_SCORE`.
 
-    Accuracy: on 40 physical renders (room, ict_grace, ict_pisa, studio_small_03; radius
-    60..200 px, off centre) whose coarse circle is found within ~1 px: radius within 0.2 px
-    (median 0.07), centre within 0.3 px (median 0.1). A coarse circle 2 px or more off (8 of
-    40, busy or plain backgrounds) or none (4 of 40) is not mended: give ``circle``.
+    Accuracy (physical renders, radius 60..200 px, lens 30..55 deg, off centre): on 40 of
+    room, ict_grace, ict_pisa, studio_small_03, 38 found, radius within 0.3 px (median
+    0.07), centre within 0.6 px (median 0.12), 2 refused (studio R60: its background
+    changes at the scale of the onset profiles); on 38 others (three further maps, other
+    radii, lenses and positions) all found, radius within 0.4 px, centre within 0.75 px; no
+    ball reported on 14 photos without one (pinhole and 360 photos of seven maps). Small
+    balls stay fragile: a 60 px ball turned through 18 yaws came out 1.2..1.6 px off on 2
+    of 18 (ict_pisa) and on one yaw of ict_grace; give ``circle`` for those.
 
     Raises
     ------
@@ -148,44 +153,97 @@ def find_ball(radiance, where):
 
     img = _log_luminance_8bit(radiance)
     h, w = img.shape
-    side = min(h, w)
     blur = cv2.GaussianBlur(img, (0, 0), 1.0)
-    found = cv2.HoughCircles(blur, cv2.HOUGH_GRADIENT_ALT, dp=1.5, minDist=side / 4,
-                             param1=60, param2=0.6, minRadius=max(4, side // 10),
-                             maxRadius=side // 2 + 2)
-    best, best_support = None, 0.0
-    if found is not None:
-        # The outline is the largest well-supported circle: the room reflected inside the
-        # ball holds smaller round shapes of its own.
-        for cx, cy, r in sorted(found[0], key=lambda c: -c[2]):
-            circle = _refine(blur, cx, cy, r)
-            support = _edge_support(blur, *circle)
-            if support >= MIN_EDGE_SUPPORT:
-                best, best_support = circle, support
-                break
-            if support > best_support:
-                best, best_support = circle, support
-    if best is None or best_support < MIN_EDGE_SUPPORT:
+    y = _luminance(radiance)
+    best, best_score, starts = None, 0.0, []
+    for cand in _candidates(blur):
+        # Candidates within 2 % (+1 px) of one already tried end where it did.
+        if any(max(np.hypot(cand[0] - t[0], cand[1] - t[1]), abs(cand[2] - t[2]))
+               < 0.02 * cand[2] + 1.0 for t in starts):
+            continue
+        starts.append(cand)
+        circle, score = _polish(blur, y, cand)
+        if score > best_score:
+            best, best_score = circle, score
+        if best_score >= SURE_RIM_SCORE:
+            break
+    if best is None or best_score < MIN_RIM_SCORE:
         seen = "no circle" if best is None else (
-            f"best circle at ({best[0]:.0f}, {best[1]:.0f}) r {best[2]:.0f} px has edges on "
-            f"only {best_support:.0%} of its outline")
+            f"best circle at ({best[0]:.0f}, {best[1]:.0f}) r {best[2]:.0f} px has a clean "
+            f"rim on only {best_score:.0%} of its outline")
         raise InputError(where, f"no ball found in the photo ({w}x{h}: {seen}); give its "
                                 "outline as circle CX,CY,R")
-    circle = best
-    y = _luminance(radiance)
-    for _ in range(3):  # each crossing is measured 1 px either side of the last circle
-        circle = _half_crossing(y, *circle)
-    # The onset fit measures its profiles from R - 4 to R + 6 px about the last circle: once
-    # the circle is within a pixel, a round moves it by its own error and the next by a
-    # small fraction of that; stop when the move is under 0.02 px (a fifth of the spread of
-    # the edge estimate across scenes) or after 6 rounds (a coarse circle 3 px off).
-    for _ in range(6):
-        new = _onset_fit(y, *circle)
-        moved = max(abs(new[2] - circle[2]), np.hypot(new[0] - circle[0], new[1] - circle[1]))
-        circle = new
-        if moved < 0.02:
+    return best
+
+
+#: Least :func:`_rim_score` of an outline. Measured: 0.46..1.0 (median 0.8) on 76 true
+#: outlines of 7 maps; at most 0.26 for the best circle on 14 photos without a ball.
+MIN_RIM_SCORE = 0.35
+#: A candidate scoring this ends the search (well above any circle found without a ball).
+SURE_RIM_SCORE = 0.6
+#: HoughCircles runs on the photo shrunk to this smaller side (px) at most: its time grows
+#: with the edge pixels times the radii; a candidate 2.5x too coarse is still within
+#: :func:`_refine`'s reach (6 % of r).
+_HOUGH_SIDE = 160
+#: Candidates taken from each Hough method (strongest first).
+_HOUGH_TAKE = 8
+#: Radius offsets (px) the onset fit starts from: the strong step :func:`_refine` finds lies
+#: 0..3 px inside the rim, and the onset fit reaches ~1.5 px.
+_POLISH_STARTS = (0.0, 1.5, 3.0)
+
+
+def _candidates(blur):
+    """Circles (cx, cy, r) in pixels of ``blur`` (H, W) uint8, likeliest first: the
+    gradient-alternative method (which scores how closely the edges follow a circle) and
+    the classic gradient method (accumulator votes; its strongest is most often within a
+    pixel or two where the other is several off), interleaved."""
+    import cv2
+
+    scale = min(1.0, _HOUGH_SIDE / min(blur.shape))
+    small = blur if scale == 1.0 else cv2.resize(blur, None, fx=scale, fy=scale,
+                                                 interpolation=cv2.INTER_AREA)
+    side = min(small.shape)
+    lo, hi = max(4, side // 10), side // 2 + 2
+    found = []
+    for method, dp, min_dist, param2 in ((cv2.HOUGH_GRADIENT_ALT, 1.5, side / 4, 0.6),
+                                         (cv2.HOUGH_GRADIENT, 1.0, side / 20, 20)):
+        got = cv2.HoughCircles(small, method, dp=dp, minDist=min_dist, param1=60,
+                               param2=param2, minRadius=lo, maxRadius=hi)
+        if got is not None:
+            found.append(got[0][:_HOUGH_TAKE])
+    out = []
+    for k in range(max((len(f) for f in found), default=0)):
+        for f in found:
+            if k < len(f):
+                x, y, r = (float(v) for v in f[k])
+                out.append(((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5, r / scale))
+    return out
+
+
+def _polish(blur, y, cand):
+    """A candidate brought to the outline: ((cx, cy, r), rim score). The outermost strong
+    step (:func:`_refine`, on the 8-bit log image ``blur``), then the onset fit on the
+    linear luminance ``y`` from each of :data:`_POLISH_STARTS`; the best-scoring result.
+    The onset fit measures its profiles from R - 4 to R + 6 px about the last circle: once
+    within a pixel, a round moves it by its own error and the next by a small fraction of
+    that; it stops when the move is under 0.02 px (a fifth of the spread of the edge
+    estimate across scenes) or after 6 rounds."""
+    cx, cy, r = _refine(blur, *cand)
+    best, best_score = None, -1.0
+    for dr in _POLISH_STARTS:
+        circle = (cx, cy, r + dr)
+        for _ in range(6):
+            new = _onset_fit(y, *circle)
+            moved = max(abs(new[2] - circle[2]), np.hypot(new[0] - circle[0], new[1] - circle[1]))
+            circle = new
+            if moved < 0.02:
+                break
+        score = _rim_score(y, *circle)
+        if score > best_score:
+            best, best_score = circle, score
+        if best_score >= SURE_RIM_SCORE:
             break
-    return circle
+    return best, best_score
 
 
 #: Radial profile offsets about the current outline (px) sampled by :func:`_onset_fit`.
@@ -208,16 +266,36 @@ def _onset_fit(y, cx, cy, r, samples=720):
     its outermost onset marks the outline: the mean of where the departure first reaches a
     tenth of its level 1.5..2.5 px inside and where it first reaches 0.02 (2 %) — the first
     tracks the contrast, the second the Fresnel darkening; their errors across scenes
-    partly cancel — less :data:`_ONSET_OFFSET`. Rays whose background is not a line (an
-    edge in the room, residual over 3 %) or whose ball hardly differs from the background
-    (under 10 %) are skipped; a Huber-weighted circle fit (scale 0.3 px) takes the rest.
-    Keeps (cx, cy, r) when fewer than a quarter of the rays have an edge or the fit moves
-    more than 3 px (the profiles reach 4 px in)."""
+    partly cancel — less :data:`_ONSET_OFFSET` (:func:`_onset_edges`). A Huber-weighted
+    circle fit (scale 0.3 px) takes the rays with an edge. Keeps (cx, cy, r) when fewer
+    than a quarter of the rays have an edge or the fit moves more than 3 px (the profiles
+    reach 4 px in)."""
+    c, s, edge = _onset_edges(y, cx, cy, r, samples, _ONSET_STEPS[-1])
+    good = np.isfinite(edge)
+    if good.sum() < samples // 4:
+        return float(cx), float(cy), float(r)
+    rad = r + edge[good]
+    fit = _fit_circle_huber(cx + rad * c[good], cy + rad * s[good], 0.3)
+    if fit is None or abs(fit[2] - r) > 3 or np.hypot(fit[0] - cx, fit[1] - cy) > 3:
+        return float(cx), float(cy), float(r)
+    return fit
+
+
+def _onset_edges(y, cx, cy, r, samples, reach):
+    """Per ray, the onset edge's offset from the circle (px; :func:`_onset_fit`), searched
+    out to ``reach`` px: (cos, sin, edge), each (samples,) float64, edge NaN where the
+    ray has none — its background is not a line (an edge in the room, residual over 3 %),
+    the ball hardly differs from it (under 10 %), the profile leaves the photo (clamped
+    samples would look like a flat background) or the departure reaches its level only
+    at ``reach``."""
     ds = _ONSET_STEPS
     a = np.linspace(0, 2 * np.pi, samples, endpoint=False)
     c, s = np.cos(a), np.sin(a)
     rr = r + ds[:, None]
-    prof = _sample(y, (cx + rr * c).ravel(), (cy + rr * s).ravel()).reshape(ds.size, samples)
+    x, yy = cx + rr * c, cy + rr * s
+    h, w = y.shape
+    inside = ((x >= 0) & (x <= w - 1) & (yy >= 0) & (yy <= h - 1)).all(axis=0)
+    prof = _sample(y, x.ravel(), yy.ravel()).reshape(ds.size, samples)
     lp = np.log(np.maximum(prof, 1e-12))
     out = (ds >= 1.5) & (ds <= 4.0)
     design = np.stack([ds, np.ones_like(ds)], axis=1)
@@ -225,20 +303,30 @@ def _onset_fit(y, cx, cy, r, samples=720):
     dev = np.abs(lp - design @ coef)
     resid = dev[out].max(axis=0)
     inner = dev[(ds >= -2.5) & (ds <= -1.5)].mean(axis=0)
-    ok = (inner > 0.1) & (resid < 0.03) & (prof.min(axis=0) > 0)
-    if ok.sum() < samples // 4:
-        return float(cx), float(cy), float(r)
-    dev, inner = dev[:, ok], inner[ok]
-    edge = 0.5 * (_outermost(dev / inner, 0.1, ds) + _outermost(dev, 0.02, ds)) - _ONSET_OFFSET
-    good = np.isfinite(edge)
-    if good.sum() < samples // 4:
-        return float(cx), float(cy), float(r)
-    rad = r + edge[good]
-    px, py = cx + rad * c[ok][good], cy + rad * s[ok][good]
-    fit = _fit_circle_huber(px, py, 0.3)
-    if fit is None or abs(fit[2] - r) > 3 or np.hypot(fit[0] - cx, fit[1] - cy) > 3:
-        return float(cx), float(cy), float(r)
-    return fit
+    ok = (inner > 0.1) & (resid < 0.03) & (prof.min(axis=0) > 0) & inside
+    edge = np.full(samples, np.nan)
+    if ok.any():
+        near = ds <= reach + 1e-9
+        d, ds_near = dev[near][:, ok], ds[near]
+        edge[ok] = 0.5 * (_outermost(d / inner[ok], 0.1, ds_near)
+                          + _outermost(d, 0.02, ds_near)) - _ONSET_OFFSET
+    return c, s, edge
+
+
+def _rim_score(y, cx, cy, r, samples=720):
+    """Share of rays along which the circle is a chrome ball's rim: a clean onset edge
+    (:func:`_onset_edges`, searched out to :data:`_RIM_REACH`) within :data:`_RIM_TOLERANCE`
+    of the circle. Sharply peaked: a circle 2 px too small has the rim in its background
+    window, one 2 px too large sees no ball inside; a circle in a smooth room has onsets
+    scattered over the profile."""
+    _, _, edge = _onset_edges(y, cx, cy, r, samples, _RIM_REACH)
+    return float(np.mean(np.abs(np.nan_to_num(edge, nan=np.inf)) < _RIM_TOLERANCE))
+
+
+#: How far out (px) :func:`_rim_score` looks for the onset (where the background fit begins)
+#: and how close (px) to the circle it must lie: 5x the 0.1 px spread of the edge estimate.
+_RIM_REACH = 1.5
+_RIM_TOLERANCE = 0.5
 
 
 def _outermost(v, level, ds):
@@ -272,53 +360,10 @@ def _fit_circle_huber(px, py, scale, rounds=8):
     return fit
 
 
-#: Share of the outline along which a found circle must have a strong edge.
-MIN_EDGE_SUPPORT = 0.6
-
-
 def _luminance(radiance):
     a = np.asarray(radiance, np.float64)
     y = a @ REC709_LUMINANCE if a.ndim == 3 else a
     return np.where(np.isfinite(y), y, 0.0)
-
-
-def _half_crossing(y, cx, cy, r, samples=720):
-    """The outline to a fraction of a pixel: a pixel on the outline records the ball over
-    the share of its area inside, so in *linear* luminance the outline is where the profile
-    crosses the mean of the levels just inside and just outside (1 px away). Rays with
-    too little contrast there (under 15 %) are skipped; the crossings nearest to r get a
-    least-squares circle, 1 px outliers dropped. Keeps (cx, cy, r) when too few rays
-    have an edge or the fit moves more than 2 px."""
-    a = np.linspace(0, 2 * np.pi, samples, endpoint=False)
-    radii = r + np.arange(-2.0, 2.001, 0.05)[:, None]
-    prof = _sample(y, (cx + radii * np.cos(a)).ravel(),
-                   (cy + radii * np.sin(a)).ravel()).reshape(radii.shape[0], samples)
-    inner = _sample(y, cx + (r - 1.0) * np.cos(a), cy + (r - 1.0) * np.sin(a))
-    outer = _sample(y, cx + (r + 1.0) * np.cos(a), cy + (r + 1.0) * np.sin(a))
-    contrast = np.abs(inner - outer) > 0.15 * np.maximum(inner, outer)
-    side = np.sign(prof - 0.5 * (inner + outer))
-    change = side[1:] != side[:-1]
-    centre = radii.shape[0] // 2
-    dist = np.where(change, np.abs(np.arange(change.shape[0])[:, None] + 0.5 - centre), np.inf)
-    k = np.argmin(dist, axis=0)
-    ok = contrast & np.isfinite(dist[k, np.arange(samples)])
-    if ok.sum() < samples // 4:
-        return float(cx), float(cy), float(r)
-    cols = np.flatnonzero(ok)
-    k = k[cols]
-    mid = 0.5 * (inner + outer)[cols]
-    p0, p1 = prof[k, cols], prof[k + 1, cols]
-    t = np.clip((mid - p0) / np.where(p1 != p0, p1 - p0, 1.0), 0.0, 1.0)
-    rr = radii[k, 0] + t * (radii[1, 0] - radii[0, 0])
-    px, py = cx + rr * np.cos(a[cols]), cy + rr * np.sin(a[cols])
-    fit = _fit_circle(px, py)
-    if fit is None:
-        return float(cx), float(cy), float(r)
-    res = np.abs(np.hypot(px - fit[0], py - fit[1]) - fit[2])
-    fit = _fit_circle(px[res < 1.0], py[res < 1.0]) or fit
-    if abs(fit[2] - r) > 2 or np.hypot(fit[0] - cx, fit[1] - cy) > 2:
-        return float(cx), float(cy), float(r)
-    return fit
 
 
 def _log_luminance_8bit(radiance):
@@ -334,19 +379,6 @@ def _log_luminance_8bit(radiance):
     return np.round(255 * t).astype(np.uint8)
 
 
-def _edge_support(img, cx, cy, r, samples=180):
-    """Share of ``samples`` points on the circle where the radial contrast (inside minus
-    outside, 2 px apart) is a strong edge: above a fifth of the image's 95th-percentile
-    gradient, in either direction (a ball may be darker or brighter than what is behind)."""
-    a = np.linspace(0, 2 * np.pi, samples, endpoint=False)
-    c, s = np.cos(a), np.sin(a)
-    inner = _sample(img, cx + (r - 2) * c, cy + (r - 2) * s)
-    outer = _sample(img, cx + (r + 2) * c, cy + (r + 2) * s)
-    gy, gx = np.gradient(img.astype(np.float64))
-    scale = np.percentile(np.hypot(gx, gy), 95) * 4  # 4 px apart vs a 1 px gradient
-    return float(np.mean(np.abs(inner - outer) > 0.2 * max(scale, 1.0)))
-
-
 def _sample(img, x, y):
     """Bilinear samples of a 2-D image at float positions, clamped to the image."""
     h, w = img.shape
@@ -354,7 +386,7 @@ def _sample(img, x, y):
     y = np.clip(y, 0, h - 1.001)
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = x - x0, y - y0
-    im = img.astype(np.float64)
+    im = np.asarray(img, np.float64)
     return ((im[y0, x0] * (1 - fx) + im[y0, x0 + 1] * fx) * (1 - fy)
             + (im[y0 + 1, x0] * (1 - fx) + im[y0 + 1, x0 + 1] * fx) * fy)
 
