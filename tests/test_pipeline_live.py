@@ -491,8 +491,9 @@ def test_a_broken_probe_map_is_refused_before_the_object_is_set_up(monkeypatch, 
         raise AssertionError("the object was set up before the probe map was read")
 
     monkeypatch.setattr(live_module, "VirtualObject", never)
-    monkeypatch.setattr(live_module, "probe_camera_controls",
-                        lambda index: f"probe camera {index} cannot be opened")
+    monkeypatch.setattr(live_module, "open_probe_device",
+                        lambda index, open_device=None: (None, f"probe camera {index} cannot "
+                                                               f"be opened"))
     cut = _cut_exr(tmp_path)
     probe, fallback = (cut, None) if how == "probe" else ("camera:57", str(cut))
     with pytest.raises(InputError, match=r"cannot read EXR.*truncated or corrupt") as e:

@@ -5,7 +5,9 @@ Threads, each with one job, none waiting on another's work:
 - *camera* (:mod:`.sources`): takes frames and puts each in a one-frame mailbox; a frame not
   taken before the next one comes is dropped, so the video loop works on the newest.
 - *probe* (:mod:`.sources`): hands the lighting worker each probe view as its exposures are in
-  and each sequence when complete (or an environment map file, on start and on recapture).
+  and each sequence when complete (or an environment map file, on start and on recapture); a
+  probe camera (:mod:`.probe_device`) brackets, maps and hands over a map when its picture
+  changes (and every refresh period).
 - *lighting* (:class:`~ar_relight.pipeline.lighting.LightingWorker`): merges views ahead,
   rebuilds lighting when the light changed, publishes immutable versions, keeps the last good
   one when the probe fails.
@@ -33,13 +35,14 @@ import cv2
 import numpy as np
 
 from ar_relight.capture import ProbeCapture
+from ar_relight.capture.device import DeviceError
 from ar_relight.capture.response import (
     InverseResponse,
     probe_camera_response,
     read_response,
     response_path,
 )
-from ar_relight.core.board import BoardSpec
+from ar_relight.core.board import DEFAULT_BOARD, BoardSpec
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.validate import check_int
@@ -56,6 +59,8 @@ from ar_relight.pipeline.common import (
     video_size,
 )
 from ar_relight.pipeline.lighting import LightingWorker, budget_text
+from ar_relight.pipeline.probe_device import DeviceProbe, DeviceProbeOptions, open_probe_device
+from ar_relight.pipeline.rig import ManualRig
 from ar_relight.pipeline.sources import (
     CameraFrame,
     EnvProbe,
@@ -66,7 +71,6 @@ from ar_relight.pipeline.sources import (
     VideoCamera,
     camera_kind,
     open_recording,
-    probe_camera_controls,
     probe_kind,
     read_env_probe,
 )
@@ -79,8 +83,6 @@ from ar_relight.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
-# The board the project prints (and its stand-in world uses), for cameras without a manifest.
-DEFAULT_BOARD = BoardSpec("charuco", "DICT_5X5_100", 7, 5, 0.04, 0.03)
 # Per-stage times and latencies are medians over this many recent frames.
 WINDOW = 60
 # With no camera frame for this long, the last one is shown anew when the lighting changes.
@@ -105,12 +107,16 @@ class LiveOptions(SceneOptions):
     # benchmark); otherwise only the last HISTORY, so a session can run for days.
     keep_history: bool = False
     calibration: str | None = None  # for cameras without a manifest
+    board: BoardSpec | None = None  # for cameras without a manifest; None: DEFAULT_BOARD
     probe_fallback: str | None = None
+    device_probe: object = None  # DeviceProbeOptions of a probe camera; None: its defaults
 
     def __post_init__(self):
         super().__post_init__()
         self.jpeg_quality = JPEG_QUALITY.check(self.jpeg_quality)
         self.exposure_s = EXPOSURE_S.check(self.exposure_s)
+        if self.board is not None and not isinstance(self.board, BoardSpec):
+            raise ParameterError("board", f"expected a BoardSpec, got {self.board!r}")
         # At least 1 here, before any set-up; at most N² once the transfer is known
         # (GridRelighter.set_transfer_coeffs).
         self.transfer_coeffs = check_int(self.transfer_coeffs, "transfer_coeffs", 1,
@@ -153,8 +159,9 @@ class Live:
 
     on_started = None  # called once the viewer listens, before the first frame
 
-    def __init__(self, camera, probe, mesh, viewer=None, options=None):
+    def __init__(self, camera, probe, mesh, viewer=None, options=None, open_device=None):
         self.options = o = options or LiveOptions()
+        self.open_device = open_device  # probe camera N -> a capture (None: OpenCV's)
         t0 = time.perf_counter()
         self.clock = SessionClock()
         self.slot = LatestFrame()
@@ -197,6 +204,10 @@ class Live:
         if kind == "recording":
             self.rec = open_recording(camera, "camera")
             self.board = self.rec.board
+            if o.board is not None and o.board != self.board:
+                raise ParameterError("board", f"recording {camera} names its own board "
+                                              f"({self.board.spec}); a board is given only for "
+                                              f"a device or a video file, got {o.board.spec}")
             self.calibration = read_calibration(o.calibration or self.rec.ar_calibration)
             self.size, self.fps = video_size(self.rec.ar_video)
             check_video_size(self.calibration, *self.size, self.rec.ar_calibration)
@@ -209,7 +220,7 @@ class Live:
             if o.calibration is None:
                 raise ParameterError("calibration", f"camera {camera!r} has no manifest: give "
                                                     f"its calibration (ar-relight calibrate)")
-            self.board = DEFAULT_BOARD
+            self.board = DEFAULT_BOARD if o.board is None else o.board
             self.calibration = read_calibration(o.calibration)
             spec = int(camera) if kind == "device" else Path(camera)
             if kind == "video":
@@ -236,10 +247,10 @@ class Live:
         kind = probe_kind(probe)
         if kind == "device":
             index = int(str(probe)[7:])
-            why = probe_camera_controls(index)
-            if why is None:
-                why = (f"probe camera {index} takes manual exposures, but its rotating "
-                       f"bracket has no driver here, so it cannot scan the room")
+            made, why = self._device_probe(index, o)
+            if made is not None:
+                self._probe_args, self.probe_capture = ("device", made, None), None
+                return
             if o.probe_fallback is None:
                 raise ParameterError("probe_fallback", f"needed: {why}; give a recording or "
                                                        f"an environment map to use instead")
@@ -262,9 +273,31 @@ class Live:
             # read is refused in a moment, not after the transfer; kept for the first lighting.
             self._probe_args = ("env", Path(probe), read_env_probe(probe, o.env_height))
 
+    def _device_probe(self, index, o):
+        """Probe camera ``index`` opened and its bracketing set up (its files read now: bad
+        ones are said before the object's set-up): (DeviceProbe, None), or (None, why it
+        cannot bracket)."""
+        cap, why = open_probe_device(index, self.open_device)
+        if cap is None:
+            return None, why
+        viewer = self.viewer
+        try:
+            return DeviceProbe(cap, index, None, o.device_probe or DeviceProbeOptions(),
+                               o.env_height, self.open_device,
+                               on_image=viewer.publish_probe_image if viewer else None), None
+        except DeviceError as e:
+            cap.release()
+            return None, str(e)
+        except BaseException:
+            cap.release()
+            raise
+
     def _make_probe(self):
         # Made once: the map read at set-up lives on in the probe alone.
         (kind, what, extra), self._probe_args = self._probe_args, None
+        if kind == "device":
+            what.worker = self.worker
+            return what
         if kind == "recording":
             return RecordingProbe(what, self.worker, self.clock, extra)
         return EnvProbe(what, self.worker, self.options.env_height, first=extra)
@@ -287,7 +320,9 @@ class Live:
                     apply=self._set_budget, choices=m.budget_choices(r),
                     check=functools.partial(m.check_budget, r), current=lambda: r.budget),
             Control("show_envmap", "page", "Show environment map"),
-        )
+        ) + ((Control("confirm_view", "button", "Probe turned: take this view",
+                      apply=self.probe.confirm_view),)
+             if isinstance(getattr(self.probe, "rig", None), ManualRig) else ())
 
     def control(self, name, value):
         """Run one of the viewer's controls; returns a dict for the page, raises a
@@ -520,6 +555,8 @@ class Live:
                 "budget_name": self.method.budget.name,
                 "budget_label": self.method.budget.help},
             "probe": {**self.worker.status, "source": self.probe.describe()},
+            "probe_device": self.probe.device_state() if isinstance(self.probe, DeviceProbe)
+            else None,
             "camera": dict(self.camera.status),
             "controls": control_values(self.controls),
             "object_bbox": list(res.object_bbox) if res is not None and res.object_bbox

@@ -7,8 +7,9 @@ not take before the next one came is dropped (counted), never queued, so what th
 on is at most one frame old.
 
 The probe is a recording's probe sequences (each view handed to the lighting worker as soon as
-its exposures are in, each sequence when its last frame is taken), an environment map file,
-or a probe camera device bracketed by setting its exposure where its driver allows it.
+its exposures are in, each sequence when its last frame is taken) or an environment map file;
+a probe camera device is :mod:`.probe_device`'s. A camera device as the AR camera has its
+exposure and white balance locked where its driver allows it (said where it does not).
 
 Convention
 ----------
@@ -17,7 +18,6 @@ the moment the session clock reached its timestamp); ``timestamp_s`` is on the s
 seconds since the session started, plus whole loop periods when a recording loops.
 """
 
-import contextlib
 import heapq
 import itertools
 import logging
@@ -30,7 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.errors import ArRelightError, InputError, ParameterError
 from ar_relight.core.recording import MANIFEST, load_recording
 
 log = logging.getLogger(__name__)
@@ -192,6 +192,7 @@ class VideoCamera(_Thread):
         self.spec, self.slot, self.clock = spec, slot, clock
         self.exposure_s, self.loop = exposure_s, loop
         self.device = isinstance(spec, int)
+        self.refused = []  # what the device's driver would not lock, said in the status
         super().__init__()
 
     def describe(self):
@@ -202,6 +203,8 @@ class VideoCamera(_Thread):
         if not cap.isOpened():
             cap.release()
             return None
+        if self.device:  # the frames' radiometry assumes one exposure and white balance
+            self.exposure_s, self.refused = lock_camera(cap, self.exposure_s, self.describe())
         return cap
 
     def _run(self):
@@ -218,7 +221,8 @@ class VideoCamera(_Thread):
                 continue
             attempt = 0
             fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
-            self._set("live", "capturing" if self.device else f"playing at {fps:g} fps")
+            self._set("live", "; ".join(["capturing", *self.refused]) if self.device
+                      else f"playing at {fps:g} fps")
             t_next = self.clock.now()
             try:
                 while not self.stop_event.is_set():
@@ -243,6 +247,28 @@ class VideoCamera(_Thread):
                 self._set("ended", f"the video ended after {n} frames; the last frame stays "
                                    f"up (Ctrl-C stops)")
                 return
+
+
+def lock_camera(cap, exposure_s, where):
+    """Lock a camera device's exposure at ``exposure_s`` seconds and its white balance
+    (``capture.device``): returns (the exposure the driver reads back, or ``exposure_s`` where
+    it refused; the sentences of what it refused, each logged)."""
+    from ar_relight.capture.device import lock_exposure, lock_white_balance
+
+    refused = []
+    try:
+        got = lock_exposure(cap, exposure_s, where)
+        if not math.isclose(got, exposure_s, rel_tol=0.02):
+            log.info("%s: exposure %g s asked, the driver set %g s", where, exposure_s, got)
+        exposure_s = got
+    except ArRelightError as e:
+        refused.append(f"exposure not locked ({e}): the object's brightness is approximate")
+    wb = lock_white_balance(cap, where)
+    if wb is not None:
+        refused.append(f"white balance not locked ({wb})")
+    for r in refused:
+        log.warning("%s: %s", where, r)
+    return exposure_s, refused
 
 
 def _recording_folder(p, what):
@@ -422,32 +448,6 @@ def probe_kind(spec):
         return "env"
     raise ParameterError("probe", f"{text!r} is neither a recording folder, an environment "
                                   f"map (.exr, .hdr) nor a probe camera (camera:N)")
-
-
-def probe_camera_controls(index, times_s=(1 / 1000, 1 / 125, 1 / 15)):
-    """Whether probe camera ``index`` exists and takes manual exposure times: returns a
-    sentence saying what it cannot do, or None when it can bracket.
-
-    OpenCV's V4L2 backend reads CAP_PROP_EXPOSURE in units of 100 µs; a driver that refuses
-    manual exposure or reads back something else cannot bracket.
-    """
-    cap = cv2.VideoCapture(index)
-    try:
-        if not cap.isOpened():
-            return f"probe camera {index} cannot be opened"
-        cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)  # V4L2: 1 = manual
-        for t in times_s:
-            want = t * 1e4
-            if not cap.set(cv2.CAP_PROP_EXPOSURE, want):
-                return f"probe camera {index} refuses a manual exposure of {t:g} s"
-            got = cap.get(cv2.CAP_PROP_EXPOSURE)
-            if not math.isclose(got, want, rel_tol=0.25):
-                return (f"probe camera {index} was set to {t:g} s but reports "
-                        f"{got / 1e4:g} s")
-        return None
-    finally:
-        with contextlib.suppress(cv2.error):
-            cap.release()
 
 
 def open_recording(spec, what):

@@ -104,7 +104,8 @@ class WebViewer:
     Endpoints: ``/`` (the page), ``/stream.mjpg`` (MJPEG, latest frame only), ``/ws`` (stats
     pushed as JSON), ``/api/stats`` (the same JSON on request), ``/api/controls`` (the control
     table, as :func:`~ar_relight.sinks.controls.describe_controls` gives it), ``/api/control``
-    (POST ``{"name": ..., "value": ...}``), ``/envmap.png`` and ``/static/...``.
+    (POST ``{"name": ..., "value": ...}``), ``/envmap.png``, ``/probe.jpg`` (a probe
+    camera's last bracket) and ``/static/...``.
     """
 
     def __init__(self, host=DEFAULT_HOST, port=DEFAULT_PORT, on_control=None,
@@ -128,6 +129,7 @@ class WebViewer:
         self._stats = {}
         self._status = {}
         self._envmap = None  # (png bytes, version)
+        self._probe_image = None  # (jpeg bytes, number): a probe camera's last bracket
         self._sent = deque(maxlen=MAX_SENT_RECORDS)
         self._recent = deque(maxlen=LATENCY_WINDOW)  # (t_capture, t_sent)
         self._wake_pending = False
@@ -310,6 +312,21 @@ class WebViewer:
             self._envmap = (data, int(version))
         self._kick()
 
+    def publish_probe_image(self, jpeg, number):
+        """Replace the probe camera's picture served at ``/probe.jpg`` (thread-safe).
+
+        Parameters
+        ----------
+        jpeg : bytes
+            The last bracket, tone-mapped, JPEG-encoded.
+        number : int
+            Counts the pictures; the page reloads the image when it changes.
+        """
+        data = jpeg if isinstance(jpeg, bytes) else bytes(memoryview(jpeg))
+        with self._lock:
+            self._probe_image = (data, int(number))
+        self._kick()
+
     def set_status(self, kind, message):
         """Show ``message`` in the page's banner under ``kind``; None clears it (thread-safe).
 
@@ -375,11 +392,14 @@ class WebViewer:
             merged = dict(self._stats)
             status = dict(self._status)
             envmap_version = None if self._envmap is None else self._envmap[1]
+            probe_image = None if self._probe_image is None else self._probe_image[1]
             latencies = sorted((sent - capture) * 1000.0 for capture, sent in self._recent)
         merged.update(clients=self._clients,
                       stream_latency_ms={"median": _percentile(latencies, 50),
                                          "p95": _percentile(latencies, 95)},
                       status=status, envmap_version=envmap_version)
+        if probe_image is not None:  # only sessions with a probe camera have one
+            merged["probe_image"] = probe_image
         return merged
 
     # ------------------------------------------------------------------ loop thread
@@ -429,6 +449,7 @@ class WebViewer:
         app.router.add_get("/api/controls", self._handle_controls)
         app.router.add_post("/api/control", self._handle_control)
         app.router.add_get("/envmap.png", self._handle_envmap)
+        app.router.add_get("/probe.jpg", self._handle_probe_image)
         app.router.add_static("/static/", STATIC_DIR)
         # handler_cancellation: a stream waiting for the next frame learns at once that its
         # client left, instead of at the next write.
@@ -657,6 +678,19 @@ class WebViewer:
         return web.Response(body=png, content_type="image/png",
                             headers={"Cache-Control": "no-store",
                                      "X-Envmap-Version": str(version)})
+
+    async def _handle_probe_image(self, request):
+        from aiohttp import web
+
+        with self._lock:
+            image = self._probe_image
+        if image is None:
+            return web.Response(status=404, text="no probe camera picture yet\n",
+                                headers={"Cache-Control": "no-store"})
+        jpeg, number = image
+        return web.Response(body=jpeg, content_type="image/jpeg",
+                            headers={"Cache-Control": "no-store",
+                                     "X-Probe-Image": str(number)})
 
 
 # ---------------------------------------------------------------------- helpers

@@ -32,6 +32,8 @@
     controls: $("controls"), envmapPanel: $("envmap-panel"), envmap: $("envmap"),
     envmapCaption: $("envmap-caption"), controlError: $("control-error"),
     events: $("events"),
+    probeDevice: $("probe-device"), probePrompt: $("probe-prompt"),
+    probeBracket: $("probe-bracket"), probeImage: $("probe-image"),
   };
 
   let ws = null;
@@ -127,6 +129,7 @@
       setText(message, parts.join(" · "));
     }
 
+    renderProbeDevice(state.probe_device, state.probe_image);
     renderStages(state.stages_ms);
     setText(el.clients, isNum(state.clients) ? state.clients : "–");
     const sl = state.stream_latency_ms;
@@ -141,6 +144,38 @@
     const size = state.frame_size;
     if (Array.isArray(size) && isNum(size[0]) && isNum(size[1]) && size[0] > 0 && size[1] > 0) {
       setAspect(size[0] / size[1]);
+    }
+  }
+
+  function renderProbeDevice(d, image) {
+    // A probe camera: its last bracket (times, settle frames, clipped), the map's age, the
+    // rig's prompt (a manual rig waits for the page's confirm button) and its picture.
+    const on = Boolean(d && typeof d === "object");
+    el.probeDevice.hidden = !on;
+    if (!on) return;
+    const rig = get(d, "rig");
+    const prompt = get(rig, "message");
+    el.probePrompt.hidden = !(typeof prompt === "string" && prompt);
+    el.probePrompt.dataset.waiting = get(rig, "waiting") === true ? "1" : "0";
+    setText(el.probePrompt, prompt || "");
+    const b = get(d, "last_bracket");
+    const parts = [];
+    if (isNum(get(rig, "view"))) parts.push(`view ${rig.view} of ${rig.views}`);
+    if (b && Array.isArray(b.times_s) && b.times_s.length) {
+      const t = b.times_s;
+      parts.push(`${t.length} exposures 1/${Math.round(1 / t[0])}…` +
+                 (t[t.length - 1] >= 0.1 ? `${t[t.length - 1].toFixed(2)} s` : `1/${Math.round(1 / t[t.length - 1])} s`));
+      if (isNum(b.elapsed_s)) parts.push(`bracket ${b.elapsed_s.toFixed(2)} s`);
+      if (Array.isArray(b.settle_frames)) parts.push(`settle ${b.settle_frames.join(",")} frames`);
+      if (b.clipped) parts.push("a source clipped: lower bound");
+    }
+    if (isNum(get(d, "cycle_s"))) parts.push(`a map every ${d.cycle_s.toFixed(2)} s`);
+    if (isNum(get(d, "last_map_age_s"))) parts.push(`last map ${fmtAge(d.last_map_age_s)}`);
+    setText(el.probeBracket, parts.join(" · "));
+    if (isNum(image)) {
+      const src = `/probe.jpg?n=${image}`;
+      if (el.probeImage.getAttribute("src") !== src) el.probeImage.src = src;
+      el.probeImage.hidden = false;
     }
   }
 
