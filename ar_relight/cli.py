@@ -101,20 +101,9 @@ def _add_method_args(parser, live=False):
 
 def _parse_board(text):
     """'charuco:DICT_4X4_100:9x6:0.03:0.022' → BoardSpec."""
-    from ar_relight.core.board import BoardSpec
+    from ar_relight.core.board import parse_board_spec
 
-    parts = text.split(":")
-    if len(parts) != 5 or "x" not in parts[2]:
-        raise InputError("--board", f"expected KIND:DICTIONARY:NXxNY:SQUARE_M:MARKER_M, got "
-                                    f"{text!r}")
-    try:
-        nx, ny = (int(v) for v in parts[2].split("x"))
-        square, marker = float(parts[3]), float(parts[4])
-    except ValueError:
-        raise InputError("--board", f"cannot read numbers in {text!r}") from None
-    return BoardSpec.from_dict({"kind": parts[0], "dictionary": parts[1], "squares_x": nx,
-                                "squares_y": ny, "square_length_m": square,
-                                "marker_length_m": marker}, "--board")
+    return parse_board_spec(text, "--board")
 
 
 def _cmd_calibrate(args):
@@ -150,6 +139,50 @@ def _cmd_calibrate(args):
           f"({len(result.skipped)} without enough corners): RMS reprojection error "
           f"{result.rms_px:.3f} px; fx {c.fx:.2f}, fy {c.fy:.2f}, principal point "
           f"({c.principal_point[0]:.2f}, {c.principal_point[1]:.2f}) → {args.out}")
+    return 0
+
+
+def _cmd_board(args):
+    from ar_relight.core.board import DEFAULT_BOARD
+    from ar_relight.tracking.printable import check_board_path, write_board
+
+    board = DEFAULT_BOARD if args.board is None else _parse_board(args.board)
+    check_board_path(args.out)  # .png or .pdf, writable: before the board is drawn
+    info = write_board(args.out, board, args.dpi, args.margin_mm)
+    print(f"board {board.spec}: {info.board_mm[0]:.1f} x {info.board_mm[1]:.1f} mm on a "
+          f"{info.page_mm[0]:.1f} x {info.page_mm[1]:.1f} mm page at {info.dpi} dpi "
+          f"({info.pixels[0]}x{info.pixels[1]} px); print at actual size → {args.out}")
+    return 0
+
+
+def _cmd_calibrate_response(args):
+    """A live UVC camera's inverse response (``capture.device.calibrate_response``): a UVC
+    webcam whose driver exposes manual exposure (V4L2 ``auto_exposure`` and
+    ``exposure_time_absolute``; DirectShow/Media Foundation exposure), pointed at a static
+    scene with bright and dark parts; written as recordings store responses."""
+    from ar_relight.capture.device import (
+        MAINS,
+        calibrate_response,
+        lock_white_balance,
+        open_camera,
+    )
+    from ar_relight.capture.response import write_response
+
+    _check_outputs(args.out)
+    mains = MAINS.check(MAINS.default if args.mains is None else args.mains)
+    where = f"camera {args.camera}"
+    cap = open_camera(args.camera, where)
+    try:
+        refused = lock_white_balance(cap, where)
+        if refused:
+            print(refused, file=sys.stderr)
+        response = calibrate_response(cap, where, mains)
+    finally:
+        cap.release()
+    write_response(args.out, response)
+    print(f"{where}: response from {len(response.info['times_s'])} exposures "
+          f"{response.info['times_s'][0] * 1e3:.3g}..{response.info['times_s'][-1] * 1e3:.3g} "
+          f"ms ({response.method}) → {args.out}")
     return 0
 
 
@@ -258,6 +291,65 @@ def _resolve_sequence(path, sequence_id):
     return rec, rec.probe_sequences[ids.index(sequence_id)]
 
 
+def _capture_photos(args, height):
+    """``capture PHOTOS... --geometry NAME``: one view's bracketed photos → exposures (EXIF
+    or a list), aligned, merged with ghosts left out → the geometry's map. Every setting is
+    checked before a photo is decoded."""
+    import time
+
+    from ar_relight.capture import read_response
+    from ar_relight.capture.geometry import GEOMETRIES
+    from ar_relight.capture.photos import load_photos, merge_photos, read_photo_exposures
+    from ar_relight.envmap import write_envmap, write_preview
+
+    known = ", ".join(GEOMETRIES)
+    if args.geometry is None:
+        raise InputError("--geometry", f"photos need the probe's geometry: one of {known}")
+    if args.geometry not in GEOMETRIES:
+        raise InputError("--geometry", f"unknown geometry {args.geometry!r}; known: {known}")
+    geom = GEOMETRIES[args.geometry]
+    if geom.name == "rig":
+        raise InputError("--geometry", "rig from loose photos is not supported: capture a "
+                                       "recording folder (its manifest gives each view's rig "
+                                       "angles and the probe calibration)")
+    own = {p.name for p in geom.params}
+    flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}
+    others = {p.name for g in GEOMETRIES.values() for p in g.params} - own
+    for name in sorted(others):
+        if getattr(args, name, None) is not None:
+            raise InputError(flags[name], f"not a setting of geometry {geom.name} (its "
+                                          f"settings: {', '.join(sorted(own)) or 'none'})")
+    settings = geom.settings({n: getattr(args, n, None) for n in own})
+    t0 = time.perf_counter()
+    exposures = read_photo_exposures(args.probe_sequence, args.list, args.list_times)
+    bracket = load_photos(args.probe_sequence, exposures, align=not args.no_align)
+    t1 = time.perf_counter()
+    response = read_response(args.response) if args.response and bracket.bits == 8 else None
+    merged = merge_photos(bracket, response, ghosts=not args.no_ghosts,
+                          response_method=args.response_method)
+    t2 = time.perf_counter()
+    result = geom.to_envmap(merged.radiance, merged.lower, height, where=bracket.files[0],
+                            **settings)
+    t3 = time.perf_counter()
+    write_envmap(args.out, result.env)
+    print(f"{len(bracket.files)} photos ({bracket.bits}-bit), geometry {geom.name} → "
+          f"{2 * height}x{height} map {args.out}")
+    for e in exposures:
+        print(f"    {Path(e.path).name}: {e.time_s:.6g} s" + (
+            f" f/{e.f_number:g}" if e.f_number else "") + (f" ISO {e.iso:g}" if e.iso else "")
+            + f" → relative {e.relative:.6g} s")
+    if args.response and bracket.bits == 8:
+        print(f"  response: {args.response}")
+    for line in [*exposures.notes, *bracket.notes, *merged.notes, *result.notes]:
+        print(f"  {line}")
+    print(f"  decode+align {1e3 * (t1 - t0):.0f} ms | merge {1e3 * (t2 - t1):.0f} ms | "
+          f"geometry {1e3 * (t3 - t2):.0f} ms")
+    if args.preview:
+        write_preview(args.preview, result.env)
+        print(f"  preview: {args.preview}")
+    return 0
+
+
 def _cmd_capture(args):
     import time
 
@@ -273,8 +365,14 @@ def _cmd_capture(args):
     if args.preview:
         _check_outputs(args.preview, flag="--preview")
     height = _parse_size(args.size)
+    inputs = args.probe_sequence
+    if len(inputs) > 1 or not Path(inputs[0]).is_dir():
+        return _capture_photos(args, height)
+    if args.geometry not in (None, "rig"):
+        raise InputError("--geometry", f"{inputs[0]} is a recording folder (the rig); "
+                                       f"--geometry {args.geometry} needs photos")
     max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
-    rec, seq = _resolve_sequence(args.probe_sequence, args.sequence)
+    rec, seq = _resolve_sequence(inputs[0], args.sequence)
     calib = read_calibration(rec.probe_calibration)
     where = f"{rec.root / MANIFEST}: probe sequence {seq.id}"
     # Settings, the calibration's image size and the memory at this size, before decoding.
@@ -504,6 +602,7 @@ def _cmd_live(args):
 
     if args.duration is not None and not args.duration > 0:
         raise InputError("--duration", f"expected seconds > 0, got {args.duration}")
+    board = None if args.board is None else _parse_board(args.board)  # before any camera
     _paper_budget_only(args)
     transfer_coeffs = None if args.transfer_coeffs in (None, "all") else _parse_int(
         args.transfer_coeffs, "--transfer-coeffs")
@@ -513,7 +612,8 @@ def _cmd_live(args):
     opts = _scene_options(args, LiveOptions, loop=args.loop, jpeg_quality=args.jpeg_quality,
                           transfer_coeffs=transfer_coeffs, exposure_s=args.exposure,
                           calibration=args.calibration, probe_fallback=args.probe_fallback,
-                          keep_history=record is not None)
+                          keep_history=record is not None, board=board,
+                          device_probe=_device_probe_options(args))
     viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")
     live = Live(args.camera, args.probe, args.mesh, viewer, opts)
     print(f"{live.camera.describe()} {live.size[0]}x{live.size[1]}; probe "
@@ -544,6 +644,73 @@ def _cmd_live(args):
     if record is not None:
         _print_written((record / "composite.mp4", record / "frames.csv"))
     return 0
+
+
+def _add_probe_device_args(p):
+    """The flags of a probe camera (``--probe camera:N``): its geometry and settings, the
+    mains, its calibration, the bracket's budget, and the rig's driver and views."""
+    from ar_relight.capture.device import BRACKET_BUDGET_S, MAINS
+    from ar_relight.pipeline.probe_device import PROBE_GEOMETRY, PROBE_REFRESH_S
+
+    _add_param(p, PROBE_GEOMETRY, "probe camera")
+    p.add_argument("--probe-set", action="append", metavar="NAME=VALUE",
+                   help="probe camera: a setting of its geometry (repeatable), e.g. fov_deg=185 "
+                        "or circle=320,240,236")
+    _add_param(p, MAINS, "probe camera")
+    p.add_argument("--bracket-budget", dest=BRACKET_BUDGET_S.name, type=_number,
+                   metavar="S", help=f"probe camera: {BRACKET_BUDGET_S.help_text()}")
+    p.add_argument("--probe-calibration", help="probe camera: its calibration (.yml); its "
+                   "response is read from beside it (else sRGB is assumed); the rig needs it")
+    _add_param(p, PROBE_REFRESH_S, "probe camera")
+    p.add_argument("--rig-views", help="rig: YAW,PITCH;YAW,PITCH;... degrees, or a recording "
+                                       "whose views to take (default: the bundled rig's 12)")
+    rig = p.add_mutually_exclusive_group()
+    rig.add_argument("--rig-command", metavar="TEMPLATE", help="rig: a command that turns "
+                     "it, e.g. 'rotator --yaw {yaw} --pitch {pitch}' (default: by hand, "
+                     "confirmed on the page)")
+    rig.add_argument("--rig-serial", metavar="PORT", help="rig: a serial line (/dev/ttyUSB0) "
+                                                          "that turns it, see --rig-line")
+    p.add_argument("--rig-line", default="MOVE {yaw} {pitch}", metavar="TEMPLATE",
+                   help="rig: the line --rig-serial writes per view, answered 'ok' (default "
+                        "'MOVE {yaw} {pitch}')")
+
+
+def _device_probe_options(args):
+    """``live``'s probe camera options, checked; None when the probe is not a camera (a
+    probe camera's flag given then is refused)."""
+    from ar_relight.capture.device import BRACKET_BUDGET_S
+    from ar_relight.pipeline.probe_device import (
+        PROBE_GEOMETRY,
+        PROBE_REFRESH_S,
+        DeviceProbeOptions,
+        geometry_settings,
+    )
+    from ar_relight.pipeline.rig import CommandRig, SerialRig, parse_rig_views
+
+    given = {f: getattr(args, d) for f, d in (
+        ("--probe-geometry", "probe_geometry"), ("--probe-set", "probe_set"),
+        ("--mains", "mains"), ("--bracket-budget", BRACKET_BUDGET_S.name),
+        ("--probe-calibration", "probe_calibration"), ("--probe-refresh", "probe_refresh"),
+        ("--rig-views", "rig_views"),
+        ("--rig-command", "rig_command"), ("--rig-serial", "rig_serial"))}
+    if not str(args.probe).startswith("camera:"):
+        for flag, value in given.items():
+            if value is not None:
+                raise InputError(flag, f"is a setting of a probe camera (--probe camera:N), "
+                                       f"not of --probe {args.probe}; got {value!r}")
+        return None
+    geometry = args.probe_geometry or PROBE_GEOMETRY.default
+    rig = None
+    if args.rig_command is not None:
+        rig = CommandRig(args.rig_command)
+    elif args.rig_serial is not None:
+        rig = SerialRig(args.rig_serial, args.rig_line)
+    return DeviceProbeOptions(
+        geometry=geometry, settings=geometry_settings(geometry, args.probe_set or ()),
+        calibration=args.probe_calibration, mains_hz=args.mains,
+        budget_s=getattr(args, BRACKET_BUDGET_S.name), rig=rig,
+        refresh_s=PROBE_REFRESH_S.default if args.probe_refresh is None else args.probe_refresh,
+        rig_views=None if args.rig_views is None else parse_rig_views(args.rig_views))
 
 
 def _paper_budget_only(args):
@@ -621,9 +788,11 @@ def _scene_options(args, cls, **more):
 def build_parser():
     from ar_relight.bench.registry import BENCHMARKS
     from ar_relight.capture.probe import MAP_HEIGHT
+    from ar_relight.core.board import DEFAULT_BOARD
     from ar_relight.core.hemisphere import RES
     from ar_relight.render.radiometry import EXPOSURE_S
     from ar_relight.sinks.web import DEFAULT_HOST, DEFAULT_PORT, JPEG_QUALITY
+    from ar_relight.tracking.printable import DPI, MARGIN_MM
 
     p = _Parser(prog="ar-relight", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"ar-relight {__version__}")
@@ -640,6 +809,28 @@ def build_parser():
                    help="distortion coefficients to estimate (default: all five)")
     c.add_argument("--out", required=True, help="calibration YAML to write")
     c.set_defaults(func=_cmd_calibrate)
+
+    cr = sub.add_parser("calibrate-response", help="a live UVC camera's response curve from "
+                                                   "static exposure brackets")
+    cr.add_argument("--camera", type=int, required=True, metavar="N",
+                    help="OpenCV camera index (/dev/videoN on Linux); the driver must allow "
+                         "manual exposure")
+    cr.add_argument("--out", required=True, help="response CSV to write (z,r,g,b)")
+    cr.add_argument("--mains", type=int, choices=(50, 60),
+                    help="mains frequency of the room's lamps, Hz (default 50)")
+    cr.set_defaults(func=_cmd_calibrate_response)
+
+    bd = sub.add_parser("board", help="a marker board to print at true size (PNG or PDF)")
+    bd.add_argument("--board", help="KIND:DICTIONARY:NXxNY:SQUARE_M:MARKER_M, e.g. OpenCV's "
+                                    "tutorial board charuco:DICT_6X6_250:5x7:0.04:0.02; for a "
+                                    "grid SQUARE_M is the marker pitch, marker side plus "
+                                    f"separation (default: the board live tracks, "
+                                    f"{DEFAULT_BOARD.spec})")
+    bd.add_argument("--out", required=True, help="file to write: .png (its DPI stated) or .pdf "
+                                                 "(page of the board and margins)")
+    _add_param(bd, DPI, given_only=False)
+    _add_param(bd, MARGIN_MM, given_only=False)
+    bd.set_defaults(func=_cmd_board)
 
     m = sub.add_parser("make-recordings", help="render a recorded session of the stand-in world "
                                                "(needs the 'truth' extra: Mitsuba 3)")
@@ -668,8 +859,34 @@ def build_parser():
     pc.set_defaults(func=_cmd_precompute)
 
     cp = sub.add_parser("capture", help="bracketed probe frames → HDR environment map (EXR)")
-    cp.add_argument("probe_sequence", help="a recording folder, or a probe sequence's folder "
-                                           "inside one")
+    cp.add_argument("probe_sequence", nargs="+", metavar="INPUT",
+                    help="a recording folder, or a probe sequence's folder inside one (the "
+                         "rig); or bracketed photos of one probe view (JPEG/PNG 8-bit, "
+                         "PNG/TIFF 16-bit linear) with --geometry")
+    cp.add_argument("--geometry", help="photos: the probe's geometry (equirect, dual-fisheye, "
+                                       "mirror-ball, fisheye-up; rig: a recording folder)")
+    cp.add_argument("--list", help="photos: exposures from a list file, 'NAME VALUE' per line "
+                                   "(OpenCV's list.txt form; default: each photo's EXIF)")
+    cp.add_argument("--list-times", choices=("seconds", "inverse"),
+                    help="photos: the list's values are seconds or 1/t (OpenCV's own lists); "
+                         "default: what the file says ('# times: seconds')")
+    cp.add_argument("--no-align", action="store_true", help="photos: do not align (tripod)")
+    cp.add_argument("--no-ghosts", action="store_true",
+                    help="photos: keep every exposure at every pixel (no ghost rejection)")
+    from ar_relight.capture.geometry import GEOMETRIES
+
+    seen = {}  # a setting several geometries share is one flag (each keeps its default)
+    for g in GEOMETRIES.values():
+        for prm in g.params:
+            seen.setdefault(prm.name, {}).setdefault(prm.help_text(), (prm, []))[1].append(
+                g.name)
+    for name, helps in seen.items():
+        prm = next(iter(helps.values()))[0]
+        kind = {float: _number, int: int}.get(prm.kind, str)
+        cp.add_argument("--yaw" if name == "yaw_deg" else prm.flag, dest=name, type=kind,
+                        choices=prm.choices or None, metavar=prm.metavar, help="; ".join(
+                            f"{', '.join(owners)}: {text}" for text, (_, owners) in
+                            helps.items()))
     cp.add_argument("--sequence", help="probe sequence id (default: the folder's name, or the "
                                        "recording's first)")
     cp.add_argument("--out", required=True, help="environment map to write: .exr (float32) or "
@@ -733,9 +950,14 @@ def build_parser():
                          "timestamps), an environment map (.exr, .hdr) or camera:N")
     lv.add_argument("--probe-fallback", help="recording or environment map to use when the "
                                              "probe camera cannot bracket")
+    _add_probe_device_args(lv)
     _add_scene_args(lv)
     lv.add_argument("--calibration", help="the AR camera's calibration (.yml), for a device "
                                           "or a video file (a recording names its own)")
+    lv.add_argument("--board", help="the board the AR camera sees, for a device or a video file: "
+                                    f"KIND:DICTIONARY:NXxNY:SQUARE_M:MARKER_M (default "
+                                    f"{DEFAULT_BOARD.spec}, ar-relight board prints it; a "
+                                    f"recording names its own, another is refused)")
     _add_param(lv, EXPOSURE_S, flag="--exposure", given_only=False)
     lv.add_argument("--transfer-coeffs", metavar="K", help="each vertex's K largest transfer "
                     "(visibility) coefficients to shade with, or 'all' (default all); also a "
