@@ -112,6 +112,34 @@ def test_ghost_rejected(tmp_path):
     assert "ghosts" in still.notes[-2]
 
 
+@pytest.mark.parametrize("fmt", ["jpg", "png"])
+def test_small_bright_source_keeps_its_power(tmp_path, fmt):
+    """A lamp 1-3 px wide, 1000x the background: unclipped only in the shortest photos. JPEG
+    rings at its clipped plateau in the longer ones and reads some clipped samples below the
+    clip point, where their long exposure times would outweigh the photo that saw the lamp
+    (before the clip test against shorter exposures: 65-75 % of its power, 4 seeds)."""
+    rad = _scene(48, 64, seed=1)
+    prof = np.array([0.05, 0.4, 1.0, 0.7, 0.1], np.float32)  # a sharp, off-centre blob
+    lamp = np.zeros((48, 64), np.float32)
+    lamp[20:25, 30:35] = np.outer(prof, prof[::-1]) * 1e4
+    rad += lamp[..., None] * np.array([1.0, 0.95, 0.85], np.float32)
+    times = [2.0 ** (-16 + 2 * k) for k in range(7)]  # lamp at X ~ 0.15 in the shortest
+    ps = write_bracket(rad, tmp_path, times, fmt=fmt, seed=1)
+    b = load_photos(ps.files, read_photo_exposures(ps.files), align=False)
+    m = merge_photos(b, TRUE_TABLE)
+    win = (slice(16, 29), slice(26, 39))
+    ratio = (m.radiance[win] @ LUM).sum() / (rad[win] @ LUM).sum()
+    print(f"{fmt}: lamp power ratio {ratio:.4f}; samples read below the clip point but "
+          f"clipped: {m.stats['clipped_by_shorter_sample_fraction']:.3%}")
+    # Measured 0.998-1.005 for both formats over 4 seeds: shot noise of the shortest photo
+    # (2.4 % per sample at X ~ 0.15 of a 12,000 e- well, ~1 % over the lamp's main pixels),
+    # 8-bit and JPEG quantisation; the loss this guards against is 25-35 %.
+    assert ratio == pytest.approx(1.0, abs=0.03)
+    assert not m.lower[win].any()  # the shortest photo sees the lamp unclipped
+    if fmt == "jpg":
+        assert m.stats["clipped_by_shorter_sample_fraction"] > 0
+
+
 def test_16bit_tiff_merge_is_linear_within_noise(tmp_path):
     rad = _scene()
     ps = write_bracket(rad, tmp_path, [1 / 1000, 1 / 250, 1 / 60, 1 / 15], fmt="tiff16",
@@ -153,8 +181,8 @@ def test_memorial_against_debevecs_merge(tmp_path, shared_data):
     print(f"Memorial vs Debevec's memorial.hdr: ln-luminance correlation {corr:.4f}, median "
           f"|d ln| {np.median(d):.3f}, p95 {np.percentile(d, 95):.3f}; ghosts "
           f"{m.stats['ghost_pixel_fraction']:.2%}")
-    # Measured here (every second pixel) 0.9982 / 0.041 / p95 0.24, at full resolution
-    # 0.9988 / 0.024 / 0.15: two merges with different response curves (his recovered from
+    # Measured here (every second pixel) 0.9986 / 0.038 / p95 0.21, at full resolution
+    # 0.9995 / 0.023 / 0.12: two merges with different response curves (his recovered from
     # the film in 1997, ours from these scans, from fewer flat patches when subsampled) and
     # weights; the tail sits in the film's toe (levels 18-25 of the short exposures, also
     # where our ghost test rejects: 7.7 %) and the stained glass.

@@ -40,6 +40,17 @@ most of their channels are left out of that pixel's merge (reported: share of pi
 photo). A median of the well-exposed values alone cannot decide a pixel seen well in only
 two photos; the clipped and black photos' votes can.
 
+*Clipping*: a sample that reads below the clip point is still clipped when a shorter
+exposure of the same pixel-channel (not left out as a ghost) proves it: that exposure's
+level, less its noise (the ghost test's K sigma), scaled by the ratio of the times, is at or
+above the clip point (the sensor's signal grows with t). Such samples are treated as clipped
+(no weight). This matters for JPEG: its 8x8 DCT quantisation rings at a clipped plateau's
+sharp edge and reads clipped pixels of a small bright source as 228..250 (measured at
+quality 92 on a lamp 1-3 px wide: 3-5 % of its clipped samples), inside the merge window;
+weighted by their long ``t`` (up to 4096 times the exposure that sees the lamp unclipped)
+they outweighed it and lost 15-18 % of the lamp's power. PNG and 16-bit files read a
+clipped sample as clipped; for them the test only repeats what the level says.
+
 *Merge*: weights ``t * window(level)`` (``capture.merge.merge_window`` for 8-bit; for 16-bit
 0 below 1e-4 of full scale, ramping to 1 at 2e-3, down to 0 from 0.94 to 0.98), as
 ``capture.merge``: no weight and clipped in the shortest valid exposure → lower bound, else
@@ -558,6 +569,28 @@ def _ghosts(z, valid, ln_t, tabs):
     return has[None] & (far.sum(axis=2) > near.sum(axis=2))
 
 
+def _clipped_by_shorter(z, ok, ln_t, tabs):
+    """(E, n, 3) bool: samples read below the clip point that a shorter exposure of the same
+    pixel-channel proves clipped (see the module doc: Clipping).
+
+    z (E, n, 3) int levels; ok (E, n) bool, samples that count; ln_t (E,) ln relative
+    exposure, sorted. A sample at level z bounds its exposure from below by
+    ``ln f^-1(z) - K sigma(z)`` (the ghost test's noise model: JPEG's and the sensor's level
+    error within K sigma); scaled to a longer exposure, a bound at or above the clip point
+    means that photo was clipped there, whatever its level reads. Only samples at or above
+    the well-exposed range give a bound: below it read noise dominates, and the model's read
+    term is not every camera's (16-bit: 2.5 e- of a 12,000 e- well is 14 levels, not 2)."""
+    ln, sigma, _, well_t, clip, _ = tabs
+    c = np.arange(3)
+    lit = np.maximum.accumulate(well_t)[z]                  # at or above the well range
+    bound = np.where(ok[..., None] & lit,
+                     ln[z, c] - _GHOST_K * sigma[z, c] - ln_t[:, None, None],
+                     -np.inf)                               # ln radiance, (E, n, 3)
+    shorter = np.maximum.accumulate(bound, axis=0)          # over exposures <= e
+    shorter = np.concatenate([np.full_like(bound[:1], -np.inf), shorter[:-1]])
+    return ok[..., None] & (z < clip) & (shorter + ln_t[:, None, None] >= ln[clip, c])
+
+
 def merge_photos(bracket, response=None, ghosts=True, response_method="debevec"):
     """Merge a photo bracket into radiance, ghosts left out per pixel.
 
@@ -597,10 +630,11 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
                 response = recover_response(one, response_method)
                 notes.append(f"response recovered from the bracket ({response_method})")
             except InputError as e:
-                if "flat pixels" not in e.problem:
+                if "flat" not in e.problem:
                     raise
                 # Sensor noise of a still bracket (no JPEG smoothing) breaks the flatness
-                # test: a 5x5 mean, as for the AR camera's static bracket.
+                # test (too few flat pixels, or too few flat samples well exposed twice): a
+                # 5x5 mean, as for the AR camera's static bracket.
                 response = recover_response(one, response_method, blur=AR_RESPONSE_BLUR)
                 notes.append(f"response recovered from the bracket ({response_method}, "
                              f"frames box-filtered {AR_RESPONSE_BLUR}x{AR_RESPONSE_BLUR}: too "
@@ -625,6 +659,7 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
     dark = np.zeros(h * w, bool)
     empty = np.zeros(h * w, bool)
     rejected = np.zeros((e_n, h * w), bool)
+    z_top, n_hidden = ln.shape[0] - 1, 0
     c = np.arange(3)
     for a in range(0, h * w, _CHUNK):
         s = slice(a, a + _CHUNK)
@@ -634,6 +669,9 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
             g = _ghosts(z, ok, ln_t, tabs)
             rejected[:, s] = g
             ok &= ~g
+        hidden = _clipped_by_shorter(z, ok, ln_t, tabs)
+        z = np.where(hidden, z_top, z)
+        n_hidden += int(hidden.sum())
         x = lin[z, c]                                           # (E, n, 3) exposure
         wgt = times[:, None, None] * win[z] * ok[..., None]
         den = wgt.sum(axis=0)
@@ -668,8 +706,11 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
         "lower_bound_pixel_fraction": float(lower.mean()),
         "lower_bound_power_fraction": float(lum[lower].sum() / total) if total > 0 else 0.0,
         "dark_pixel_fraction": float(dark.mean()),
+        "clipped_by_shorter_sample_fraction": n_hidden / z_all.size,
         "no_data_pixel_fraction": float(empty.mean()),
     })
+    notes.append(f"read below the clip point but clipped (a shorter exposure proves it): "
+                 f"{stats['clipped_by_shorter_sample_fraction']:.3%} of the samples")
     if ghosts:
         top = sorted(per_photo.items(), key=lambda kv: -kv[1])[:4]
         notes.append(f"ghosts: something left out at {any_rej.mean():.2%} of pixels" + (
