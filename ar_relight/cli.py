@@ -291,6 +291,48 @@ def _resolve_sequence(path, sequence_id):
     return rec, rec.probe_sequences[ids.index(sequence_id)]
 
 
+def _capture_rig_photos(args, height):
+    """``capture PHOTOS... --geometry rig --list LIST --calibration PROBE.yml``: the rig's views
+    from loose photos (a list with each photo's rig angles), merged and reprojected exactly as
+    a recording's probe sequence is."""
+    from ar_relight.capture import MAX_HOLE_FRACTION, ProbeCapture, read_response
+    from ar_relight.capture.photos import read_photo_exposures
+    from ar_relight.capture.response import recover_response
+    from ar_relight.capture.rig_photos import rig_brackets
+    from ar_relight.core.calibration import read_calibration
+    from ar_relight.envmap import write_envmap, write_preview
+
+    if args.calibration is None:
+        raise InputError("--calibration", "the rig needs the probe camera's calibration (.yml, "
+                                          "ar-relight calibrate)")
+    if args.list is None:
+        raise InputError("--list", "the rig needs each photo's view: a list of NAME VALUE "
+                                   "YAW_DEG PITCH_DEG")
+    calib = read_calibration(args.calibration)
+    max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
+    response = read_response(args.response) if args.response else None
+    exposures = read_photo_exposures(args.probe_sequence, args.list, args.list_times)
+    brackets = rig_brackets(exposures)
+    if response is None:
+        response = recover_response(brackets, args.response_method)
+    result = ProbeCapture(calib, response, height, max_hole_fraction=max_hole).capture(
+        brackets, f"{args.list}")
+    write_envmap(args.out, result.env)
+    st = result.stats
+    print(f"{len(brackets)} views, {st['frames']} photos (rig) → {2 * height}x{height} map "
+          f"{args.out}")
+    source = args.response or f"recovered from the photos ({args.response_method})"
+    print(f"  response: {source}")
+    print(f"  rejected frames (moved): {len(st['rejected_frames'])}; clipped in every exposure "
+          f"(lower bound): {st['lower_bound_sphere_fraction']:.3%} of the sphere, "
+          f"{st['lower_bound_power_fraction']:.1%} of the map's power; unseen and "
+          f"filled: {st['filled_sphere_fraction']:.3%}")
+    if args.preview:
+        write_preview(args.preview, result.env)
+        print(f"  preview: {args.preview}")
+    return 0
+
+
 def _capture_photos(args, height):
     """``capture PHOTOS... --geometry NAME``: one view's bracketed photos → exposures (EXIF
     or a list), aligned, merged with ghosts left out → the geometry's map. Every setting is
@@ -309,9 +351,7 @@ def _capture_photos(args, height):
         raise InputError("--geometry", f"unknown geometry {args.geometry!r}; known: {known}")
     geom = GEOMETRIES[args.geometry]
     if geom.name == "rig":
-        raise InputError("--geometry", "rig from loose photos is not supported: capture a "
-                                       "recording folder (its manifest gives each view's rig "
-                                       "angles and the probe calibration)")
+        return _capture_rig_photos(args, height)
     own = {p.name for p in geom.params}
     flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}
     others = {p.name for g in GEOMETRIES.values() for p in g.params} - own
@@ -864,12 +904,14 @@ def build_parser():
                          "rig); or bracketed photos of one probe view (JPEG/PNG 8-bit, "
                          "PNG/TIFF 16-bit linear) with --geometry")
     cp.add_argument("--geometry", help="photos: the probe's geometry (equirect, dual-fisheye, "
-                                       "mirror-ball, fisheye-up; rig: a recording folder)")
+                                       "mirror-ball, fisheye-up; rig: with --list giving each "
+                                       "photo's YAW PITCH and --calibration)")
     cp.add_argument("--list", help="photos: exposures from a list file, 'NAME VALUE' per line "
                                    "(OpenCV's list.txt form; default: each photo's EXIF)")
     cp.add_argument("--list-times", choices=("seconds", "inverse"),
                     help="photos: the list's values are seconds or 1/t (OpenCV's own lists); "
                          "default: what the file says ('# times: seconds')")
+    cp.add_argument("--calibration", help="photos, rig: the probe camera's calibration (.yml)")
     cp.add_argument("--no-align", action="store_true", help="photos: do not align (tripod)")
     cp.add_argument("--no-ghosts", action="store_true",
                     help="photos: keep every exposure at every pixel (no ghost rejection)")

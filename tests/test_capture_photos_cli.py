@@ -49,7 +49,7 @@ def test_bad_inputs_are_refused_on_one_line(tmp_path, capsys):
     _refused(capsys, [*base, *files, "--geometry", "cube"], out, "unknown geometry 'cube'",
              "equirect", "mirror-ball", "fisheye-up")
     _refused(capsys, [*base, *files, "--geometry", "mirror-ball"], out, "no ball found")
-    _refused(capsys, [*base, *files, "--geometry", "rig"], out, "recording folder")
+    _refused(capsys, [*base, *files, "--geometry", "rig"], out, "--calibration")
     _refused(capsys, [*base, *files, "--geometry", "equirect", "--reflectance", "0.5"], out,
              "--reflectance", "not a setting of geometry equirect")
     _refused(capsys, ["capture", *files, "--geometry", "equirect", "--out",
