@@ -54,9 +54,16 @@ def _probes(out_dir, args):
                       shared_data=args.shared_data)
 
 
+def _probe_live(out_dir, args):
+    from ar_relight.bench import probe_live
+
+    return probe_live.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
-              "live": _live, "follow": _follow, "probes": _probes}
+              "live": _live, "follow": _follow, "probes": _probes,
+              "probe-live": _probe_live}
 
 
 def run_benchmark(name, out_dir, args):

@@ -21,10 +21,11 @@ again; one whose frames contradict their exposure times is refused by the merge,
 taken again. A change undone within one bracket goes unseen until the refresh.
 
 With the ``rig`` geometry the probe camera is a narrower lens turned through views by a
-:class:`~ar_relight.pipeline.rig.RigDriver` (by hand, confirmed on the viewer's page; a command; a serial line); each
-view is bracketed once the rig reports it in place (a failed bracket is taken again at the
-same view), and the views make a map through ``capture.ProbeCapture`` (the probe's
-calibration and response). The next sequence starts after :data:`PROBE_REFRESH_S`.
+:class:`~ar_relight.pipeline.rig.RigDriver` (by hand, confirmed on the viewer's page; a
+command; a serial line); each view is bracketed once the rig reports it in place (a failed
+bracket is taken again at the same view), and the views make a map through
+``capture.ProbeCapture`` (the probe's calibration and response). The next sequence starts
+after :data:`PROBE_REFRESH_S`.
 
 The video loop never waits for this thread: the device's ``read`` blocks in OpenCV (the GIL
 released), the merge kernel releases the GIL and runs on one numba thread here (its parallel
@@ -292,6 +293,7 @@ class DeviceProbe(_Thread):
             self.capture = ProbeCapture(read_calibration(o.calibration), self.response,
                                         height)
         self.bracketer = self._bracketer(cap)
+        self._mapper = self._mapper_shape = None  # the geometry's mapping, once per frame size
         self.n = 0  # maps submitted
         self.image_n = 0  # pictures made
         self.image = None  # the last bracket's picture (JPEG bytes)
@@ -523,16 +525,26 @@ class DeviceProbe(_Thread):
         """The bracket's map (GeometryResult); an image circle found in it is kept for the
         next brackets (found once, and their clipping judged inside it)."""
         lower = merged.clipped.max(axis=2) > 0
-        res = self.geometry.to_envmap(merged.radiance, lower, self.height, self.where,
-                                      **self.settings)
-        circles = res.stats.get("circles") or []
-        names = [n for n in ("circle", "circle_back") if n in self.settings]
-        if circles and any(self.settings[n] is None for n in names):
-            for n, c in zip(names, circles, strict=False):
-                self.settings[n] = tuple(float(v) for v in c)
-            self.bracketer.mask = self._mask(merged.radiance.shape[:2])
-            log.info("%s: image circle %s, kept", self.where,
-                     "; ".join(f"({c[0]:.1f}, {c[1]:.1f}) r {c[2]:.1f} px" for c in circles))
+        shape = merged.radiance.shape
+        if self._mapper is None or self._mapper_shape != shape:
+            # Built once per frame size: circles found in this bracket are kept, and every
+            # later bracket is one sparse product (milliseconds, not the build's 0.1-2 s).
+            names = [n for n in ("circle", "circle_back") if n in self.settings]
+            found = any(self.settings[n] is None for n in names)
+            self.settings = self.geometry.find_circles(merged.radiance, self.where,
+                                                       **self.settings)
+            if found:
+                self.bracketer.mask = self._mask(shape[:2])
+                log.info("%s: image circle %s, kept", self.where, "; ".join(
+                    f"({c[0]:.1f}, {c[1]:.1f}) r {c[2]:.1f} px"
+                    for c in (self.settings[n] for n in names)))
+            t = time.perf_counter()
+            self._mapper = self.geometry.mapper(shape, self.height, **self.settings)
+            self._mapper_shape = shape
+            log.info("%s: %s mapper for %dx%d frames built in %.0f ms (%.1f MiB)", self.where,
+                     self.geometry.name, shape[1], shape[0], 1e3 * (time.perf_counter() - t),
+                     self._mapper.nbytes / 2**20)
+        res = self._mapper.apply(merged.radiance, lower)
         for line in res.notes:
             log.debug("%s: %s", self.where, line)
         return res
