@@ -17,3 +17,14 @@ def test_bench_probes_quick_reports_error_next_to_time(tmp_path):
     assert row["irr_median"] < 0.02 and row["irr_max"] < 0.05
     assert abs(row["source_power_error"]) < 0.10
     assert "| equirect | png |" in (tmp_path / "probes.md").read_text()
+
+
+def test_bench_probe_live_quick_follows_every_switch(tmp_path):
+    r = run("bench", "probe-live", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    report = json.loads((tmp_path / "probe-live.json").read_text())
+    row = report["rows"][0]
+    # Every switch of the lamp reached a composited frame (no recapture asked for).
+    assert row["switches"] == 2 and row["shown"] == 2 and row["missed"] == 0
+    assert len(report["latencies_s"]) == 2 and all(t > 0 for t in report["latencies_s"])
+    assert row["maps"] >= 3 and row["exposures"] >= 2 and row["frames"] > 0
