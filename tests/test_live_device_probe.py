@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
+from ar_relight.bench.probe_live import lamp_room, lamp_side
 from ar_relight.capture.geometry import GEOMETRIES
 from ar_relight.cli import main
 from ar_relight.core.equirect import pixel_directions
@@ -29,27 +30,6 @@ from conftest import RECORDING
 
 FRAME = (120, 160)  # the probe camera's frames, rows x columns
 H = 32  # map rows: the lighting follows a change at its cost, not the capture's
-
-
-def _room(azimuth_deg, h=64, lamp=3000.0):
-    """A grey room (radiance 0.4) with one lamp 4 degrees in radius at 45 degrees elevation
-    and ``azimuth_deg``: the lamp is 7500x the walls, as a bulb is (more stops than the
-    frames' 8 bits: the bracket must extend)."""
-    d = pixel_directions(h)
-    env = np.full((h, 2 * h, 3), 0.4, np.float32)
-    a, el = np.radians(azimuth_deg), np.radians(45.0)
-    to = np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
-    env[(d @ to) > np.cos(np.radians(4.0))] = lamp
-    return env
-
-
-def _lamp_side(env):
-    """Which half of the sky holds the light: +X (the first room) or -X (the second); the
-    lamp carries > 90 % of the sky's power in either room, so a map says it unambiguously."""
-    d = pixel_directions(env.shape[0])
-    up = d[..., 2] > 0
-    plus, minus = env[up & (d[..., 0] > 0)].sum(), env[up & (d[..., 0] < 0)].sum()
-    return "+X" if plus > minus else "-X"
 
 
 def _camera(env, **kw):
@@ -72,13 +52,13 @@ def test_a_light_switched_in_the_room_reaches_the_composite_within_2_s():
     monitor and rebuilt, and a frame showing it is composited within 2 s — no recapture."""
     from ar_relight.pipeline.live import Live, LiveOptions
 
-    cam = _camera(_room(0.0))
+    cam = _camera(lamp_room(0.0))
     live = Live(str(RECORDING), "camera:0", "sphere_cluster", None,
                 LiveOptions(env_height=H, samples=0, keep_history=True, loop=True, method="sh",
                             device_probe=DeviceProbeOptions(refresh_s=60.0)),
                 open_device=lambda index: cam)
     side = {}
-    live.worker.on_publish = lambda light: side.__setitem__(light.version, _lamp_side(light.env))
+    live.worker.on_publish = lambda light: side.__setitem__(light.version, lamp_side(light.env))
     box = {}
 
     def switch_once_running():
@@ -87,7 +67,7 @@ def test_a_light_switched_in_the_room_reaches_the_composite_within_2_s():
                 return
             box["maps_before"] = live.probe.n
             box["t"] = time.perf_counter()
-            cam.switch(_room(180.0))
+            cam.switch(lamp_room(180.0))
             _wait(lambda: any(side.get(r["lighting_version"]) == "-X"
                               for r in list(live.frame_rows)), 5, live.stop_event)
             time.sleep(0.2)
@@ -162,10 +142,10 @@ def test_bracketing_drops_no_ar_frame(tmp_path):
     from ar_relight.envmap import write_envmap
     from ar_relight.pipeline.live import Live, LiveOptions
 
-    write_envmap(tmp_path / "room.exr", _room(0.0))
+    write_envmap(tmp_path / "room.exr", lamp_room(0.0))
     live = Live(str(RECORDING), str(tmp_path / "room.exr"), "sphere_cluster", None,
                 LiveOptions(env_height=H, samples=0, loop=True, method="sh"))
-    rooms = [_room(0.0), _room(180.0)]
+    rooms = [lamp_room(0.0), lamp_room(180.0)]
     cam = _camera(rooms[0])
     maps = _Maps()
     probe = DeviceProbe(cam, 0, maps, DeviceProbeOptions(refresh_s=60.0), height=H)
@@ -223,7 +203,7 @@ def test_the_watch_sees_a_switch_and_not_the_noise():
     """Between brackets the probe compares frames with the picture after the last bracket:
     sensor noise and 20 % lamp flicker are no change (a noisy camera watched 1.5 s brackets
     nothing more); a lamp moved is one (bracketed at once); so is a recapture."""
-    cam = SimulatedCamera(_room(0.0), GEOMETRIES["fisheye-up"].rays(FRAME), fps=30, seed=5,
+    cam = SimulatedCamera(lamp_room(0.0), GEOMETRIES["fisheye-up"].rays(FRAME), fps=30, seed=5,
                           noise=True, flicker=0.2)
     maps = _Maps()
     probe = DeviceProbe(cam, 0, maps, DeviceProbeOptions(refresh_s=60.0), height=H)
@@ -232,7 +212,7 @@ def test_the_watch_sees_a_switch_and_not_the_noise():
     try:
         time.sleep(1.5)
         assert maps.n == 1  # noise and flicker alone: nothing bracketed
-        cam.switch(_room(180.0))
+        cam.switch(lamp_room(180.0))
         assert _wait(lambda: maps.n == 2, 3.0)
         probe.recapture()  # the viewer's button: a map now, rebuilt even if unchanged
         assert _wait(lambda: maps.n == 3, 3.0) and maps.forced == [False, False, True]
@@ -246,7 +226,7 @@ def test_a_probe_camera_that_cannot_bracket_needs_the_fallback_with_the_reason()
     from ar_relight.pipeline.live import Live, LiveOptions
 
     def mac(index):  # OpenCV's AVFOUNDATION backend has no manual exposure
-        return _camera(_room(0.0), backend="AVFOUNDATION")
+        return _camera(lamp_room(0.0), backend="AVFOUNDATION")
 
     cap, why = open_probe_device(4, mac)
     assert cap is None and "AVFOUNDATION backend has no manual exposure" in why
@@ -263,7 +243,7 @@ def test_the_ar_camera_device_has_its_exposure_and_white_balance_locked(monkeypa
 
     def device(backend, **kw):
         def make(spec):
-            opened["cam"] = _camera(_room(0.0), backend=backend, **kw)
+            opened["cam"] = _camera(lamp_room(0.0), backend=backend, **kw)
             return opened["cam"]
         return make
 
@@ -331,7 +311,7 @@ def test_a_manual_rig_confirmed_from_the_page_makes_a_map(tmp_path, recording):
     path, cal = _small_probe_calibration(tmp_path, recording)
     views = parse_rig_views(str(RECORDING))  # the recording's own: 4 yaw steps x 3 rows
     assert len(views) == 12
-    room = _TurnedRoom(cal, _room(0.0, h=128))
+    room = _TurnedRoom(cal, lamp_room(0.0, h=128))
     rig = ManualRig(timeout_s=0.3)
     live = Live(str(RECORDING), "camera:0", "sphere_cluster", None,
                 LiveOptions(env_height=H, samples=0, keep_history=True, loop=True, method="sh",
@@ -370,7 +350,7 @@ def test_a_manual_rig_confirmed_from_the_page_makes_a_map(tmp_path, recording):
     assert seen["waiting"].startswith("waiting ") and "view 1" in seen["waiting"]
     assert len(seen["answers"]) == 12 and "confirmed" in seen["answers"][0]["message"]
     light = live.worker.latest()
-    assert light is not None and _lamp_side(light.env) == "+X"
+    assert light is not None and lamp_side(light.env) == "+X"
     assert light.sequence == "probe camera 0 map 1"
 
 
@@ -470,7 +450,7 @@ def test_the_viewer_serves_the_last_bracket_and_the_probe_state():
 
     from ar_relight.sinks import WebViewer
 
-    cam = _camera(_room(0.0))
+    cam = _camera(lamp_room(0.0))
     v = WebViewer(port=0).start()
     try:
         with pytest.raises(urllib.error.HTTPError) as e:

@@ -28,8 +28,9 @@ MAP_HEIGHT = 64
 SWITCH_EVERY_S = 4.0
 
 
-def _room(azimuth_deg, h=MAP_HEIGHT, lamp=3000.0):
-    """A grey room (0.4) with one lamp (4 deg radius, 45 deg up) at ``azimuth_deg``."""
+def lamp_room(azimuth_deg, h=MAP_HEIGHT, lamp=3000.0):
+    """A grey room (radiance 0.4) with one lamp 4 deg in radius, 45 deg up, at ``azimuth_deg``:
+    7500x the walls, as a bulb is (more stops than 8-bit frames: the bracket must extend)."""
     d = pixel_directions(h)
     env = np.full((h, 2 * h, 3), 0.4, np.float32)
     a, el = np.radians(azimuth_deg), np.radians(45.0)
@@ -38,7 +39,9 @@ def _room(azimuth_deg, h=MAP_HEIGHT, lamp=3000.0):
     return env
 
 
-def _side(env):
+def lamp_side(env):
+    """Which half of the sky holds the light, "+X" or "-X": the lamp carries > 90 % of the
+    sky's power in either room, so a map says it unambiguously."""
     d = pixel_directions(env.shape[0])
     up = d[..., 2] > 0
     return "+X" if env[up & (d[..., 0] > 0)].sum() > env[up & (d[..., 0] < 0)].sum() else "-X"
@@ -58,7 +61,7 @@ def _session(switches, mesh, method):
     from ar_relight.pipeline.probe_device import DeviceProbeOptions
     from ar_relight.world.device import SimulatedCamera
 
-    rooms = {"+X": _room(0.0), "-X": _room(180.0)}
+    rooms = {"+X": lamp_room(0.0), "-X": lamp_room(180.0)}
     cam = SimulatedCamera(rooms["+X"], GEOMETRIES["fisheye-up"].rays(FRAME), fps=30, seed=5,
                           noise=True, flicker=0.2)
     live = Live(str(RECORDING), "camera:0", mesh, None,
@@ -66,7 +69,7 @@ def _session(switches, mesh, method):
                             method=method, device_probe=DeviceProbeOptions(refresh_s=60.0)),
                 open_device=lambda index: cam)
     sides = {}
-    live.worker.on_publish = lambda light: sides.__setitem__(light.version, _side(light.env))
+    live.worker.on_publish = lambda light: sides.__setitem__(light.version, lamp_side(light.env))
     out = {"latency_s": [], "missed": 0}
 
     def user():

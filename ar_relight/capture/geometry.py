@@ -60,6 +60,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ar_relight.capture import fisheye, mirrorball
+from ar_relight.capture.panorama import map_neighbours
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.core.equirect import (
     REC709_LUMINANCE,
@@ -376,25 +377,6 @@ def _add_table(res, name, below, cos, omega, albedo):
                      f"from above = {float(table @ REC709_LUMINANCE):.4g} (luminance)")
 
 
-def _neighbours(height):
-    """(n, n) float64 CSR, n = 2 H^2: 1 for each map pixel's 8-neighbours (wrapping in u, none
-    past the poles), as :func:`fill_from_neighbours` takes them."""
-    import scipy.sparse as sp
-
-    w = 2 * height
-    i, j = np.meshgrid(np.arange(height), np.arange(w), indexing="ij")
-    rows, cols = [], []
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            if di == dj == 0:
-                continue
-            ok = (i + di >= 0) & (i + di < height)
-            rows.append((i * w + j)[ok])
-            cols.append(((i + di) * w + (j + dj) % w)[ok])
-    r = np.concatenate(rows)
-    return sp.csr_matrix((np.ones(r.size), (r, np.concatenate(cols))), shape=(w * height,) * 2)
-
-
 def _fill_operator(holes, exclude):
     """:func:`fill_from_neighbours` as a sparse operator on the map.
 
@@ -413,7 +395,7 @@ def _fill_operator(holes, exclude):
     todo = (holes & ~exclude).ravel()
     done = [np.zeros(0, np.int64)]
     rep = sp.diags(valid.astype(np.float64)).tocsr()  # known pixels in terms of seen ones
-    nbr = _neighbours(h) if todo.any() else None
+    nbr = map_neighbours(h) if todo.any() else None
     while todo.any():
         idx = np.flatnonzero(todo)
         m = nbr[idx] @ sp.diags(valid.astype(np.float64))

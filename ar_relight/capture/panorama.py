@@ -168,8 +168,9 @@ def _view_entries(k, d_world, weight, rot, K, dist, frame_shape, r, view_shape):
     return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
 
-def _neighbours(height):
-    """(n, n) sparse 8-neighbourhood of map pixels: wraps in u, stops at the poles."""
+def map_neighbours(height):
+    """(n, n) float64 CSR, n = 2 H^2: 1 for each map pixel's 8-neighbours (wrapping in u, none
+    past the poles): the holes' fill here and in ``capture.geometry``."""
     import scipy.sparse as sp
 
     w = 2 * height
@@ -191,7 +192,7 @@ def _fill_holes(a, holes, height):
     """Give each hole row the mean of its filled neighbours' rows, growing inwards."""
     import scipy.sparse as sp
 
-    nbr = _neighbours(height)
+    nbr = map_neighbours(height)
     valid = ~holes
     while not valid.all():
         m = nbr[~valid] @ sp.diags(valid.astype(np.float64))
