@@ -266,7 +266,7 @@ def test_the_ar_camera_device_has_its_exposure_and_white_balance_locked(monkeypa
                                                        "white balance not locked"]
 
 
-class _TurnedRoom:
+class TurnedRoom:
     """A probe camera on a rig, simulated as one device (its exposure state carries from
     view to view, as a real camera's does) at rig angles (0, 0) in a room turned the other
     way: at view (yaw, pitch) it sees env(R_view R_0^T d) for its ray d."""
@@ -290,7 +290,7 @@ class _TurnedRoom:
         self.cam.switch(self._turned(self.rig_rotation(yaw_deg, pitch_deg)))
 
 
-def _small_probe_calibration(tmp_path, recording):
+def small_probe_calibration(tmp_path, recording):
     """The bundled probe camera's calibration at a quarter of its size (160x120)."""
     from ar_relight.core.calibration import read_calibration, write_calibration
 
@@ -308,10 +308,10 @@ def test_a_manual_rig_confirmed_from_the_page_makes_a_map(tmp_path, recording):
     control, as POST /api/control runs it) brackets the view; all views make one map."""
     from ar_relight.pipeline.live import Live, LiveOptions
 
-    path, cal = _small_probe_calibration(tmp_path, recording)
+    path, cal = small_probe_calibration(tmp_path, recording)
     views = parse_rig_views(str(RECORDING))  # the recording's own: 4 yaw steps x 3 rows
     assert len(views) == 12
-    room = _TurnedRoom(cal, lamp_room(0.0, h=128))
+    room = TurnedRoom(cal, lamp_room(0.0, h=128))
     rig = ManualRig(timeout_s=0.3)
     live = Live(str(RECORDING), "camera:0", "sphere_cluster", None,
                 LiveOptions(env_height=H, samples=0, keep_history=True, loop=True, method="sh",

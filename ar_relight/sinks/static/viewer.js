@@ -33,7 +33,7 @@
     envmapCaption: $("envmap-caption"), controlError: $("control-error"),
     events: $("events"),
     probeDevice: $("probe-device"), probePrompt: $("probe-prompt"),
-    probeBracket: $("probe-bracket"), probeImage: $("probe-image"),
+    probeBracket: $("probe-bracket"), probeImage: $("probe-image"), probeState: $("probe-state"),
   };
 
   let ws = null;
@@ -153,6 +153,12 @@
     const on = Boolean(d && typeof d === "object");
     el.probeDevice.hidden = !on;
     if (!on) return;
+    // The camera's own trouble (unplugged, a bracket or the rig failing): the lighting's pill
+    // above says only that the last map still stands.
+    const ds = get(d, "status");
+    const trouble = ds === "failing" || ds === "reconnecting";
+    el.probeState.hidden = !trouble;
+    setText(el.probeState, trouble ? `${ds}: ${get(d, "message") || ""}` : "");
     const rig = get(d, "rig");
     const prompt = get(rig, "message");
     el.probePrompt.hidden = !(typeof prompt === "string" && prompt);
