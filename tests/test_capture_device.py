@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ar_relight.capture.device import (
+    MAX_SETTLE_FRAMES,
     Bracketer,
     DeviceError,
     backend_quirks,
@@ -19,10 +20,16 @@ from ar_relight.capture.device import (
     lock_exposure,
     lock_white_balance,
 )
+from ar_relight.capture.geometry import GEOMETRIES
 from ar_relight.capture.merge import merge_bracket
 from ar_relight.capture.response import WELL_EXPOSED
 from ar_relight.core.camera import rig_rotation
-from ar_relight.core.equirect import REC709_LUMINANCE, sample_bilinear
+from ar_relight.core.equirect import (
+    REC709_LUMINANCE,
+    pixel_directions,
+    pixel_solid_angles,
+    sample_bilinear,
+)
 from ar_relight.world import default_states, render_room
 from ar_relight.world.config import PROBE_CAMERA
 from ar_relight.world.device import FakeClock, SimulatedCamera, lens_rays
@@ -61,7 +68,7 @@ def test_lens_taps_equal_the_bilinear_lookup(room, rays):
 
 def test_frames_are_paced_in_real_time_and_cheap(room):
     """320 x 240 at 30 fps on the real clock: read blocks until each frame is due, and a
-    frame costs well under its period (measured 15 ms of 33), so none is dropped."""
+    frame costs well under its period (measured 6-7 ms of 33 with noise), so none is dropped."""
     cam = PROBE_CAMERA.scaled(0.5)
     r = lens_rays(cam.K, cam.dist, cam.width, cam.height, rig_rotation(0, 0), 2)
     sim = SimulatedCamera(room, r, fps=30.0, seed=3)
@@ -80,6 +87,23 @@ def test_frames_are_paced_in_real_time_and_cheap(room):
     # machine.
     assert recs[-1].index - recs[0].index <= len(recs)
     assert sim.get(cv2.CAP_PROP_FRAME_WIDTH) == 320 and sim.get(cv2.CAP_PROP_FPS) == 30
+
+
+@pytest.mark.parametrize("electrons", [0.5, 6.0, 9.9, 12.0, 400.0])
+def test_fast_noise_has_the_sensors_statistics(electrons):
+    """The real-time noise (Poisson quantile table below 10 electrons, its normal limit above,
+    the levels through a bin table) against ``Sensor.expose`` (exact Poisson, rounding the
+    response): 230k samples each, so the means agree to ~4 sd / sqrt(230k) = 0.03 levels and
+    the spreads to 1 %; measured <= 0.006 levels and 0.6 % (either side of the switch)."""
+    s = PROBE_CAMERA.sensor
+    x = electrons / s.full_well_e
+    flat = np.tile(np.array([0.0, 0.0, 1.0]), (120, 160, 1))
+    sim = SimulatedCamera(np.full((8, 16, 3), x, np.float32), flat, seed=1)
+    a = np.concatenate([sim._expose(np.full((120, 160, 3), x, np.float32), 1.0)
+                        for _ in range(4)]).astype(float)
+    b = s.expose(np.full((480, 160, 3), x), 1.0, np.random.default_rng(2)).astype(float)
+    assert a.mean() == pytest.approx(b.mean(), abs=0.03)
+    assert a.std() == pytest.approx(b.std(), rel=0.02)
 
 
 def test_switch_changes_the_light_at_once(room, rays):
@@ -314,3 +338,134 @@ def test_cli_calibrate_response_without_a_camera(tmp_path):
                         "99", "--out", str(out)], capture_output=True, text=True, timeout=60)
     one_line_error(r, "camera 99")
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+# --- settling where the mean level barely moves -----------------------------------------------
+
+FISHEYE = (120, 160)  # the live probe's frames, rows x columns
+
+
+def _lamp_room(walls, lamp, h=64):
+    """A uniform room of radiance ``walls`` with one lamp 4 degrees in radius at 45 degrees
+    elevation (azimuth 0) of radiance ``lamp``; the lamp's direction."""
+    d = pixel_directions(h)
+    env = np.full((h, 2 * h, 3), walls, np.float32)
+    to = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4)])
+    env[(d @ to) > np.cos(np.radians(4.0))] = lamp
+    return env, to
+
+
+# A grey room and a bulb 7500x its walls (the live probe's test room); the same bulb in a
+# room 100x darker (the short exposures see only the lamp above black, the walls never leave
+# the toe); a bright room whose walls clip at the first exposure (mostly clipped view).
+SCENES = {"lamp": (0.4, 3000.0), "dark": (0.004, 3000.0), "clipped": (60.0, 3e4)}
+
+
+def _fisheye_camera(scene, seed, backend="V4L2"):
+    env, to = _lamp_room(*SCENES[scene])
+    rays = GEOMETRIES["fisheye-up"].rays(FISHEYE)
+    clock = FakeClock()
+    sim = SimulatedCamera(env, rays, clock=clock, seed=seed, backend=backend)
+    return sim, clock, np.isfinite(rays[..., 0]), to
+
+
+def _checked_takes(b, sim):
+    """Wrap ``b.take`` so every frame it returns is checked against the device's records:
+    the list of (read-back time, the returned frames' true exposures, info)."""
+    seen, take = [], b.take
+
+    def checked(t, source=None):
+        frame, info = take(t, source)
+        recs = list(sim.records)[-info["averaged"]:]
+        seen.append((info["t_s"], [r.exposure_s for r in recs], info))
+        return frame, info
+
+    b.take = checked
+    return seen
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_no_take_returns_a_frame_of_another_exposure(scene, seed):
+    """Brackets, and 2-stop walks down to the shortest exposure and back, in scenes where a
+    frame's mean level barely moves with its exposure: every frame a take calls settled was
+    exposed at the time it reports (the device's own record), and an exposure that never
+    showed is not in the bracket. (Before: 145 of 216 takes in these scenes returned the
+    previous exposure's frame.)"""
+    sim, clock, mask, _ = _fisheye_camera(scene, seed, "DSHOW" if seed == 2 else "V4L2")
+    b = Bracketer(sim, WHERE, clock=clock, mask=mask)
+    seen = _checked_takes(b, sim)
+    brackets = [b.bracket() for _ in range(3)]
+    t = b._cur_t
+    while t > b.t_min * 1.01:  # down to the shortest (the lamp alone above black), back up
+        t = b.take(t / 4)[1]["t_s"]
+    for _ in range(3):
+        t = b.take(t * 4)[1]["t_s"]
+    wrong = [(t, got) for t, got, info in seen if info["settled"] and
+             any(g != pytest.approx(t, rel=1e-9) for g in got)]
+    assert wrong == [], wrong
+    assert b.exposure_s == pytest.approx(t)
+    for db in brackets:
+        assert not any(db.unsettled)
+        assert set(db.bracket.times).isdisjoint(db.left_out_s)
+    judged = [info for _, _, info in seen if info["verdict"] != "unchanged"]
+    assert len(judged) >= 6  # exposures changed and judged
+    # Judged by the frames where any sample can tell (the rest waited the full count).
+    by_frames = [i for i in judged if i["judged"]]
+    assert all(i["settle"] <= 4 for i in by_frames)
+    assert all(i["settle"] == MAX_SETTLE_FRAMES for i in judged if not i["judged"])
+
+
+@pytest.mark.parametrize("scene", ["lamp", "dark"])
+def test_brackets_of_an_unchanged_room_give_one_lamp_power(scene):
+    """Four brackets of one unchanged room, each merged and mapped as the live probe does:
+    the lamp's power (luminance x solid angle within 12 degrees of it) is one number to
+    within 10 % (noise and 20 % flicker averaged over 3 frames move it ~1 %; a stale frame
+    taken for an exposure 4x off moves it 4x). Measured spread <= 1.3 %."""
+    sim, clock, mask, to = _fisheye_camera(scene, 4)
+    b = Bracketer(sim, WHERE, clock=clock, mask=mask)
+    h = 32
+    near = (pixel_directions(h) @ to) > np.cos(np.radians(12.0))
+    omega = pixel_solid_angles(h)
+    powers = []
+    for _ in range(4):
+        db = b.bracket()
+        m = merge_bracket(db.bracket.frames, db.bracket.times, true_table(sim))
+        lower = m.clipped.max(axis=2) > 0
+        env = GEOMETRIES["fisheye-up"].to_envmap(m.radiance, lower, h).env
+        powers.append(float(((env @ REC709_LUMINANCE) * omega)[near].sum()))
+    truth = float(((_lamp_room(*SCENES[scene])[0] @ REC709_LUMINANCE) *
+                   pixel_solid_angles(64))[(pixel_directions(64) @ to) >
+                                           np.cos(np.radians(12.0))].sum())
+    assert max(powers) / min(powers) - 1 < 0.10, powers
+    # And it is the lamp's: the map's resampling and the lens blur keep power to a few %.
+    assert np.median(powers) == pytest.approx(truth, rel=0.1)
+
+
+def test_an_exposure_no_pixel_can_tell_waits_the_full_count(room, rays):
+    """A view black at both exposures: no frame can say when the new exposure came, so the
+    take waits MAX_SETTLE_FRAMES frames (twice the longest UVC latency) and says so."""
+    sim, clock = camera(room * 1e-6, rays, seed=8)
+    b = Bracketer(sim, WHERE, clock=clock)
+    _, info = b.take(0.005)
+    assert info["settled"] and not info["judged"] and info["verdict"] == "unknown"
+    assert info["settle"] == MAX_SETTLE_FRAMES
+    assert all(r.exposure_s == pytest.approx(info["t_s"]) for r in
+               list(sim.records)[-info["averaged"]:])
+
+
+def test_read_and_exposure_are_the_cameras_current_state(room, rays):
+    sim, clock = camera(room, rays, seed=9, flicker=0.0)
+    b = Bracketer(sim, WHERE, clock=clock)
+    _, info = b.take(0.04)
+    assert b.exposure_s == info["t_s"] == pytest.approx(0.04)
+    n = len(sim.records)
+    frame = b.read()
+    assert len(sim.records) == n + 1  # one frame, no settling
+    assert frame.shape == (CAM.height, CAM.width, 3) and frame.dtype == np.uint8
+    assert sim.records[-1].exposure_s == pytest.approx(0.04)
+    # RGB: the device's BGR frame reversed (a red-only scene reads in channel 0).
+    red = room.copy()
+    red[..., 1:] = 0
+    sim.switch(red)
+    assert b.read()[..., 0].mean() > 10 * b.read()[..., 2].mean()

@@ -26,16 +26,26 @@ Backend quirks (:func:`backend_quirks`, from ``cap.getBackendName()``):
 - anything else (``AVFOUNDATION``, ``GSTREAMER``, ...): no manual exposure through OpenCV.
 
 Settling (:meth:`Bracketer.take`): a camera applies a new exposure a few frames after the
-driver accepted it, so the frames after a change are judged, not counted: each frame's
-mean level (every 4th pixel) is compared with a *prediction* — the nearest exposure already
-taken, scaled by the time ratio through the inverse response and clipped at full well — and
-with the *stale* hypothesis (the last exposure's frame). The first frame that has moved from
-the stale level by 0.5..2.5 of the predicted move in ln(1 + level) (0.67..1.5 with the
-response known) is the new exposure's. Pixels the source cannot predict (clipped or black
-there, predicted into the curve's toe or clip) are left out. A frame that moved otherwise
-after :data:`MAX_SETTLE_FRAMES` means the light changed: the bracket starts again from it.
-At most :data:`MAX_SETTLE_FRAMES` frames are dropped; beyond, the take is flagged, and two
-such takes in a row mean the auto exposure stayed on (one-line :class:`DeviceError`).
+driver accepted it, so the frames after a change are judged, not counted, pixel by pixel
+(every channel of up to 20k pixels): for each, the *stale* band (its level in the last
+exposure's frame, +- two frames' noise, and flicker where that exposure is flicker-unsafe)
+and the *predicted* interval at the new time (from the last frame and from the nearest
+exposure taken, scaled by the time ratio through the inverse response with the curve's
+uncertainty, a level within the noise of black or of clipping being only a bound). A
+sample whose predicted interval lies outside its stale band *must* move; one whose interval
+only reaches beyond it (a clipped pixel going shorter, a black one going longer) *may*.
+With enough samples that must move, a frame is the new exposure's when most of them moved
+into their interval, stale when most stayed, and otherwise the light changed; with only
+samples that may move, it is the new exposure's when clipped or black ones left full scale
+or black (a stale frame moves none), or enough mid-level ones moved as predicted. The mean
+level is not the test: a small lamp or a mostly clipped view moves it by less than the
+noise. When no sample can tell (the view black or clipped at both exposures)
+:data:`MAX_SETTLE_FRAMES` frames are dropped, twice the longest UVC latency (1-4 frames),
+and the take says it was counted (``judged`` False). A frame that moved otherwise after
+:data:`MAX_SETTLE_FRAMES` means the light changed: the bracket starts again from it. An
+exposure whose frames still show the one before is left out of the bracket (said in its
+log), and two such takes in a row mean the auto exposure stayed on (one-line
+:class:`DeviceError`).
 
 Mains flicker (:func:`flicker_safe`, :func:`flicker_frames`): lamps on AC flicker at twice
 the mains frequency. An exposure of a whole number of half periods integrates whole cycles
@@ -92,17 +102,30 @@ MAX_EXPOSURE_S = 0.5
 #: must reach the merge's full-weight level.
 DARK_PERCENTILE = 1.0
 DARK_TARGET = 16
-_SUB = 4              # settle test on every 4th pixel per side (1/16 of the frame)
-_NO_CHANGE_LEVELS = 3.0
 _MAX_PASSES = 3  # bracket passes when the light changes under it
-# A frame shows the new exposure when its mean level has moved from the stale frame's, in
-# ln(1 + level), by this share of the predicted move. A stale frame moves by noise and
-# flicker only (|move| <= 0.2 at 20 % flicker), a 2-stop change by >= 0.6 through any
-# gamma <= 2.2. With the response known the prediction holds to flicker and noise (window
-# 0.67..1.5); with the default gamma curve a camera's linear toe (black level) can double
-# the move in dark frames and a soft shoulder halve it (0.5..2.5).
-_SETTLE_WINDOW = (0.5, 2.5)
-_SETTLE_WINDOW_KNOWN = (0.67, 1.5)
+# The settle test (see the module's description). One frame's temporal noise stays within
+# this many levels of its expectation: an 8-bit webcam's is 1-1.5 levels rms (the stand-in
+# probe's at most 1.5), so a frame pair differs by at most twice this but in ~1 % of samples.
+_NOISE_LEVELS = 3
+# A single frame's flickering light at most this factor from its mean (20 % mains flicker
+# reads 0.8..1.2 of the mean), allowed for at flicker-unsafe exposures.
+_FLICKER_BOUND = 1.3
+# What a level at one exposure says of the level at another: the ln-move of linear
+# exposure through the settle curve is ln(ratio) times an exponent in this range. Unknown
+# curve (a gamma 2.2 assumed): a camera's linear toe doubles the move in dark frames (to
+# 2.05x measured on the stand-in probe at level 5), a soft shoulder halves it; known curve:
+# flicker and the curve's fit.
+_CURVE_EXPONENTS = (0.5, 2.5)
+_CURVE_EXPONENTS_KNOWN = (0.8, 1.25)
+# Samples (pixel-channels) a verdict needs: a 4-degree lamp in a 120-row fisheye covers
+# ~20 pixels, 60 samples.
+_MIN_SAMPLES = 16
+# Samples whose move can only be one-sided (the stale level clipped or black, or a
+# prediction too wide) from mid levels: noise crosses the band in ~1 % of them, so they
+# tell a new exposure only when more than this share moved.
+_MID_SHARE = 0.03
+# Pixels judged at most (every k-th row and column above): the test runs on every frame.
+_JUDGED_PIXELS = 20_000
 _FLICKER_FLOOR_S = 0.01
 
 
@@ -288,11 +311,13 @@ class DeviceBracket:
         allowed (range or budget).
     settle_frames : frames dropped before each exposure showed, in ``bracket.times`` order.
     averaged : frames averaged per exposure (flicker), same order.
-    unsettled : exposures whose frames never matched the prediction (flagged, same order).
+    unsettled : exposures whose frames never matched the prediction, same order: always
+        False, such exposures are left out (``left_out_s``, said in ``log``).
     elapsed_s : wall time of the bracket.
     budget_hit : the budget stopped an extension (``clipped`` or ``dark`` then says which;
         with ``clipped`` and not ``budget_hit``, the camera's shortest exposure was reached).
     log : one sentence per decision.
+    left_out_s : exposures (seconds, read back) whose frames never showed them, left out.
     """
 
     bracket: object
@@ -304,6 +329,7 @@ class DeviceBracket:
     elapsed_s: float
     budget_hit: bool = False
     log: list = field(default_factory=list)
+    left_out_s: list = field(default_factory=list)
 
 
 class Bracketer:
@@ -401,69 +427,148 @@ class Bracketer:
             out[..., c] = np.interp(x[..., c], col, np.arange(256.0))
         return np.where(x >= self._table[255], 255.0, out)
 
-    def _took_effect(self, frame, t, source, stale):
-        """Whether ``frame`` shows exposure ``t`` (see the module's description). ``source``
-        (frame, time): the prediction's; ``stale``: the previous exposure's frame."""
-        src, t_src = source
-        z_src = src[::_SUB, ::_SUB].astype(np.int64)
-        ratio = t / t_src
-        pred = self._forward(self._table[z_src, np.arange(3)] * ratio)
-        # Judged where the prediction is trustworthy: the source neither clipped nor black,
-        # the predicted level on the curve's well-known part (not its toe, not clipped).
-        keep = (z_src > 2) & (z_src < CLIP_LEVEL) & (pred >= 8) & (pred <= 250)
-        if keep.mean() < 0.01:
-            keep = np.ones(z_src.shape, bool)
-        obs = frame[::_SUB, ::_SUB][keep].mean()
-        m_pred = pred[keep].mean()
-        m_stale = stale[::_SUB, ::_SUB][keep].mean()
-        levels = (obs, m_pred, m_stale)
-        if abs(m_pred - m_stale) < _NO_CHANGE_LEVELS:
-            return True, levels  # no visible change: the readback decides
-        d_pred = np.log1p(m_pred) - np.log1p(m_stale)
-        share = (np.log1p(obs) - np.log1p(m_stale)) / d_pred
-        lo, hi = _SETTLE_WINDOW_KNOWN if self._known else _SETTLE_WINDOW
-        return bool(lo <= share <= hi), levels
+    def _sub(self, frame):
+        h, w = frame.shape[:2]
+        k = max(1, int(np.ceil(np.sqrt(h * w / _JUDGED_PIXELS))))
+        return frame[::k, ::k].reshape(-1, 3)
+
+    def _interval(self, z, ratio, flicker):
+        """Level interval (lo, hi) of a frame ``ratio`` times as long as the one that read
+        ``z`` ((N, 3) uint8), each bound :data:`_NOISE_LEVELS` wide for both frames' noise:
+        a level within the noise of black says only an upper bound, one within the noise of
+        clipping only a lower bound; ``flicker`` widens for a single flicker-unsafe frame."""
+        n, ch = _NOISE_LEVELS, np.arange(3)
+        z = z.astype(np.int64)
+        x_lo = np.where(z - n <= 0, 0.0, self._table[np.clip(z - n, 0, 255), ch])
+        x_hi = np.where(z + n >= CLIP_LEVEL, np.inf, self._table[np.clip(z + n, 0, 255), ch])
+        a0, a1 = _CURVE_EXPONENTS_KNOWN if self._known else _CURVE_EXPONENTS
+        if ratio < 1:
+            a0, a1 = a1, a0
+        f = _FLICKER_BOUND if flicker else 1.0
+        with np.errstate(invalid="ignore"):  # inf * ratio stays inf
+            lo, hi = x_lo * ratio ** a0 / f, x_hi * ratio ** a1 * f
+        return self._forward(lo) - n, self._forward(hi) + n
+
+    def _settle_plan(self, t, source):
+        """What the frames after a change to ``t`` must show (see the module's description):
+        the samples that can tell the stale exposure (:attr:`_last`) from ``t``, their stale
+        band and the direction the new exposure moves them. None: ``t`` is the stale
+        frame's exposure (nothing to wait for)."""
+        stale, t_stale = self._last
+        if t == t_stale:
+            return None
+        z_s = self._sub(stale)
+        unsafe = not is_flicker_safe(t, self.mains_hz)
+        b_lo, b_hi = self._interval(z_s, 1.0, not is_flicker_safe(t_stale, self.mains_hz))
+        p_lo, p_hi = self._interval(z_s, t / t_stale, unsafe)
+        if source is not None and source[1] != t_stale:
+            q_lo, q_hi = self._interval(self._sub(source[0]), t / source[1], unsafe)
+            lo, hi = np.maximum(p_lo, q_lo), np.minimum(p_hi, q_hi)
+            ok = lo <= hi  # the two predictions agree; else the source's (nearer) alone
+            p_lo, p_hi = np.where(ok, lo, q_lo), np.where(ok, hi, q_hi)
+        must = (p_lo > b_hi) | (p_hi < b_lo)
+        # A sample tells when the new exposure may put it a frame's noise beyond the band.
+        tell = (p_hi > b_hi + _NOISE_LEVELS) | (p_lo < b_lo - _NOISE_LEVELS)
+        z = z_s[tell]
+        ext = (z >= CLIP_LEVEL) | (z <= 2 * _NOISE_LEVELS)
+        return {"index": np.flatnonzero(tell), "b": (b_lo[tell], b_hi[tell]),
+                "p": (p_lo[tell], p_hi[tell]), "must": must[tell], "ext": ext,
+                "pred": 0.5 * np.clip(p_lo[tell] + p_hi[tell], 0, 510),
+                "stale": float(z.mean()) if z.size else float(z_s.mean())}
+
+    def _verdict(self, frame, plan):
+        """"new" (``frame`` shows the plan's exposure), "stale" (it shows the one before),
+        "other" (neither: the light changed) or "unknown" (no sample can tell), and the mean
+        levels (observed, predicted, stale) of the samples that could."""
+        if not plan["index"].size:
+            return "unknown", (float(frame.mean()), plan["stale"], plan["stale"])
+        f = self._sub(frame).reshape(-1)[plan["index"]]
+        inside = (f >= plan["b"][0]) & (f <= plan["b"][1])
+        moved = ~inside & (f >= plan["p"][0]) & (f <= plan["p"][1])  # as predicted
+        wrong = ~inside & ~moved
+        levels = (float(f.mean()), float(plan["pred"].mean()), plan["stale"])
+        must = plan["must"]
+        n_must = int(must.sum())
+        if n_must >= _MIN_SAMPLES:  # samples the new exposure must move decide
+            if moved[must].sum() * 2 > n_must:
+                return "new", levels
+            if inside[must].sum() * 2 > n_must:
+                return "stale", levels
+            return "other", levels
+        # Only one-sided evidence: a clipped sample leaving full scale, a black one leaving
+        # black, or many mid-level ones moving the way the new exposure may move them.
+        # A stale frame moves none of the first two, and few of the last.
+        mid = ~plan["ext"] & ~must
+        n_moved, n_wrong = int(moved.sum()), int(wrong.sum())
+        if n_wrong > max(_MIN_SAMPLES, _MID_SHARE * f.size) and n_wrong > n_moved:
+            return "other", levels
+        if n_wrong * 4 <= n_moved and (int((moved & ~mid).sum()) >= _MIN_SAMPLES or int(
+                (moved & mid).sum()) >= max(_MIN_SAMPLES, _MID_SHARE * int(mid.sum()))):
+            return "new", levels
+        return "unknown", levels
 
     # --- one exposure ---------------------------------------------------------------------
+    @property
+    def exposure_s(self):
+        """The exposure the camera was last set to, seconds as the driver read it back."""
+        return self._cur_t
+
+    def read(self):
+        """One frame at the current exposure as it comes (no settling, no averaging):
+        (H, W, 3) uint8 RGB. Raises DeviceError when the camera stopped delivering."""
+        return self._read()
+
     def take(self, t_s, source=None):
         """Set exposure ``t_s`` (clamped to the range) and return its frame.
 
-        Frames are dropped until the new exposure shows (readback, then brightness; at most
-        :data:`MAX_SETTLE_FRAMES`); a flicker-unsafe time averages :func:`flicker_frames`
-        frames.
+        Frames are dropped until one shows the new exposure (judged on the samples that
+        can tell it from the last, see the module's description); when none can (the view
+        black or clipped at both exposures) :data:`MAX_SETTLE_FRAMES` frames are dropped,
+        more than any UVC camera's latency. A flicker-unsafe time averages
+        :func:`flicker_frames` frames.
 
         Parameters
         ----------
-        source : (frame RGB uint8, time) to predict from; default the last frame taken.
+        source : (frame RGB uint8, time) to predict from besides the last frame taken.
 
         Returns
         -------
         frame : (H, W, 3) uint8 RGB.
-        info : dict with ``t_s`` (read back), ``settle`` (frames dropped), ``settled``,
-            ``averaged``, ``levels`` (observed, predicted, stale mean levels).
+        info : dict with ``t_s`` (read back), ``settle`` (frames dropped), ``settled``
+            (the frame has exposure ``t_s``), ``judged`` (settled as the frames showed, not
+            by count), ``verdict`` (the last frame's: "new", "unchanged", "unknown",
+            "stale" or "other"), ``averaged``, ``levels`` (observed, predicted, stale mean
+            levels of the samples judged).
         """
         t = lock_exposure(self.cap, self._clamp(t_s), self.where, self.quirks, mode=False)
-        stale = self._last[0]
-        source = source or self._last
-        dropped, settled, levels = 0, False, None
+        plan = self._settle_plan(t, source)
+        verdict, levels = "unchanged", None
         for dropped in range(MAX_SETTLE_FRAMES + 1):
             frame = self._read()
-            settled, levels = self._took_effect(frame, t, source, stale)
-            log.debug("%s %.4g ms, frame %d after the change: %s %s", self.where, t * 1e3,
-                      dropped, settled, levels)
-            if settled:
+            if plan is None:
                 break
+            verdict, levels = self._verdict(frame, plan)
+            log.debug("%s %.4g ms, frame %d after the change: %s %s", self.where, t * 1e3,
+                      dropped, verdict, levels)
+            if verdict == "new":
+                break
+        if levels is None:
+            levels = (float(frame.mean()),) * 3
+        settled = verdict in ("new", "unchanged", "unknown")
         k = 1 if is_flicker_safe(t, self.mains_hz) else self.average_k
-        if k > 1 and settled:
+        if k > 1 and verdict != "stale":
             acc = frame.astype(np.float32)
             for _ in range(k - 1):
                 acc += self._read()
             frame = np.clip(np.rint(acc / k), 0, 255).astype(np.uint8)
-        self._cur_t, self._last = t, (frame, t)
-        if settled:
+        self._cur_t = t
+        if verdict != "stale":  # "other": 8 frames on, the exposure is t, the light new
+            self._last = (frame, t)
+        if verdict == "new":
             self._expected_settle = max(self._expected_settle - 1, dropped, 1)
         return frame, {"t_s": t, "settle": int(dropped), "settled": bool(settled),
-                       "averaged": k if settled else 1,
+                       "judged": verdict in ("new", "unchanged"), "verdict": verdict,
+                       "averaged": k if verdict != "stale" else 1,
                        "levels": tuple(round(float(v), 1) for v in levels)}
 
     # --- the adaptive bracket ---------------------------------------------------------------
@@ -577,7 +682,7 @@ class Bracketer:
             When two exposures in a row never show in the frames (auto exposure stays on).
         """
         t0 = self.clock()
-        notes, taken = [], {}
+        notes, taken, left_out = [], {}, []
         misses = 0
 
         def grab(t, source):
@@ -586,7 +691,7 @@ class Bracketer:
             t_back = info["t_s"]
             if not info["settled"]:
                 obs, pred, stale = info["levels"]
-                if abs(obs - stale) > _SETTLE_WINDOW[0] * abs(pred - stale):
+                if info["verdict"] == "other":
                     # The frames changed, but not as the exposure says: the light changed.
                     # The frames before are another scene's: start again from this one.
                     notes.append(f"{t_back * 1e3:.3g} ms: the scene changed during the "
@@ -599,34 +704,54 @@ class Bracketer:
                     info = dict(info, settled=True)
                 else:
                     misses += 1
+                    left_out.append(t_back)
                     notes.append(f"{t_back * 1e3:.3g} ms: frames did not follow the "
                                  f"exposure within {MAX_SETTLE_FRAMES} frames (mean level "
-                                 f"{obs:.0f}, expected {pred:.0f}, previous {stale:.0f})")
-                if misses >= 2:
-                    raise DeviceError(self.where, "auto exposure stays on: the driver "
-                                                  "accepted manual exposure but two "
-                                                  "exposures in a row did not change the "
-                                                  f"frames (last: {t_back * 1e3:.3g} ms, "
-                                                  f"mean level {obs:.0f}, expected "
-                                                  f"{pred:.0f}); turn auto exposure off in "
-                                                  "the camera's own controls")
+                                 f"{obs:.0f}, expected {pred:.0f}, previous {stale:.0f}); "
+                                 "left out of the bracket, restarted from this exposure")
+                    if misses >= 2:
+                        raise DeviceError(self.where, "auto exposure stays on: the driver "
+                                                      "accepted manual exposure but two "
+                                                      "exposures in a row did not change "
+                                                      f"the frames (last: {t_back * 1e3:.3g}"
+                                                      f" ms, mean level {obs:.0f}, expected "
+                                                      f"{pred:.0f}); turn auto exposure off "
+                                                      "in the camera's own controls")
+                    # 8 frames on, a camera with auto exposure off shows t: the light
+                    # changed as much as the exposure did (a lamp off while it settled).
+                    # Start again from t; a camera stuck in auto exposure misses again.
+                    self._last = (frame, t_back)
+                    taken.clear()
+                    restarted[0] = True
+                    return t_back
             else:
-                misses = 0
+                if info["verdict"] == "new":
+                    misses = 0
+                if not info["judged"]:
+                    notes.append(f"{t_back * 1e3:.3g} ms: no pixel tells it from the exposure "
+                                 f"before (black or clipped at both): taken "
+                                 f"{MAX_SETTLE_FRAMES} frames after the change")
             taken[t_back] = (frame, info)
             return t_back
 
+        def start():  # the frame the camera is at (again, once, if it is not what it says)
+            while not taken:
+                grab(self._cur_t, None)
+
         restarted = [False]  # set by grab when the light changed under the bracket
-        grab(self._cur_t, None)
+        start()
         clipped = dark = budget_hit = False
         for _ in range(_MAX_PASSES):
             restarted[0] = False
+            start()
             clipped, dark, budget_hit = self._extend(taken, grab, t0, notes,
                                                      lambda: restarted[0])
             if not restarted[0] and not self._inconsistent(taken, notes):
                 break
             if not restarted[0]:  # start again from the frame the camera is at now
                 taken.clear()
-                grab(self._cur_t, None)
+                start()
+        start()
         times = sorted(taken)
         frames = [taken[t][0] for t in times]
         infos = [taken[t][1] for t in times]
@@ -638,7 +763,8 @@ class Bracketer:
                         "frames")
         return DeviceBracket(b, clipped, dark, [i["settle"] for i in infos],
                              [i["averaged"] for i in infos],
-                             [not i["settled"] for i in infos], elapsed, budget_hit, notes)
+                             [not i["settled"] for i in infos], elapsed, budget_hit, notes,
+                             left_out)
 
 
 # Percent of the pixels clipped in a calibration's longest exposure: the solver's scale is

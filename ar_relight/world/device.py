@@ -35,6 +35,7 @@ exposure, mode), the truth tests compare a capture against.
 """
 
 import collections
+import functools
 import time
 from dataclasses import dataclass
 
@@ -47,7 +48,11 @@ from ar_relight.core.validate import check_array
 
 BACKENDS = ("V4L2", "DSHOW", "MSMF", "AVFOUNDATION")
 _V4L2_UNIT_S = 1e-4
-_POISSON_BELOW = 30.0
+# Shot noise is drawn exactly (Poisson, by a table of its inverse distribution) below this
+# mean and as its normal limit above (skew 1/sqrt(mean) <= 0.32 there).
+_POISSON_BELOW = 10.0
+_POISSON_MEANS = 32   # table rows per electron of mean (each row a bin's centre)
+_POISSON_U = 4096     # table columns: the uniform variate in steps of 1/4096
 _AUTO_TARGET = 0.18  # mean linear exposure (of full well) the simulated auto exposure aims at
 
 
@@ -126,6 +131,31 @@ def _bilinear_taps(h, rays, valid):
     return idx, (wt * valid[:, None]).astype(np.float32)
 
 
+@functools.cache
+def _poisson_table():
+    """(rows, _POISSON_U) uint8: the Poisson quantile of u = (j + 1/2) / _POISSON_U at mean
+    (i + 1/2) / _POISSON_MEANS, for means below :data:`_POISSON_BELOW`."""
+    lam = (np.arange(int(_POISSON_BELOW * _POISSON_MEANS)) + 0.5) / _POISSON_MEANS
+    k = np.arange(64)
+    log_pmf = k[None, :] * np.log(lam[:, None]) - lam[:, None] - np.cumsum(
+        np.log(np.maximum(k, 1)))[None, :]
+    cdf = np.cumsum(np.exp(log_pmf), axis=1)
+    u = (np.arange(_POISSON_U) + 0.5) / _POISSON_U
+    return np.stack([np.searchsorted(c, u) for c in cdf]).astype(np.uint8)
+
+
+def _level_lut(thresholds):
+    """Per channel, the level at the lower edge of each of B bins over [0, 1] of linear
+    exposure, B a power of two finer than the closest thresholds, so a bin holds at most
+    one: level = lut[bin] + (x >= threshold[lut[bin]]) is the threshold search's answer."""
+    gap = float(np.diff(thresholds, axis=1).min())
+    bins = 1 << int(np.clip(np.ceil(np.log2(2.0 / max(gap, 1e-9))), 12, 22))
+    edges = np.arange(bins + 1, dtype=np.float64) / bins
+    lut = np.stack([np.searchsorted(th, edges, side="right") for th in thresholds])
+    padded = np.concatenate([thresholds, np.full((3, 1), np.inf, np.float32)], axis=1)
+    return bins, lut.astype(np.uint8), np.ascontiguousarray(padded)
+
+
 def _luminance(img):
     return img @ REC709_LUMINANCE.astype(img.dtype)
 
@@ -194,6 +224,7 @@ class SimulatedCamera:
         y = (np.arange(255, dtype=np.float64)[:, None] + 0.5) / 255.0
         self._thresholds = np.ascontiguousarray(
             sensor.response.inverse(np.repeat(y, 3, axis=1)).T.astype(np.float32))
+        self._bins, self._lut, self._padded = _level_lut(self._thresholds)
         self.records = collections.deque(maxlen=4096)
         self.last = None
 
@@ -269,23 +300,29 @@ class SimulatedCamera:
 
     def _expose(self, rad, t):
         """The sensor's frame (``world.sensor.Sensor.expose``'s model), fast enough for real
-        time: shot noise Poisson below :data:`_POISSON_BELOW` electrons and its normal limit
-        above (skew <= 0.2 there), read noise normal, then the response quantised by
-        thresholds: level z where f(x) crosses (z - 1/2) / 255, exactly Sensor's rounding."""
+        time, in float32: shot noise Poisson below :data:`_POISSON_BELOW` electrons (a
+        table of its quantiles) and its normal limit above, read noise normal, then the
+        response quantised by thresholds: level z where f(x) crosses (z - 1/2) / 255,
+        exactly Sensor's rounding (found through a table of bins holding at most one)."""
         fw = self.sensor.full_well_e
         mean = np.clip(rad * np.float32(t * fw), 0.0, np.float32(2.0 * fw))
         e = mean
         if self.noise:
             rng, rn = self._noise_rng, np.float32(self.sensor.read_noise_e)
-            e = mean + np.sqrt(mean + rn * rn) * rng.standard_normal(mean.shape, np.float32)
+            z = rng.standard_normal(mean.shape, np.float32)
+            e = mean + np.sqrt(mean + rn * rn) * z
             low = mean < _POISSON_BELOW
             if low.any():
-                e[low] = rng.poisson(mean[low]) + rn * rng.standard_normal(int(low.sum()),
-                                                                          np.float32)
-        x = e / np.float32(fw)
+                m = mean[low]
+                row = (m * _POISSON_MEANS).astype(np.int32)
+                col = (rng.random(m.size, np.float32) * _POISSON_U).astype(np.int32)
+                e[low] = _poisson_table()[row, np.minimum(col, _POISSON_U - 1)] + rn * z[low]
+        x = e * np.float32(1.0 / fw)
+        idx = np.clip(x * np.float32(self._bins), 0, self._bins).astype(np.int32)
         out = np.empty(x.shape, np.uint8)
         for c in range(3):
-            out[..., c] = np.searchsorted(self._thresholds[c], x[..., c], side="right")
+            zc = self._lut[c][idx[..., c]]
+            out[..., c] = zc + (x[..., c] >= self._padded[c][zc])
         return out
 
     # --- cv2.VideoCapture's interface -----------------------------------------------------
