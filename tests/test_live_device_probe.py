@@ -135,18 +135,19 @@ def _thread_cpu_s(thread):
 
 def test_bracketing_drops_no_ar_frame(tmp_path):
     """A live session (the recording's 30 fps video) with a probe camera beside it, in
-    alternating 1 s windows: the probe bracketing back to back (the room's lamp moved every
-    0.25 s) or watching its picture. The AR mailbox drops frames only when the video loop is
-    late (the two cores are shared with the lighting, the decoder and other programs), so
-    both kinds of window drop some; bracketing must not drop more than chance gives."""
+    alternating 1 s windows: the probe bracketing back to back (a recapture asked for all
+    the time; a lamp moved instead would have its brackets taken again, as they should be,
+    when it moves while they are taken) or watching its picture. The AR mailbox drops frames
+    only when the video loop is late (the two cores are shared with the lighting, the decoder
+    and other programs), so both kinds of window drop some; bracketing must not drop more
+    than chance gives."""
     from ar_relight.envmap import write_envmap
     from ar_relight.pipeline.live import Live, LiveOptions
 
     write_envmap(tmp_path / "room.exr", lamp_room(0.0))
     live = Live(str(RECORDING), str(tmp_path / "room.exr"), "sphere_cluster", None,
                 LiveOptions(env_height=H, samples=0, loop=True, method="sh"))
-    rooms = [lamp_room(0.0), lamp_room(180.0)]
-    cam = _camera(rooms[0])
+    cam = _camera(lamp_room(0.0))
     maps = _Maps()
     probe = DeviceProbe(cam, 0, maps, DeviceProbeOptions(refresh_s=60.0), height=H)
     probe.initial()
@@ -160,15 +161,13 @@ def test_bracketing_drops_no_ar_frame(tmp_path):
                 return
             for k in range(8):
                 on = k % 2 == 1
-                if not on:  # from when the last bracket begun while the light moved is done
-                    _quiet(maps, 0.7, 5.0)
+                if not on:  # from when the last bracket begun is done (0.62-0.70 s here)
+                    _quiet(maps, 1.0, 5.0)
                 d0, f0, m0 = live.slot.dropped, live.frames_done, maps.n
                 c0, t_end = _thread_cpu_s(probe._thread), time.perf_counter() + WINDOW_S
-                shown = 0
                 while time.perf_counter() < t_end:
-                    if on and int(time.perf_counter() / 0.25) % 2 != shown:
-                        shown = 1 - shown
-                        cam.switch(rooms[shown])
+                    if on:
+                        probe.recapture()
                     time.sleep(0.02)
                 c = counts[on]
                 c[0] += live.slot.dropped - d0

@@ -86,9 +86,9 @@ CHANGE_RATIO_FLICKER = 2.0
 # a 180 degree fisheye of 240 rows is ~0.2 % of the image circle), at least CHANGE_MIN_PX.
 CHANGE_SHARE = 0.0005
 CHANGE_MIN_PX = 8
-# Frames dropped after the watch's exposure is set (UVC cameras apply one 1-4 frames late),
-# and read at most until two in a row agree, for the watch's reference.
-WATCH_SETTLE_FRAMES = 6
+# Frames read at most, after the watch's exposure took effect, until two in a row agree (its
+# reference).
+WATCH_AGREE_FRAMES = 6
 # A device that stops delivering is reopened this often.
 REOPEN_S = 1.0
 # The bracket's picture on the page: this many pixels wide, JPEG at this quality.
@@ -412,14 +412,11 @@ class DeviceProbe(_Thread):
         safe = [k for k in fit if is_flicker_safe(b.times[k], self.options.mains_hz)]
         k = (safe or fit or [0])[-1]
         ratio = CHANGE_RATIO if safe else CHANGE_RATIO_FLICKER
-        # The reference: once the exposure is set and WATCH_SETTLE_FRAMES frames later (a
-        # camera applies it a few frames late), the first of two frames in a row that agree;
-        # not the bracket's own frame, which may have been taken before it showed.
+        # The reference: the exposure set (take returns its first frame that shows it), then
+        # the first of two frames in a row that agree (noise and flicker alone do not differ).
         t = float(b.times[k])
         ref, _ = self.bracketer.take(t)
-        for _ in range(WATCH_SETTLE_FRAMES):
-            ref = self._read()
-        for _ in range(WATCH_SETTLE_FRAMES):
+        for _ in range(WATCH_AGREE_FRAMES):
             frame = self._read()
             if self._changed(ref, frame, ratio) is None:
                 break
@@ -445,10 +442,7 @@ class DeviceProbe(_Thread):
                 return True
 
     def _read(self):
-        ok, bgr = self.cap.read()
-        if not ok or bgr is None:
-            raise DeviceError(self.where, "stopped delivering frames")
-        return bgr[..., ::-1]
+        return self.bracketer.read()
 
     def _changed(self, ref, frame, ratio):
         """Why ``frame`` shows another light than ``ref`` (both (H, W, 3) uint8 RGB at one
