@@ -114,3 +114,31 @@ def test_a_source_clipped_in_every_exposure_does_not_break_the_solve():
     assert np.all(m.clipped[bulb] == 1.0)
     # f^-1(255) / t_min = 1 / t_min, to float32 rounding.
     np.testing.assert_allclose(m.radiance[bulb], 1 / TIMES[0], rtol=2 ** -23)
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_clipped_samples_read_below_255_keep_the_curve_and_its_scale(seed):
+    """JPEG decodes some clipped samples at 251..254 (ringing at a clipped plateau's edge, and
+    the plateau passes the flatness test). Read as unclipped they pull the curve's top up in
+    the solve and move the clip point the scale is fixed at. A shorter exposure proves them
+    clipped: kept out of the solve and labelled clipped, the curve is as good as without."""
+    from test_capture_merge import CURVE, TIMES, _tiles, expose
+
+    rad = _tiles(seed=seed)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for t in TIMES:
+        f = expose(rad, t)
+        # One clipped tile in five reads 253 throughout (flat, so it is sampled).
+        ring = (f[::8, ::8] == 255) & (rng.random(f[::8, ::8].shape) < 0.2)
+        f[np.repeat(np.repeat(ring, 8, 0), 8, 1)] = 253
+        frames.append(f)
+    r = recover_response([make_bracket(frames, TIMES)])
+    true = CURVE.inverse_table()
+    rel = np.abs(r.table[WELL] / true[WELL] - 1)
+    print(f"seed {seed}: max {rel.max():.2%}, median {np.median(rel):.2%}, proved clipped "
+          f"{r.info['proved_clipped_samples']}")
+    # Measured over seeds 0-3: max 1.7-2.7 % (the same bracket unaltered: 2.1-2.8 %); read as
+    # unclipped they gave 9.5-13.6 %. 3 %: the 3-stop wiggle, as for the clean bracket above.
+    assert rel.max() <= 0.03
+    assert min(r.info["proved_clipped_samples"]) > 0

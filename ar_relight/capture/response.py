@@ -19,13 +19,15 @@ Methods (``RESPONSE_METHODS``):
   ``g(Z) = ln E + ln t`` with a second-difference smoothness prior, on samples chosen from
   flat patches (so JPEG coding and sub-pixel motion do not enter) and stratified over the
   whole radiance range of all views together; clipped samples are kept out of the solve and
-  used for the scale.
+  used for the scale, and so are samples read below 255 that a shorter exposure proves
+  clipped (the merge's test, ``capture.photos.proved_clipped``: JPEG reads a clipped
+  plateau's edge at 250-254).
 - ``opencv-debevec``, ``opencv-robertson``: OpenCV's ``CalibrateDebevec`` and
   ``CalibrateRobertson`` fed the same samples, scaled by the same rule.
 """
 
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -53,6 +55,15 @@ _SMOOTHNESS = 200.0
 # Levels kept out of the solve: 255 is clipped (an inequality, not an equation), 0-1 are
 # below the noise floor.
 _SOLVE_RANGE = (2, 254)
+# Widest gap between the pairs either side of the clip cut that their geometric middle
+# bridges (at most 12 % from either); beyond, the curve's own top is nearer: extrapolated by
+# the smoothness prior over a shoulder it has few samples of, it sits 1-4 % below the true
+# clip point (measured on the probes benchmark's photos), where the middle of a 2x gap
+# is up to 41 % off.
+_CLIP_GAP = 1.25
+# Refits after leaving out the samples a shorter exposure proves clipped (measured: the set
+# stops changing after one or two).
+_CLIP_PASSES = 3
 
 
 @dataclass(frozen=True)
@@ -97,7 +108,18 @@ def _flat_mask(frames):
     return ok
 
 
-def response_samples(brackets, n=6000, seed=0):
+def _blurred(frames, blur):
+    """Box-filtered frames (E, H, W, 3) uint8, and (E, H, W, 3) bool: windows that mix
+    clipped and unclipped pixels. Such a mean is neither: it reads below 255 at an exposure
+    above the clip point (the clipped pixels count as 255, whatever their exposure), which
+    put the scale 3-6 % off on a 360 photo of ict_grace."""
+    k = np.ones((blur, blur), np.uint8)
+    mixed = np.stack([(cv2.dilate(f, k) == LEVELS - 1) & (cv2.erode(f, k) < LEVELS - 1)
+                      for f in frames])
+    return np.stack([cv2.blur(f, (blur, blur)) for f in frames]), mixed
+
+
+def response_samples(brackets, n=6000, seed=0, blur=1):
     """Samples for response recovery: per channel, (N_c, E) uint8 levels of flat pixels.
 
     Stratified in 64 bins of the summed levels over the bracket (monotonic in radiance), so
@@ -107,12 +129,22 @@ def response_samples(brackets, n=6000, seed=0):
     Parameters
     ----------
     brackets : list of Bracket, all with the same exposure times.
+    blur : int, box-filter the frames ``blur`` x ``blur`` first (1: off; see
+        :func:`recover_response`); a window that mixes clipped and unclipped pixels reads
+        255 (out of the solve).
 
     Returns
     -------
     samples : list of three (N_c, E) uint8 arrays (R, G, B).
     times : (E,) float64 seconds.
     """
+    z, mixed, times = _sample_levels(brackets, n, seed, blur)
+    return [np.where(m, np.uint8(LEVELS - 1), s) for s, m in zip(z, mixed, strict=True)], times
+
+
+def _sample_levels(brackets, n, seed, blur):
+    """:func:`response_samples`' levels, and per channel (N_c, E) bool: the blurred window
+    mixed clipped and unclipped pixels there (neither label holds)."""
     times = brackets[0].times
     for b in brackets[1:]:
         if b.times.shape != times.shape or not np.allclose(b.times, times, rtol=1e-6):
@@ -123,13 +155,19 @@ def response_samples(brackets, n=6000, seed=0):
         raise InputError(brackets[0].files[0], "response recovery needs at least two "
                                                "different exposure times")
     rng = np.random.default_rng(seed)
-    per_channel = [[], [], []]
+    per_channel, per_mixed = [[], [], []], [[], [], []]
     for b in brackets:
-        flat = _flat_mask(b.frames)
-        levels = b.frames.reshape(len(times), -1, 3)
+        frames = b.frames
+        mixed = np.zeros(frames.shape, bool)
+        if blur > 1:
+            frames, mixed = _blurred(frames, blur)
+        flat = _flat_mask(frames)
+        levels = frames.reshape(len(times), -1, 3)
+        mixed = mixed.reshape(len(times), -1, 3)
         for c in range(3):
             per_channel[c].append(levels[:, flat[..., c].ravel(), c].T)
-    out = []
+            per_mixed[c].append(mixed[:, flat[..., c].ravel(), c].T)
+    out, out_mixed = [], []
     for c in range(3):
         z = np.concatenate(per_channel[c])
         if len(z) < 100:
@@ -143,8 +181,10 @@ def response_samples(brackets, n=6000, seed=0):
         for b in np.unique(bins):
             cand = np.flatnonzero(bins == b)
             take.append(rng.choice(cand, min(cand.size, per_bin), replace=False))
-        out.append(z[np.sort(np.concatenate(take))])
-    return out, times
+        take = np.sort(np.concatenate(take))
+        out.append(z[take])
+        out_mixed.append(np.concatenate(per_mixed[c])[take])
+    return out, out_mixed, times
 
 
 def _constraining(z):
@@ -234,20 +274,58 @@ def _opencv(samples, times, which):
     return g
 
 
-def _clip_scale(g, z, times):
+def _proved_clipped(g, z, times):
+    """(N, E) bool: samples of one channel read below 255 that a shorter exposure proves
+    clipped, by the merge's test (``capture.photos.proved_clipped``) on the curve ``g`` in its
+    own units (the test compares ratios). Only unclipped levels prove: a sample that reads
+    255 in a shorter exposure and less in a longer one contradicts itself (a registration
+    border, as Debevec's Memorial photos have, or motion) and proves nothing."""
+    from ar_relight.capture.photos import proved_clipped
+
+    order = np.argsort(times, kind="stable")
+    zs = z[:, order]
+    out = np.empty(z.shape, bool)
+    out[:, order] = proved_clipped(np.where(zs == LEVELS - 1, 0, zs).T[..., None],
+                                   times[order], np.exp(g)[:, None],
+                                   below=LEVELS - 1)[..., 0].T & (zs < LEVELS - 1)
+    return out
+
+
+def _fit_debevec(z, times, smoothness):
+    """ln f^-1 (256,) for one channel, and the samples with those a shorter exposure proves
+    clipped read as 255. A JPEG reads some clipped samples at 250-254 (ringing at the clip
+    plateau's edge passes the flatness test); in the solve they pull the curve's top up, and
+    in the scale they count as unclipped. Refitted until the proved set stops changing."""
+    g = _solve_debevec(z, times, smoothness)
+    marked = z
+    for _ in range(_CLIP_PASSES):
+        again = np.where(_proved_clipped(g, z, times), np.uint8(LEVELS - 1), z)
+        if np.array_equal(again, marked):
+            break
+        marked = again
+        g = _solve_debevec(marked, times, smoothness)
+    return g, marked
+
+
+def _clip_scale(g, z, times, unknown=None):
     """Exposure (in the curve's units) at which a pixel starts to read 255, for one channel.
 
     Each sample's radiance is merged from its unclipped levels; every (sample, exposure)
     pair is then a point X = E t labelled clipped or not, and the threshold is the X that
-    misclassifies fewest pairs.
+    misclassifies fewest pairs (``unknown``, (N, E) bool: pairs that carry no label, a
+    blurred window mixing clipped and unclipped pixels). The data put it between the pairs
+    either side of the cut, at their geometric middle; where they leave a wide gap (a scene
+    with few flat clipped patches: one such sample in a channel left a gap of 16x), the
+    curve says where in it: half a level above 254.
     """
     f = np.exp(g)
     use = (z >= _SOLVE_RANGE[0]) & (z <= _SOLVE_RANGE[1])
     w = _hat(z) * use
     e = (w * f[z] / times).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-30)
     known = w.sum(axis=1) > 0
-    x = (e[known, None] * times[None, :]).ravel()
-    clipped = (z[known] == 255).ravel()
+    label = np.ones(z.shape, bool) if unknown is None else ~unknown
+    x = (e[known, None] * times[None, :])[label[known]]
+    clipped = (z[known] == 255)[label[known]]
     if not clipped.any():
         raise InputError("response", "no sample reaches 255 in any exposure: the clip point "
                                      "(the curve's scale) cannot be found; add a longer "
@@ -257,7 +335,12 @@ def _clip_scale(g, z, times):
     errors = np.r_[0, np.cumsum(cs)] + np.r_[np.cumsum((~cs)[::-1])[::-1], 0]
     i = int(np.argmin(errors))
     lo, hi = xs[max(i - 1, 0)], xs[min(i, xs.size - 1)]
-    return float(np.sqrt(lo * hi)), int(errors[i]), int(xs.size)
+    lo, hi = min(lo, hi), max(lo, hi)
+    if hi <= _CLIP_GAP * lo:
+        cut = np.sqrt(lo * hi)
+    else:
+        cut = np.clip(np.exp(g[LEVELS - 2] + (g[LEVELS - 2] - g[LEVELS - 3]) / 2), lo, hi)
+    return float(cut), int(errors[i]), int(xs.size)
 
 
 def _monotone(table):
@@ -298,25 +381,30 @@ def recover_response(brackets, method="debevec", samples=6000, smoothness=_SMOOT
         raise ParameterError("method", f"unknown method {method!r}; valid: "
                                        f"{', '.join(sorted(RESPONSE_METHODS))}")
     blur = check_int(blur, "blur", lo=1)
-    if blur > 1:
-        brackets = [replace(b, frames=np.stack([cv2.blur(f, (blur, blur)) for f in b.frames]))
-                    for b in brackets]
-    z, times = response_samples(brackets, samples, seed)
+    z, mixed, times = _sample_levels(brackets, samples, seed, blur)
+    z = [np.where(m, np.uint8(LEVELS - 1), s) for s, m in zip(z, mixed, strict=True)]
     _check_constraining(z, brackets[0].files[0])
     if method == "debevec":
-        g = np.stack([_solve_debevec(z[c], times, smoothness) for c in range(3)])
+        fits = [_fit_debevec(z[c], times, smoothness) for c in range(3)]
+        g = np.stack([f[0] for f in fits])
+        marked = [f[1] for f in fits]
     else:
         g = _opencv(z, times, method.removeprefix("opencv-"))
     if not np.all(np.isfinite(g)):
         raise InputError(brackets[0].files[0], f"response recovery ({method}) found no "
                                                "curve: its samples do not constrain one")
+    if method != "debevec":
+        marked = [np.where(_proved_clipped(g[c], z[c], times), np.uint8(LEVELS - 1), z[c])
+                  for c in range(3)]
     table = np.empty((LEVELS, 3))
     info = {"method": method, "views": len(brackets), "exposures": len(times), "blur": blur,
             "samples": [len(s) for s in z], "seed": seed,
-            "unconstraining_samples": [int((~_constraining(s)).sum()) for s in z]}
+            "unconstraining_samples": [int((~_constraining(s)).sum()) for s in z],
+            "proved_clipped_samples": [int((m != s).sum()) for m, s in zip(marked, z,
+                                                                             strict=True)]}
     misfit = []
     for c in range(3):
-        x_clip, wrong, pairs = _clip_scale(g[c], z[c], times)
+        x_clip, wrong, pairs = _clip_scale(g[c], marked[c], times, mixed[c])
         table[:, c] = np.exp(g[c]) / x_clip
         misfit.append(wrong / pairs)
     table[0] = np.minimum(table[0], 0.0)  # level 0 is black (below the noise floor).
