@@ -155,6 +155,27 @@ def test_16bit_tiff_merge_is_linear_within_noise(tmp_path):
     assert "linear" in m.notes[0]
 
 
+def test_16bit_black_stays_black(tmp_path):
+    """Black reads 0..~3 read-noise sigmas (2.5 e- of 12,000: 14 levels of 65535). A weight
+    window opening below that takes whichever photo's noise came out positive: a black pixel
+    merged from the shortest such photo reads its noise / 1/4096 s."""
+    rad = _scene(64, 96)
+    rad[:, :32] = 0.0  # e.g. outside a fisheye's image circle
+    times = [2.0 ** (-12 + 2 * k) for k in range(7)]  # 1/4096 .. 1 s
+    ps = write_bracket(rad, tmp_path, times, fmt="tiff16")
+    m = merge_photos(load_photos(ps.files, read_photo_exposures(ps.files), align=False))
+    black = m.radiance[:, :32] @ LUM
+    ratio = m.radiance[:, 32:] / rad[:, 32:]
+    print(f"black: max {black.max():.3g}, {black.sum() / (rad[:, 32:] @ LUM).sum():.2e} of the "
+          f"lit power; lit: median |error| {np.median(np.abs(ratio - 1)):.3%}")
+    # Measured over 3 seeds: max 5e-4 (before: 1.7-2.2, against a median radiance of 10; the
+    # black held 0.2-0.3 % of the lit power). A black pixel with no weight takes its 1 s
+    # photo's level: at most ~5 read sigmas, 1e-3 / 1 s.
+    assert black.max() < 1e-3
+    # Lit pixels as in the 16-bit test above (measured 0.72-0.77 %, unchanged).
+    assert np.median(np.abs(ratio - 1)) < 0.015
+
+
 def test_memorial_against_debevecs_merge(tmp_path, shared_data):
     from ar_relight.core.imageio import read_hdr
 
@@ -181,7 +202,8 @@ def test_memorial_against_debevecs_merge(tmp_path, shared_data):
     print(f"Memorial vs Debevec's memorial.hdr: ln-luminance correlation {corr:.4f}, median "
           f"|d ln| {np.median(d):.3f}, p95 {np.percentile(d, 95):.3f}; ghosts "
           f"{m.stats['ghost_pixel_fraction']:.2%}")
-    # Measured here (every second pixel) 0.9986 / 0.038 / p95 0.21, at full resolution
+    # Measured here (every second pixel) 0.9993 / 0.025 / p95 0.125 (0.9986 / 0.038 / 0.21
+    # before clipped samples read below 255 were kept out of the response), at full resolution
     # 0.9995 / 0.023 / 0.12: two merges with different response curves (his recovered from
     # the film in 1997, ours from these scans, from fewer flat patches when subsampled) and
     # weights; the tail sits in the film's toe (levels 18-25 of the short exposures, also

@@ -52,9 +52,9 @@ they outweighed it and lost 15-18 % of the lamp's power. PNG and 16-bit files re
 clipped sample as clipped; for them the test only repeats what the level says.
 
 *Merge*: weights ``t * window(level)`` (``capture.merge.merge_window`` for 8-bit; for 16-bit
-0 below 1e-4 of full scale, ramping to 1 at 2e-3, down to 0 from 0.94 to 0.98), as
-``capture.merge``: no weight and clipped in the shortest valid exposure → lower bound, else
-the longest unclipped exposure's value (dark).
+0 below 1e-3 of full scale (4 read-noise sigmas), ramping to 1 at 2e-3, down to 0 from 0.94
+to 0.98), as ``capture.merge``: no weight and clipped in the shortest valid exposure → lower
+bound, else the longest unclipped exposure's value (dark).
 """
 
 import logging
@@ -82,11 +82,20 @@ LIST_TIMES = ("seconds", "inverse")
 # recovered response's error (~2.5 % max) and the 16-bit model's relative read error.
 _SIGMA_LEVELS = 2.0
 _SIGMA_FLOOR = 0.05
-# 16-bit linear: shot noise of a ~10^4 electron full well (1 % at full scale).
+# 16-bit linear: shot noise of a ~10^4 electron full well (1 % at full scale), and read noise
+# as a fraction of full scale: 2.5-3 e- of a 12,000 e- well is 2.1-2.5e-4 (14-16 levels of
+# 65535; the stand-in probe sensor's 2.5 e- reads 13.7); a raw developer clips the negative
+# half at 0, so black reads 0..~3 sigma.
 _SHOT_AT_FULL = 0.01
+_READ_AT_FULL = 2.5e-4
 _GHOST_K = 3.0
-# 16-bit weights on normalised levels y = v / 65535.
-_LIN_DARK, _LIN_RAMP, _LIN_HI, _LIN_CLIP = 1e-4, 2e-3, 0.94, 0.98
+# 16-bit weights on normalised levels y = v / 65535. The window opens at 4 read sigmas: below
+# it a level is mostly noise, and a weight that opens on the sample's own noisy level picks
+# the photos whose noise came out positive. With the edge at 1e-4 (0.5 sigma) the black
+# outside a fisheye's circle merged from whichever short photo's noise crossed it: ~1.5 % of
+# those pixels read 0.5-4 relative units, 9 % more power than ict_grace through an upward
+# fisheye has. A pixel left with no weight takes its longest unclipped photo's value.
+_LIN_DARK, _LIN_RAMP, _LIN_HI, _LIN_CLIP = 4 * _READ_AT_FULL, 2e-3, 0.94, 0.98
 _WELL8 = (16, 240)
 _CHUNK = 1 << 15
 # Median grey level a photo needs for its threshold bitmap to carry the scene's shapes.
@@ -520,7 +529,7 @@ def _level_tables(table, bits):
     else:
         y = np.maximum(z / 65535.0, 1e-9)[:, None]
         sigma = np.sqrt(_SIGMA_FLOOR ** 2 + _SHOT_AT_FULL ** 2 / y
-                        + (_SIGMA_LEVELS / 65535.0 / y) ** 2) * np.ones((1, 3))
+                        + (_READ_AT_FULL / y) ** 2) * np.ones((1, table.shape[1]))
         win = _window16(z)
         well = (z >= _LIN_RAMP * 65535) & (z <= _LIN_HI * 65535)
         clip, dark = int(np.ceil(_LIN_CLIP * 65535)), int(_LIN_DARK * 65535)
@@ -569,7 +578,32 @@ def _ghosts(z, valid, ln_t, tabs):
     return has[None] & (far.sum(axis=2) > near.sum(axis=2))
 
 
-def _clipped_by_shorter(z, ok, ln_t, tabs):
+def proved_clipped(levels, times, table, bits=8, ok=None, below=None):
+    """(E, n, C) bool: samples read below ``below`` (default: the merge's clip level) that a
+    shorter exposure of the same pixel-channel proves at or above the clip point (the merge's
+    test, see the module doc: Clipping).
+
+    Parameters
+    ----------
+    levels : (E, n, C) int, E exposures sorted by ``times`` (shortest first), C channels.
+    times : (E,) float, exposure times (any consistent unit).
+    table : (L, C) inverse response, linear exposure per level (any scale: the test compares
+        ratios); L = 256 for 8-bit, 65536 for 16-bit.
+    ok : (E, n) bool, samples that count (default all).
+    below : int or None; the response recovery asks about every unclipped level (255 for
+        8-bit): JPEG reads clipped samples at 251..254 too, which the merge already treats as
+        clipped.
+    """
+    levels = np.asarray(levels, np.int64)
+    check_array("levels", levels, (None, None, None))
+    table = np.asarray(table, np.float64)
+    if ok is None:
+        ok = np.ones(levels.shape[:2], bool)
+    ln_t = np.log(np.asarray(times, np.float64))
+    return _clipped_by_shorter(levels, ok, ln_t, _level_tables(table, bits), below)
+
+
+def _clipped_by_shorter(z, ok, ln_t, tabs, below=None):
     """(E, n, 3) bool: samples read below the clip point that a shorter exposure of the same
     pixel-channel proves clipped (see the module doc: Clipping).
 
@@ -579,16 +613,17 @@ def _clipped_by_shorter(z, ok, ln_t, tabs):
     error within K sigma); scaled to a longer exposure, a bound at or above the clip point
     means that photo was clipped there, whatever its level reads. Only samples at or above
     the well-exposed range give a bound: below it read noise dominates, and the model's read
-    term is not every camera's (16-bit: 2.5 e- of a 12,000 e- well is 14 levels, not 2)."""
+    term is not every camera's."""
     ln, sigma, _, well_t, clip, _ = tabs
-    c = np.arange(3)
+    c = np.arange(z.shape[-1])
     lit = np.maximum.accumulate(well_t)[z]                  # at or above the well range
     bound = np.where(ok[..., None] & lit,
                      ln[z, c] - _GHOST_K * sigma[z, c] - ln_t[:, None, None],
                      -np.inf)                               # ln radiance, (E, n, 3)
     shorter = np.maximum.accumulate(bound, axis=0)          # over exposures <= e
     shorter = np.concatenate([np.full_like(bound[:1], -np.inf), shorter[:-1]])
-    return ok[..., None] & (z < clip) & (shorter + ln_t[:, None, None] >= ln[clip, c])
+    below = clip if below is None else below
+    return ok[..., None] & (z < below) & (shorter + ln_t[:, None, None] >= ln[clip, c])
 
 
 def merge_photos(bracket, response=None, ghosts=True, response_method="debevec"):
