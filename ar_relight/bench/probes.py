@@ -32,6 +32,7 @@ from ar_relight.bench.timing import machine, summary, write_report
 from ar_relight.capture.geometry import GEOMETRIES
 from ar_relight.capture.photos import load_photos, merge_photos, read_photo_exposures
 from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
+from ar_relight.core.errors import InputError
 from ar_relight.envmap import read_envmap
 from ar_relight.envmap.monitor import fibonacci_normals, irradiance
 
@@ -162,13 +163,18 @@ def run(out_dir, repeats=3, quick=False, shared_data=None):
         for g in geometries:
             photos = _render(g, env, 256 if quick else sizes[g])
             for fmt in formats:
-                with tempfile.TemporaryDirectory() as tmp:
-                    timing, res = _case(g, fmt, photos, 1 if quick else repeats, tmp)
+                h, w = photos[0].radiance.shape[:2]
+                row = {"scene": scene, "geometry": g, "format": fmt, "photo": f"{w}x{h}"}
+                try:
+                    with tempfile.TemporaryDirectory() as tmp:
+                        timing, res = _case(g, fmt, photos, 1 if quick else repeats, tmp)
+                except InputError as e:  # a refusal is a result: the row says it
+                    rows.append({**row, "refused": str(e)})
+                    log.warning("%s %s %s refused: %s", scene, g, fmt, e)
+                    continue
                 err = errors(res.env, photos[0].truth, normals,
                              res.filled if res.filled.any() else None)
-                h, w = photos[0].radiance.shape[:2]
-                rows.append({"scene": scene, "geometry": g, "format": fmt,
-                             "photo": f"{w}x{h}", **timing, **err})
+                rows.append({**row, **timing, **err})
                 log.info("%s", rows[-1])
     columns = [("scene", "scene", "{}"), ("geometry", "geometry", "{}"),
                ("format", "format", "{}"), ("photo px", "photo", "{}"),
@@ -179,7 +185,8 @@ def run(out_dir, repeats=3, quick=False, shared_data=None):
                ("irradiance max err", "irr_max", "{:.2%}"),
                ("pixel median err (seen)", "pixel_median", "{:.2%}"),
                ("sphere seen", "seen_share", "{:.0%}"),
-               ("brightest source power err", "source_power_error", "{:+.1%}")]
+               ("brightest source power err", "source_power_error", "{:+.1%}"),
+               ("refused", "refused", "{}")]
     notes = [f"Map {2 * MAP_HEIGHT}x{MAP_HEIGHT}; 9 exposures {TIMES_S[0]:.2g} to "
              f"{TIMES_S[-1]:.2g} s, 2 stops apart; targets: irradiance 2 % median, 5 % max, "
              "brightest source 10 %; a mirror ball's pixels 5 % median away from its blind spot. "
