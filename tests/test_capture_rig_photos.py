@@ -4,9 +4,9 @@ exposure and view, make the same map as the recording that holds the same frames
 import os
 
 import numpy as np
+from test_cli import run
 
 from ar_relight.envmap import read_envmap
-from test_cli import run
 
 from conftest import RECORDING, ROOT, one_line_error
 
