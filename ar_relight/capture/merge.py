@@ -87,6 +87,14 @@ class MergeResult:
     rejected: tuple = ()
 
 
+def set_merge_threads(n):
+    """The merge kernel's parallel regions on the calling thread: ``n`` threads (numba's
+    setting is per thread). A probe thread beside a video loop takes one core, not all."""
+    from ar_relight.core.numba_cache import numba
+
+    numba().set_num_threads(int(n))
+
+
 @functools.cache
 def _kernel():
     """The numba kernel, compiled on first use (importing this module stays cheap) and cached

@@ -51,7 +51,7 @@ import numpy as np
 
 from ar_relight.capture import ProbeCapture
 from ar_relight.capture.device import DeviceError
-from ar_relight.capture.merge import merge_bracket
+from ar_relight.capture.merge import merge_bracket, set_merge_threads
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.capture.response import read_response, response_path
 from ar_relight.core.equirect import REC709_LUMINANCE
@@ -374,9 +374,7 @@ class DeviceProbe(_Thread):
 
     def _run(self):
         lower_priority(PROBE_NICE)
-        from ar_relight.core.numba_cache import numba
-
-        numba().set_num_threads(1)  # this thread's parallel regions (the merge): one core
+        set_merge_threads(1)  # this thread's parallel regions (the merge): one core
         try:
             while not self.stop_event.is_set():
                 try:
