@@ -257,9 +257,13 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
                         "shadows off")
         v = live.stats()["lighting"]["version"]
         again.select_option("#control-transfer_coeffs", label="32")
-        st = live.wait_stats(lambda s: s["lighting"]["version"] > v and s["lighting"]["reason"]
-                             == "transfer coefficients per vertex: 32", 30,
+        # A newer version at 32 coefficients: the re-shade's own, or the looped recording's
+        # next change of light, which supersedes it and keeps the budget (seen on a loaded
+        # machine: the re-shade's version never shown, the light change's at 32).
+        st = live.wait_stats(lambda s: s["lighting"]["version"] > v
+                             and s["lighting"]["budget"] == 32, 30,
                              "the lighting shaded again with 32 coefficients")
+        assert any(e["text"] == "transfer coefficients per vertex: 32" for e in st["events"])
         assert st["controls"]["transfer_coeffs"] == 32
         assert (st["lighting"]["budget_name"], st["lighting"]["budget"]) == \
             ("transfer_coeffs", 32)
