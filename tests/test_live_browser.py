@@ -48,7 +48,26 @@ def _default_ctrl_c():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-class LiveProcess:
+class StatsPoller:
+    """The viewer's stats read over HTTP from ``self.url``, and waited on."""
+
+    url = None
+
+    def stats(self, what="stats"):
+        with urllib.request.urlopen(self.url + f"api/{what}", timeout=5) as r:
+            return json.loads(r.read())
+
+    def wait_stats(self, pred, timeout, what):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            s = self.stats()
+            if pred(s):
+                return s
+            time.sleep(0.02)
+        pytest.fail(f"timed out waiting for {what}; last stats: {json.dumps(s)[:2000]}")
+
+
+class LiveProcess(StatsPoller):
     """`ar-relight live` on the bundled recording, in a process of its own."""
 
     def __init__(self, *args, camera=RECORDING):
@@ -79,19 +98,6 @@ class LiveProcess:
             self.output.append(line)
             self.lines.put(line)
         self.lines.put(None)
-
-    def stats(self, what="stats"):
-        with urllib.request.urlopen(self.url + f"api/{what}", timeout=5) as r:
-            return json.loads(r.read())
-
-    def wait_stats(self, pred, timeout, what):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            s = self.stats()
-            if pred(s):
-                return s
-            time.sleep(0.02)
-        pytest.fail(f"timed out waiting for {what}; last stats: {json.dumps(s)[:2000]}")
 
     def kill(self):
         if self.proc.poll() is None:

@@ -15,11 +15,9 @@ import json
 import math
 import os
 import threading
-import time
-import urllib.request
 
 import pytest
-from test_live_browser import CHROMIUM, CHROMIUM_ARGS
+from test_live_browser import CHROMIUM, CHROMIUM_ARGS, StatsPoller
 from test_live_device_probe import TurnedRoom, small_probe_calibration
 
 from ar_relight.bench.probe_live import lamp_room
@@ -77,7 +75,7 @@ def browser():
         b.close()
 
 
-class Session:
+class Session(StatsPoller):
     """``Live`` fed by the bundled recording (the AR camera) and a probe camera, its viewer
     on port 0, run on a thread until :meth:`close`."""
 
@@ -104,19 +102,6 @@ class Session:
             self.close()
             pytest.fail(f"the session did not start: {self.box.get('error')!r}")
         self.url = self.viewer.url
-
-    def stats(self):
-        with urllib.request.urlopen(self.url + "api/stats", timeout=5) as r:
-            return json.loads(r.read())
-
-    def wait_stats(self, pred, timeout, what):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            s = self.stats()
-            if pred(s):
-                return s
-            time.sleep(0.05)
-        pytest.fail(f"timed out waiting for {what}; last stats: {json.dumps(s)[:2000]}")
 
     def close(self):
         self.live.stop_event.set()
