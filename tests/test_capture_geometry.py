@@ -1,10 +1,10 @@
 """Probe geometries (capture.geometry) against physically rendered probe photos
 (world.probe_photos, written independently from the cameras' geometry).
 
-Targets (the light-probe spec): luminance of irradiance at 256 Fibonacci normals within 2 %
-median and 5 % max of the truth; the brightest source's power within 10 %; a mirror ball's
-per-pixel radiance within 5 % median away from its blind spot. Maps are 64 rows (2.8 deg
-pixels), photos 192..256 px: a few seconds each.
+Targets (the light probes' accuracy, BENCHMARKS.md): luminance of irradiance at 256 Fibonacci
+normals within 2 % median and 5 % max of the truth; the brightest source's power within
+10 %; a mirror ball's per-pixel radiance within 5 % median away from its blind spot. Maps
+are 64 rows (2.8 deg pixels), photos 192..256 px: a few seconds each.
 """
 
 import numpy as np
@@ -79,7 +79,7 @@ def azimuth_deg(d):
 
 
 def check_truth(env, truth, label, e_med=0.02, e_max=0.05):
-    """The spec's three targets; returns the numbers for the message."""
+    """The three accuracy targets; returns the numbers for the message."""
     e = irradiance_errors(env, truth)
     c = brightest(truth)
     power = source_power(env, c) / source_power(truth, c) - 1
