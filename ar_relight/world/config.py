@@ -1,11 +1,15 @@
-"""Every knob of the stand-in world, with the default recording's values and a small preset."""
+"""Every knob of the stand-in world, with the default recording's values, a small preset and
+a second world that differs from the default in everything the default fixes."""
 
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ar_relight.core.board import BoardSpec
+from ar_relight.core.errors import ParameterError
+from ar_relight.world.room import STATES, check_eye
 from ar_relight.world.sensor import ResponseCurve, Sensor
+from ar_relight.world.trajectory import path_settings
 
 
 def _intrinsics(fx, fy, cx, cy):
@@ -74,7 +78,7 @@ class WorldConfig:
     n_frames: int = 180
     fps: float = 30.0
     change_frame: int = 90
-    n_composites: int = 20
+    n_composites: int = 8
     probe_yaw_steps: int = 4
     probe_pitch_deg: tuple = (-52.0, 0.0, 52.0)
     probe_exposures_s: tuple = (1 / 8000, 1 / 1000, 1 / 125, 1 / 15, 1 / 2)
@@ -90,6 +94,18 @@ class WorldConfig:
     sampler: str = "ldsampler"
     render_scale: int = 1
     max_depth: int = 3
+    # Truth frames (world.truth): the object's pixels from truth_renders independent renders
+    # of truth_spp samples, averaged (1024 spp: ~0.9 % per-pixel noise on the knot); the
+    # shadow from truth_shadow_renders pairs (with and without the object) of
+    # truth_shadow_spp (~2 % in the ratio); all bounces that matter (max_depth 8: depth 3
+    # misses ~3 % of the knot's light); the budget's renders (direct light only, no table) at
+    # budget_spp. Their noise is measured from the independent renders and stored.
+    truth_spp: int = 256
+    truth_renders: int = 4
+    truth_shadow_spp: int = 32
+    truth_shadow_renders: int = 2
+    truth_max_depth: int = 8
+    budget_spp: int = 64
     board_px_per_m: float = 8000.0
     table_albedo: tuple = (0.5, 0.5, 0.5)
     ar_target_exposure: float = 0.12
@@ -100,6 +116,31 @@ class WorldConfig:
     away_frames: tuple = (122, 146)
     video_quality: int = 90
     extra: dict = field(default_factory=dict)
+    states: str = "default"
+    object_at: tuple | None = None
+    probe_at: tuple | None = None
+    truth_eye: tuple | None = None
+    trajectory: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.states not in STATES:
+            raise ParameterError("states", f"must be one of {', '.join(STATES)}, got "
+                                           f"{self.states!r}")
+        v = self.object_at
+        if v is not None and (len(v) != 2 or not np.all(np.isfinite(np.asarray(v, float)))):
+            raise ParameterError("object_at", f"must be 2 finite numbers (metres) or None, "
+                                              f"got {v!r}")
+        for state in STATES[self.states]():  # both points must lie in the room, off the lamps
+            check_eye(self.probe_at, state, "probe_at")
+            check_eye(self.truth_eye, state, "truth_eye")
+        path_settings(self.trajectory)
+
+    @property
+    def placement(self):
+        """(x, y, 0) float64 metres, world frame: where the object's origin stands."""
+        bw, bh = self.board.size_m
+        xy = (bw / 2, -bh / 2) if self.object_at is None else self.object_at
+        return np.array([xy[0], xy[1], 0.0])
 
     @classmethod
     def small(cls, seed=7):
@@ -112,4 +153,28 @@ class WorldConfig:
                    response_exposures_s=(1 / 1000, 1 / 250, 1 / 60), spp=4, render_scale=1,
                    calibration_distance_ar_m=(0.2, 0.28),
                    max_depth=2, board_px_per_m=3000.0, occluder_frames=(2, 4),
+                   truth_spp=16, truth_renders=2, truth_shadow_spp=4, truth_shadow_renders=2,
+                   truth_max_depth=3, budget_spp=4,
                    away_frames=(8, 9), probe_supersample=1)
+
+    @classmethod
+    def second(cls, seed=11):
+        """A shorter session unlike the default in what it fixes: the cup off the board's
+        centre under a saturated blue lamp and a bright window (then the lamp moved and an
+        amber one on), the probe beside the board 0.2 m from the cup, the truth seen from the
+        cup's centre, a lower, closer orbit on the board's other side turning the other way;
+        a short occluder pass and a short swing away. Same cameras and boards."""
+        object_at = (0.20, -0.06)  # on the board (x 0..0.28, y -0.2..0), 7 cm off its centre
+        return cls(name="tabletop_cup", seed=seed, object_name="cup", object_at=object_at,
+                   states="second", probe_at=(0.40, -0.10, 0.05),
+                   truth_eye=(*object_at, 0.045),  # the cup is 9 cm tall
+                   trajectory={"azimuth_start_deg": 100.0, "azimuth_span_deg": -120.0,
+                               "elevation_deg": 37.0, "elevation_swing_deg": 5.0,
+                               "radius_m": 0.42, "radius_swing_m": 0.03,
+                               "away_dx_m": -0.2, "away_dy_m": -0.14},
+                   n_frames=96, change_frame=48, n_composites=8, occluder_frames=(20, 32),
+                   away_frames=(66, 80), n_calibration_ar=10, n_calibration_probe=8)
+
+
+# The worlds by name: each callable returns its WorldConfig (``--world NAME``).
+WORLDS = {"default": WorldConfig, "second": WorldConfig.second}

@@ -1,10 +1,14 @@
-"""A procedural indoor room as an HDR environment map seen from the table.
+"""A procedural indoor room as an HDR environment map seen from a point above the table.
 
 The room is a box around the table (which is at the origin, its top at z = 0): diffuse walls,
 floor and ceiling lit by small spherical lamps and a window of bright sky. Wall radiance is
 albedo / pi times the irradiance from the lamps (inverse square, cosine), from the window
 (integrated over its area) and a constant share for interreflection, so lamps are 10^3 to 10^5
 times brighter than the walls, as real ones are.
+
+The map is seen from an ``eye`` (world frame, metres; the origin by default): rays from the
+eye meet the lamp spheres and the box, so a lamp near the table changes direction and size
+between the probe's position and the object's (parallax).
 """
 
 from dataclasses import dataclass
@@ -12,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ar_relight.core.equirect import pixel_directions, uv_to_direction
+from ar_relight.core.errors import ParameterError
+from ar_relight.core.validate import check_array
 
 # Room box (metres, world frame): the table top is z = 0, the floor 0.75 m below.
 ROOM_MIN = np.array([-2.6, -2.1, -0.75])
@@ -58,6 +64,24 @@ def default_states():
     )
 
 
+def second_states():
+    """A saturated blue lamp under a bright window; then that lamp moved to the other side
+    and a saturated amber lamp on. The lamps hang 1.9-2.3 m from the table's centre, as room
+    lamps do; the probe beside the board sees them up to ~6 degrees off their direction from
+    the object."""
+    blue, amber = (1600.0, 2800.0, 7200.0), (7000.0, 3000.0, 900.0)
+    sky = (72.0, 90.0, 120.0)  # three times the default's window
+    return (
+        LightingState("blue_lamp", (Lamp((1.3, 0.9, 1.35), 0.06, blue),), sky),
+        LightingState("blue_moved_amber", (Lamp((-1.5, -1.1, 1.2), 0.06, blue),
+                                           Lamp((1.2, 1.5, 1.6), 0.065, amber)), sky),
+    )
+
+
+# The rooms' lighting sequences by name: each callable returns its LightingState tuple.
+STATES = {"default": default_states, "second": second_states}
+
+
 def _albedo(surface, p):
     """Diffuse albedo (n, 3) of the room surfaces at points p (n, 3)."""
     a = np.empty((len(p), 3))
@@ -81,10 +105,12 @@ def _albedo(surface, p):
 _NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
 
 
-def _hit_box(d):
-    """Distance and surface id (0: -x, 1: +x, 2: -y, 3: +y, 4: floor, 5: ceiling)."""
+def _hit_box(d, eye):
+    """Distance and surface id (0: -x, 1: +x, 2: -y, 3: +y, 4: floor, 5: ceiling) of rays
+    from ``eye`` (3,) along unit directions d (n, 3)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_axis = np.where(d > 0, ROOM_MAX / d, np.where(d < 0, ROOM_MIN / d, np.inf))
+        t_axis = np.where(d > 0, (ROOM_MAX - eye) / d,
+                          np.where(d < 0, (ROOM_MIN - eye) / d, np.inf))
     axis = np.argmin(t_axis, axis=1)
     t = t_axis[np.arange(len(d)), axis]
     sign_pos = d[np.arange(len(d)), axis] > 0
@@ -120,10 +146,13 @@ def _sky(state, d, p):
     return sky
 
 
-def _surface(d):
-    """Hit point (n, 3), surface id (n,) and inward normal (n, 3) of rays from the origin."""
-    t, surface = _hit_box(d)
-    return d * t[:, None], surface, _NORMALS[surface]
+_ORIGIN = np.zeros(3)
+
+
+def _surface(d, eye=_ORIGIN):
+    """Hit point (n, 3), surface id (n,) and inward normal (n, 3) of rays from ``eye``."""
+    t, surface = _hit_box(d, eye)
+    return eye + d * t[:, None], surface, _NORMALS[surface]
 
 
 def _irradiance(state, p, normal):
@@ -153,27 +182,47 @@ def ambient_irradiance(state):
     return AMBIENT_SHARE * _irradiance(state, p, normal).mean(axis=0)
 
 
-def _radiance(state, d, ambient):
-    """Radiance (n, 3) along unit directions d (n, 3) from the origin."""
-    p, surface, normal = _surface(d)
+def _radiance(state, d, ambient, eye=_ORIGIN):
+    """Radiance (n, 3) along unit directions d (n, 3) from ``eye`` (3,)."""
+    p, surface, normal = _surface(d, eye)
     rad = _albedo(surface, p) / np.pi * (_irradiance(state, p, normal) + ambient)
     win = _in_window(p, surface)
     rad[win] = _sky(state, d[win], p[win])
     for lamp in state.lamps:  # lamps are spheres in front of the walls
-        c = np.asarray(lamp.centre)
+        c = np.asarray(lamp.centre) - eye
         b = d @ c
         hit = (b**2 - (c @ c - lamp.radius**2) > 0) & (b > 0)
         rad[hit] = lamp.radiance
     return rad
 
 
-def render_room(state, height, supersample=4, chunk=1 << 18):
-    """The room's environment map: (height, 2 height, 3) float32, scene-linear, world frame.
+def check_eye(eye, state, what="eye"):
+    """``eye`` (3,) metres world frame as float64, or the origin for None: refused with
+    ``ParameterError(what)`` outside the room or inside one of ``state``'s lamps."""
+    if eye is None:
+        return _ORIGIN
+    e = check_array(what, np.asarray(eye, float), (3,), finite=True)
+    if np.any(e <= ROOM_MIN) or np.any(e >= ROOM_MAX):
+        raise ParameterError(what, f"{tuple(e.tolist())} m lies outside the room "
+                                    f"{tuple(ROOM_MIN.tolist())}..{tuple(ROOM_MAX.tolist())}")
+    for lamp in state.lamps:
+        if np.linalg.norm(e - np.asarray(lamp.centre)) <= lamp.radius:
+            raise ParameterError(what, f"{tuple(e.tolist())} m lies inside the lamp at "
+                                        f"{lamp.centre} (radius {lamp.radius} m)")
+    return e
 
-    Each pixel is the solid-angle-weighted mean radiance over its footprint, estimated with
+
+def render_room(state, height, supersample=4, chunk=1 << 18, eye=(0.0, 0.0, 0.0)):
+    """The room's environment map seen from ``eye``: (height, 2 height, 3) float32,
+    scene-linear, world-frame directions.
+
+    ``eye`` is a point (3,) in metres, world frame, inside the room (None: the origin). Each
+    pixel is the solid-angle-weighted mean radiance over its footprint, estimated with
     ``supersample`` x ``supersample`` stratified sub-samples (deterministic), so a lamp keeps
-    its power whatever its size in pixels.
+    its power whatever its size in pixels. The walls' lighting (and the interreflection share)
+    does not depend on the eye; only what each ray meets does.
     """
+    eye = check_eye(eye, state)
     w = 2 * height
     s = supersample
     ambient = ambient_irradiance(state)
@@ -185,7 +234,7 @@ def render_room(state, height, supersample=4, chunk=1 << 18):
         weight = np.sin(np.pi * vv)
         for o_u in offs:
             d = uv_to_direction((jj + o_u) / w, vv).reshape(-1, 3)
-            rad = np.concatenate([_radiance(state, d[k:k + chunk], ambient)
+            rad = np.concatenate([_radiance(state, d[k:k + chunk], ambient, eye)
                                   for k in range(0, len(d), chunk)])
             out += rad.reshape(height, w, 3) * weight[..., None]
     norm = np.zeros((height, 1))

@@ -3,7 +3,46 @@ swings away from the board, and an occluder (a hand-sized box) crossing the boar
 
 import numpy as np
 
+from ar_relight.core.errors import ParameterError
+from ar_relight.core.params import Param
 from ar_relight.world.geometry import look_at
+
+# The orbit's settings, read from ``WorldConfig.trajectory`` by name; the defaults are the
+# default recording's path. Angles in degrees or radians as named, lengths in metres; the
+# shakes are scales of smooth noise (radians for angles).
+PATH_PARAMS = (
+    Param("azimuth_start_deg", -125.0, "azimuth of the first frame about the board's centre "
+          "(0 along +X, towards +Y)", float),
+    Param("azimuth_span_deg", 95.0, "azimuth travelled over the session (negative: the other "
+          "way round)", float),
+    Param("elevation_deg", 48.0, "mean elevation above the table", float, lo=5.0, hi=85.0),
+    Param("elevation_swing_deg", 10.0, "amplitude of the elevation's one slow swing", float,
+          lo=0.0, hi=40.0),
+    Param("radius_m", 0.5, "mean distance from the board's centre", float, lo=0.05,
+          lo_open=True),
+    Param("radius_swing_m", 0.04, "amplitude of the distance's one and a half swings", float,
+          lo=0.0),
+    Param("azimuth_shake", 0.03, "hand shake of the azimuth (rad)", float, lo=0.0),
+    Param("elevation_shake", 0.02, "hand shake of the elevation (rad)", float, lo=0.0),
+    Param("radius_shake_m", 0.008, "hand shake of the distance", float, lo=0.0),
+    Param("roll_shake", 0.04, "hand shake of the roll (rad)", float, lo=0.0),
+    Param("target_shake_m", 0.008, "wander of the point looked at, in x and y", float, lo=0.0),
+    Param("away_dx_m", 0.27, "x offset of the point looked at during the swing away", float),
+    Param("away_dy_m", 0.15, "y offset of the point looked at during the swing away", float),
+)
+_BY_NAME = {p.name: p for p in PATH_PARAMS}
+
+
+def path_settings(trajectory):
+    """Every path setting: ``trajectory`` (dict name -> value, may be empty) checked against
+    :data:`PATH_PARAMS` and completed with their defaults; an unknown name is refused with
+    ``ParameterError("trajectory")``."""
+    unknown = sorted(set(trajectory) - set(_BY_NAME))
+    if unknown:
+        raise ParameterError("trajectory", f"unknown setting(s) {', '.join(unknown)}; known: "
+                                           f"{', '.join(_BY_NAME)}")
+    return {name: p.check(trajectory.get(name, p.default), f"trajectory.{name}")
+            for name, p in _BY_NAME.items()}
 
 
 def _smooth_noise(rng, n, k=4, scale=1.0):
@@ -15,22 +54,30 @@ def _smooth_noise(rng, n, k=4, scale=1.0):
 
 
 def ar_trajectory(config, rng):
-    """T_cam_world (n_frames, 4, 4) float64 for the AR camera."""
+    """T_cam_world (n_frames, 4, 4) float64 for the AR camera: an orbit about the board's
+    centre shaped by ``config.trajectory`` (see :data:`PATH_PARAMS`)."""
+    p = path_settings(config.trajectory)
     n = config.n_frames
     bw, bh = config.board.size_m
     centre = np.array([bw / 2, -bh / 2, 0.0])
     s = np.arange(n) / max(n - 1, 1)
-    azim = np.radians(-125 + 95 * s) + _smooth_noise(rng, n, scale=0.03)
-    elev = np.radians(48 + 10 * np.sin(2 * np.pi * s)) + _smooth_noise(rng, n, scale=0.02)
-    radius = 0.5 + 0.04 * np.sin(3 * np.pi * s) + _smooth_noise(rng, n, scale=0.008)
-    roll = _smooth_noise(rng, n, scale=0.04)
-    target = centre + np.stack([_smooth_noise(rng, n, scale=0.008),
-                                _smooth_noise(rng, n, scale=0.008), np.zeros(n)], -1)
+    # The draws keep their order (azimuth, elevation, radius, roll, target x, y): a seed
+    # gives the same path whatever the settings' values.
+    azim = (np.radians(p["azimuth_start_deg"] + p["azimuth_span_deg"] * s)
+            + _smooth_noise(rng, n, scale=p["azimuth_shake"]))
+    elev = (np.radians(p["elevation_deg"] + p["elevation_swing_deg"] * np.sin(2 * np.pi * s))
+            + _smooth_noise(rng, n, scale=p["elevation_shake"]))
+    radius = (p["radius_m"] + p["radius_swing_m"] * np.sin(3 * np.pi * s)
+              + _smooth_noise(rng, n, scale=p["radius_shake_m"]))
+    roll = _smooth_noise(rng, n, scale=p["roll_shake"])
+    target = centre + np.stack([_smooth_noise(rng, n, scale=p["target_shake_m"]),
+                                _smooth_noise(rng, n, scale=p["target_shake_m"]),
+                                np.zeros(n)], -1)
     a0, a1 = config.away_frames
     if a1 > a0:  # swing the view away so the board leaves the frame partly, then comes back
         k = np.arange(n)
         ramp = np.clip(np.minimum(k - a0, a1 - k) / max((a1 - a0) / 3, 1), 0, 1)
-        target = target + ramp[:, None] * np.array([0.27, 0.15, 0.0])
+        target = target + ramp[:, None] * np.array([p["away_dx_m"], p["away_dy_m"], 0.0])
     poses = np.empty((n, 4, 4))
     for i in range(n):
         eye = centre + radius[i] * np.array([np.cos(elev[i]) * np.cos(azim[i]),
