@@ -17,7 +17,6 @@ from ar_relight import __version__
 from ar_relight.core.atomic import atomic_path, write_json
 from ar_relight.core.calibration import write_calibration
 from ar_relight.core.equirect import (
-    REC709_LUMINANCE,
     pixel_directions,
     pixel_solid_angles,
     to_file,
@@ -38,13 +37,16 @@ from ar_relight.tracking.calibrate import calibrate_charuco
 from ar_relight.world.geometry import look_at, pixel_rays, project
 from ar_relight.world.mitsuba_render import TABLE_EXTENT_M, TabletopRenderer
 from ar_relight.world.probe import rig_angles, view_radiance
-from ar_relight.world.room import default_states, render_room
+from ar_relight.world.room import STATES, render_room
 from ar_relight.world.trajectory import ar_trajectory, occluder_boxes
+from ar_relight.world.truth import render_truth, truth_crop, write_truth_frame
 
 log = logging.getLogger(__name__)
 
 # Random stream ids, one per use, so adding a stream never shifts another.
-_PROBE_NOISE, _AR_NOISE, _TRAJ, _CALIB_POSES, _CALIB_NOISE, _RESPONSE_NOISE = range(6)
+_PROBE_NOISE, _AR_NOISE, _TRAJ, _CALIB_POSES, _CALIB_NOISE, _RESPONSE_NOISE, _TRUTH = range(7)
+# Truth frames start this long after a change of light (the composite's latency is apart).
+TRUTH_SETTLE_S = 1.0
 
 
 def _rng(config, stream, index=0):
@@ -104,38 +106,22 @@ def _write_video(path, frames, fps, quality):
 
 
 def _composite_frames(config, boxes):
-    """Frames with the board in view and unoccluded, spread evenly over the session."""
+    """Truth frames: the board in view and unoccluded, half in each lighting state, spread
+    evenly over each state's frames, none in the first ``TRUTH_SETTLE_S`` after the change
+    (where the composite still shows the old light: latency, which ``bench replay``
+    measures) unless that leaves the state without one."""
     a0, a1 = config.away_frames
     ok = [i for i in range(config.n_frames) if boxes[i] is None and not a0 <= i < a1]
-    idx = np.linspace(0, len(ok) - 1, min(config.n_composites, len(ok))).round().astype(int)
-    return [ok[i] for i in idx]
-
-
-def _shadow_ratio(rad, rad_o, cover):
-    """Radiance with the object over radiance without it, (H, W) in [0, 1]; 1 on the object.
-
-    Both renders share the sampler seed, so paths that never meet the object are identical
-    and the ratio is exactly 1 there: the shadow is where it is below 1."""
-    lum = REC709_LUMINANCE
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(rad @ lum > 0, (rad_o @ lum) / (rad @ lum), 1.0)
-    return np.where(cover > 0, 1.0, np.clip(ratio, 0.0, 1.0))
-
-
-def _write_composite(truth_dir, i, comp, cover, ratio, margin=16):
-    """Write the truth composite cropped to the object and its shadow (plus ``margin`` px),
-    with full-frame object coverage and shadow ratio images; return its truth entry."""
-    h, w = cover.shape
-    ys, xs = np.nonzero((cover > 0) | (ratio < 0.98))
-    x0, y0 = max(int(xs.min()) - margin, 0), max(int(ys.min()) - margin, 0)
-    x1, y1 = min(int(xs.max()) + margin + 1, w), min(int(ys.max()) + margin + 1, h)
-    name = f"composites/frame_{i:04d}"
-    write_image8(truth_dir / f"{name}.png", np.ascontiguousarray(comp[y0:y1, x0:x1]))
-    for suffix, img in (("coverage", cover), ("shadow", ratio)):
-        write_image8(truth_dir / f"{name}_{suffix}.png",
-                     np.clip(np.rint(img * 255), 0, 255).astype(np.uint8))
-    return {"frame": i, "file": f"{name}.png", "crop_xywh": [x0, y0, x1 - x0, y1 - y0],
-            "object_coverage": f"{name}_coverage.png", "shadow_ratio": f"{name}_shadow.png"}
+    settle = config.change_frame + round(TRUTH_SETTLE_S * config.fps)
+    before = [i for i in ok if i < config.change_frame]
+    after = [i for i in ok if i >= settle] or [i for i in ok if i >= config.change_frame]
+    n_after = config.n_composites // 2 if before else config.n_composites
+    picked = []
+    for frames, n in ((before, config.n_composites - n_after), (after, n_after)):
+        if frames and n > 0:
+            idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
+            picked += [frames[k] for k in idx]
+    return sorted(set(picked))
 
 
 def make_recording(config, out_dir, calibration_dir):
@@ -165,10 +151,13 @@ def make_recording(config, out_dir, calibration_dir):
 
     # Lighting states, the truth of the room.
     t0 = time.perf_counter()
-    states = default_states()
-    envs = [render_room(s, config.env_height, config.env_supersample) for s in states]
+    w = world_setup(config)
+    states, envs = w["states"], w["envs"]
     for s, env in zip(states, envs, strict=True):
         write_exr(staging / "truth" / f"env_{s.name}.exr", to_file(env))  # files run clockwise
+    if w["probe_envs"] is not envs:
+        for s, env in zip(states, w["probe_envs"], strict=True):
+            write_exr(staging / "truth" / f"env_{s.name}_probe.exr", to_file(env))
     timings["room_s"] = time.perf_counter() - t0
 
     # Probe sequences: one per lighting state, the second right after the change.
@@ -180,7 +169,7 @@ def make_recording(config, out_dir, calibration_dir):
     starts = [-(n_probe + 6) * config.probe_frame_interval_s, change_t + 0.1]
     probe_sequences, probe_states = [], []
     rays = pixel_rays(cam_p.K, cam_p.dist, cam_p.width, cam_p.height, config.probe_supersample)
-    for s, (state, env) in enumerate(zip(states, envs, strict=True)):
+    for s, (state, env) in enumerate(zip(states, w["probe_envs"], strict=True)):
         seq_id = f"seq_{s:03d}"
         rng = _rng(config, _PROBE_NOISE, s)
         t = starts[s]
@@ -201,31 +190,22 @@ def make_recording(config, out_dir, calibration_dir):
     # AR session, rendered by Mitsuba; the light changes at change_frame.
     t0 = time.perf_counter()
     cam = config.ar_camera
-    poses = ar_trajectory(config, _rng(config, _TRAJ))
-    boxes = occluder_boxes(config)
-    composites = _composite_frames(config, boxes)
-    mesh = demo_object(config.object_name)
-    bw, bh = config.board.size_m
-    placement = np.array([bw / 2, -bh / 2, 0.0])
-    exposures = [_auto_exposure(config, env) for env in envs]
-    renderers = [TabletopRenderer(env, config.board, config) for env in envs]
-    for r in renderers:
-        r.set_object(mesh, placement)
-    frames, frame_meta, comp_meta = [], [], []
+    poses, boxes, exposures = w["poses"], w["boxes"], w["exposures"]
+    renderers = _renderers(config, w)
+    frames, frame_meta = [], []
     for i in progress(range(config.n_frames), desc="AR frames", unit="frame"):
         s = 0 if i < config.change_frame else 1
         seed = _mitsuba_seed(config, _AR_NOISE, i)
         rad = renderers[s].render(poses[i], cam, seed, occluder=boxes[i])
         frames.append(cam.sensor.expose(rad, exposures[s], _rng(config, _AR_NOISE, i)))
         frame_meta.append(ARFrame(i, round(i / config.fps, 6), exposures[s]))
-        if i in composites:
-            rad_o = renderers[s].render(poses[i], cam, seed, with_object=True)
-            comp = cam.sensor.expose(rad_o, exposures[s], _rng(config, _AR_NOISE, i))
-            cover = renderers[s].render(poses[i], cam, seed, coverage_only=True)
-            comp_meta.append(_write_composite(staging / "truth", i, comp, cover,
-                                              _shadow_ratio(rad, rad_o, cover)))
     _write_video(staging / "ar" / "frames.avi", frames, config.fps, config.video_quality)
     timings["ar_s"] = time.perf_counter() - t0
+
+    # Truth composites: the object really there, at low noise, over a crop.
+    t0 = time.perf_counter()
+    comp_meta = truth_composites(config, w, renderers, staging / "truth")
+    timings["truth_s"] = time.perf_counter() - t0
 
     # Calibration sequences and the AR camera's response bracket.
     t0 = time.perf_counter()
@@ -277,17 +257,14 @@ def make_recording(config, out_dir, calibration_dir):
         "probe_sequences": [{"id": p.id, "state": state}
                             for p, state in zip(probe_sequences, probe_states, strict=True)],
         "calibration_poses_T_cam_world": calib_poses,
-        "object": {"name": mesh.name, "vertices": len(mesh.vertices), "albedo": list(mesh.albedo),
-                   "translation_world_m": placement.tolist(),
-                   "how_to_make": f"ar_relight.objects.demo_object({mesh.name!r})"},
+        "object": _object_entry(w),
+        "probe_at_m": None if config.probe_at is None else list(config.probe_at),
+        "truth_eye_m": None if config.truth_eye is None else list(config.truth_eye),
         "composites": comp_meta,
         "table": {"albedo": list(config.table_albedo),
                   "extent_m": [list(r) for r in TABLE_EXTENT_M], "height_m": 0.0},
         "board_albedo": {"white": config.board_white, "black": config.board_black},
-        "render": {"renderer": "Mitsuba 3 scalar_rgb, path tracer", "spp": config.spp,
-                   "render_scale": config.render_scale, "max_depth": config.max_depth,
-                   "env_height": config.env_height, "env_supersample": config.env_supersample,
-                   "probe_supersample": config.probe_supersample},
+        "render": _render_entry(config),
     }
     for name, camera in (("ar", cam), ("probe", cam_p)):
         table = camera.sensor.response.inverse_table()
@@ -314,6 +291,119 @@ def make_recording(config, out_dir, calibration_dir):
     return {"recording": str(out), "frames": config.n_frames, "probe_frames": 2 * n_probe,
             "composites": len(comp_meta), "bytes": size, "calibration": calib_report,
             "timings": timings}
+
+
+def world_setup(config):
+    """What the generator and the truth re-render share, all deterministic from the config:
+    lighting states, the maps the scene is lit by (``envs``, seen from ``truth_eye``) and the
+    probe sees (``probe_envs``, from ``probe_at``; the same list when both are the origin),
+    the AR camera's poses, occluder boxes, auto exposures, the object and its placement."""
+    states = STATES[config.states]()
+    envs = [render_room(s, config.env_height, config.env_supersample, eye=config.truth_eye)
+            for s in states]
+    if config.probe_at is None and config.truth_eye is None:
+        probe_envs = envs
+    else:
+        probe_envs = [render_room(s, config.env_height, config.env_supersample,
+                                  eye=config.probe_at) for s in states]
+    return {"states": states, "envs": envs, "probe_envs": probe_envs,
+            "poses": ar_trajectory(config, _rng(config, _TRAJ)),
+            "boxes": occluder_boxes(config),
+            "exposures": [_auto_exposure(config, env) for env in envs],
+            "mesh": demo_object(config.object_name),
+            "placement": np.asarray(config.placement, float)}
+
+
+def _renderers(config, w):
+    renderers = [TabletopRenderer(env, config.board, config) for env in w["envs"]]
+    for r in renderers:
+        r.set_object(w["mesh"], w["placement"])
+    return renderers
+
+
+def _object_entry(w):
+    mesh = w["mesh"]
+    return {"name": mesh.name, "vertices": len(mesh.vertices), "albedo": list(mesh.albedo),
+            "translation_world_m": w["placement"].tolist(),
+            "placement_xy_m": w["placement"][:2].tolist(),
+            "how_to_make": f"ar_relight.objects.demo_object({mesh.name!r})"}
+
+
+def _render_entry(config):
+    return {"renderer": "Mitsuba 3 scalar_rgb, path tracer", "spp": config.spp,
+            "render_scale": config.render_scale, "max_depth": config.max_depth,
+            "env_height": config.env_height, "env_supersample": config.env_supersample,
+            "probe_supersample": config.probe_supersample,
+            "truth": {"object_spp": config.truth_spp, "object_renders": config.truth_renders,
+                      "shadow_spp": config.truth_shadow_spp,
+                      "shadow_renders": config.truth_shadow_renders,
+                      "max_depth": config.truth_max_depth, "budget_spp": config.budget_spp,
+                      "direct_max_depth": 2}}
+
+
+def truth_composites(config, w, renderers, truth_dir):
+    """Render and write every truth frame (``world.truth``); returns their truth entries."""
+    cam = config.ar_camera
+    out = []
+    for i in progress(_composite_frames(config, w["boxes"]), desc="truth frames",
+                      unit="frame"):
+        s = 0 if i < config.change_frame else 1
+        pose = w["poses"][i]
+        seed = _mitsuba_seed(config, _AR_NOISE, i)
+        crop, cover = truth_crop(renderers[s], pose, cam, seed)
+        n_seeds = max(config.truth_renders, config.truth_shadow_renders)
+        seeds = [_mitsuba_seed(config, _TRUTH, 16 * i + k) for k in range(n_seeds)]
+        renders = render_truth(renderers[s], pose, cam, seeds, crop, cover, config)
+        comp = cam.sensor.expose(renders["radiance"], w["exposures"][s],
+                                 _rng(config, _AR_NOISE, i))
+        entry = write_truth_frame(Path(truth_dir), i, crop, cover, renders, comp,
+                                  {"object": config.truth_spp * config.truth_renders,
+                                   "shadow": config.truth_shadow_spp
+                                   * config.truth_shadow_renders, "budget": config.budget_spp})
+        entry["state"] = s
+        log.info("truth frame %d: crop %s, noise object %.2f %%, shadow %s", i, crop,
+                 100 * (entry["noise"]["object_rel"] or 0),
+                 "–" if entry["noise"]["shadow_rel"] is None
+                 else f"{100 * entry['noise']['shadow_rel']:.2f} %")
+        out.append(entry)
+    return out
+
+
+def make_truth(config, recording_dir):
+    """Render the truth composites of an existing recording of ``config`` again, replacing
+    its ``truth/composites`` and their entries in ``truth.json`` (everything else of the
+    recording is left as it is: its frames are what the config makes). Returns a summary."""
+    import json
+
+    t0 = time.perf_counter()
+    truth_dir = Path(recording_dir) / "truth"
+    meta_path = truth_dir / "truth.json"
+    if not meta_path.is_file():
+        raise InputError(recording_dir, "has no truth/truth.json: make the whole recording")
+    meta = json.loads(meta_path.read_text())
+    w = world_setup(config)
+    if not np.allclose(np.asarray(meta["ar_poses_T_cam_world"]), w["poses"], atol=1e-9):
+        raise InputError(meta_path, f"its camera poses are not those the '{config.name}' "
+                                    f"world (seed {config.seed}) makes")
+    staging = truth_dir / ".composites.partial"
+    if staging.exists():
+        shutil.rmtree(staging)
+    (staging / "composites").mkdir(parents=True)
+    renderers = _renderers(config, w)
+    try:
+        entries = truth_composites(config, w, renderers, staging)
+    finally:
+        for r in renderers:
+            r.close()
+    old = truth_dir / "composites"
+    if old.exists():
+        shutil.rmtree(old)
+    (staging / "composites").rename(old)
+    staging.rmdir()
+    meta.update(composites=entries, object=_object_entry(w), render=_render_entry(config))
+    write_json(meta_path, meta)
+    return {"recording": str(recording_dir), "composites": len(entries),
+            "seconds": time.perf_counter() - t0}
 
 
 def _relpath(target, start):

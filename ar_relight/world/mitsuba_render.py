@@ -87,11 +87,12 @@ class TabletopRenderer:
         _write_ply(self._object_ply, np.asarray(mesh.vertices, float) + translation, mesh.faces)
         self._object_albedo = mesh.albedo
 
-    def _scene(self, with_object, occluder, table=True, emitter=True):
+    def _scene(self, with_object, occluder, table=True, emitter=True, max_depth=None):
         mi, c = self.mi, self.config
         T = mi.ScalarTransform4f
+        depth = c.max_depth if max_depth is None else max_depth
         d = {"type": "scene",
-             "integrator": {"type": "path", "max_depth": c.max_depth, "hide_emitters": False}}
+             "integrator": {"type": "path", "max_depth": int(depth), "hide_emitters": False}}
         if emitter:
             d["env"] = {"type": "envmap", "bitmap": self._env_bitmap,
                         "to_world": T(ENV_TO_WORLD)}
@@ -121,11 +122,14 @@ class TabletopRenderer:
         return mi.load_dict(d)
 
     def render(self, T_cam_world, camera, seed, with_object=False, occluder=None,
-               coverage_only=False):
+               coverage_only=False, crop=None, spp=None, max_depth=None, table=True):
         """Radiance (H, W, 3) float32 of one view through ``camera``'s true lens.
 
         With ``coverage_only``, renders only the object, returning its pixel coverage in
-        [0, 1] as (H, W) float32 (for ground-truth masks).
+        [0, 1] as (H, W) float32 (for ground-truth masks). ``crop`` (x, y, w, h) output
+        pixels renders only the part of the pinhole image those pixels resample (the result
+        is (h, w, ...)); ``spp`` and ``max_depth`` override the config's (2: direct light
+        only); ``table=False`` leaves out the table and the board.
         """
         mi, c = self.mi, self.config
         s = c.render_scale
@@ -134,6 +138,25 @@ class TabletopRenderer:
         f = max(camera.fx, camera.fy) * s
         half_w = int(np.ceil(f * np.abs(xn).max())) + 2
         half_h = int(np.ceil(f * np.abs(yn).max())) + 2
+        # Pinhole render pixel (col, row) has its centre at OpenCV coordinate col (integers).
+        map_x = (f * xn + half_w - 0.5).astype(np.float32)
+        map_y = (f * yn + half_h - 0.5).astype(np.float32)
+        out_w, out_h = camera.width, camera.height
+        film = {"type": "hdrfilm", "width": 2 * half_w, "height": 2 * half_h,
+                "rfilter": {"type": "box"},
+                "pixel_format": "rgba" if coverage_only else "rgb"}
+        if crop is not None:
+            x0, y0, out_w, out_h = (int(v) for v in crop)
+            map_x = map_x[y0 * s:(y0 + out_h) * s, x0 * s:(x0 + out_w) * s]
+            map_y = map_y[y0 * s:(y0 + out_h) * s, x0 * s:(x0 + out_w) * s]
+            # The film pixels bilinear resampling reads, plus one for safety on each side.
+            fx0 = max(int(np.floor(map_x.min())) - 1, 0)
+            fy0 = max(int(np.floor(map_y.min())) - 1, 0)
+            fx1 = min(int(np.ceil(map_x.max())) + 2, 2 * half_w)
+            fy1 = min(int(np.ceil(map_y.max())) + 2, 2 * half_h)
+            film.update(crop_offset_x=fx0, crop_offset_y=fy0, crop_width=fx1 - fx0,
+                        crop_height=fy1 - fy0)
+            map_x, map_y = map_x - fx0, map_y - fy0
         R = T_cam_world[:3, :3]
         eye = -R.T @ T_cam_world[:3, 3]
         sensor = mi.load_dict({
@@ -142,22 +165,17 @@ class TabletopRenderer:
             "near_clip": 0.01, "far_clip": 100.0,
             "to_world": mi.ScalarTransform4f().look_at(origin=list(eye),
                                                        target=list(eye + R[2]), up=list(-R[1])),
-            "film": {"type": "hdrfilm", "width": 2 * half_w, "height": 2 * half_h,
-                     "rfilter": {"type": "box"},
-                     "pixel_format": "rgba" if coverage_only else "rgb"},
-            "sampler": {"type": c.sampler, "sample_count": c.spp}})
+            "film": film,
+            "sampler": {"type": c.sampler, "sample_count": int(spp or c.spp)}})
         if coverage_only:
             scene = self._scene(True, None, table=False, emitter=False)
         else:
-            scene = self._scene(with_object, occluder)
+            scene = self._scene(with_object, occluder, table=table, max_depth=max_depth)
         img = np.array(mi.render(scene, sensor=sensor, seed=int(seed)), dtype=np.float32)
-        # Pinhole render pixel (col, row) has its centre at OpenCV coordinate col (integers).
-        map_x = (f * xn + half_w - 0.5).astype(np.float32)
-        map_y = (f * yn + half_h - 0.5).astype(np.float32)
         if coverage_only:
             img = img[..., 3:4]
         warped = cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        warped = warped.reshape(camera.height, s, camera.width, s, -1).mean(axis=(1, 3))
+        warped = warped.reshape(out_h, s, out_w, s, -1).mean(axis=(1, 3))
         return warped[..., 0] if coverage_only else warped
 
     def close(self):
