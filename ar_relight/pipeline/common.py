@@ -27,9 +27,11 @@ from ar_relight.core.frame import CHARTS
 from ar_relight.core.hemisphere import RES
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.lighting.grid import check_grid_memory, check_keep
+from ar_relight.prt.bounce import BOUNCE_RAYS, bounce_maps
 from ar_relight.prt.mesh import load_mesh
-from ar_relight.prt.plane import rests_on_table, support_plane
+from ar_relight.prt.plane import plane_grid, rests_on_table, support_plane
 from ar_relight.prt.precompute import precompute
+from ar_relight.relight.bounce import BOUNCES, Interreflection, check_table_albedo
 from ar_relight.relight.methods import budget_prt, live_method, make_relighter
 from ar_relight.relight.shadow import ShadowRatio
 from ar_relight.render.renderer import SAMPLES
@@ -128,9 +130,14 @@ class SceneOptions:
     placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
     method: str = "paper"
     method_settings: dict = field(default_factory=dict)
+    bounces: int = BOUNCES.default  # interreflected light (relight.bounce); 0: direct only
+    # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]
+    table_albedo: object = None
 
     def __post_init__(self):
         self._check_method()
+        self.bounces = BOUNCES.check(self.bounces)
+        self.table_albedo = check_table_albedo(self.table_albedo)
         self.hold_s, self.samples = HOLD_S.check(self.hold_s), SAMPLES.check(self.samples)
         self.env_height = check_int(self.env_height, "env_height", 8)
         if self.placement is not None:
@@ -170,10 +177,18 @@ class VirtualObject:
     shadow : bool, build the shadow plane when the object rests on the table; its ratio is
         the same for every method (the plane's own Haar transfer, ``relight.shadow``).
     placement : (x, y) metres, world frame, or None: the board's centre.
+    bounces : interreflected light, :data:`ar_relight.relight.bounce.BOUNCES` (0: none, no
+        maps built; else :attr:`interreflection`, applied after any method's shading).
+    table_albedo : the table's albedo for the bounce ((3,) in (0, 1]), or None: estimated
+        from the AR frames (:class:`FrameCompositor`). bounce_rays : rays per vertex of the
+        bounce maps (``prt.bounce.BOUNCE_RAYS``).
     """
 
     def __init__(self, mesh, board, method="paper", settings=None, shadow=True,
-                 placement=None):
+                 placement=None, bounces=BOUNCES.default, table_albedo=None,
+                 bounce_rays=BOUNCE_RAYS.default):
+        bounces = BOUNCES.check(bounces)
+        self.table_albedo = check_table_albedo(table_albedo)
         self.mesh = load_mesh(mesh)
         self.vertices = place_mesh(self.mesh, board, placement)
         self.method = live_method(method)
@@ -183,14 +198,51 @@ class VirtualObject:
         res, charts = (transfer.res, transfer.charts) if transfer is not None else \
             (RES.default, CHARTS)
         self.plane = None
+        resting = rests_on_table(self.vertices)
         if not shadow:
             log.info("shadow pass skipped: turned off")
-        elif not rests_on_table(self.vertices):
+        elif not resting:
             log.info("shadow pass skipped: the object does not rest on the table (lowest "
                      "point %.3f m above it): no support plane", float(self.vertices[:, 2].min()))
         else:
             self.plane = support_plane(self.vertices, self.mesh.faces, res=res, charts=charts)
         self.shadow = ShadowRatio(self.plane) if self.plane is not None else None
+        self.interreflection = None
+        if bounces:
+            # The table bounces light onto a resting object with or without a drawn shadow.
+            grid = self.plane.vertices if self.plane is not None else (
+                plane_grid(self.vertices)[0] if resting else None)
+            maps = bounce_maps(self.vertices, self.mesh.faces, self.mesh.normals, grid,
+                               bounce_rays, name=self.mesh.name)
+            self.interreflection = Interreflection(maps, self.mesh.albedo, bounces, grid,
+                                                   self.table_albedo)
+
+    @property
+    def bounces(self):
+        return 0 if self.interreflection is None else self.interreflection.bounces
+
+    def light(self, env_or_prepared, table_albedo=None, bounces=None):
+        """(radiance (V, 3) float32, shadow ratio (M,) float32 or None) of the object under
+        a map (H, 2H, 3) or the relighter's prepared map, at the method's last fidelity, with
+        the bounce (``table_albedo`` overriding the object's; see
+        :func:`ar_relight.relight.bounce.check_table_albedo`; ``bounces`` overriding the
+        object's, up to it: 0 gives the direct light alone). Not for a thread that shares
+        the object with a running lighting worker."""
+        r = self.relighter
+        prepared = env_or_prepared
+        if isinstance(env_or_prepared, np.ndarray):
+            prepared = r.prepare(env_or_prepared)
+        direct = r.shade(r.lighting(prepared, fidelity=r.fidelities[-1]))
+        ratio = self.shadow.ratio(prepared) if self.shadow is not None else None
+        ir = self.interreflection
+        if ir is None or bounces == 0:
+            return direct, ratio
+        saved = ir.bounces
+        ir.bounces = saved if bounces is None else BOUNCES.check(bounces)
+        try:
+            return ir.apply(direct, prepared, ratio, table_albedo)
+        finally:
+            ir.bounces = saved
 
     def renderer(self, size, calibration, samples):
         """A :class:`ar_relight.render.Renderer` for frames of ``size`` (w, h) with this
@@ -223,6 +275,90 @@ class FrameResult:
     fidelity: str | None = None  # of the lighting version shown, None if none
 
 
+# The table's albedo is estimated from this many tracked frames, at least this far apart
+# (seconds), so the samples see the table from a few places; a level this close to 0 or 255
+# says too little about the radiance to use (quantisation, clipping).
+TABLE_FRAMES = 4
+TABLE_SPACING_S = 0.2
+TABLE_LEVELS = (3, 250)
+TABLE_ALBEDO_RANGE = (0.02, 1.0)
+
+
+class TableAlbedoEstimate:
+    """The table's albedo under the support plane's vertices, from the AR frames.
+
+    On a tracked frame each plane vertex (world frame) is projected into it (calibration and
+    pose), the frame's linear radiance read there (3 x 3 pixels, the compositor's radiometry
+    divided by the exposure) and ``rho = pi L / E_up`` taken with ``E_up`` (3,) the unshadowed
+    irradiance of the lighting shown. After ``TABLE_FRAMES`` frames: the median per vertex;
+    vertices never seen (out of view, a level clipped or near black) take the median of the
+    others; clipped to ``TABLE_ALBEDO_RANGE``. :meth:`add` returns it, (M, 3) float32, once.
+    """
+
+    def __init__(self, plane_vertices, calibration, radiometry):
+        self.points = np.asarray(plane_vertices, np.float64)
+        self.calibration, self.radiometry = calibration, radiometry
+        self.samples, self.last_s, self.done = [], None, False
+
+    def add(self, rgb, exposure_s, timestamp_s, T_cam_world, e_up):
+        if self.done or (self.last_s is not None and
+                         timestamp_s - self.last_s < TABLE_SPACING_S):
+            return None
+        e_up = np.asarray(e_up, np.float64)
+        if not np.all(e_up > 0):
+            return None
+        self.last_s = timestamp_s
+        self.samples.append(self._sample(rgb, exposure_s, T_cam_world) * np.pi / e_up)
+        if len(self.samples) < TABLE_FRAMES:
+            return None
+        self.done = True
+        rho = _nanmedian(np.stack(self.samples), axis=0)
+        seen = np.all(np.isfinite(rho), axis=1)
+        if not seen.any():
+            log.warning("table albedo: the table was not seen in %d frames; the map's lower "
+                        "hemisphere stands in for it", len(self.samples))
+            return None
+        rho[~seen] = np.median(rho[seen], axis=0)
+        rho = np.clip(rho, *TABLE_ALBEDO_RANGE).astype(np.float32)
+        log.info("table albedo from %d frames: median %s (%d of %d plane vertices seen)",
+                 len(self.samples), ", ".join(f"{v:.3f}" for v in np.median(rho, axis=0)),
+                 int(seen.sum()), len(rho))
+        return rho
+
+    def _sample(self, rgb, exposure_s, T):
+        """(M, 3) float64 radiance at the plane vertices, NaN where not read."""
+        cal = self.calibration
+        h, w = rgb.shape[:2]
+        z = self.points @ T[2, :3] + T[2, 3]
+        px, _ = cv2.projectPoints(self.points, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3],
+                                  cal.camera_matrix, cal.dist_coeffs)
+        px = np.rint(px.reshape(-1, 2)).astype(np.int64)
+        ok = (z > 0) & (px[:, 0] >= 1) & (px[:, 0] < w - 1) & (px[:, 1] >= 1) & \
+            (px[:, 1] < h - 1)
+        out = np.full((len(self.points), 3), np.nan)
+        if not ok.any():
+            return out
+        d = np.arange(-1, 2)
+        ys = px[ok, 1, None, None] + d[None, :, None]
+        xs = px[ok, 0, None, None] + d[None, None, :]
+        levels = rgb[ys, xs]  # (K, 3, 3, 3)
+        good = np.all((levels >= TABLE_LEVELS[0]) & (levels <= TABLE_LEVELS[1]),
+                      axis=(1, 2, 3))
+        rad = self.radiometry.to_radiance(levels, exposure_s).mean(axis=(1, 2))
+        idx = np.flatnonzero(ok)[good]
+        out[idx] = rad[good]
+        return out
+
+
+def _nanmedian(a, axis):
+    """np.nanmedian without its all-NaN warning (NaN there)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(a, axis=axis)
+
+
 class FrameCompositor:
     """Track → render → composite for one camera, in one thread (the GL context's).
 
@@ -230,6 +366,11 @@ class FrameCompositor:
     ----------
     obj : VirtualObject. renderer : its renderer. tracker : tracking.Tracker.
     compositor : render.composite.Compositor of the camera's radiometry.
+
+    With a bounce whose table albedo is to be estimated (``obj.table_albedo`` None), the
+    first tracked frames under a lighting that says its table irradiance estimate it
+    (:class:`TableAlbedoEstimate`) and hand it to ``obj.interreflection.set_table_albedo``
+    (whose listener, the lighting worker, shades the object again with it).
     """
 
     def __init__(self, obj, renderer, tracker, compositor):
@@ -238,6 +379,11 @@ class FrameCompositor:
         self.shadows = obj.plane is not None
         self._version = 0
         self._shadow_ratio = None
+        ir = getattr(obj, "interreflection", None)
+        self.table = None
+        if ir is not None and ir.n_plane and obj.table_albedo is None:
+            self.table = TableAlbedoEstimate(ir.plane_vertices, tracker.calibration,
+                                             compositor.radiometry)
 
     def set_shadows(self, on):
         """Draw the shadow plane or not (only where the object has one)."""
@@ -270,6 +416,14 @@ class FrameCompositor:
                     self.renderer.update_shadow_ratio(light.shadow)
             self._version = light.version
         tm["upload"] = (time.perf_counter() - a) * 1e3
+        if self.table is not None and st.status == "tracked" and light is not None and \
+                getattr(light, "table_irradiance", None) is not None:
+            rho = self.table.add(rgb, exposure_s, timestamp_s, st.T_cam_world,
+                                 light.table_irradiance)
+            if rho is not None:
+                self.obj.interreflection.set_table_albedo(rho)
+            if self.table.done:
+                self.table = None
         status, out, changed, bbox, version, obox, fid = st.status, rgb, 0, None, 0, None, None
         if light is None:
             status = "no_lighting"

@@ -15,6 +15,14 @@ Jobs:
 - ``budget``: the relighter's budget changed (``set_budget``): the last lighting is shaded
   again where the method keeps it valid (``budget_keeps_lighting``), else the lighting is
   computed again from the last prepared map.
+- ``table``: the table's albedo was found (``set_table_albedo``, from the AR frames): the
+  bounce is applied again to the newest direct radiance, published as a new version.
+
+*Bounce*: with an ``interreflection`` (:class:`ar_relight.relight.bounce.Interreflection`),
+every shading's direct radiance and the shadow ratio go through its ``apply`` before they
+are published (any method: it only reads the radiance), and each version says the table
+irradiance of its map (``LightingState.table_irradiance``, what the albedo estimate divides
+by). Without one, nothing of this runs: the versions are the relighter's shading as it is.
 
 *Rebuild*: ``prepared = relighter.prepare(env)`` once, the shadow ratios once from it, then for
 each of ``relighter.fidelities`` (coarse first, the method's exact one last) lighting →
@@ -78,6 +86,9 @@ class LightingState:
     method: str = ""  # the relighter's method name
     fidelity: str = ""  # which of the method's lighting versions (``relighter.fidelities``)
     budget: int | None = None  # the relighter's budget it was shaded with; None: all
+    # (3,) float64 unshadowed irradiance of an up-facing table point from its map, with a
+    # bounce (None without): what the table albedo's estimate divides by
+    table_irradiance: np.ndarray | None = None
 
 
 # Jobs that say what the light is: a newer one supersedes every older one.
@@ -89,7 +100,7 @@ SHOWN_VERSIONS = 64
 
 @dataclass(eq=False)
 class _Job:
-    kind: str  # view, sequence, env, budget, close
+    kind: str  # view, sequence, env, budget, table, close
     key: str
     payload: object
     available: float  # perf_counter time its input became available
@@ -117,11 +128,18 @@ class LightingWorker:
     keep_going : bool, report failed jobs and keep the last lighting instead of raising.
     on_publish : callable(LightingState) or None, called on the worker's thread after each
         new lighting is published (work that should not fall on the video loop).
+    interreflection : :class:`ar_relight.relight.bounce.Interreflection` or None: the bounce
+        applied after every shading; the worker listens to its table albedo.
     """
 
-    def __init__(self, probe_capture, relighter, shadow, keep_going=False, on_publish=None):
+    def __init__(self, probe_capture, relighter, shadow, keep_going=False, on_publish=None,
+                 interreflection=None):
         self.capture, self.relighter, self.shadow = probe_capture, relighter, shadow
         self.keep_going, self.on_publish = keep_going, on_publish
+        self.interreflection = interreflection
+        self._direct = None  # (direct radiance, direct shadow ratio) of the newest version
+        if interreflection is not None:
+            interreflection.listeners.append(self.set_table_albedo)
         self.monitor = LightMonitor()
         self.events = []
         self.status = {"status": "idle", "message": "waiting for the first probe sequence"}
@@ -165,6 +183,13 @@ class LightingWorker:
         lighting is shaded again, or computed again where the budget changes it; later
         lightings use it too. Checked by the caller (``Method.check_budget``)."""
         self._put("budget", budget_text(self.relighter, value), value, None)
+
+    def set_table_albedo(self, rho):
+        """The table's albedo ((3,) or (M, 3), already the interreflection's) was found: the
+        newest direct radiance is bounced again with it and published."""
+        rho = np.asarray(rho)
+        shown = ", ".join(f"{v:.3f}" for v in (rho if rho.ndim == 1 else np.median(rho, 0)))
+        self._put("table", f"table albedo {shown}", rho, None)
 
     def _put(self, kind, key, payload, available, **kw):
         available = time.perf_counter() if available is None else available
@@ -314,6 +339,9 @@ class LightingWorker:
         if job.kind == "budget":
             self._rebudget(job, t, t0)
             return
+        if job.kind == "table":
+            self._retable(job, t, t0)
+            return
         try:
             env = self._input_map(job, t, t0)
             self._check(job, "the light monitor")
@@ -399,8 +427,25 @@ class LightingWorker:
             t[f"{fid}_lighting_ms"], t[f"{fid}_shade_ms"] = times.values()
             t["lighting_ms"] += times["lighting_ms"]
             t["shade_ms"] += times["shade_ms"]
-            t["total_ms"] = (c - t0) * 1e3
-            self._publish(job, radiance, ratio, t, why, env, prepared, lighting, times)
+            radiance, shown, e_up = self._bounced(radiance, prepared, ratio, t, times, fid)
+            t["total_ms"] = (time.perf_counter() - t0) * 1e3
+            self._publish(job, radiance, shown, t, why, env, prepared, lighting, times, e_up)
+
+    def _bounced(self, direct, prepared, ratio, t, times, fid):
+        """(radiance, shadow ratio, table irradiance) to publish for a shading's ``direct``
+        radiance and the rebuild's direct ``ratio``: the interreflection's, timed into ``t``
+        and ``times`` (``bounce_ms``); without one, the inputs themselves and None."""
+        self._direct = (direct, ratio)
+        ir = self.interreflection
+        if ir is None:
+            return direct, ratio, None
+        a = time.perf_counter()
+        radiance, shown = ir.apply(direct, prepared, ratio)
+        e_up = ir.table_irradiance(prepared)
+        times["bounce_ms"] = ms = (time.perf_counter() - a) * 1e3
+        t[f"{fid}_bounce_ms"] = ms
+        t["bounce_ms"] = t.get("bounce_ms", 0.0) + ms
+        return radiance, shown, e_up
 
     def _superseded(self, job, t, t0, stage):
         why = f"by {self._newest_key} before {stage}"
@@ -427,17 +472,22 @@ class LightingWorker:
         job.event = _event(last.sequence, job.available, t, r.name, reason=why)
         self.events.append(job.event)
         prepared, lighting = self._last
+        ratio = self._direct[1] if self._direct is not None else last.shadow
         try:
             if not r.budget_keeps_lighting:
                 self._owed = f"rebuilt after the superseded change of budget ({why})"
-                self._versions(job, prepared, last.shadow, last.env, t, t0, why)
+                self._versions(job, prepared, ratio, last.env, t, t0, why)
                 self._owed = None
             else:
                 self._check(job, "shading")
                 radiance = r.shade(lighting)
-                t["shade_ms"] = t["total_ms"] = (time.perf_counter() - t0) * 1e3
-                self._publish(job, radiance, last.shadow, t, why, last.env, prepared,
-                              lighting, {"lighting_ms": 0.0, "shade_ms": t["shade_ms"]})
+                t["shade_ms"] = (time.perf_counter() - t0) * 1e3
+                times = {"lighting_ms": 0.0, "shade_ms": t["shade_ms"]}
+                radiance, shown, e_up = self._bounced(radiance, prepared, ratio, t, times,
+                                                      lighting.fidelity)
+                t["total_ms"] = (time.perf_counter() - t0) * 1e3
+                self._publish(job, radiance, shown, t, why, last.env, prepared, lighting,
+                              times, e_up)
         except _Superseded as s:
             self._superseded(job, t, t0, str(s))
             return
@@ -445,12 +495,39 @@ class LightingWorker:
                  "shading" if r.budget_keeps_lighting else "lighting and shading",
                  t["total_ms"])
 
+    def _retable(self, job, t, t0):
+        """The table job: the newest direct radiance bounced again with the table albedo
+        found (the interreflection holds it already), unless a newer light job will."""
+        with self._lock:
+            last = self._latest
+        if last is None or self._last is None or self._direct is None or \
+                self.interreflection is None:
+            log.info("%s: used from the next lighting on", job.key)
+            return
+        if job.serial < self._newest:
+            log.info("%s: used by the newer lighting being built", job.key)
+            return
+        job.event = _event(last.sequence, job.available, t, self.relighter.name,
+                           reason=job.key)
+        self.events.append(job.event)
+        prepared, lighting = self._last
+        direct, ratio = self._direct
+        times = {"lighting_ms": 0.0, "shade_ms": 0.0}
+        radiance, shown, e_up = self._bounced(direct, prepared, ratio, t, times,
+                                              lighting.fidelity)
+        t["total_ms"] = (time.perf_counter() - t0) * 1e3
+        self._publish(job, radiance, shown, t, job.key, last.env, prepared, lighting, times,
+                      e_up)
+        log.info("%s: lighting %s bounced again (%.0f ms)", job.key,
+                 _version_list(job.event), t["total_ms"])
+
     def _publish(self, job, radiance, ratio, timings, reason, env, prepared, lighting,
-                 times):
+                 times, table_irradiance=None):
         self._version += 1
         r, ev = self.relighter, job.event
         state = LightingState(self._version, ev["sequence"], radiance, ratio, job.available,
-                              dict(timings), reason, env, r.name, lighting.fidelity, r.budget)
+                              dict(timings), reason, env, r.name, lighting.fidelity, r.budget,
+                              table_irradiance)
         entry = {"version": state.version, "fidelity": state.fidelity,
                  "budget": state.budget,
                  "ready_ms": (time.perf_counter() - job.available) * 1e3, **times,

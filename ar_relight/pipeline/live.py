@@ -172,12 +172,13 @@ class Live:
         check_placement(o.placement, self.board)  # the board is known: before the probe
         self._setup_probe(probe, o)  # before the object: bad input is said in a moment
         self.object = VirtualObject(mesh, self.board, o.method, o.method_settings, o.shadow,
-                                    o.placement)
+                                    o.placement, bounces=o.bounces, table_albedo=o.table_albedo)
         self.method = self.object.method
         self._envmap_of = None  # the map last sent to the viewer
         self.worker = LightingWorker(self.probe_capture, self.object.relighter,
                                      self.object.shadow, keep_going=True,
-                                     on_publish=self._publish_envmap if viewer else None)
+                                     on_publish=self._publish_envmap if viewer else None,
+                                     interreflection=self.object.interreflection)
         if o.transfer_coeffs is not None:
             self.object.relighter.set_budget(
                 self.method.check_budget(self.object.relighter, o.transfer_coeffs))

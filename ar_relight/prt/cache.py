@@ -156,3 +156,52 @@ def _contents_problem(a, res):
             faces.size and (int(faces.min()) < 0 or int(faces.max()) >= n)):
         return f"faces ({faces.shape} {faces.dtype}) do not index its {n} vertices"
     return None
+
+
+# Interreflection maps (prt.bounce): their own format, the same checksum and atomic write.
+BOUNCE_FORMAT = "ar-relight.bounce"
+BOUNCE_FORMAT_VERSION = 1
+
+
+def _arrays_checksum(arrays):
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode() + str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    return h.hexdigest()
+
+
+def save_bounce(path, arrays, params, key, stats):
+    """Write interreflection maps (name -> array) atomically with their checksum."""
+    meta = {"format": BOUNCE_FORMAT, "version": BOUNCE_FORMAT_VERSION, "key": key,
+            "params": params, "stats": stats, "checksum": _arrays_checksum(arrays)}
+    with atomic_path(path, "the interreflection maps file") as tmp:
+        tmp.write_bytes(npz_bytes(arrays, meta))
+
+
+def load_bounce(path, key=None):
+    """Read interreflection maps: (arrays dict, meta dict).
+
+    Raises
+    ------
+    TransferFileError
+        Unreadable, another format or version, made for other inputs (``key``), or its
+        checksum does not match (the maps' structure is checked by ``prt.bounce``).
+    """
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(str(data.pop("meta")))
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as e:
+        raise TransferFileError(f"{path}: unreadable ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != BOUNCE_FORMAT or \
+            meta.get("version") != BOUNCE_FORMAT_VERSION:
+        raise TransferFileError(f"{path}: not {BOUNCE_FORMAT} version {BOUNCE_FORMAT_VERSION}")
+    if key is not None and meta.get("key") != key:
+        raise TransferFileError(f"{path}: made for other inputs (key {meta.get('key')!r:.20})")
+    if _arrays_checksum(data) != meta.get("checksum"):
+        raise TransferFileError(f"{path}: checksum mismatch (damaged or edited)")
+    if "far" not in data or not isinstance(meta.get("params"), dict) or \
+            "rays" not in meta["params"]:
+        raise TransferFileError(f"{path}: arrays or parameters missing")
+    return data, meta
