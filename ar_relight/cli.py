@@ -187,13 +187,23 @@ def _cmd_calibrate_response(args):
 
 
 def _cmd_make_recordings(args):
-    from ar_relight.world.config import WorldConfig
-    from ar_relight.world.generate import make_recording
+    from ar_relight.world.config import WORLDS, WorldConfig
+    from ar_relight.world.generate import make_recording, make_truth
 
     if args.summary:
         _check_outputs(args.summary, flag="--summary")
-    config = WorldConfig.small(args.seed) if args.small else WorldConfig(seed=args.seed)
+    if args.small and args.world != "default":
+        raise InputError("--small", f"is a small default world; not with --world {args.world}")
+    if args.world not in WORLDS:
+        raise InputError("--world", f"unknown world {args.world!r}; valid: {', '.join(WORLDS)}")
+    config = WorldConfig.small(7 if args.seed is None else args.seed) if args.small else (
+        WORLDS[args.world]() if args.seed is None else WORLDS[args.world](seed=args.seed))
     out = Path(args.out or f"recordings/{config.name}")
+    if args.truth_only:
+        summary = make_truth(config, out)
+        print(f"wrote {summary['composites']} truth frames into {out / 'truth'} in "
+              f"{summary['seconds']:.0f} s")
+        return 0
     summary = make_recording(config, out, args.calibration_dir)
     if args.summary:
         from ar_relight.core.atomic import write_json
@@ -576,7 +586,7 @@ def _cmd_replay(args):
     if bar is not None:
         bar.close()
     ev = None if args.no_truth else evaluate(replay, result)
-    write_outputs(result, out, f"ar-relight replay: {rec.name}")
+    write_outputs(result, out, f"ar-relight replay: {rec.name}", truth=result.truth_report)
     s = result.summary
     print(f"  {s['frames_written']} frames in {s['wall_s']:.1f} s ({s['fps']:.1f} fps); "
           f"tracked {s['tracked']}, held {s['held']}, lost {s['lost']}, behind the camera "
@@ -588,6 +598,8 @@ def _cmd_replay(args):
             t = e["timings_ms"]
             print(f"  {_lighting_line(e)} (capture {t.get('capture_ms', 0):.0f} ms, lighting "
                   f"{t.get('lighting_ms', 0):.0f} ms, shading {t.get('shade_ms', 0):.0f} ms)")
+    if not args.no_truth and ev is None:
+        print("  no truth in this recording: no composite error to report")
     if ev:
         def f(key, spec, scale=1.0):  # a value the evaluation could not give is "–"
             v = ev.get(key)
@@ -597,14 +609,15 @@ def _cmd_replay(args):
             print(f"  pose vs truth ({ev['pose_frames']} frames): rotation median "
                   f"{f('rotation_median_deg', '.3f')} deg, translation median "
                   f"{f('translation_median_m', '.2f', 1e3)} mm")
-        if "object_rel_rms_median" in ev:
+        if ev.get("composites"):
+            noise = ev.get("truth_noise", {}).get("object_rel")
             print(f"  composite vs truth ({len(ev['composites'])} frames, median): object "
-                  f"{f('object_rel_rms_median', '.1%')} rel. RMS, "
-                  f"{f('object_levels_median', '.1f')} levels, mean "
-                  f"{f('object_mean_rel_median', '+.1%')}; shadow "
-                  f"{f('shadow_rel_rms_median', '.1%')}, "
-                  f"{f('shadow_levels_median', '.1f')} levels (bare frame "
-                  f"{f('shadow_bare_rel_rms_median', '.1%')})")
+                  f"mean {f('object_mean_rel_median', '+.1%')}, "
+                  f"{f('object_rel_rms_median', '.1%')} rel. RMS; shadow "
+                  f"{f('shadow_rel_rms_median', '.1%')} rel. RMS (bare frame "
+                  f"{f('shadow_bare_rel_rms_median', '.1%')}); PSNR "
+                  f"{f('psnr_db_median', '.1f')} dB; truth noise "
+                  f"{'–' if noise is None else format(noise, '.1%')}")
         from ar_relight.core.atomic import write_json
 
         write_json(out / "truth_errors.json", ev)
@@ -798,6 +811,7 @@ def _parse_int(text, flag):
 def _add_scene_args(p):
     """The object, lighting and rendering flags that replay and live share (the relighting
     method's from the registry, as for relight)."""
+    from ar_relight.relight.bounce import BOUNCES
     from ar_relight.render.renderer import SAMPLES
     from ar_relight.tracking.tracker import HOLD_S
 
@@ -811,17 +825,23 @@ def _add_scene_args(p):
     p.add_argument("--no-filter", action="store_true", help="render raw poses (no One-Euro "
                                                             "filter)")
     p.add_argument("--no-shadow", action="store_true", help="leave out the shadow pass")
+    _add_param(p, BOUNCES, given_only=False)
+    p.add_argument("--table-albedo", default="auto", metavar="auto|V|R,G,B",
+                   help="the table's albedo for the bounce: auto (estimated from the AR "
+                        "frames) or a value in (0, 1], grey or R,G,B (default auto)")
 
 
 def _scene_options(args, cls, **more):
     """Replay's or live's options from the shared flags (checked by the options, once): the
     method's settings as for relight, a flag of another method's refused."""
+    from ar_relight.relight.bounce import parse_table_albedo
     from ar_relight.relight.methods import live_method
 
     m = live_method(args.method)  # exact is refused before its flags are looked at
     return cls(method=m.name, method_settings=_method_settings(args, m),
                shadow=not args.no_shadow, hold_s=args.hold, filter=not args.no_filter,
                samples=args.samples, placement=_parse_xy(args.at, "--at") if args.at else None,
+               bounces=args.bounces, table_albedo=parse_table_albedo(args.table_albedo),
                **more)
 
 
@@ -877,7 +897,14 @@ def build_parser():
     m.add_argument("--out", help="recording folder (default: recordings/NAME)")
     m.add_argument("--calibration-dir", default="calibration",
                    help="where the calibration YAML files go (default: calibration)")
-    m.add_argument("--seed", type=int, default=7, help="random seed (default: 7)")
+    m.add_argument("--seed", type=int, default=None,
+                   help="random seed (default: the world's own, 7 for the default world)")
+    m.add_argument("--world", default="default",
+                   help="which stand-in world: default (torus knot on the board's centre) or "
+                        "second (a cup off the centre, coloured lamps, the probe elsewhere)")
+    m.add_argument("--truth-only", action="store_true",
+                   help="render only the truth frames of an existing recording of that world "
+                        "again (replaces its truth composites)")
     m.add_argument("--small", action="store_true",
                    help="a few low-resolution frames, for tests of the generator")
     m.add_argument("--summary", help="also write the run's summary as JSON here")

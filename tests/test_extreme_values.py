@@ -293,7 +293,7 @@ def test_frames_csv_writes_missing_and_non_finite_values_as_empty_fields(tmp_pat
 
 
 def test_finite_json_turns_non_finite_numbers_into_null():
-    from ar_relight.bench.replay import _ratio
+    from ar_relight.bench.truth import _ratio
     from ar_relight.core.atomic import finite_json
 
     ev = {"a": float("nan"), "b": [np.float32("inf"), 1.5, np.int64(3)],

@@ -11,8 +11,9 @@ repeats); per window and over all of them:
   shaded with the lighting built from it.
 
 Frames sent while a lighting is being rebuilt are also reported apart, since on two cores the
-rebuild and the video share the CPU. Two sessions run one after the other, with the default 4×
-MSAA and without (``--samples 0``), so the cost of antialiasing is measured side by side.
+rebuild and the video share the CPU. Sessions run one after the other: the default (4× MSAA,
+interreflection on), without the bounce (``--bounces 0``) and without antialiasing
+(``--samples 0``), so the cost of each is measured side by side.
 """
 
 import http.client
@@ -51,12 +52,14 @@ def _reader(url, stop):
         conn.close()
 
 
-def _session(recording, mesh, samples, repeats, window_s, warmup_s):
-    """One live session; (rows per window and over all, its details)."""
+def _session(recording, mesh, samples, repeats, window_s, warmup_s, bounces=None):
+    """One live session; (rows per window and over all, its details). ``bounces`` None:
+    the default."""
     from ar_relight.pipeline.live import Live, LiveOptions
     from ar_relight.sinks import WebViewer
 
-    opts = LiveOptions(loop=True, samples=samples, keep_history=True)
+    kw = {} if bounces is None else {"bounces": bounces}
+    opts = LiveOptions(loop=True, samples=samples, keep_history=True, **kw)
     viewer = WebViewer("127.0.0.1", 0)
     live = Live(recording, recording, mesh, viewer, opts)
     viewer.on_control = live.control
@@ -90,7 +93,8 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s):
         calm = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in w
                        if not rebuilding(s["t_capture"])])
         lat, lat_full = _stats(ev), _stats(ev_full)
-        return {"samples": samples, "window": label, "frames_sent": len(w),
+        return {"samples": samples, "bounces": live.object.bounces, "window": label,
+                "frames_sent": len(w),
                 "fps": len({s["index"] for s in w}) / (hi - lo),
                 "g2g_median_ms": g["median"], "g2g_p95_ms": g["p95"],
                 "g2g_calm_p95_ms": calm["p95"], "lighting_changes": lat["n"],
@@ -107,7 +111,7 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s):
     for r in live.frame_rows:
         for st, v in r["timings_ms"].items():
             stage_ms.setdefault(st, []).append(v)
-    details = {"samples": samples, "options": dict(vars(opts)),
+    details = {"samples": samples, "bounces": live.object.bounces, "options": dict(vars(opts)),
                "stages_ms": {st: _stats(v) for st, v in stage_ms.items()},
                "dropped": summary["dropped"], "frames": summary["frames"],
                "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
@@ -117,20 +121,26 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s):
     return rows, details
 
 
+# (MSAA samples, bounces) per session: the default; without the bounce (its cost); without
+# antialiasing (its cost). None: the default.
+SESSIONS = ((4, None), (4, 0), (0, None))
+
+
 def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default",
-        mesh="torus_knot", window_s=12.0, warmup_s=3.0, samples=(4, 0)):
-    """``ar-relight bench live``: one session per MSAA setting (the default 4, and none),
-    side by side in one run."""
+        mesh="torus_knot", window_s=12.0, warmup_s=3.0, sessions=SESSIONS):
+    """``ar-relight bench live``: one session per setting of :data:`SESSIONS`, side by side
+    in one run."""
     out_dir = Path(out_dir)
     if quick:
         # Long enough to hold the recorded change (5.07 s) and the change back (5.77 s).
-        repeats, window_s, warmup_s, samples = 1, 6.0, 1.0, samples[:1]
+        repeats, window_s, warmup_s, sessions = 1, 6.0, 1.0, sessions[:1]
     repeats = max(int(repeats), 1)
-    rows, sessions = [], []
-    for n in samples:
-        r, d = _session(recording, mesh, n, repeats, window_s, warmup_s)
+    rows, details = [], []
+    for n, b in sessions:
+        r, d = _session(recording, mesh, n, repeats, window_s, warmup_s, b)
         rows += r
-        sessions.append(d)
+        details.append(d)
+    sessions = details
     meta = {"machine": machine(), "recording": str(Path(recording)), "mesh": mesh,
             "warmup_s": warmup_s, "window_s": window_s, "windows": repeats,
             "sessions": sessions, "targets": {"g2g_p95_ms": 60, "lighting_first_p95_ms": 100,
@@ -146,12 +156,13 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
                  f"{r['lighting_changes']} changes (target p95 ≤ 100 ms), at full accuracy "
                  f"p95 {_ms(r['full_p95_ms'])} (target ≤ 200 ms)"
                  if r["lighting_changes"] else "no lighting change in the session")
-        notes.append(f"MSAA {d['samples']}: {g2g}; {light}; {d['frames']} frames composited, "
-                     f"{d['dropped']} dropped as stale.")
+        notes.append(f"MSAA {d['samples']}, bounces {d['bounces']}: {g2g}; {light}; "
+                     f"{d['frames']} frames composited, {d['dropped']} dropped as stale.")
     d = sessions[0]
     notes.append(f"{d['vertices']:,} vertices at {d['size'][0]}x{d['size'][1]}, "
                  f"setup {d['setup_s']:.1f} s per session.")
-    columns = [("MSAA", "samples", "{}"), ("window", "window", "{}"),
+    columns = [("MSAA", "samples", "{}"), ("bounces", "bounces", "{}"),
+               ("window", "window", "{}"),
                ("frames sent", "frames_sent", "{}"), ("fps", "fps", "{:.1f}"),
                ("g2g median ms", "g2g_median_ms", "{:.1f}"),
                ("g2g p95 ms", "g2g_p95_ms", "{:.1f}"),

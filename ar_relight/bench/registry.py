@@ -60,10 +60,16 @@ def _probe_live(out_dir, args):
     return probe_live.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _composite(out_dir, args):
+    from ar_relight.bench import composite
+
+    return composite.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
               "live": _live, "follow": _follow, "probes": _probes,
-              "probe-live": _probe_live}
+              "probe-live": _probe_live, "composite": _composite}
 
 
 def run_benchmark(name, out_dir, args):

@@ -71,6 +71,7 @@ class ReplayResult:
     lighting: list
     summary: dict
     kept: dict = field(default_factory=dict)  # frame index -> composited (H, W, 3) uint8
+    truth_report: dict | None = None  # the report's truth sections (bench.replay.evaluate)
 
 
 class Replay:
@@ -92,7 +93,7 @@ class Replay:
         log.info("AR camera response: %s", source)
         self.compositor = Compositor(CameraRadiometry(response.table))
         self.object = VirtualObject(mesh, rec.board, o.method, o.method_settings, o.shadow,
-                                    o.placement)
+                                    o.placement, bounces=o.bounces, table_albedo=o.table_albedo)
         self.mesh, self.vertices = self.object.mesh, self.object.vertices
         self.relighter, self.plane = self.object.relighter, self.object.plane
         self.shadow = self.object.shadow
@@ -120,7 +121,8 @@ class Replay:
         on a machine with few cores a lighting rebuild is not starved by frames: the video
         only has to keep up, the lighting has to be fast. Ctrl-C stops it at the next frame.
         """
-        worker = LightingWorker(self.probe, self.relighter, self.shadow)
+        worker = LightingWorker(self.probe, self.relighter, self.shadow,
+                                interreflection=self.object.interreflection)
         stop, box = threading.Event(), {}
 
         def loop():
@@ -237,20 +239,55 @@ class Replay:
 
 
 def _shown(value):
-    """A summary value as the report prints it: floats to 4 digits, a dash for NaN/Inf."""
-    if isinstance(value, float):
-        return f"{value:.4g}" if math.isfinite(value) else "–"
-    return value
+    """A summary value as one cell of the report, or None when it is not one value (a long
+    list, a dict: left out). Numbers and text as they are (the report formats them and shows
+    NaN as a dash), a short vector of numbers (an RGB albedo) as "0.41, 0.38, 0.35"."""
+    import numbers
+
+    if getattr(value, "ndim", 0):  # a NumPy array
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        if 0 < len(value) <= 4 and all(isinstance(v, numbers.Real) for v in value):
+            return ", ".join(f"{float(v):.3g}" if math.isfinite(v) else "–" for v in value)
+        return None
+    return None if isinstance(value, dict) else value
 
 
-def write_outputs(result, out_dir, title):
-    """frames.csv and report.html of a replay into ``out_dir`` (the video is written live)."""
+def write_outputs(result, out_dir, title, truth=None):
+    """frames.csv and report.html of a replay into ``out_dir`` (the video is written live).
+    ``truth``: the composite against truth for the report (``sinks.write_report``), or None."""
+    import numpy as np
+
     from ar_relight.sinks import write_frames_csv, write_report
 
     out_dir = Path(out_dir)
     write_frames_csv(out_dir / "frames.csv", result.rows, STAGES)
-    # Scalars only (the pose errors are plotted); a number without a value shows as a dash.
-    summary = [(k, _shown(v)) for k, v in result.summary.items()
-               if not isinstance(v, (dict, list, tuple))]
+    s = result.summary
+    labels = {"frames": "frames", "frames_written": "frames written",
+              "wall_s": "wall time (s)", "fps": "frame rate (frames/s)",
+              "setup_s": "set-up time (s)", "method": "relighting method",
+              "decode_failed": "frames not decodable",
+              "behind_camera": "frames with the object behind the camera",
+              "no_lighting": "frames before the first lighting",
+              "shadow": "shadow on the table"}
+    shares = {"tracked": "frames tracked (%)", "held": "frames held: last pose kept (%)",
+              "lost": "frames lost: object hidden (%)"}
+    summary = []
+    for k, v in s.items():
+        if k in shares:  # a count as a share of the frames, the count beside it
+            pct = f"{100 * v / s['frames']:.1f}" if s.get("frames") else "–"
+            summary.append((shares[k], f"{pct} ({v} frames)"))
+        elif k != "pose_errors" and (cell := _shown(v)) is not None:
+            summary.append((labels.get(k, k.replace("_", " ")), cell))
+    pe = s.get("pose_errors")
+    if pe is not None:  # per-frame values are plotted; the table says median and p95
+        summary.append(("frames with a pose against truth", len(pe["frame"])))
+        for key, label, scale, spec in (
+                ("rotation_deg", "rotation error: median / p95 (deg)", 1.0, ".3f"),
+                ("translation_m", "translation error: median / p95 (mm)", 1e3, ".2f")):
+            v = np.asarray(pe[key], float) * scale
+            v = v[np.isfinite(v)]
+            summary.append((label, f"{np.median(v):{spec}} / {np.percentile(v, 95):{spec}}"
+                            if len(v) else "–"))
     write_report(out_dir / "report.html", title, summary, result.rows, STAGES, result.lighting,
-                 result.summary.get("pose_errors"))
+                 pe, truth)

@@ -1,0 +1,307 @@
+"""``ar-relight bench composite``: the composite against the truth, and where its error comes from.
+
+Per recording with truth: the replay runs once as the pipeline runs (tracked pose, maps
+captured by the probe, the recovered AR response, the table albedo found in the frames) and
+its composites on the truth frames are scored (``bench.truth``). Then each truth frame is
+composited again from the same pieces, replacing one piece at a time with its true value:
+
+- *true pose*: the camera's true pose and intrinsics instead of the tracked pose and the
+  calibration;
+- *true map*: the truth's environment map, seen from where the object stands, instead of the
+  probe's capture (which is seen from the probe, elsewhere on the table in a world with near
+  lamps);
+- *true response*: the AR camera's true response in the compositor;
+- *true table albedo*: the table's and board's true albedo under the object (for the bounce);
+- *direct-light truth*: our object without interreflection (``bounces`` 0) against a truth
+  rendered with direct light only (Mitsuba ``max_depth`` 2) — what interreflection costs;
+- *no table*: our object without bounce or shadow against a truth with neither table nor board;
+- *all true*: pose, map, response and albedo together: what is left is the method's own.
+
+Each row gives the object's mean and RMS error, the shadow's RMS and the PSNR (medians over
+the truth frames) and the change from the first offline row. Rows whose piece the recording or
+object does not have (no shadow plane: no table albedo) are left out and logged.
+"""
+
+import logging
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ar_relight.bench.replay import _decoded, composite_rows, report_truth
+from ar_relight.bench.timing import machine, write_report
+from ar_relight.bench.truth import (
+    load_truth_frames,
+    read_truth,
+    summarise,
+    true_response_table,
+    truth_noise,
+)
+from ar_relight.core.atomic import finite_json
+
+log = logging.getLogger(__name__)
+
+RECORDINGS = ("recordings/tabletop_default", "recordings/tabletop_cup")
+
+
+def tracked_poses(rows):
+    """{frame: (4, 4) T_cam_world} of the frames a replay rendered at a pose."""
+    import cv2
+
+    out = {}
+    for r in rows:
+        if r.get("rvec_x", "") == "":
+            continue
+        T = np.eye(4)
+        T[:3, :3] = cv2.Rodrigues(np.array([r["rvec_x"], r["rvec_y"], r["rvec_z"]]))[0]
+        T[:3, 3] = (r["tvec_x_m"], r["tvec_y_m"], r["tvec_z_m"])
+        out[r["frame"]] = T
+    return out
+
+
+def true_calibration(truth):
+    from ar_relight.core.calibration import CameraCalibration
+
+    cam = truth["ar_camera"]
+    return CameraCalibration(np.asarray(cam["camera_matrix"], float),
+                             np.asarray(cam["distortion_coefficients"], float),
+                             int(cam["width"]), int(cam["height"]))
+
+
+def true_plane_albedo(truth, board, plane_vertices, px_per_m=2000.0):
+    """(M, 3) float32 true albedo at each plane vertex (world x, y): the board's print where
+    the board lies (box-averaged over the plane's spacing), the table's elsewhere."""
+    import cv2
+
+    v = np.asarray(plane_vertices, np.float64)
+    table = np.asarray(truth["table"]["albedo"], np.float32)
+    white, black = truth["board_albedo"]["white"], truth["board_albedo"]["black"]
+    img = board.image(px_per_m).astype(np.float32) / 255.0
+    spacing = float(np.median(np.diff(np.unique(np.round(v[:, 0], 6))))) if len(v) > 1 else 0
+    k = max(round(spacing * px_per_m), 1)
+    img = cv2.blur(img, (k, k)) if k > 1 else img
+    a = black + (white - black) * img
+    col = np.floor(v[:, 0] * px_per_m).astype(int)
+    row = np.floor(-v[:, 1] * px_per_m).astype(int)
+    inside = (col >= 0) & (row >= 0) & (col < img.shape[1]) & (row < img.shape[0])
+    out = np.tile(table, (len(v), 1))
+    out[inside] = a[row[inside], col[inside]][:, None]
+    return out.astype(np.float32)
+
+
+def _load_env(recording, name):
+    from ar_relight.envmap import read_envmap
+
+    return read_envmap(recording.truth / name)
+
+
+class _Offline:
+    """Composites truth frames from chosen pieces, with the replay's object and cameras."""
+
+    def __init__(self, replay, truth, table):
+        from ar_relight.render.composite import Compositor
+        from ar_relight.render.radiometry import CameraRadiometry
+
+        self.replay, self.obj = replay, replay.object
+        self.compositors = {"ours": replay.compositor,
+                            "true": Compositor(CameraRadiometry(table))}
+        self.calibrations = {"ours": replay.calibration, "true": true_calibration(truth)}
+        self.renderers = {}
+        self._light = {}
+
+    def light(self, key, env, albedo, bounces):
+        k = (key, None if albedo is None else id(albedo), bounces)
+        if k not in self._light:
+            self._light[k] = self.obj.light(env, table_albedo=albedo, bounces=bounces)
+        return self._light[k]
+
+    def render(self, frame_rgb, exposure, T, camera, response, radiance, ratio, shadow=True):
+        r = self.renderers.get(camera)
+        if r is None:
+            r = self.renderers[camera] = self.obj.renderer(self.replay.size,
+                                                          self.calibrations[camera],
+                                                          self.replay.options.samples)
+        r.set_radiance(radiance)
+        if ratio is not None and self.obj.plane is not None:
+            r.update_shadow_ratio(ratio)
+        out = r.render(T)
+        if out.bbox is None:
+            return frame_rgb.copy()
+        comp, _ = self.compositors[response].composite(
+            frame_rgb, exposure, out.radiance, out.alpha,
+            out.shadow if shadow and self.obj.plane is not None else None, out.bbox)
+        return comp
+
+    def close(self):
+        for r in self.renderers.values():
+            r.release()
+
+
+def _rows_spec(has_plane, bounces):
+    """(label, pose, map, response, albedo, bounces, truth, shadow) per budget row."""
+    b = bounces
+    rows = [("ours (offline, as the pipeline runs)", "ours", "ours", "ours", "ours", b, "full",
+             True),
+            ("true pose and intrinsics", "true", "ours", "ours", "ours", b, "full", True),
+            ("true map (seen from the object)", "ours", "true", "ours", "ours", b, "full", True),
+            ("true AR camera response", "ours", "ours", "true", "ours", b, "full", True)]
+    if has_plane and b:
+        rows.append(("true table albedo", "ours", "ours", "ours", "true", b, "full", True))
+    if b:
+        rows.append(("ours with --bounces 0", "ours", "ours", "ours", "ours", 0, "full", True))
+    rows += [("direct-light truth, ours --bounces 0", "ours", "ours", "ours", "ours", 0,
+              "direct", True),
+             ("no table in the truth, ours --bounces 0, no shadow", "ours", "ours", "ours",
+              "ours", 0, "no_table", False),
+             ("all true (pose, map, response, albedo)", "true", "true", "true", "true", b,
+              "full", True)]
+    if b:
+        rows.append(("all true, --bounces 0", "true", "true", "true", "true", 0, "full", True))
+    return rows
+
+
+def budget(replay, result, truth=None):
+    """The error budget of a finished replay: rows as the module says, and the truth frames'
+    scores per row. Returns (rows, per-row frame errors)."""
+    rec = replay.rec
+    truth = truth or read_truth(rec)
+    tframes = load_truth_frames(rec, truth, replay.size)
+    table = true_response_table(rec)
+    frames = _decoded(rec.ar_video, {tf.frame for tf in tframes})
+    poses = {"ours": tracked_poses(result.rows),
+             "true": {i: np.asarray(T) for i, T in enumerate(truth["ar_poses_T_cam_world"])}}
+    exposure = {f.index: f.exposure_s for f in rec.ar_frames}
+    seq_state = {p["id"]: p["state"] for p in truth["probe_sequences"]}
+    names = [s["name"] for s in truth["lighting_states"]]
+    captured = {}
+    for seq in rec.probe_sequences:
+        from ar_relight.capture import load_sequence
+
+        state = names.index(seq_state[seq.id])
+        captured[state] = replay.probe.capture(load_sequence(seq), f"probe sequence {seq.id}").env
+    envs = {"ours": captured,
+            "true": {k: _load_env(rec, s["env"]) for k, s in enumerate(truth["lighting_states"])}}
+    obj = replay.object
+    albedos = {"ours": (obj.interreflection.table_albedo if obj.interreflection is not None
+                        else None),
+               "true": (true_plane_albedo(truth, rec.board, obj.plane.vertices)
+                        if obj.plane is not None else None)}
+    bounces = obj.bounces
+    off = _Offline(replay, truth, table)
+    out, per_row = [], []
+    try:
+        for label, pose, env, resp, alb, b, kind, shadow in _rows_spec(obj.plane is not None,
+                                                                       bounces):
+            t0 = time.perf_counter()
+            comps = {}
+            for tf in tframes:
+                T = poses[pose].get(tf.frame)
+                state = tf.state if tf.state is not None else truth["frame_state"][tf.frame]
+                if T is None or state not in envs[env] or tf.frame not in frames:
+                    continue
+                radiance, ratio = off.light((env, state), envs[env][state], albedos[alb], b)
+                comps[tf.frame] = off.render(frames[tf.frame], exposure[tf.frame], T, pose, resp,
+                                             radiance, ratio, shadow)
+            rows = composite_rows(tframes, comps, frames, rec, table, kind)
+            s = summarise(rows)
+            out.append({"swap": label, **s, "seconds": time.perf_counter() - t0})
+            per_row.append(rows)
+    finally:
+        off.close()
+    base = out[0]
+    for r in out:
+        for key in ("object_mean_rel", "object_rel_rms", "shadow_rel_rms"):
+            a, b = r.get(key), base.get(key)
+            r[f"{key}_change"] = None if a is None or b is None else a - b
+    return out, per_row
+
+
+def _replay(rec, mesh, placement, bounces=None):
+    from ar_relight.pipeline import Replay, ReplayOptions
+    from ar_relight.sinks import VideoSink
+
+    kw = {} if bounces is None else {"bounces": bounces}
+    opts = ReplayOptions(placement=placement, **kw)
+    from ar_relight.bench.replay import truth_frames
+
+    opts.keep_frames = truth_frames(rec)
+    replay = Replay(rec, mesh, opts)
+    with tempfile.TemporaryDirectory(prefix="ar-relight-bench-") as tmp:
+        with VideoSink(Path(tmp) / "composite.mp4", replay.fps, replay.size) as sink:
+            result = replay.run(sink)
+    return replay, result
+
+
+def _pct(v):
+    return None if v is None else 100 * v
+
+
+def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
+    """``ar-relight bench composite`` on every recording given that has truth."""
+    from ar_relight.bench.replay import evaluate
+    from ar_relight.core.recording import load_recording
+
+    out_dir = Path(out_dir)
+    table_rows, meta, notes = [], {"machine": machine(), "recordings": {}}, []
+    for path in recordings[:1] if quick else recordings:
+        if not Path(path).is_dir():
+            log.info("%s: not here, skipped", path)
+            continue
+        rec = load_recording(path)
+        truth = read_truth(rec)
+        if truth is None:
+            notes.append(f"{rec.name}: no truth, no budget.")
+            continue
+        mesh = truth["object"]["name"]
+        xy = truth["object"].get("placement_xy_m")
+        placement = tuple(xy) if xy is not None else None
+        runs = {}
+        for b in (0, None):  # today's transfer, then the default bounces
+            t0 = time.perf_counter()
+            replay, result = _replay(rec, mesh, placement, b)
+            ev = evaluate(replay, result)
+            runs["off" if b == 0 else "on"] = (replay, result, ev, time.perf_counter() - t0)
+        replay, result, _, _ = runs["on"]
+        rows, per_row = budget(replay, result, truth)
+        tframes = load_truth_frames(rec, truth, replay.size)
+        noise = truth_noise(tframes)
+        for label, key in (("replay, --bounces 0", "off"), ("replay", "on")):
+            _, rs, e, w = runs[key]
+            s = e["summary"]
+            table_rows.append({"recording": rec.name, "swap": label, **s,
+                               "fps": rs.summary["fps"], "seconds": w})
+        for r in rows:
+            table_rows.append({"recording": rec.name, **r})
+        meta["recordings"][rec.name] = {
+            "mesh": mesh, "placement": placement, "truth_noise": noise,
+            "truth_frames": [tf.frame for tf in tframes], "bounces": replay.object.bounces,
+            "replay": {k: {"summary": v[2]["summary"], "fps": v[1].summary["fps"],
+                           "setup_s": v[0].setup_s, "lighting": v[1].lighting}
+                       for k, v in runs.items()},
+            "budget_frames": per_row}
+        notes.append(f"{rec.name}: {mesh}, {len(tframes)} truth frames; truth noise per pixel "
+                     f"{_fmt(noise['object_rel'])} over the object, {_fmt(noise['shadow_rel'])} "
+                     f"over the shadow (median over frames).")
+        frames = _decoded(rec.ar_video, set(result.kept))
+        truth_sections = report_truth(tframes, ev["composites"], result.kept, frames, rec,
+                                      true_response_table(rec), noise, rows)
+        from ar_relight.pipeline import write_outputs
+
+        folder = Path(out_dir) / rec.name
+        folder.mkdir(parents=True, exist_ok=True)
+        write_outputs(result, folder, f"ar-relight bench composite: {rec.name}",
+                      truth=truth_sections)
+        meta["recordings"][rec.name]["report"] = str(folder / "report.html")
+    columns = [("recording", "recording", "{}"), ("swap", "swap", "{}"),
+               ("object mean %", "object_mean_rel", "{:+.2%}"),
+               ("object rel. RMS", "object_rel_rms", "{:.2%}"),
+               ("shadow rel. RMS", "shadow_rel_rms", "{:.2%}"),
+               ("PSNR dB", "psnr_db", "{:.1f}"), ("s", "seconds", "{:.1f}")]
+    return write_report(out_dir, "composite", finite_json(table_rows), columns,
+                        finite_json(meta), notes)
+
+
+def _fmt(v):
+    return "–" if v is None or not math.isfinite(v) else f"{v:.2%}"
