@@ -180,3 +180,17 @@ def test_bad_settings_are_refused_by_name():
         WorldConfig(trajectory={"radius_m": -1.0})
     with pytest.raises(ParameterError, match=r"^eye:"):
         render_room(default_states()[0], 8, 1, eye=(9.0, 0.0, 0.0))
+
+
+def test_a_sample_count_the_sampler_would_round_is_refused_by_name():
+    """Mitsuba's low-discrepancy sampler silently rounds 32 samples up to 64: the truth's
+    recorded sample counts (and its noise) would then be wrong."""
+    from ar_relight.core.errors import InputError
+    from ar_relight.world.generate import check_samples
+
+    check_samples(WorldConfig())
+    check_samples(WorldConfig.small())
+    check_samples(WorldConfig.second())
+    for name in ("spp", "truth_spp", "truth_shadow_spp", "budget_spp"):
+        with pytest.raises(InputError, match=rf"^{name}: .*power of 4, got 32$"):
+            check_samples(WorldConfig(**{name: 32}))

@@ -97,12 +97,12 @@ class WorldConfig:
     # Truth frames (world.truth): the object's pixels from truth_renders independent renders
     # of truth_spp samples, averaged (1024 spp: ~0.9 % per-pixel noise on the knot); the
     # shadow from truth_shadow_renders pairs (with and without the object) of
-    # truth_shadow_spp (~2 % in the ratio); all bounces that matter (max_depth 8: depth 3
+    # truth_shadow_spp (~1.3 % in the ratio); all bounces that matter (max_depth 8: depth 3
     # misses ~3 % of the knot's light); the budget's renders (direct light only, no table) at
     # budget_spp. Their noise is measured from the independent renders and stored.
     truth_spp: int = 256
     truth_renders: int = 4
-    truth_shadow_spp: int = 32
+    truth_shadow_spp: int = 64
     truth_shadow_renders: int = 2
     truth_max_depth: int = 8
     budget_spp: int = 64

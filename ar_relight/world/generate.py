@@ -138,9 +138,7 @@ def make_recording(config, out_dir, calibration_dir):
     dict : a summary (counts, timings, sizes).
     """
     t_start = time.perf_counter()
-    if config.sampler == "ldsampler" and config.spp not in (1, 4, 16, 64, 256):
-        raise InputError("spp", f"the low-discrepancy sampler needs a power of 4, got "
-                                f"{config.spp}")
+    check_samples(config)
     out = Path(out_dir)
     staging = out.with_name(f".{out.name}.partial")
     if staging.exists():
@@ -369,6 +367,17 @@ def truth_composites(config, w, renderers, truth_dir):
     return out
 
 
+def check_samples(config):
+    """Mitsuba's low-discrepancy sampler rounds a sample count that is not a power of 4 (and
+    says so only in its log): refuse one, naming the setting."""
+    if config.sampler != "ldsampler":
+        return
+    for name in ("spp", "truth_spp", "truth_shadow_spp", "budget_spp"):
+        n = getattr(config, name)
+        if n < 1 or 4 ** round(np.log(n) / np.log(4)) != n:
+            raise InputError(name, f"the low-discrepancy sampler needs a power of 4, got {n}")
+
+
 def make_truth(config, recording_dir):
     """Render the truth composites of an existing recording of ``config`` again, replacing
     its ``truth/composites`` and their entries in ``truth.json`` (everything else of the
@@ -376,6 +385,7 @@ def make_truth(config, recording_dir):
     import json
 
     t0 = time.perf_counter()
+    check_samples(config)
     truth_dir = Path(recording_dir) / "truth"
     meta_path = truth_dir / "truth.json"
     if not meta_path.is_file():
