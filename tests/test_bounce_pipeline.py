@@ -55,7 +55,7 @@ def runs():
 
 
 def test_options_and_flags():
-    assert SceneOptions().bounces == 1 and SceneOptions().table_albedo is None
+    assert SceneOptions().bounces == 2 and SceneOptions().table_albedo is None
     np.testing.assert_array_equal(SceneOptions(table_albedo=0.4).table_albedo,
                                   np.full(3, 0.4, np.float32))
     with pytest.raises(ParameterError, match="bounces"):
@@ -98,9 +98,10 @@ def test_table_albedo_estimated_and_applied_again(runs):
     assert rho is not None and rho.shape == (len(rp.plane.vertices), 3)
     assert np.all((rho >= 0.02) & (rho <= 1.0))
     assert np.all(np.abs(np.median(rho, axis=0) - 0.5) < 0.1)
+    # Applied twice: from the first tracked frame, then from TABLE_FRAMES of them.
     table = [e for e in result.lighting if str(e.get("reason", "")).startswith("table albedo")]
-    assert len(table) == 1 and table[0]["versions"][0]["fidelity"] == "full"
-    assert made["worker"].latest().version == table[0]["versions"][0]["version"]
+    assert len(table) == 2 and all(t["versions"][0]["fidelity"] == "full" for t in table)
+    assert made["worker"].latest().version == table[-1]["versions"][0]["version"]
 
 
 def test_bounce_brightens_the_object_plausibly(runs):

@@ -290,9 +290,10 @@ class TableAlbedoEstimate:
     On a tracked frame each plane vertex (world frame) is projected into it (calibration and
     pose), the frame's linear radiance read there (3 x 3 pixels, the compositor's radiometry
     divided by the exposure) and ``rho = pi L / E_up`` taken with ``E_up`` (3,) the unshadowed
-    irradiance of the lighting shown. After ``TABLE_FRAMES`` frames: the median per vertex;
-    vertices never seen (out of view, a level clipped or near black) take the median of the
-    others; clipped to ``TABLE_ALBEDO_RANGE``. :meth:`add` returns it, (M, 3) float32, once.
+    irradiance of the lighting shown. After the first frame, and again after ``TABLE_FRAMES``
+    frames: the median per vertex; vertices never seen (out of view, a level clipped or near
+    black) take the median of the others; clipped to ``TABLE_ALBEDO_RANGE``. :meth:`add`
+    returns it, (M, 3) float32, at those two frames.
     """
 
     def __init__(self, plane_vertices, calibration, radiometry):
@@ -309,9 +310,11 @@ class TableAlbedoEstimate:
             return None
         self.last_s = timestamp_s
         self.samples.append(self._sample(rgb, exposure_s, T_cam_world) * np.pi / e_up)
-        if len(self.samples) < TABLE_FRAMES:
+        # A first estimate from the first frame (until then the table is missing from the
+        # bounce: the object is ~4 % too dark), the final one from TABLE_FRAMES.
+        if len(self.samples) not in (1, TABLE_FRAMES):
             return None
-        self.done = True
+        self.done = len(self.samples) >= TABLE_FRAMES
         rho = _nanmedian(np.stack(self.samples), axis=0)
         seen = np.all(np.isfinite(rho), axis=1)
         if not seen.any():
@@ -381,6 +384,7 @@ class FrameCompositor:
         self._shadow_ratio = None
         ir = getattr(obj, "interreflection", None)
         self.table = None
+        self.table_estimates = 0  # table albedos found so far (handed to the bounce)
         if ir is not None and ir.n_plane and obj.table_albedo is None:
             self.table = TableAlbedoEstimate(ir.plane_vertices, tracker.calibration,
                                              compositor.radiometry)
@@ -422,6 +426,7 @@ class FrameCompositor:
                                  light.table_irradiance)
             if rho is not None:
                 self.obj.interreflection.set_table_albedo(rho)
+                self.table_estimates += 1
             if self.table.done:
                 self.table = None
         status, out, changed, bbox, version, obox, fid = st.status, rgb, 0, None, 0, None, None

@@ -192,7 +192,15 @@ class Replay:
                         worker.submit_view(seq, i)
                 while pending and pending[0].complete_s <= fr.timestamp_s:
                     worker.submit(pending.pop(0))
+                found = fc.table_estimates
                 res = fc.process(rgb, fr.exposure_s, fr.timestamp_s, worker.latest())
+                if found == 0 and fc.table_estimates:
+                    # The table's albedo was first found in this frame: the bounce is applied
+                    # again with it (a few ms) and the frame shown under that, so the replay's
+                    # first composites have the table's light too.
+                    worker.drain()
+                    res = fc.process(rgb, fr.exposure_s, fr.timestamp_s, worker.latest(),
+                                     track=res.track)
                 tm = {"decode": decode_ms, **res.timings_ms}
                 if res.status in counts:
                     counts[res.status] += 1
