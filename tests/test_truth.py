@@ -128,37 +128,45 @@ def test_committed_calibration_matches_truth(recording, truth, name):
     assert est.extra["rms_reprojection_error_px"] < 0.5
 
 
-def test_composites_differ_only_around_the_object(recording, truth):
-    """The truth composite is the frame plus the object and its shadow: same sampler seed,
-    same sensor noise. On the object it differs strongly (tens of levels); in the shadow it is
-    darker; where neither reaches, only the video's Motion-JPEG coding separates the two.
-    That coding (FFmpeg's, 4:2:0, limited-range YCbCr) costs about 2.7 levels mean absolute
-    and shifts the means by up to 2 levels per channel, measured on this recording; a
-    mismatch of the scene, exposure or response would show as far more."""
+def check_truth_frames(recording, truth):
+    """The truth frames can measure a 1 % error: at least 8, in both lighting states; the
+    object's per-pixel noise (measured from independent renders) at most 1 %, the shadow
+    ratio's at most 2 %; the 8-bit composite is the object's radiance through the camera; the
+    stored ratio darkens the frame where the shadow is."""
+    from ar_relight.bench.truth import load_truth_frames, true_response_table
+
     comps = truth["composites"]
-    assert len(comps) >= 20
-    frames = _video_frames(recording, [c["frame"] for c in comps[::4]])
-    for c in comps[::4]:
-        x0, y0, w, h = c["crop_xywh"]
-        comp = read_image8(recording.truth / c["file"]).astype(int)
-        assert comp.shape == (h, w, 3)
-        cover = read_image8(recording.truth / c["object_coverage"]) / 255.0
-        ratio = read_image8(recording.truth / c["shadow_ratio"]) / 255.0
-        crop = (slice(y0, y0 + h), slice(x0, x0 + w))
-        assert cover[crop].sum() == pytest.approx(cover.sum())  # the object is in the crop
-        frame, cover, ratio = frames[c["frame"]][crop].astype(int), cover[crop], ratio[crop]
-        diff = comp - frame
+    assert len(comps) >= 8
+    assert {c["state"] for c in comps} == {0, 1}
+    for c in comps:
+        assert c["noise"]["object_rel"] <= 0.01, c
+        assert c["noise"]["shadow_rel"] <= 0.02, c
+    table = true_response_table(recording)
+    tframes = load_truth_frames(recording, truth, (truth["ar_camera"]["width"],
+                                                   truth["ar_camera"]["height"]))
+    frames = _video_frames(recording, [tf.frame for tf in tframes[::3]])
+    exposure = {f.index: f.exposure_s for f in recording.ar_frames}
+    for tf in tframes[::3]:
+        comp = tf.composite.astype(int)  # the object's box of the crop
+        bx, by, bw, bh = tf.box
+        box = (slice(by, by + bh), slice(bx, bx + bw))
+        cover, rad = tf.cover[box], tf.radiance["radiance"][box]
         inside = cover > 0.99
-        assert inside.sum() > 500
-        assert np.abs(diff)[inside].mean() > 8
-        shadow = (ratio < 0.8) & (cover == 0)
-        assert shadow.sum() > 50
-        assert diff[shadow].mean() < -5
-        untouched = (ratio == 1) & (cover == 0)
-        assert untouched.sum() > 1000
-        assert np.all(np.abs(np.median(diff[untouched], axis=0)) <= 2)
-        assert np.all(np.abs(diff[untouched].mean(axis=0)) < 2.5), diff[untouched].mean(axis=0)
-        assert np.abs(diff[untouched]).mean() < 4
+        assert inside.sum() > 500 and cover.sum() == pytest.approx(tf.cover.sum())
+        # Levels through the true inverse response, over the frame's exposure, against the
+        # stored radiance: the sensor's shot noise (~1 % at these signals) and rounding
+        # average out over the object: the means agree within 1.5 %.
+        lin = np.stack([table[:, k][comp[..., k]] for k in range(3)], -1) / exposure[tf.frame]
+        assert np.allclose(lin[inside].mean(0), rad[inside].mean(0), rtol=0.015)
+        x, y, w, h = tf.crop
+        assert frames[tf.frame][y:y + h, x:x + w].shape == (h, w, 3)
+        ratio = tf.ratio() @ REC709_LUMINANCE
+        shadow = (ratio < 0.8) & (tf.cover == 0)
+        assert shadow.sum() > 50  # a shadow darker than 0.8 of the table, not only noise
+
+
+def test_truth_frames(recording, truth):
+    check_truth_frames(recording, truth)
 
 
 def test_truth_environment_maps(recording, truth):

@@ -297,6 +297,8 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
     columns = [("recording", "recording", "{}"), ("swap", "swap", "{}"),
                ("object mean %", "object_mean_rel", "{:+.2%}"),
                ("object rel. RMS", "object_rel_rms", "{:.2%}"),
+               ("interior mean %", "interior_mean_rel", "{:+.2%}"),
+               ("interior rel. RMS", "interior_rel_rms", "{:.2%}"),
                ("shadow rel. RMS", "shadow_rel_rms", "{:.2%}"),
                ("PSNR dB", "psnr_db", "{:.1f}"), ("s", "seconds", "{:.1f}")]
     return write_report(out_dir, "composite", finite_json(table_rows), columns,

@@ -22,6 +22,7 @@ from ar_relight.bench.truth import (
     read_truth,
     summarise,
     true_response_table,
+    truth_levels,
     truth_noise,
 )
 from ar_relight.core.atomic import finite_json
@@ -99,7 +100,8 @@ def report_truth(tframes, rows, composites, frames_rgb, recording, table, noise,
     for tf in shown:
         if tf.frame in pick:
             ours, bare = crop(composites[tf.frame], tf.crop), crop(frames_rgb[tf.frame], tf.crop)
-            panels.append({"frame": tf.frame, "ours": ours, "truth": tf.composite,
+            panels.append({"frame": tf.frame, "ours": ours,
+                           "truth": truth_levels(tf, bare, exposure[tf.frame], table),
                            **error_maps(tf, ours, bare, exposure[tf.frame], table)})
     return {"summary": {**summarise(rows), "truth_noise_object": noise["object_rel"],
                         "truth_noise_shadow": noise["shadow_rel"]},

@@ -13,6 +13,8 @@ so a wrong recovered response shows as error instead of cancelling.
   below ``core.truth.SHADOW_PIXEL_RATIO``. Truth: the recorded frame's radiance times the
   truth's per-channel ratio — the camera's own noise and coding are then the same in truth and ours,
   and what is left is the shadow's error.
+- **Interior pixels**: the object's fully covered pixels (its rim, where a pixel of
+  registration moves a steep edge, left out), reported beside the object's.
 - ``mean_rel``: mean luminance of ours over that of the truth, minus 1. ``rel_rms``: RMS of
   the luminance difference over the truth's RMS luminance.
 - **PSNR** over object + shadow pixels, all three channels, in 8-bit levels: the truth
@@ -51,7 +53,8 @@ class TruthFrame:
     """One truth frame, cropped to ``crop`` (x, y, w, h) of the AR frame.
 
     cover : (h, w) float32 in [0, 1], the object's pixel coverage.
-    composite : (h, w, 3) uint8, what the camera would have delivered (sensor noise included).
+    composite : (bh, bw, 3) uint8, what the camera would have delivered (sensor noise
+        included) over ``box`` (x, y, w, h), the object's box within the crop.
     radiance : {key of RADIANCE_KEYS: (h, w, 3) float32}, radiance before the sensor (on the
         object's pixels) and shadow ratios (off them); keys the recording lacks are absent (an
         older truth has none).
@@ -64,6 +67,7 @@ class TruthFrame:
     radiance: dict
     noise: dict
     state: int | None
+    box: tuple = None
 
     def ratio(self, direct=False):
         """(h, w, 3) float32 per-channel truth shadow ratio, or None without it (the truth
@@ -114,11 +118,15 @@ def load_truth_frames(recording, truth=None, size=None):
                              f"is {cover.shape[1]}x{cover.shape[0]}, not the video's "
                              f"{size[0]}x{size[1]}")
         cover = cover[y:y + h, x:x + w].astype(np.float32) / 255.0
-        comp = _image(recording.truth / c["file"], (h, w), "png")
+        bx, by, bw, bh = (int(v) for v in c.get("object_box_xywh", (0, 0, w, h)))
+        if bx < 0 or by < 0 or bw < 1 or bh < 1 or bx + bw > w or by + bh > h:
+            raise InputError(meta, f"frame {i}: object box {[bx, by, bw, bh]} lies outside "
+                                   f"its {w}x{h} crop")
+        comp = _image(recording.truth / c["file"], (bh, bw), "png")
         radiance = {k: _image(recording.truth / c[k], (h, w), "exr")
                     for k in RADIANCE_KEYS if k in c}
         out.append(TruthFrame(i, (x, y, w, h), cover, comp, radiance, c.get("noise", {}),
-                              c.get("state")))
+                              c.get("state"), (bx, by, bw, bh)))
     return out
 
 
@@ -175,7 +183,10 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
         shadow = ~obj & (ratio @ _Y < SHADOW_PIXEL_RATIO)
         target = np.where(shadow[..., None], bare * ratio, target)
     row = {"frame": tf.frame, "truth": truth}
-    for name, m in (("object", obj), ("shadow", shadow)):
+    # The object's fully covered pixels apart: its rim mixes it with the table, where a
+    # pixel of registration (the pose's 1-2 mm at 0.5 m) moves a steep edge.
+    interior = tf.cover >= 1.0 - 1e-3
+    for name, m in (("object", obj), ("interior", interior), ("shadow", shadow)):
         row[f"{name}_px"] = int(m.sum())
         if not m.any():
             row[f"{name}_mean_rel"] = row[f"{name}_rel_rms"] = None
@@ -202,6 +213,18 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
     else:
         row["psnr_db"] = None
     return row
+
+
+def truth_levels(tf, frame8, exposure_s, table):
+    """(h, w, 3) uint8: what the errors compare against, as the camera would show it without
+    noise — the truth's radiance on the object, the recorded frame times the truth's ratio
+    elsewhere — through the true response (for the report)."""
+    t = np.float32(exposure_s)
+    bare = np.stack([table[:, c][frame8[..., c]] for c in range(3)], -1) / t
+    target = bare if tf.ratio() is None else bare * tf.ratio()
+    if "radiance" in tf.radiance:
+        target = np.where((tf.cover > 0)[..., None], tf.radiance["radiance"], target)
+    return np.clip(np.rint(_encode(table, target * t)), 0, 255).astype(np.uint8)
 
 
 def error_maps(tf, ours8, frame8, exposure_s, table):
@@ -231,8 +254,8 @@ def error_maps(tf, ours8, frame8, exposure_s, table):
     return out
 
 
-SUMMARY_KEYS = ("object_mean_rel", "object_rel_rms", "shadow_mean_rel", "shadow_rel_rms",
-                "shadow_bare_rel_rms", "psnr_db")
+SUMMARY_KEYS = ("object_mean_rel", "object_rel_rms", "interior_mean_rel", "interior_rel_rms",
+                "shadow_mean_rel", "shadow_rel_rms", "shadow_bare_rel_rms", "psnr_db")
 
 
 def summarise(rows):

@@ -3,7 +3,9 @@ the stand-in world (``world.truth``), read by the benchmarks (``bench.truth``).
 
 Convention
 ----------
-Each truth frame is cropped to ``crop_xywh`` of the AR frame and stores, as float16 EXR:
+Each truth frame is cropped to ``crop_xywh`` of the AR frame; ``object_box_xywh`` (relative to
+the crop) is the box around the object's pixels, where the 8-bit PNG shows what the camera
+would have delivered (its sensor noise included). It stores, as float16 EXR:
 radiance before the sensor on the object's pixels (0 elsewhere), and per-channel shadow ratios
 (radiance with the object over radiance without it) where their luminance is below
 :data:`STORED_RATIO` off the object (exactly 1 elsewhere); and, on the object's pixels,

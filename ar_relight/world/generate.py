@@ -352,8 +352,9 @@ def truth_composites(config, w, renderers, truth_dir):
         n_seeds = max(config.truth_renders, config.truth_shadow_renders)
         seeds = [_mitsuba_seed(config, _TRUTH, 16 * i + k) for k in range(n_seeds)]
         renders = render_truth(renderers[s], pose, cam, seeds, crop, cover, config)
-        comp = cam.sensor.expose(renders["radiance"], w["exposures"][s],
-                                 _rng(config, _AR_NOISE, i))
+        bx, by, bw, bh = renders["object_box"]
+        comp = cam.sensor.expose(renders["radiance"][by:by + bh, bx:bx + bw],
+                                 w["exposures"][s], _rng(config, _AR_NOISE, i))
         entry = write_truth_frame(Path(truth_dir), i, crop, cover, renders, comp,
                                   {"object": config.truth_spp * config.truth_renders,
                                    "shadow": config.truth_shadow_spp

@@ -163,8 +163,8 @@ def truth_noise(renders, present_pairs, absent_pairs, cover, box):
 
 def write_truth_frame(truth_dir, i, crop, cover, renders, composite8, spp):
     """Write one truth frame's files into ``truth_dir/composites/`` and return its truth.json
-    entry. ``cover``: full-frame coverage (H, W); ``composite8``: the crop as the camera would
-    have delivered it, (h, w, 3) uint8."""
+    entry. ``cover``: full-frame coverage (H, W); ``composite8``: the object's box
+    (``renders["object_box"]``) as the camera would have delivered it, (bh, bw, 3) uint8."""
     x, y, w, h = crop
     name = f"composites/frame_{i:04d}"
     write_image8(truth_dir / f"{name}.png", np.ascontiguousarray(composite8))
@@ -178,6 +178,7 @@ def write_truth_frame(truth_dir, i, crop, cover, renders, composite8, spp):
         write_image8(truth_dir / f"{name}_{suffix}.png",
                      np.clip(np.rint(img * 255), 0, 255).astype(np.uint8))
     entry = {"frame": i, "file": f"{name}.png", "crop_xywh": [int(v) for v in crop],
+             "object_box_xywh": [int(v) for v in renders["object_box"]],
              "object_coverage": f"{name}_coverage.png", "shadow_ratio": f"{name}_shadow.png",
              "spp": spp}
     # What the errors use, and constant runs elsewhere that the EXR's ZIP packs to nothing.
