@@ -199,6 +199,16 @@ def _cmd_make_recordings(args):
     config = WorldConfig.small(7 if args.seed is None else args.seed) if args.small else (
         WORLDS[args.world]() if args.seed is None else WORLDS[args.world](seed=args.seed))
     out = Path(args.out or f"recordings/{config.name}")
+    if args.refine_noise is not None:
+        from ar_relight.world.generate import refine_truth
+
+        if not 0 < args.refine_noise < 1:
+            raise InputError("--refine-noise", f"expected a fraction in (0, 1), got "
+                                               f"{args.refine_noise}")
+        done = refine_truth(config, out, args.refine_noise)
+        print(f"{len(done)} truth frames refined: " + ", ".join(
+            f"{i}: {a:.2%} -> {b:.2%}" for i, (a, b) in done.items()))
+        return 0
     if args.truth_only:
         summary = make_truth(config, out)
         print(f"wrote {summary['composites']} truth frames into {out / 'truth'} in "
@@ -594,6 +604,9 @@ def _cmd_replay(args):
     for e in result.lighting:
         if e.get("skipped") or (e.get("superseded") and not e.get("version")):
             print(f"  {e['sequence']}: {e.get('skipped') or 'superseded ' + e['superseded']}")
+        elif e.get("version") and str(e.get("reason", "")).startswith("table albedo"):
+            print(f"  {_lighting_line(e)} ({e['reason']} found in the frames: the bounce "
+                  f"applied again)")
         elif e.get("version"):
             t = e["timings_ms"]
             print(f"  {_lighting_line(e)} (capture {t.get('capture_ms', 0):.0f} ms, lighting "
@@ -609,6 +622,9 @@ def _cmd_replay(args):
             print(f"  pose vs truth ({ev['pose_frames']} frames): rotation median "
                   f"{f('rotation_median_deg', '.3f')} deg, translation median "
                   f"{f('translation_median_m', '.2f', 1e3)} mm")
+        if ev.get("light_not_seen"):
+            print(f"  truth frames {', '.join(map(str, ev['light_not_seen']))} left out: taken "
+                  f"before the probe had seen their light")
         if ev.get("composites"):
             noise = ev.get("truth_noise", {}).get("object_rel")
             print(f"  composite vs truth ({len(ev['composites'])} frames, median): object "
@@ -905,6 +921,9 @@ def build_parser():
     m.add_argument("--truth-only", action="store_true",
                    help="render only the truth frames of an existing recording of that world "
                         "again (replaces its truth composites)")
+    m.add_argument("--refine-noise", type=float, metavar="F",
+                   help="average more renders into the truth frames of an existing recording "
+                        "whose object noise per pixel is above F (e.g. 0.01)")
     m.add_argument("--small", action="store_true",
                    help="a few low-resolution frames, for tests of the generator")
     m.add_argument("--summary", help="also write the run's summary as JSON here")

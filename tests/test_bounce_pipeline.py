@@ -55,7 +55,7 @@ def runs():
 
 
 def test_options_and_flags():
-    assert SceneOptions().bounces == 2 and SceneOptions().table_albedo is None
+    assert SceneOptions().bounces == 4 and SceneOptions().table_albedo is None
     np.testing.assert_array_equal(SceneOptions(table_albedo=0.4).table_albedo,
                                   np.full(3, 0.4, np.float32))
     with pytest.raises(ParameterError, match="bounces"):

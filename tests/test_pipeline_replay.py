@@ -45,16 +45,22 @@ def test_outputs_complete(replayed, recording):
         assert key in rows[0]
     html = (out / "report.html").read_text()
     assert html.count("<img") >= 3  # frame time, lighting latency, pose error
-    # The lighting table: a row per change of light, both latencies.
+    # The lighting table: a row per change of light, both latencies; and a row each time the
+    # table's albedo, found in the frames (the first frame, then four), was bounced again.
     assert "<th>latency (first)</th>" in html and "<th>latency (full)</th>" in html
-    assert html.count("<td>built</td>") == 2
+    assert html.count("<td>built</td>") == 4
+    assert html.count("table albedo") >= 2
+    # The truth sections: three frames side by side (ours, truth, error; shadow likewise).
+    assert html.count("<img") >= 3 + 3 * 6
 
 
 def _first_of_the_second_light(rows):
     """The first frame showing a version of the second change of light (the paper's method
     publishes a coarse and a full version per change: the first frames show the first
-    change's full one)."""
-    first = int(rows[0]["lighting_version"])
+    change's full one, bounced again with the table's albedo)."""
+    # By 2 s the first light's versions re-bounced with the table's albedo (found within
+    # its first 4 x 0.2 s) are in; the light changes at 3 s.
+    first = int(rows[60]["lighting_version"])
     return min(int(r["frame"]) for r in rows if int(r["lighting_version"] or 0) > first)
 
 
@@ -68,16 +74,19 @@ def test_lighting_changes_once_and_in_order(replayed, recording):
     assert tracked[0]["lighting_fidelity"] == tracked[-1]["lighting_fidelity"] == "full"
     full = sorted({int(r["lighting_version"]) for r in tracked
                    if r["lighting_fidelity"] == "full"})
-    assert len(full) == 2 and versions[0] == full[0] and versions[-1] == full[1]
-    # What the command says: the first change's full version from frame 0 (its coarse one
-    # was never shown), the second's first version shown (coarse, or full if the full one
-    # was ready by the next frame) and its full one.
+    # The first light's full version, bounced again with the table's albedo found in the
+    # first frame (shown from frame 0) and again from four frames; then the second light's.
+    assert len(full) == 3 and versions[0] == full[0] and versions[-1] == full[2]
+    # What the command says: the first light's version re-bounced from frame 0, the second's
+    # first version shown (coarse, or full if the full one was ready by the next frame) and
+    # its full one.
     printed = replayed[3]
-    assert f"seq_000: lighting v{full[0]} (full) first shown at frame 0, " in printed
+    assert re.search(rf"seq_000: lighting v{full[0]} \(full\) first shown at frame 0, .*table "
+                     rf"albedo [0-9., ]+ found in the frames", printed), printed
     first, fv = re.search(r"seq_001: lighting v(\d) \((?:coarse|full)\) first shown at frame "
                           r"\d+, \d+ ms(?:; full v(\d) at frame \d+, \d+ ms)? after",
                           printed).groups()
-    assert full[1] == int(fv or first)
+    assert full[2] == int(fv or first)
     second = recording.probe_sequences[1]
     first_v2 = _first_of_the_second_light(rows)
     # Not before the sequence was complete; within the lighting rebuild's time after it
@@ -113,18 +122,30 @@ def test_object_changes_colour_with_the_light(replayed):
     assert switch > 3 * same, (switch, same)
 
 
+def composite_targets(ev):
+    """The composite against the recording's low-noise truth (0.9 % per pixel on the object,
+    1.3 % in the shadow ratio): the issue's targets — object mean within 2 %, interior (fully
+    covered pixels) relative RMS within 5 %, shadow within 4 %, PSNR over object and shadow
+    at least 35 dB. Over all covered pixels the rim adds the tracked pose's registration: the
+    filtered pose lags the hand-held camera by ~1.4 mm (1-2 px) and a steep edge moved by a
+    pixel errs by tens of per cent over the ~18 % of the object's pixels on its rim:
+    sqrt(0.82 * 0.04**2 + 0.18 * 0.15**2) ~ 7 %; at most 8.5 % (5.5 % with the true pose)."""
+    assert len(ev["composites"]) >= 8
+    assert abs(ev["object_mean_rel_median"]) <= 0.02, ev["summary"]
+    assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]
+    assert ev["object_rel_rms_median"] <= 0.085, ev["summary"]
+    assert ev["shadow_rel_rms_median"] <= 0.04, ev["summary"]
+    assert ev["psnr_db_median"] >= 35, ev["summary"]
+    # The composite's shadow is far closer to the truth than the bare frame.
+    assert ev["shadow_rel_rms_median"] < 0.25 * ev["shadow_bare_rel_rms_median"]
+
+
 def test_pose_and_composite_against_truth(replayed):
     _, _, ev, _ = replayed
     # Issue targets at ~0.5 m: median rotation <= 0.5 deg, translation <= 2 mm.
     assert ev["rotation_median_deg"] <= 0.5
     assert ev["translation_median_m"] <= 0.002
-    # Object: bias of the mean within 10 %: AR response (<= 3 % per channel), capture
-    # (~1 %), grid relighting (~2 %), and the video coding's shift of means (up to 1.9
-    # levels, ~2 % at the object's levels) add to about 8 % at worst.
-    assert abs(ev["object_mean_rel_median"]) < 0.10, ev["object_mean_rel_median"]
-    # Shadow: the composite is closer to the truth than the bare frame by a wide margin.
-    assert ev["shadow_rel_rms_median"] < 0.5 * ev["shadow_bare_rel_rms_median"]
-    assert len(ev["composites"]) >= 10
+    composite_targets(ev)
 
 
 @pytest.mark.parametrize(("method", "frames", "changes"), [("sh", 170, 2), ("ng2003", 30, 1)])
@@ -140,7 +161,9 @@ def test_replay_with_a_peer_method(tmp_path, recording, capsys, method, frames, 
     shown = [r for r in rows if r["lighting_version"] not in ("", "0")]
     assert len(shown) > frames - 5 and {r["lighting_fidelity"] for r in shown} == {"full"}
     versions = [int(r["lighting_version"]) for r in shown]
-    assert sorted(set(versions)) == list(range(1, changes + 1))
+    # The first light's version is bounced again with the table's albedo found in the first
+    # frame (before it is shown) and from four frames: two more versions.
+    assert sorted(set(versions)) == list(range(2, changes + 3))
     assert versions == sorted(versions)
     if changes == 2:
         t = recording.ar_frames[_first_of_the_second_light(rows)].timestamp_s
@@ -148,8 +171,9 @@ def test_replay_with_a_peer_method(tmp_path, recording, capsys, method, frames, 
             recording.probe_sequences[1].complete_s + 1.0
     html = (out / "report.html").read_text()
     assert html.count(f"<td>{method}</td><td>light changed</td>") == changes
-    assert html.count("<td>built</td>") == changes
-    assert printed.count("(full) first shown at frame") == changes
+    assert html.count("<td>built</td>") == changes + 2
+    # shown: every change's version but the first light's own (re-bounced before frame 0)
+    assert printed.count("(full) first shown at frame") == changes + 1
 
 
 def test_mesh_far_larger_than_the_board(recording):

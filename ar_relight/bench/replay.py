@@ -7,6 +7,7 @@ and the shadow's pixels. ``run`` is ``ar-relight bench replay``: frames per seco
 whole loop, per-stage median and p95, and the lighting-change latency.
 """
 
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -111,6 +112,26 @@ def report_truth(tframes, rows, composites, frames_rgb, recording, table, noise,
             "panels": panels, "budget": budget}
 
 
+def unseen_light(recording, truth, tframes):
+    """Truth frames taken before any probe sequence of their lighting state was complete: no
+    pipeline can show that light yet (the replay shows the one before). They are left out
+    of the replay's scores and listed (``light_not_seen``); the budget's offline rows, which
+    light each state from its own captured map, keep them."""
+    names = [s["name"] for s in truth.get("lighting_states", [])]
+    by_id = {p["id"]: p["state"] for p in truth.get("probe_sequences", [])}
+    ready = {}
+    for seq in recording.probe_sequences:
+        if seq.id in by_id and by_id[seq.id] in names:
+            k = names.index(by_id[seq.id])
+            ready[k] = min(ready.get(k, math.inf), seq.complete_s)
+    out = set()
+    for tf in tframes:
+        state = tf.state if tf.state is not None else truth["frame_state"][tf.frame]
+        if recording.ar_frames[tf.frame].timestamp_s < ready.get(state, math.inf):
+            out.add(tf.frame)
+    return out
+
+
 def evaluate(replay, result):
     """Pose and composite errors of a finished replay (``pipeline.Replay`` and its result);
     None without truth. Adds ``pose_errors`` to ``result.summary`` and sets
@@ -134,7 +155,11 @@ def evaluate(replay, result):
         table = replay.compositor.radiometry.table
         ev["meter"] = "the recovered response (the truth has no response_ar.csv)"
     frames = _decoded(rec.ar_video, set(result.kept))
-    rows = composite_rows(tframes, result.kept, frames, rec, table)
+    unseen = unseen_light(rec, truth, tframes)
+    if unseen:
+        ev["light_not_seen"] = sorted(unseen)
+    rows = composite_rows([tf for tf in tframes if tf.frame not in unseen], result.kept,
+                          frames, rec, table)
     ev["composites"] = rows
     ev["summary"] = summarise(rows)
     ev["truth_noise"] = truth_noise(tframes)

@@ -236,7 +236,8 @@ class VirtualObject:
         ratio = self.shadow.ratio(prepared) if self.shadow is not None else None
         ir = self.interreflection
         if ir is None or bounces == 0:
-            return direct, ratio
+            # a copy: a relighter may shade into one buffer it reuses at the next call
+            return direct.copy(), ratio
         saved = ir.bounces
         ir.bounces = saved if bounces is None else BOUNCES.check(bounces)
         try:

@@ -37,9 +37,11 @@ from ar_relight.lighting.sources import SOURCES
 from ar_relight.prt.bounce import ENV_HEIGHT, PlaneGrid, cosine_pattern, env_pixels, ray_directions
 from ar_relight.prt.visibility import origin_offset
 
-# 2: against the path-traced truth (all bounces) one bounce leaves the knot ~2.3 % dark and
-# two ~1 %, for 7 ms more per rebuild (21 -> 28 ms); the third adds < 0.5 %.
-BOUNCES = Param("bounces", 2, "bounces of interreflected light (object-object and "
+# 4: against the path-traced truth (all bounces) one bounce leaves the knot ~2.3 % dark and
+# two ~1 %; a cup (albedo 0.8, concave) needs more: with every other piece true it is 21 %
+# dark without the bounce, ~5 % with two and 0.3 % with five. Each bounce past the first
+# costs ~3.5 ms per published version (one product with the object map).
+BOUNCES = Param("bounces", 4, "bounces of interreflected light (object-object and "
                 "table-object; 0: direct light only)", lo=0, hi=8, metavar="N")
 # Near a bright object the table receives more than the room alone gives it: its ratio may
 # exceed 1, up to this.

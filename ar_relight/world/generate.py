@@ -22,7 +22,7 @@ from ar_relight.core.equirect import (
     to_file,
 )
 from ar_relight.core.errors import InputError
-from ar_relight.core.imageio import write_exr, write_image8
+from ar_relight.core.imageio import read_image8, write_exr, write_image8
 from ar_relight.core.progress import progress
 from ar_relight.core.recording import (
     ARFrame,
@@ -39,7 +39,7 @@ from ar_relight.world.mitsuba_render import TABLE_EXTENT_M, TabletopRenderer
 from ar_relight.world.probe import rig_angles, view_radiance
 from ar_relight.world.room import STATES, render_room
 from ar_relight.world.trajectory import ar_trajectory, occluder_boxes
-from ar_relight.world.truth import render_truth, truth_crop, write_truth_frame
+from ar_relight.world.truth import render_truth, truth_crop, truth_noise, write_truth_frame
 
 log = logging.getLogger(__name__)
 
@@ -366,6 +366,59 @@ def truth_composites(config, w, renderers, truth_dir):
                  else f"{100 * entry['noise']['shadow_rel']:.2f} %")
         out.append(entry)
     return out
+
+
+def refine_truth(config, recording_dir, max_noise):
+    """Average more renders into the object's pixels of every truth frame whose measured noise
+    is above ``max_noise`` (relative, per pixel), enough to bring it below: with n renders
+    averaged at noise s, m more give s * sqrt(n / (n + m)). The new renders' own spread is
+    measured and the stored noise combined from both. Returns {frame: (old, new noise)}."""
+    import json
+
+    from ar_relight.core.imageio import read_exr
+
+    check_samples(config)
+    truth_dir = Path(recording_dir) / "truth"
+    meta_path = truth_dir / "truth.json"
+    meta = json.loads(meta_path.read_text())
+    w = world_setup(config)
+    renderers = _renderers(config, w)
+    done = {}
+    try:
+        for c in meta["composites"]:
+            s0 = c["noise"]["object_rel"]
+            if s0 is None or s0 <= max_noise:
+                continue
+            i, n0 = c["frame"], c["spp"]["object"] // config.truth_spp
+            m = max(2, int(np.ceil(n0 * (s0 ** 2 / max_noise ** 2 - 1) * 1.1)))
+            x, y, cw, ch = c["crop_xywh"]
+            bx, by, bw, bh = c["object_box_xywh"]
+            seeds = [_mitsuba_seed(config, _TRUTH, 16 * i + k) for k in range(n0, n0 + m)]
+            new = np.stack([renderers[c["state"]].render(
+                w["poses"][i], config.ar_camera, sd, with_object=True,
+                crop=(x + bx, y + by, bw, bh), spp=config.truth_spp,
+                max_depth=config.truth_max_depth) for sd in seeds])
+            path = truth_dir / c["radiance"]
+            old = read_exr(path)
+            full = read_image8(truth_dir / c["object_coverage"])
+            cover = (full[..., 0] if full.ndim == 3 else full)[y:y + ch, x:x + cw] / 255.0
+            s_new = truth_noise(new, new[:0], new[:0], cover, (bx, by, bw, bh))["object_rel"]
+            merged = old.copy()
+            box = (slice(by, by + bh), slice(bx, bx + bw))
+            merged[box] = (n0 * old[box] + m * new.mean(axis=0)) / (n0 + m)
+            merged = np.where((cover > 0)[..., None], merged, 0.0)
+            write_exr(path, merged.astype(np.float32), half=True)
+            s1 = float(np.hypot(n0 * s0, m * s_new) / (n0 + m))
+            c["spp"]["object"] = (n0 + m) * config.truth_spp
+            c["noise"]["object_rel"] = s1
+            done[i] = (s0, s1)
+            log.info("truth frame %d: %d more renders, object noise %.2f %% -> %.2f %%", i, m,
+                     100 * s0, 100 * s1)
+    finally:
+        for r in renderers:
+            r.close()
+    write_json(meta_path, meta)
+    return done
 
 
 def check_samples(config):
