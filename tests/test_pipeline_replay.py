@@ -130,7 +130,9 @@ def composite_targets(ev):
     filtered pose lags the hand-held camera by ~1.4 mm (1-2 px) and a steep edge moved by a
     pixel errs by tens of per cent over the ~18 % of the object's pixels on its rim:
     sqrt(0.82 * 0.04**2 + 0.18 * 0.15**2) ~ 7 %; at most 8.5 % (5.5 % with the true pose)."""
-    assert len(ev["composites"]) >= 8
+    # 8 truth frames; one (frame 120) taken before the probe had seen its light is apart
+    assert len(ev["composites"]) >= 7
+    assert len(ev["composites"]) + len(ev.get("light_not_seen", [])) == 8
     assert abs(ev["object_mean_rel_median"]) <= 0.02, ev["summary"]
     assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]
     assert ev["object_rel_rms_median"] <= 0.085, ev["summary"]

@@ -1,0 +1,51 @@
+"""The error budget (``bench composite``) on both recordings' first two truth frames: each
+row replaces one piece with its true value, and what the rows say about the physics holds."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ar_relight.bench.composite import budget
+from ar_relight.core.recording import load_recording
+from ar_relight.pipeline import Replay, ReplayOptions
+
+ROOT = Path(__file__).resolve().parents[1] / "recordings"
+
+
+@pytest.fixture(scope="module", params=["tabletop_default", "tabletop_cup"])
+def budget_rows(request):
+    rec = load_recording(ROOT / request.param)
+    truth = json.loads((rec.truth / "truth.json").read_text())
+    frames = sorted(c["frame"] for c in truth["composites"])[:2]
+    xy = truth["object"]["placement_xy_m"]
+    opts = ReplayOptions(max_frames=frames[-1] + 1, placement=tuple(xy))
+    opts.keep_frames = tuple(frames)
+    replay = Replay(rec, truth["object"]["name"], opts)
+    result = replay.run()
+    rows, per_row = budget(replay, result, truth)
+    return {r["swap"]: r for r in rows}, per_row
+
+
+def test_every_row_scores_both_frames(budget_rows):
+    rows, per_row = budget_rows
+    assert len(rows) == 10
+    for r in per_row:
+        assert len(r) == 2 and all(x["object_px"] > 1000 for x in r)
+
+
+def test_the_rows_say_what_the_physics_says(budget_rows):
+    rows, _ = budget_rows
+    ours, off = rows["ours (offline, as the pipeline runs)"], rows["ours with --bounces 0"]
+    # Interreflection is ~10-16 % of the objects' light in the truth: without the bounce
+    # ours is that much darker than with it.
+    assert off["object_mean_rel"] < ours["object_mean_rel"] - 0.05
+    # Our direct light against a direct-light path tracer: the relighting's own error
+    # (~1 %), the captured map's (~1 %) and the AR response's (up to 3 % per channel).
+    direct = rows["direct-light truth, ours --bounces 0"]
+    assert abs(direct["object_mean_rel"]) < 0.05, direct
+    # With every piece true, what is left is the method's: within the 2 % target.
+    assert abs(rows["all true (pose, map, response, albedo)"]["object_mean_rel"]) < 0.02
+    # The true pose moves the rim, not the light: the interior's mean barely changes.
+    pose = rows["true pose and intrinsics"]
+    assert abs(pose["interior_mean_rel"] - ours["interior_mean_rel"]) < 0.01
