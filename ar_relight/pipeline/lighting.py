@@ -66,6 +66,7 @@ from ar_relight.capture import load_sequence
 from ar_relight.capture.bracket import load_view
 from ar_relight.core.errors import ArRelightError
 from ar_relight.envmap import LightMonitor
+from ar_relight.relight.bounce import COARSE_BOUNCES
 from ar_relight.relight.methods import METHODS
 
 log = logging.getLogger(__name__)
@@ -440,7 +441,9 @@ class LightingWorker:
         if ir is None:
             return direct, ratio, None
         a = time.perf_counter()
-        radiance, shown = ir.apply(direct, prepared, ratio)
+        coarse = fid is not None and fid != self.relighter.fidelities[-1]
+        radiance, shown = ir.apply(direct, prepared, ratio,
+                                   bounces=COARSE_BOUNCES if coarse else None)
         e_up = ir.table_irradiance(prepared)
         times["bounce_ms"] = ms = (time.perf_counter() - a) * 1e3
         t[f"{fid}_bounce_ms"] = ms

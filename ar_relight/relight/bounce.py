@@ -41,6 +41,9 @@ from ar_relight.prt.visibility import origin_offset
 # two ~1 %; a cup (albedo 0.8, concave) needs more: with every other piece true it is 21 %
 # dark without the bounce, ~5 % with two and 0.3 % with five. Each bounce past the first
 # costs ~3.5 ms per published version (one product with the object map).
+# The coarse version of a change (the one shown first) gets one: most of the light (the knot
+# -2.3 % against -0.6 % with four), at a third of the cost.
+COARSE_BOUNCES = 1
 BOUNCES = Param("bounces", 4, "bounces of interreflected light (object-object and "
                 "table-object; 0: direct light only)", lo=0, hi=8, metavar="N")
 # Near a bright object the table receives more than the room alone gives it: its ratio may
@@ -176,12 +179,14 @@ class Interreflection:
         self._gather = (prepared, ratio, rho, g)
         return g
 
-    def apply(self, direct, prepared, ratio=None, table_albedo=None):
+    def apply(self, direct, prepared, ratio=None, table_albedo=None, bounces=None):
         """(radiance (V, 3) float32, ratio' (M,) float32 or None) for ``direct`` (V, 3) under
         the map ``prepared`` (raw or a PreparedMap, the one ``direct`` was shaded from) and
         the shadow ratio ``ratio`` (M,) of the plane vertices (None: no shadow drawn).
-        ``table_albedo`` overrides this object's (see :func:`check_table_albedo`)."""
-        if self.bounces == 0:
+        ``table_albedo`` overrides this object's (see :func:`check_table_albedo`); ``bounces``
+        (at most this object's) applies fewer, e.g. for a coarse version."""
+        n = self.bounces if bounces is None else min(BOUNCES.check(bounces), self.bounces)
+        if n == 0:
             return direct, ratio
         m = self.maps
         direct = check_array("direct", direct, (m.obj.shape[0], 3))
@@ -193,7 +198,7 @@ class Interreflection:
             lk += self._gathered(prepared, ratio, rho)
         lk = kd * lk
         total = direct + lk
-        for _ in range(self.bounces - 1):
+        for _ in range(n - 1):
             lk = kd * _product(m.obj, lk)
             total += lk
         np.clip(total, 0.0, None, out=total)
