@@ -22,8 +22,12 @@ from ar_relight.relight.paper import GridRelighter
 from conftest import RECORDING, ROOT
 
 # Versions per change of light of the paper's method (coarse, full): change k (from 1) is
-# versions (k - 1) N + 1 .. k N, its full one k N.
+# versions (k - 1) N + 1 .. k N + T, its full one k N + T, where T = 2 versions of the first
+# light bounced again with the table's albedo found in the frames (the first tracked frame,
+# then four; relight.bounce, pipeline.common.TableAlbedoEstimate), both within the first
+# second, long before the light changes.
 N = len(GridRelighter.fidelities)
+T = 2
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -159,18 +163,18 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         # apart under one lighting (the screenshot may be a frame or two newer than the
         # stats, so the windows end well before 4.07 s)...
         st = live.wait_stats(lambda s: s.get("timestamp_s") is not None and
-                             3.1 <= s["timestamp_s"] <= 3.4 and s["shown_version"] == N,
+                             3.1 <= s["timestamp_s"] <= 3.4 and s["shown_version"] == N + T,
                              30, "a frame at 3.1–3.4 s under the first light, in full")
         a1, box1 = _shot(page, st)
         st = live.wait_stats(lambda s: (s.get("timestamp_s") or 0) >= 3.5, 10,
                              "a frame after 3.5 s")
-        assert st["timestamp_s"] < 3.9 and st["shown_version"] == N, st
+        assert st["timestamp_s"] < 3.9 and st["shown_version"] == N + T, st
         a2, box2 = _shot(page, st)
         # ...and one after the video ended, its last frame under the new lighting.
         # (Should the new lighting come after the last frame, that frame is shown again
         # under it: the picture follows the light even when the video has stopped.)
         st = live.wait_stats(lambda s: s["camera"]["status"] == "ended" and
-                             s["shown_version"] == 2 * N, 30,
+                             s["shown_version"] == 2 * N + T, 30,
                              "the recording to end, its last frame under the second light, "
                              "in full")
         page.wait_for_function("document.querySelector('#banner').textContent"
@@ -183,7 +187,7 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         # The view moves a little between the looks; the lighting switch moves the object's
         # colour far more than that (the lamps' colours differ by ~20 % in R/B).
         assert switch > 3 * same and switch > 0.01, (switch, same)
-        assert page.text_content("#lighting-version").strip() == str(2 * N)
+        assert page.text_content("#lighting-version").strip() == str(2 * N + T)
         assert page.text_content("#tracking").strip() == "tracked"
         # The method, which of its versions and its budget.
         page.wait_for_function("document.querySelector('#lighting-method').textContent === "
@@ -196,7 +200,7 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         # say so.
         page.click("#control-recapture")
         page.wait_for_function("document.querySelector('#lighting-version').textContent"
-                               f".trim() === '{3 * N}'", timeout=30_000)
+                               f".trim() === '{3 * N + T}'", timeout=30_000)
         assert "recapture" in page.text_content("#lighting-reason")
         assert live.stats()["lighting"]["reason"] == "recapture"
     finally:

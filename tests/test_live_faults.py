@@ -125,7 +125,9 @@ def test_probe_files_deleted_while_live_runs_keep_the_last_lighting(tmp_path):
     # ...kept the lighting it had, and says why, naming a missing file.
     first = live.worker.latest()
     assert first.sequence == live.rec.probe_sequences[0].id and first.fidelity == "full"
-    assert first.version == len(live.object.relighter.fidelities)  # its coarse, its full
+    # its coarse, its full, and the full bounced again twice with the table's albedo found
+    # in the frames (the first tracked frame, then four: within the first second)
+    assert first.version == len(live.object.relighter.fidelities) + 2
     assert live.worker.status["status"] == "failing"
     assert any(str(p.name) in live.worker.status["message"] for p in doomed)
     assert RECORDING.joinpath(os.path.relpath(doomed[0], rec)).is_file()

@@ -333,7 +333,9 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     _room(tmp_path)
     viewer = WebViewer(port=0)
     live = Live(str(RECORDING), str(tmp_path / "room.exr"), "torus_knot", viewer,
-                LiveOptions(env_height=64, keep_history=True, transfer_coeffs=64))
+                # bounces 0: the versions counted here are the controls' (the bounce's own
+                # re-bounced versions are tested in test_bounce_pipeline)
+                LiveOptions(env_height=64, keep_history=True, transfer_coeffs=64, bounces=0))
     # One table: the viewer gets it as it is, and its names are the only valid ones.
     assert viewer.controls is live.controls
     assert [(c.name, c.kind) for c in live.controls] == [
@@ -419,7 +421,7 @@ def test_live_with_a_peer_method_and_its_budget_control_from_the_page(tmp_path, 
 
     viewer = WebViewer(port=0)
     live = Live(str(RECORDING), str(_room(tmp_path)), "sphere_cluster", viewer,
-                LiveOptions(env_height=64, keep_history=True, method=method))
+                LiveOptions(env_height=64, keep_history=True, method=method, bounces=0))
     b, page = METHODS[method].budget, {}
 
     def watch():  # a stream client: what is sent to it is what latencies count
