@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.bench.replay import _decoded, composite_rows, report_truth
+from ar_relight.bench.replay import _decoded, composite_rows, report_truth, truth_frames
 from ar_relight.bench.timing import machine, write_report
 from ar_relight.bench.truth import (
     load_truth_frames,
@@ -176,9 +176,9 @@ def budget(replay, result, truth=None):
     seq_state = {p["id"]: p["state"] for p in truth["probe_sequences"]}
     names = [s["name"] for s in truth["lighting_states"]]
     captured = {}
-    for seq in rec.probe_sequences:
-        from ar_relight.capture import load_sequence
+    from ar_relight.capture import load_sequence
 
+    for seq in rec.probe_sequences:
         state = names.index(seq_state[seq.id])
         captured[state] = replay.probe.capture(load_sequence(seq), f"probe sequence {seq.id}").env
     envs = {"ours": captured,
@@ -224,18 +224,12 @@ def _replay(rec, mesh, placement, bounces=None):
 
     kw = {} if bounces is None else {"bounces": bounces}
     opts = ReplayOptions(placement=placement, **kw)
-    from ar_relight.bench.replay import truth_frames
-
     opts.keep_frames = truth_frames(rec)
     replay = Replay(rec, mesh, opts)
     with tempfile.TemporaryDirectory(prefix="ar-relight-bench-") as tmp:
         with VideoSink(Path(tmp) / "composite.mp4", replay.fps, replay.size) as sink:
             result = replay.run(sink)
     return replay, result
-
-
-def _pct(v):
-    return None if v is None else 100 * v
 
 
 def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
