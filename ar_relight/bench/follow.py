@@ -38,8 +38,10 @@ def _stats(values):
 
 def _changes(result):
     """The lighting changes of one replay (version > 1, shown)."""
+    from ar_relight.pipeline.lighting import is_rebounce
+
     return [ev for ev in result.lighting if ev.get("version") and ev["version"] > 1
-            and ev.get("latency_ms") is not None]
+            and ev.get("latency_ms") is not None and not is_rebounce(ev)]
 
 
 def _truth_object(recording):

@@ -55,6 +55,7 @@ def _reader(url, stop):
 def _session(recording, mesh, samples, repeats, window_s, warmup_s, bounces=None):
     """One live session; (rows per window and over all, its details). ``bounces`` None:
     the default."""
+    from ar_relight.pipeline.lighting import is_rebounce
     from ar_relight.pipeline.live import Live, LiveOptions
     from ar_relight.sinks import WebViewer
 
@@ -77,7 +78,7 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s, bounces=None
     t0 = live.clock.t0
     sent = [s for s in live.sent_records if s["t_capture"] - t0 >= warmup_s]
     events = [e for e in live.worker.events if e.get("version") and e["version"] > 1
-              and e.get("latency_ms") is not None]
+              and e.get("latency_ms") is not None and not is_rebounce(e)]
     builds = [(e["available_wall"], e["available_wall"] + e["timings_ms"]["total_ms"] / 1e3)
               for e in live.worker.events if e.get("version")]
 

@@ -189,7 +189,10 @@ CONFIGS = (("default", {}), ("--bounces 0", {"bounces": 0}))
 
 
 def _summarise_runs(runs, stages):
-    """Per-stage median/p95 over runs, and the lighting-change latencies."""
+    """Per-stage median/p95 over runs, and the lighting-change latencies (a version bounced
+    again with the table's albedo is the same light: not a change)."""
+    from ar_relight.pipeline.lighting import is_rebounce
+
     stage_rows = {s: [] for s in (*stages, "frame")}
     latencies, full, rebuild = [], [], []
     for r, _ in runs:
@@ -198,8 +201,8 @@ def _summarise_runs(runs, stages):
             stage_rows[s] += [x["timings_ms"][s] for x in shown if s in x["timings_ms"]]
         walls = np.diff([0.0] + [x["wall_s"] for x in shown])
         stage_rows["frame"] += (walls * 1e3).tolist()
-        changes = [ev for ev in r.lighting
-                   if ev.get("latency_ms") is not None and ev["version"] > 1]
+        changes = [ev for ev in r.lighting if ev.get("latency_ms") is not None
+                   and ev["version"] > 1 and not is_rebounce(ev)]
         latencies += [ev["latency_ms"] for ev in changes]
         full += [ev["full_latency_ms"] for ev in changes
                  if ev.get("full_latency_ms") is not None]

@@ -72,6 +72,16 @@ from ar_relight.relight.methods import METHODS
 log = logging.getLogger(__name__)
 
 
+# The reason of a version bounced again once the table's albedo was found: the same light,
+# not a change of it (benchmarks of the light's latency leave these out).
+TABLE_REASON = "table albedo"
+
+
+def is_rebounce(event):
+    """Whether a worker event is the table's albedo applied again, not a change of light."""
+    return str(event.get("reason", "")).startswith(TABLE_REASON)
+
+
 @dataclass(frozen=True)
 class LightingState:
     """One published lighting: every array is new, never written again."""
@@ -190,7 +200,7 @@ class LightingWorker:
         newest direct radiance is bounced again with it and published."""
         rho = np.asarray(rho)
         shown = ", ".join(f"{v:.3f}" for v in (rho if rho.ndim == 1 else np.median(rho, 0)))
-        self._put("table", f"table albedo {shown}", rho, None)
+        self._put("table", f"{TABLE_REASON} {shown}", rho, None)
 
     def _put(self, kind, key, payload, available, **kw):
         available = time.perf_counter() if available is None else available
