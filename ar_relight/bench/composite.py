@@ -172,6 +172,8 @@ def budget(replay, result, truth=None):
     frames = _decoded(rec.ar_video, {tf.frame for tf in tframes})
     poses = {"ours": tracked_poses(result.rows),
              "true": {i: np.asarray(T) for i, T in enumerate(truth["ar_poses_T_cam_world"])}}
+    # Every row scores the same frames: those the replay rendered at a tracked pose.
+    tframes = [tf for tf in tframes if tf.frame in poses["ours"]]
     exposure = {f.index: f.exposure_s for f in rec.ar_frames}
     seq_state = {p["id"]: p["state"] for p in truth["probe_sequences"]}
     names = [s["name"] for s in truth["lighting_states"]]
