@@ -97,7 +97,16 @@ def _linked_copy(root, dst):
 
 
 def test_probe_files_deleted_while_live_runs_keep_the_last_lighting(tmp_path):
+    import gc
+    import warnings
+
     from ar_relight.pipeline.live import Live, LiveOptions
+
+    # This test opens no socket: collect what earlier tests' servers left for the collector
+    # now, so a socket they closed late is not reported against this session.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ResourceWarning)
+        gc.collect()
 
     rec = _linked_copy(ROOT, tmp_path)
     live = Live(str(rec), str(rec), "sphere_cluster", None,
