@@ -162,12 +162,14 @@ def _rows_spec(has_plane, bounces):
     return rows
 
 
-def budget(replay, result, truth=None):
+def budget(replay, result, truth=None, tframes=None):
     """The error budget of a finished replay: rows as the module says, and the truth frames'
-    scores per row. Returns (rows, per-row frame errors)."""
+    scores per row (``tframes``: the recording's, read once by the caller, or None to read
+    them). Returns (rows, per-row frame errors)."""
     rec = replay.rec
     truth = truth or read_truth(rec)
-    tframes = load_truth_frames(rec, truth, replay.size)
+    if tframes is None:
+        tframes = load_truth_frames(rec, truth, replay.size)
     table = true_response_table(rec)
     frames = _decoded(rec.ar_video, {tf.frame for tf in tframes})
     poses = {"ours": tracked_poses(result.rows),
@@ -260,8 +262,8 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
             ev = evaluate(replay, result)
             runs["off" if b == 0 else "on"] = (replay, result, ev, time.perf_counter() - t0)
         replay, result, _, _ = runs["on"]
-        rows, per_row = budget(replay, result, truth)
         tframes = load_truth_frames(rec, truth, replay.size)
+        rows, per_row = budget(replay, result, truth, tframes)
         noise = truth_noise(tframes)
         for label, key in (("replay, --bounces 0", "off"), ("replay", "on")):
             _, rs, e, w = runs[key]

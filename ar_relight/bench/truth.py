@@ -32,6 +32,7 @@ from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import read_exr, read_image8
 from ar_relight.core.truth import SHADOW_PIXEL_RATIO, TRUTH_FILES
+from ar_relight.render.radiometry import CameraRadiometry
 
 RADIANCE_KEYS = tuple(TRUTH_FILES)
 _Y = np.asarray(REC709_LUMINANCE, np.float32)
@@ -169,8 +170,8 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
     """
     key = {"full": "radiance", "direct": "radiance_direct", "no_table": "radiance_no_table"}[truth]
     t = np.float32(exposure_s)
-    lin = lambda z: np.stack([table[:, c][z[..., c]] for c in range(3)], -1) / t  # noqa: E731
-    ours, bare = lin(ours8), lin(frame8)
+    meter = CameraRadiometry(table)
+    ours, bare = meter.to_radiance(ours8, exposure_s), meter.to_radiance(frame8, exposure_s)
     # Without a table the truth's partly covered pixels mix the object with the room behind
     # it, not with the frame: only fully covered pixels compare.
     obj = tf.cover > 0 if truth != "no_table" else tf.cover >= 1.0 - 1e-3
@@ -220,7 +221,7 @@ def truth_levels(tf, frame8, exposure_s, table):
     noise — the truth's radiance on the object, the recorded frame times the truth's ratio
     elsewhere — through the true response (for the report)."""
     t = np.float32(exposure_s)
-    bare = np.stack([table[:, c][frame8[..., c]] for c in range(3)], -1) / t
+    bare = CameraRadiometry(table).to_radiance(frame8, exposure_s)
     target = bare if tf.ratio() is None else bare * tf.ratio()
     if "radiance" in tf.radiance:
         target = np.where((tf.cover > 0)[..., None], tf.radiance["radiance"], target)
@@ -230,9 +231,9 @@ def truth_levels(tf, frame8, exposure_s, table):
 def error_maps(tf, ours8, frame8, exposure_s, table):
     """Signed relative error maps of one frame for the report: object (h, w) and shadow ratio
     ours / truth (h, w), NaN off their pixels."""
-    t = np.float32(exposure_s)
-    lin = lambda z: np.stack([table[:, c][z[..., c]] for c in range(3)], -1) / t  # noqa: E731
-    ours, bare = lin(ours8) @ _Y, lin(frame8) @ _Y
+    meter = CameraRadiometry(table)
+    ours = meter.to_radiance(ours8, exposure_s) @ _Y
+    bare = meter.to_radiance(frame8, exposure_s) @ _Y
     obj = tf.cover > 0
     ratio = tf.ratio()
     out = {"object_error": np.full(obj.shape, np.nan, np.float32),
