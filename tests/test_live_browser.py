@@ -2,6 +2,7 @@
 driven by Playwright): the stream follows the recorded light change, the controls act, two
 viewers and a reconnect work, and Ctrl-C stops it promptly leaving complete files only."""
 
+import base64
 import json
 import os
 import queue
@@ -17,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 
+from ar_relight.core.recording import load_recording
 from ar_relight.relight.paper import GridRelighter
 
 from conftest import RECORDING, ROOT
@@ -129,24 +131,72 @@ def browser():
         b.close()
 
 
+# The pixels of the frame the stream's <img> shows now, drawn into a canvas: the decoded
+# frame itself, ~10x faster than a screenshot of the element (0.04-0.1 s against 0.3-0.6 s
+# during playback on two cores), which would span several frames of the stream.
+FRAME_JS = """() => { const i = document.querySelector('#stream');
+    const c = document.createElement('canvas');
+    c.width = i.naturalWidth; c.height = i.naturalHeight;
+    c.getContext('2d').drawImage(i, 0, 0);
+    return c.toDataURL('image/png'); }"""
+
+
 def _shot(page, stats):
-    """The stream as the page shows it, resized to the frame's pixels, and the object's box."""
-    png = page.locator("#stream").screenshot()
+    """The frame the page shows (BGR, the frame's pixels) and the object's box in ``stats``."""
+    url = page.evaluate(FRAME_JS)
+    png = base64.b64decode(url.split(",", 1)[1])
     img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    w, h = stats["frame_size"]
-    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA), stats["object_bbox"]
+    assert img.shape[1::-1] == tuple(stats["frame_size"]), (img.shape, stats["frame_size"])
+    return img, stats["object_bbox"]
 
 
-def _chroma(img, box):
-    """Mean colour of the middle half of ``box`` (mostly the object), as shares of B+G+R."""
-    x0, y0, x1, y1 = box
-    dx, dy = (x1 - x0) // 4, (y1 - y0) // 4
-    c = img[y0 + dy:y1 - dy, x0 + dx:x1 - dx].reshape(-1, 3).mean(axis=0)
-    return c / c.sum()
+# A pixel is the object's where the stream differs from the recording's own frame by more
+# than this, in 8-bit levels: the two JPEG codings (the file's, the stream's) differ by a
+# median of 1-2 levels and ~15 at the board's edges; the object differs from the table and
+# the board under it by 40 and more.
+OBJECT_DIFF = 30
 
 
-def _inter(a, b):
-    return [max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])]
+def _recorded_frames(indices):
+    """The recording's own video frames at ``indices``, by index."""
+    cap = cv2.VideoCapture(str(load_recording(RECORDING).ar_video))
+    found = {}
+    try:
+        for i in range(max(indices) + 1):
+            ok, img = cap.read()
+            assert ok, f"the recording's video ends before frame {i}"
+            if i in indices:
+                found[i] = img
+    finally:
+        cap.release()
+    return found
+
+
+def _object_chroma(looks):
+    """Mean colour of the object's pixels in each look, as shares of B+G+R.
+
+    ``looks``: (image, object box, timestamp read before, timestamp read after). The frame a
+    look shows is the recording's frame between the two reads that matches it best outside
+    the object's box; the object's pixels are those inside the box that differ from it.
+    """
+    times = np.array([f.timestamp_s for f in load_recording(RECORDING).ar_frames])
+    spans = [range(max(int(np.searchsorted(times, t0 - 1e-6)) - 1, 0),
+                   min(int(np.searchsorted(times, t1 + 1e-6)) + 1, len(times)))
+             for _, _, t0, t1 in looks]
+    frames = _recorded_frames({i for span in spans for i in span})
+    chroma = []
+    for (img, (x0, y0, x1, y1), _, _), span in zip(looks, spans, strict=True):
+        outside = np.ones(img.shape[:2], bool)
+        outside[y0:y1, x0:x1] = False
+        err = {i: np.median(np.abs(img[outside].astype(int) - frames[i][outside])) for i in span}
+        raw = frames[min(err, key=err.get)]
+        assert min(err.values()) <= 2, ("no recorded frame matches a look", err)
+        diff = np.abs(img[y0:y1, x0:x1].astype(int) - raw[y0:y1, x0:x1]).max(axis=2)
+        obj = img[y0:y1, x0:x1][diff > OBJECT_DIFF]
+        assert len(obj) > 2000, (len(obj), (x0, y0, x1, y1))
+        c = obj.mean(axis=0)
+        chroma.append(c / c.sum())
+    return chroma
 
 
 def test_stream_follows_the_light_change_and_recapture(browser):
@@ -159,17 +209,26 @@ def test_stream_follows_the_light_change_and_recapture(browser):
         page.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
                                timeout=30_000)
         # Between the real change (3.0 s) and the camera looking away (4.07–4.87 s): the
-        # table already shows the new light, the object the old one. Two looks a few frames
-        # apart under one lighting (the screenshot may be a frame or two newer than the
-        # stats, so the windows end well before 4.07 s)...
-        st = live.wait_stats(lambda s: s.get("timestamp_s") is not None and
-                             3.1 <= s["timestamp_s"] <= 3.4 and s["shown_version"] == N + T,
-                             30, "a frame at 3.1–3.4 s under the first light, in full")
-        a1, box1 = _shot(page, st)
-        st = live.wait_stats(lambda s: (s.get("timestamp_s") or 0) >= 3.5, 10,
-                             "a frame after 3.5 s")
-        assert st["timestamp_s"] < 3.9 and st["shown_version"] == N + T, st
-        a2, box2 = _shot(page, st)
+        # table already shows the new light, the object the old one. Two looks at different
+        # frames under one lighting. A look shows a frame no older than the stats read
+        # before it and no newer than those read after it, so it counts when both reads are
+        # inside 3.0–4.0 s under the first light in full. Looks are taken back to back
+        # across the window, however many a loaded machine manages.
+        live.wait_stats(lambda s: s.get("timestamp_s") is not None and
+                        2.9 <= s["timestamp_s"] and s["shown_version"] == N + T,
+                        30, "a frame from 2.9 s under the first light, in full")
+        looks = []
+        while True:
+            before = live.stats()
+            if before["timestamp_s"] >= 4.0 or before["shown_version"] != N + T:
+                break
+            img, box = _shot(page, before)
+            after = live.stats()
+            if (before["timestamp_s"] >= 3.0 and after["timestamp_s"] < 4.0
+                    and after["shown_version"] == N + T
+                    and (not looks or before["timestamp_s"] > looks[-1][3])):
+                looks.append((img, box, before["timestamp_s"], after["timestamp_s"]))
+        assert len(looks) >= 2, f"{len(looks)} look(s) in 3.0–4.0 s; last stats {before}"
         # ...and one after the video ended, its last frame under the new lighting.
         # (Should the new lighting come after the last frame, that frame is shown again
         # under it: the picture follows the light even when the video has stopped.)
@@ -179,13 +238,14 @@ def test_stream_follows_the_light_change_and_recapture(browser):
                              "in full")
         page.wait_for_function("document.querySelector('#banner').textContent"
                                ".includes('ended')", timeout=5_000)
-        b, box3 = _shot(page, st)
-        box = _inter(_inter(box1, box2), box3)
-        assert box[2] - box[0] > 40 and box[3] - box[1] > 40, (box1, box2, box3)
-        same = np.abs(_chroma(a2, box) - _chroma(a1, box)).max()
-        switch = np.abs(_chroma(b, box) - _chroma(a2, box)).max()
-        # The view moves a little between the looks; the lighting switch moves the object's
-        # colour far more than that (the lamps' colours differ by ~20 % in R/B).
+        img, box = _shot(page, st)
+        first = _object_chroma(looks)
+        second, = _object_chroma([(img, box, st["timestamp_s"], st["timestamp_s"])])
+        # The view moves between the looks (measured: the object's shares by 0.002 at most
+        # across 3.0-4.0 s); the lighting switch moves them far more (the lamps' colours
+        # differ by ~20 % in R/B; measured 0.02).
+        same = np.ptp(first, axis=0).max()
+        switch = np.abs(second - first[-1]).max()
         assert switch > 3 * same and switch > 0.01, (switch, same)
         assert page.text_content("#lighting-version").strip() == str(2 * N + T)
         assert page.text_content("#tracking").strip() == "tracked"
