@@ -566,6 +566,14 @@ def _parse_xy(text, flag):
     return x, y  # finite or not, the options check it
 
 
+def _parse_xyz(text, flag):
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(flag, f"expected X,Y,Z in metres, got {text!r}") from None
+    return x, y, z  # finite or not, the options check it
+
+
 def _cmd_replay(args):
     from ar_relight.bench.replay import evaluate, truth_frames
     from ar_relight.core.recording import load_recording
@@ -827,6 +835,7 @@ def _parse_int(text, flag):
 def _add_scene_args(p):
     """The object, lighting and rendering flags that replay and live share (the relighting
     method's from the registry, as for relight)."""
+    from ar_relight.envmap.parallax import ROOM_RADIUS
     from ar_relight.relight.bounce import BOUNCES
     from ar_relight.render.renderer import SAMPLES
     from ar_relight.tracking.tracker import HOLD_S
@@ -845,6 +854,11 @@ def _add_scene_args(p):
     p.add_argument("--table-albedo", default="auto", metavar="auto|V|R,G,B",
                    help="the table's albedo for the bounce: auto (estimated from the AR "
                         "frames) or a value in (0, 1], grey or R,G,B (default auto)")
+    p.add_argument("--probe-at", metavar="X,Y,Z",
+                   help="where the probe stands, metres in the world frame: its map is moved "
+                        "from there to the object (default: a recording's own, else the "
+                        "probe is taken to stand at the object)")
+    _add_param(p, ROOM_RADIUS, given_only=False)
 
 
 def _scene_options(args, cls, **more):
@@ -858,7 +872,8 @@ def _scene_options(args, cls, **more):
                shadow=not args.no_shadow, hold_s=args.hold, filter=not args.no_filter,
                samples=args.samples, placement=_parse_xy(args.at, "--at") if args.at else None,
                bounces=args.bounces, table_albedo=parse_table_albedo(args.table_albedo),
-               **more)
+               probe_at=_parse_xyz(args.probe_at, "--probe-at") if args.probe_at else None,
+               room_radius=args.room_radius, **more)
 
 
 def build_parser():

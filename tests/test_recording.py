@@ -23,7 +23,7 @@ from ar_relight.core.recording import (
     write_manifest,
 )
 
-from conftest import RECORDING
+from conftest import RECORDING, ROOT
 
 MAX_BYTES = 40 * 1024 * 1024
 
@@ -103,6 +103,12 @@ def test_bad_manifests_name_the_first_bad_field(tmp_path):
     m = copy.deepcopy(good)
     m["board"]["dictionary"] = "DICT_9X9"
     _expect(tmp_path, m, "board.dictionary", "DICT_9X9")
+    m = copy.deepcopy(good)
+    m["probe_camera"]["position_m"] = [0.1, "up", 0.0]
+    _expect(tmp_path, m, "probe_camera.position_m", "expected 3 finite numbers",
+            "[0.1, 'up', 0.0]")
+    m["probe_camera"]["position_m"] = [0.1, 0.2]
+    _expect(tmp_path, m, "probe_camera.position_m", "[0.1, 0.2]")
     (tmp_path / "r" / "manifest.json").write_text("{ not json")
     with pytest.raises(InputError, match="not valid JSON"):
         load_recording(tmp_path / "r")
@@ -122,7 +128,7 @@ def _fields(rec):
                 probe_calibration=rec.probe_calibration, probe_sequences=rec.probe_sequences,
                 calibration_sequences=rec.calibration_sequences,
                 response_sequences=rec.response_sequences, truth=rec.truth,
-                created_by=rec.raw.get("created_by"))
+                created_by=rec.raw.get("created_by"), probe_position_m=rec.probe_position_m)
 
 
 def test_written_manifest_loads_back_with_the_same_values(tmp_path):
@@ -139,7 +145,8 @@ def test_written_manifest_loads_back_with_the_same_values(tmp_path):
         probe_sequences=(ProbeSequence("s0", (ProbeView(15.0, -52.0, (f0, f1)),
                                               ProbeView(105.0, 0.0, (f1,)))),),
         calibration_sequences=(CalibrationSequence("probe", board, ("p.png", "sub/q.png")),),
-        response_sequences={"ar": (f1, f0)}, truth="truth", created_by="a test")
+        response_sequences={"ar": (f1, f0)}, truth="truth", created_by="a test",
+        probe_position_m=(0.4, -0.1, 0.05))
     assert write_manifest(folder, **fields) == folder / MANIFEST
 
     rec = load_recording(folder)
@@ -158,11 +165,13 @@ def test_written_manifest_loads_back_with_the_same_values(tmp_path):
         "probe", board, (root / "p.png", root / "sub" / "q.png")),)
     assert rec.response_sequences == {"ar": (absolute(f1), absolute(f0))}
     assert rec.truth == root / "truth" and rec.manifest_path == root / MANIFEST
-    assert rec.raw["created_by"] == "a test"
+    assert rec.raw["created_by"] == "a test" and rec.probe_position_m == (0.4, -0.1, 0.05)
     # What was loaded (absolute paths) writes the same manifest again.
     assert manifest_dict(folder, **_fields(rec)) == rec.raw
 
 
-def test_writer_reproduces_the_bundled_manifest(recording):
+@pytest.mark.parametrize("name", ["tabletop_default", "tabletop_cup"])
+def test_writer_reproduces_the_bundled_manifests(name):
+    recording = load_recording(ROOT / "recordings" / name)
     text = json.dumps(manifest_dict(recording.root, **_fields(recording)), indent=1) + "\n"
     assert text == recording.manifest_path.read_text(encoding="utf-8")

@@ -56,22 +56,23 @@ def cup_replayed(tmp_path_factory, cup):
 
 def test_cup_composite_against_truth(cup_replayed):
     """The cup's second probe sequence completes after the last frame: its four later truth
-    frames are left out (no pipeline shows that light yet). On the others the inputs, not
-    the method, bound the error (``bench composite``: with the true pose, map, response and
-    albedo the cup is within 0.1 % in the mean, 4 % RMS): the map the probe captures 0.2 m
-    beside the cup, whose lamps are a few degrees off and per cent brighter or dimmer there
-    (3.8 % of the mean, and the shadow's direction), and the recovered AR response (2.6 %
-    under the saturated lamps). Their sum, 6.4 %, bounds the mean; the interior's RMS adds
-    the map's shading error across the cup (up to 9 %); the shadow, moved by the lamps'
-    parallax, within 7 %; PSNR at least 31 dB. The issue's targets (2 %, 5 %, 4 %, 35 dB) are
-    met on this recording only with the true map and response."""
+    frames are left out (no pipeline shows that light yet). The probe stands 0.2 m beside the
+    cup; the recording says where, and the replay moves its maps to the cup
+    (``envmap.parallax``): without that the shadow was 5.7 % off and the mean 4.9 %. What
+    bounds the error then is the inputs, not the method (``bench composite``: with the true
+    pose, map, response and albedo the cup is within 0.1 % in the mean): the recovered AR
+    response's scale (2.6 % of the mean under the saturated lamps) and the sphere's error
+    against the box room (~0.6 % in irradiance): the mean within 3.5 %. The interior's RMS
+    and the shadow meet the issue's targets (5 %, 4 %; measured 4.2 %, 2.6 %). PSNR at least
+    32.5 dB (measured 33.5; 34.9 with the true pose, whose filter lag moves the rim): the
+    35 dB target and the mean's 2 % are met only with the true pose and response."""
     out, ev, printed = cup_replayed
     assert ev["light_not_seen"] == [80, 85, 90, 95]
     assert len(ev["composites"]) == 4
-    assert abs(ev["object_mean_rel_median"]) <= 0.064, ev["summary"]
-    assert ev["interior_rel_rms_median"] <= 0.09, ev["summary"]
-    assert ev["shadow_rel_rms_median"] <= 0.07, ev["summary"]
-    assert ev["psnr_db_median"] >= 31, ev["summary"]
+    assert abs(ev["object_mean_rel_median"]) <= 0.035, ev["summary"]
+    assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]
+    assert ev["shadow_rel_rms_median"] <= 0.04, ev["summary"]
+    assert ev["psnr_db_median"] >= 32.5, ev["summary"]
     assert ev["shadow_rel_rms_median"] < 0.5 * ev["shadow_bare_rel_rms_median"]
     assert "left out: taken before the probe had seen their light" in printed
     html = (out / "report.html").read_text()

@@ -87,6 +87,9 @@ class Recording:
     response_sequences: dict  # camera name -> tuple of ExposureFrame
     truth: Path | None
     raw: dict
+    # Where the probe stood: (x, y, z) metres, world frame; None when the manifest does not say
+    # (the map is then taken as seen from the object).
+    probe_position_m: tuple | None = None
 
     @property
     def manifest_path(self):
@@ -190,6 +193,15 @@ def load_recording(folder):
         ar_frames.append(fr)
 
     probe = f.get(raw, "probe_camera", "", "dict")
+    position = None
+    if "position_m" in probe:
+        position = probe["position_m"]
+        if not (isinstance(position, list) and len(position) == 3 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in position)):
+            f.fail("probe_camera.position_m", f"expected 3 finite numbers (x, y, z metres), "
+                                              f"got {position!r}")
+        position = tuple(float(v) for v in position)
     sequences = []
     for s, seq in enumerate(f.get(raw, "probe_sequences", "", "list")):
         ws = f"probe_sequences[{s}]"
@@ -232,7 +244,7 @@ def load_recording(folder):
         ar_video=f.file(root, ar, "video", "ar_camera"), ar_frames=tuple(ar_frames),
         probe_calibration=f.file(root, probe, "calibration", "probe_camera"),
         probe_sequences=tuple(sequences), calibration_sequences=tuple(calib_seqs),
-        response_sequences=responses, truth=truth_path, raw=raw)
+        response_sequences=responses, truth=truth_path, raw=raw, probe_position_m=position)
 
 
 def _rel(folder, path):
@@ -250,7 +262,8 @@ def _frames(folder, frames):
 
 def manifest_dict(folder, *, name, board, ar_calibration, ar_video, ar_frames,
                   probe_calibration, probe_sequences, calibration_sequences=(),
-                  response_sequences=None, truth=None, created_by=None):
+                  response_sequences=None, truth=None, created_by=None,
+                  probe_position_m=None):
     """The manifest of a recording in ``folder``, as :func:`load_recording` reads it.
 
     Every path (``Path`` or str) is relative to ``folder``, or absolute and then written
@@ -267,6 +280,8 @@ def manifest_dict(folder, *, name, board, ar_calibration, ar_video, ar_frames,
     response_sequences : dict camera name -> sequence of ExposureFrame (left out when empty).
     truth : path of the truth folder, or None (left out).
     created_by : free text naming the tool that made it, or None (left out).
+    probe_position_m : (x, y, z) metres, world frame, where the probe stood, or None (left
+        out: the map is taken as seen from the object).
 
     Returns
     -------
@@ -282,6 +297,8 @@ def manifest_dict(folder, *, name, board, ar_calibration, ar_video, ar_frames,
         "frames": [{"index": int(f.index), "timestamp_s": float(f.timestamp_s),
                     "exposure_s": float(f.exposure_s)} for f in ar_frames]}
     m["probe_camera"] = {"calibration": _rel(folder, probe_calibration)}
+    if probe_position_m is not None:
+        m["probe_camera"]["position_m"] = [float(v) for v in probe_position_m]
     m["probe_sequences"] = [
         {"id": s.id, "views": [{"yaw_deg": float(v.yaw_deg), "pitch_deg": float(v.pitch_deg),
                                 "frames": _frames(folder, v.frames)} for v in s.views]}

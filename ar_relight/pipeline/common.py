@@ -26,6 +26,7 @@ from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.frame import CHARTS
 from ar_relight.core.hemisphere import RES
 from ar_relight.core.validate import check_int, check_number
+from ar_relight.envmap.parallax import ROOM_RADIUS, check_position, parallax_for
 from ar_relight.lighting.grid import check_grid_memory, check_keep
 from ar_relight.prt.bounce import BOUNCE_RAYS, bounce_maps
 from ar_relight.prt.mesh import load_mesh
@@ -133,11 +134,19 @@ class SceneOptions:
     bounces: int = BOUNCES.default  # interreflected light (relight.bounce); 0: direct only
     # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]
     table_albedo: object = None
+    # Where the probe stands, (x, y, z) metres, world frame: its map is moved from there to
+    # the object (envmap.parallax). None: the recording's, else the map is taken as seen
+    # from the object.
+    probe_at: tuple | None = None
+    room_radius: float = ROOM_RADIUS.default
 
     def __post_init__(self):
         self._check_method()
         self.bounces = BOUNCES.check(self.bounces)
         self.table_albedo = check_table_albedo(self.table_albedo)
+        if self.probe_at is not None:
+            self.probe_at = tuple(check_position(self.probe_at, "probe_at").tolist())
+        self.room_radius = ROOM_RADIUS.check(self.room_radius)
         self.hold_s, self.samples = HOLD_S.check(self.hold_s), SAMPLES.check(self.samples)
         self.env_height = check_int(self.env_height, "env_height", 8)
         if self.placement is not None:
@@ -182,15 +191,23 @@ class VirtualObject:
     table_albedo : the table's albedo for the bounce ((3,) in (0, 1]), or None: estimated
         from the AR frames (:class:`FrameCompositor`). bounce_rays : rays per vertex of the
         bounce maps (``prt.bounce.BOUNCE_RAYS``).
+    probe_at : (x, y, z) metres, world frame, where the probe stands, or None (its maps are
+        taken as seen from the object); room_radius : metres (``envmap.parallax``).
+        :attr:`parallax` moves a probe's map to the centre of the object's bounding box, or
+        is None (logged) when there is nothing to move.
     """
 
     def __init__(self, mesh, board, method="paper", settings=None, shadow=True,
                  placement=None, bounces=BOUNCES.default, table_albedo=None,
-                 bounce_rays=BOUNCE_RAYS.default):
+                 bounce_rays=BOUNCE_RAYS.default, probe_at=None,
+                 room_radius=ROOM_RADIUS.default):
         bounces = BOUNCES.check(bounces)
         self.table_albedo = check_table_albedo(table_albedo)
         self.mesh = load_mesh(mesh)
         self.vertices = place_mesh(self.mesh, board, placement)
+        self.centre_m = (self.vertices.min(axis=0) + self.vertices.max(axis=0)) / 2.0
+        self.parallax = parallax_for(probe_at, self.centre_m, room_radius,
+                                     what=f"the object's centre {np.round(self.centre_m, 3)}")
         self.method = live_method(method)
         transfer = precompute(self.mesh).transfer if self.method.needs_transfer else None
         self.relighter = make_relighter(method, self.mesh, transfer,

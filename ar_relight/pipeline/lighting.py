@@ -141,11 +141,15 @@ class LightingWorker:
         new lighting is published (work that should not fall on the video loop).
     interreflection : :class:`ar_relight.relight.bounce.Interreflection` or None: the bounce
         applied after every shading; the worker listens to its table albedo.
+    parallax : :class:`ar_relight.envmap.Parallax` or None: every input map is moved with it
+        from the probe's position to the object's before anything else sees it (the monitor,
+        the relighter, the viewer's map).
     """
 
     def __init__(self, probe_capture, relighter, shadow, keep_going=False, on_publish=None,
-                 interreflection=None):
+                 interreflection=None, parallax=None):
         self.capture, self.relighter, self.shadow = probe_capture, relighter, shadow
+        self.parallax = parallax  # envmap.Parallax: the probe's maps moved to the object
         self.keep_going, self.on_publish = keep_going, on_publish
         self.interreflection = interreflection
         self._direct = None  # (direct radiance, direct shadow ratio) of the newest version
@@ -393,6 +397,10 @@ class LightingWorker:
                 cap = acc.finish(rest)
             env = cap.env
         t["capture_ms"] = (time.perf_counter() - t0) * 1e3
+        if self.parallax is not None:
+            a = time.perf_counter()
+            env = self.parallax(env)
+            t["parallax_ms"] = (time.perf_counter() - a) * 1e3
         return env
 
     def _skipped(self, job, change):

@@ -171,14 +171,18 @@ class Live:
         self._setup_camera(camera, o)
         check_placement(o.placement, self.board)  # the board is known: before the probe
         self._setup_probe(probe, o)  # before the object: bad input is said in a moment
-        self.object = VirtualObject(mesh, self.board, o.method, o.method_settings, o.shadow,
-                                    o.placement, bounces=o.bounces, table_albedo=o.table_albedo)
+        self.object = VirtualObject(
+            mesh, self.board, o.method, o.method_settings, o.shadow, o.placement,
+            bounces=o.bounces, table_albedo=o.table_albedo,
+            probe_at=o.probe_at if o.probe_at is not None else self._probe_position,
+            room_radius=o.room_radius)
         self.method = self.object.method
         self._envmap_of = None  # the map last sent to the viewer
         self.worker = LightingWorker(self.probe_capture, self.object.relighter,
                                      self.object.shadow, keep_going=True,
                                      on_publish=self._publish_envmap if viewer else None,
-                                     interreflection=self.object.interreflection)
+                                     interreflection=self.object.interreflection,
+                                     parallax=self.object.parallax)
         if o.transfer_coeffs is not None:
             self.object.relighter.set_budget(
                 self.method.check_budget(self.object.relighter, o.transfer_coeffs))
@@ -259,11 +263,13 @@ class Live:
             self._note("warning", f"{why}; using {o.probe_fallback}")
             probe, kind = o.probe_fallback, probe_kind(o.probe_fallback)
         self.probe_capture = None
+        self._probe_position = None  # a recording's probe position, if it says
         if kind == "recording":
             prec = self.rec if self.rec is not None and Path(probe).resolve() == \
                 self.rec.root.resolve() else open_recording(probe, "probe")
             if not prec.probe_sequences:
                 raise ParameterError("probe", f"{prec.root} has no probe sequences")
+            self._probe_position = prec.probe_position_m
             cal = read_calibration(prec.probe_calibration)
             self.probe_capture = ProbeCapture(cal, probe_camera_response(prec)[0],
                                               o.env_height)

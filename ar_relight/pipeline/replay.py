@@ -25,7 +25,7 @@ from ar_relight.capture import ProbeCapture
 from ar_relight.capture.response import ar_camera_response, probe_camera_response
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
-from ar_relight.core.recording import load_recording
+from ar_relight.core.recording import Recording, load_recording
 from ar_relight.core.validate import check_int
 from ar_relight.pipeline.common import (
     VIDEO_NICE,
@@ -79,8 +79,9 @@ class Replay:
 
     def __init__(self, recording, mesh, options=None):
         self.options = o = options or ReplayOptions()
-        self.rec = rec = load_recording(recording) if not hasattr(recording, "root") else \
-            recording
+        # A path (str or Path; a Path has a .root too) or a loaded Recording.
+        self.rec = rec = recording if isinstance(recording, Recording) else \
+            load_recording(recording)
         check_placement(o.placement, rec.board)  # before any set-up
         if o.max_frames is not None and o.max_frames > len(rec.ar_frames):
             log.info("max_frames %d: the recording has %d frames, all played", o.max_frames,
@@ -92,8 +93,11 @@ class Replay:
         response, source = ar_camera_response(rec)
         log.info("AR camera response: %s", source)
         self.compositor = Compositor(CameraRadiometry(response.table))
-        self.object = VirtualObject(mesh, rec.board, o.method, o.method_settings, o.shadow,
-                                    o.placement, bounces=o.bounces, table_albedo=o.table_albedo)
+        self.object = VirtualObject(
+            mesh, rec.board, o.method, o.method_settings, o.shadow, o.placement,
+            bounces=o.bounces, table_albedo=o.table_albedo,
+            probe_at=o.probe_at if o.probe_at is not None else rec.probe_position_m,
+            room_radius=o.room_radius)
         self.mesh, self.vertices = self.object.mesh, self.object.vertices
         self.relighter, self.plane = self.object.relighter, self.object.plane
         self.shadow = self.object.shadow
@@ -122,7 +126,8 @@ class Replay:
         only has to keep up, the lighting has to be fast. Ctrl-C stops it at the next frame.
         """
         worker = LightingWorker(self.probe, self.relighter, self.shadow,
-                                interreflection=self.object.interreflection)
+                                interreflection=self.object.interreflection,
+                                parallax=self.object.parallax)
         stop, box = threading.Event(), {}
 
         def loop():
