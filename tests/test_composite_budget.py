@@ -24,18 +24,22 @@ def budget_rows(request):
     replay = Replay(rec, truth["object"]["name"], opts)
     result = replay.run()
     rows, per_row = budget(replay, result, truth)
-    return {r["swap"]: r for r in rows}, per_row
+    return {r["swap"]: r for r in rows}, per_row, rec
 
 
 def test_every_row_scores_both_frames(budget_rows):
-    rows, per_row = budget_rows
-    assert len(rows) == 10
+    rows, per_row, rec = budget_rows
+    # The cup's recording says where its probe stood: one row more, its map not moved.
+    moves = rec.probe_position_m is not None
+    assert moves == (rec.name == "tabletop_cup")
+    assert ("the probe's map not moved to the object" in rows) == moves
+    assert len(rows) == 10 + moves
     for r in per_row:
         assert len(r) == 2 and all(x["object_px"] > 1000 for x in r)
 
 
 def test_the_rows_say_what_the_physics_says(budget_rows):
-    rows, _ = budget_rows
+    rows, _, _ = budget_rows
     ours, off = rows["ours (offline, as the pipeline runs)"], rows["ours with --bounces 0"]
     # Interreflection is ~10-16 % of the objects' light in the truth: without the bounce
     # ours is that much darker than with it.
@@ -46,6 +50,12 @@ def test_the_rows_say_what_the_physics_says(budget_rows):
     assert abs(direct["object_mean_rel"]) < 0.05, direct
     # With every piece true, what is left is the method's: within the 2 % target.
     assert abs(rows["all true (pose, map, response, albedo)"]["object_mean_rel"]) < 0.02
+    # Where the probe stood beside the object, its map moved to the object puts the lamps
+    # where the object sees them: the shadow falls where the truth's does (cup, 8 frames:
+    # 2.5 % against 5.0 % unmoved).
+    unmoved = rows.get("the probe's map not moved to the object")
+    if unmoved is not None:
+        assert unmoved["shadow_rel_rms"] > 1.3 * ours["shadow_rel_rms"], (unmoved, ours)
     # The true pose moves the rim, not the light: the interior's mean barely changes.
     pose = rows["true pose and intrinsics"]
     assert abs(pose["interior_mean_rel"] - ours["interior_mean_rel"]) < 0.01

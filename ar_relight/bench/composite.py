@@ -9,7 +9,9 @@ composited again from the same pieces, replacing one piece at a time with its tr
   calibration;
 - *true map*: the truth's environment map, seen from where the object stands, instead of the
   probe's capture (which is seen from the probe, elsewhere on the table in a world with near
-  lamps);
+  lamps, and moved to the object by ``envmap.parallax`` when the recording says where);
+- *probe's map not moved*: where the pipeline moves the probe's maps to the object, the
+  captured map as the probe saw it instead (what the parallax buys);
 - *true response*: the AR camera's true response in the compositor;
 - *true table albedo*: the table's and board's true albedo under the object (for the bounce);
 - *direct-light truth*: our object without interreflection (``bounces`` 0) against a truth
@@ -139,14 +141,17 @@ class _Offline:
             r.release()
 
 
-def _rows_spec(has_plane, bounces):
+def _rows_spec(has_plane, bounces, has_parallax=False):
     """(label, pose, map, response, albedo, bounces, truth, shadow) per budget row."""
     b = bounces
     rows = [("ours (offline, as the pipeline runs)", "ours", "ours", "ours", "ours", b, "full",
              True),
             ("true pose and intrinsics", "true", "ours", "ours", "ours", b, "full", True),
-            ("true map (seen from the object)", "ours", "true", "ours", "ours", b, "full", True),
-            ("true AR camera response", "ours", "ours", "true", "ours", b, "full", True)]
+            ("true map (seen from the object)", "ours", "true", "ours", "ours", b, "full", True)]
+    if has_parallax:
+        rows.append(("the probe's map not moved to the object", "ours", "seen", "ours", "ours",
+                     b, "full", True))
+    rows += [("true AR camera response", "ours", "ours", "true", "ours", b, "full", True)]
     if has_plane and b:
         rows.append(("true table albedo", "ours", "ours", "ours", "true", b, "full", True))
     if b:
@@ -179,15 +184,17 @@ def budget(replay, result, truth=None, tframes=None):
     exposure = {f.index: f.exposure_s for f in rec.ar_frames}
     seq_state = {p["id"]: p["state"] for p in truth["probe_sequences"]}
     names = [s["name"] for s in truth["lighting_states"]]
-    captured = {}
+    seen, captured = {}, {}
     from ar_relight.capture import load_sequence
 
+    obj = replay.object
     for seq in rec.probe_sequences:
         state = names.index(seq_state[seq.id])
-        captured[state] = replay.probe.capture(load_sequence(seq), f"probe sequence {seq.id}").env
-    envs = {"ours": captured,
+        seen[state] = replay.probe.capture(load_sequence(seq), f"probe sequence {seq.id}").env
+        # As the pipeline lights it: moved from the probe to the object (if they differ).
+        captured[state] = seen[state] if obj.parallax is None else obj.parallax(seen[state])
+    envs = {"ours": captured, "seen": seen,
             "true": {k: _load_env(rec, s["env"]) for k, s in enumerate(truth["lighting_states"])}}
-    obj = replay.object
     albedos = {"ours": (obj.interreflection.table_albedo if obj.interreflection is not None
                         else None),
                "true": (true_plane_albedo(truth, rec.board, obj.plane.vertices)
@@ -196,8 +203,8 @@ def budget(replay, result, truth=None, tframes=None):
     off = _Offline(replay, truth, table)
     out, per_row = [], []
     try:
-        for label, pose, env, resp, alb, b, kind, shadow in _rows_spec(obj.plane is not None,
-                                                                       bounces):
+        for label, pose, env, resp, alb, b, kind, shadow in _rows_spec(
+                obj.plane is not None, bounces, obj.parallax is not None):
             t0 = time.perf_counter()
             comps = {}
             for tf in tframes:
@@ -220,6 +227,54 @@ def budget(replay, result, truth=None, tframes=None):
             a, b = r.get(key), base.get(key)
             r[f"{key}_change"] = None if a is None or b is None else a - b
     return out, per_row
+
+
+PARALLAX_REPEATS = 20
+# Room radii (m) the parallax's accuracy is also reported at: how much the proxy's one
+# distance matters.
+RADIUS_SWEEP_M = (1.0, 1.5, 2.0, 3.0, 5.0)
+
+
+def parallax_figures(replay, truth, repeats=PARALLAX_REPEATS):
+    """What moving the probe's maps to the object costs and buys, or None where the replay
+    moves nothing: the move's time on a map of the pipeline's size (median, p95 of
+    ``repeats`` after a warm-up) and the irradiance over 300 upper-hemisphere normals of the
+    truth's map rendered at the probe, as seen and moved (also through spheres of
+    :data:`RADIUS_SWEEP_M`), against the one rendered at the object (the worst state's)."""
+    from ar_relight.bench.timing import repeat, summary
+    from ar_relight.envmap import downsample_area, fibonacci_normals, irradiance
+
+    p = replay.object.parallax
+    if p is None:
+        return None
+    h = replay.options.env_height
+    normals = fibonacci_normals(600)
+    normals = normals[normals[:, 2] > 0]
+    from ar_relight.envmap import Parallax
+
+    radii = RADIUS_SWEEP_M
+    rms = {"seen": [], "moved": [], **{r: [] for r in radii}}
+    env = None
+    for s in truth["lighting_states"]:
+        at_object = downsample_area(_load_env(replay.rec, s["env"]), h)
+        name = s["env"].replace(".exr", "_probe.exr")
+        if not (replay.rec.truth / name).is_file():
+            continue
+        env = downsample_area(_load_env(replay.rec, name), h)
+        e0 = irradiance(at_object, normals, np.float64)
+        maps = [("seen", env), ("moved", p(env))]
+        maps += [(r, Parallax(p.probe_m, p.target_m, r)(env)) for r in radii]
+        for k, m in maps:
+            rel = irradiance(m, normals, np.float64) / e0 - 1
+            rms[k].append(float(np.sqrt(np.mean(rel**2))))
+    if env is None:
+        env = np.ones((h, 2 * h, 3), np.float32)
+    seconds, _ = repeat(lambda: p(env), repeats)
+    return {"distance_m": p.distance_m, "room_radius_m": p.room_radius, "rows": h,
+            "normals": len(normals), **summary(seconds),
+            "seen_rel_rms": max(rms["seen"], default=None),
+            "moved_rel_rms": max(rms["moved"], default=None),
+            "room_radius_sweep": {f"{r:g}": max(rms[r], default=None) for r in radii}}
 
 
 def _replay(rec, mesh, placement, bounces=None):
@@ -272,8 +327,19 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
                                "fps": rs.summary["fps"], "seconds": w})
         for r in rows:
             table_rows.append({"recording": rec.name, **r})
+        moved = parallax_figures(replay, truth)
+        if moved is not None:
+            notes.append(f"{rec.name}: the probe's maps moved {moved['distance_m']:.3f} m to the "
+                         f"object in {moved['median_s'] * 1e3:.1f} ms (p95 "
+                         f"{moved['p95_s'] * 1e3:.1f}) at {moved['rows']} rows; irradiance over "
+                         f"{moved['normals']} normals against the map rendered at the object: "
+                         f"{_fmt(moved['seen_rel_rms'])} RMS as seen, "
+                         f"{_fmt(moved['moved_rel_rms'])} moved (the true maps from the probe); "
+                         f"by room radius: " + ", ".join(
+                             f"{r} m {_fmt(v)}" for r, v in moved["room_radius_sweep"].items())
+                         + ".")
         meta["recordings"][rec.name] = {
-            "mesh": mesh, "placement": placement, "truth_noise": noise,
+            "mesh": mesh, "placement": placement, "truth_noise": noise, "parallax": moved,
             "truth_frames": [tf.frame for tf in tframes], "bounces": replay.object.bounces,
             "replay": {k: {"summary": v[2]["summary"], "fps": v[1].summary["fps"],
                            "setup_s": v[0].setup_s, "lighting": v[1].lighting}
