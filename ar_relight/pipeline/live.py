@@ -249,6 +249,7 @@ class Live:
         self.compositor = Compositor(CameraRadiometry(response.table))
 
     def _setup_probe(self, probe, o):
+        self._probe_position = None  # a probe recording's own probe position, if it says
         kind = probe_kind(probe)
         if kind == "device":
             index = int(str(probe)[7:])
@@ -263,7 +264,6 @@ class Live:
             self._note("warning", f"{why}; using {o.probe_fallback}")
             probe, kind = o.probe_fallback, probe_kind(o.probe_fallback)
         self.probe_capture = None
-        self._probe_position = None  # a recording's probe position, if it says
         if kind == "recording":
             prec = self.rec if self.rec is not None and Path(probe).resolve() == \
                 self.rec.root.resolve() else open_recording(probe, "probe")
