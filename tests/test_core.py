@@ -8,6 +8,7 @@ from ar_relight.core import ShapeError, check_array
 from ar_relight.core.atomic import atomic_path, write_text
 from ar_relight.core.board import BOARD_TO_WORLD, BoardSpec, board_to_world
 from ar_relight.core.equirect import (
+    bilinear_taps,
     direction_to_uv,
     pixel_directions,
     pixel_solid_angles,
@@ -83,6 +84,21 @@ def test_bilinear_lookup_wraps_and_is_exact_at_centres():
                                rtol=1e-5)
     with pytest.raises(ShapeError, match=r"expected shape \(8, 16, 3\), got \(8, 8, 3\)"):
         sample_bilinear(np.zeros((8, 8, 3)), d)
+
+
+def test_bilinear_taps_are_the_lookups_weights():
+    """The taps, applied to any map, give sample_bilinear's values (seam and poles included),
+    and their weights sum to 1."""
+    rng = np.random.default_rng(3)
+    env = rng.random((8, 16, 3)).astype(np.float32)
+    d = rng.normal(size=(500, 3))
+    d = np.r_[d, [[0, 0, 1], [0, 0, -1], [1, -1e-9, 0]]]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    idx, wt = bilinear_taps(8, d)
+    assert idx.shape == wt.shape == (len(d), 4) and idx.min() >= 0 and idx.max() < 8 * 16
+    np.testing.assert_allclose(wt.sum(axis=1), 1.0, rtol=1e-12)
+    taps = (env.reshape(-1, 3)[idx] * wt[..., None]).sum(axis=1)
+    np.testing.assert_allclose(taps, sample_bilinear(env, d), rtol=1e-5)
 
 
 def test_board_world_frame_is_right_handed_z_up():

@@ -112,6 +112,26 @@ def pixel_solid_angles(h):
     return np.repeat(band[:, None], w, axis=1)
 
 
+def bilinear_taps(h, d):
+    """The four taps of :func:`sample_bilinear` on an (h, 2h) map at unit directions ``d``
+    (N, 3), world frame: flat pixel indices (N, 4) int64 and weights (N, 4) float64 (summing
+    to 1), for lookups repeated over many maps."""
+    w = 2 * h
+    u, v = direction_to_uv(d)
+    x = u * w - 0.5
+    y = np.clip(v * h - 0.5, 0.0, h - 1.0)
+    x0 = np.floor(x)
+    y0 = np.minimum(np.floor(y), h - 2) if h > 1 else np.zeros_like(y)
+    fx, fy = x - x0, y - y0
+    x0 = x0.astype(np.int64) % w
+    x1 = (x0 + 1) % w
+    y0 = y0.astype(np.int64)
+    y1 = np.minimum(y0 + 1, h - 1)
+    idx = np.stack([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1], axis=1)
+    wt = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
+    return idx, wt
+
+
 def sample_bilinear(env, d):
     """Bilinear lookup of an environment map at unit directions.
 

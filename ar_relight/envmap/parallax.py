@@ -32,7 +32,7 @@ import logging
 
 import numpy as np
 
-from ar_relight.core.equirect import check_envmap, direction_to_uv, uv_to_direction
+from ar_relight.core.equirect import bilinear_taps, check_envmap, uv_to_direction
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.params import Param
 
@@ -102,19 +102,8 @@ class Parallax:
         b = d @ q
         t = -b + np.sqrt(b * b - (q @ q - self.room_radius**2))  # > 0: q is inside
         x = q + t[:, None] * d
-        uu, vv = direction_to_uv(x / np.linalg.norm(x, axis=1, keepdims=True))
-        fx = uu * w - 0.5
-        fy = np.clip(vv * h - 0.5, 0.0, h - 1.0)
-        x0 = np.floor(fx)
-        y0 = np.minimum(np.floor(fy), h - 2) if h > 1 else np.zeros_like(fy)
-        ax, ay = fx - x0, fy - y0
-        x0 = x0.astype(np.int64) % w
-        x1 = (x0 + 1) % w
-        y0 = y0.astype(np.int64)
-        y1 = np.minimum(y0 + 1, h - 1)
-        idx = np.stack([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1])
-        wts = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay])
-        return idx, (wts / s**2).astype(np.float32)
+        idx, wts = bilinear_taps(h, x / np.linalg.norm(x, axis=1, keepdims=True))
+        return idx.T.copy(), (wts.T / s**2).astype(np.float32)
 
     def __call__(self, env):
         """``env`` (H, 2H, 3) float32 seen from the probe → the same map seen from the

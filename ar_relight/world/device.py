@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from ar_relight.core.camera import pixel_rays, rig_rotation
-from ar_relight.core.equirect import REC709_LUMINANCE, check_envmap, direction_to_uv
+from ar_relight.core.equirect import REC709_LUMINANCE, bilinear_taps, check_envmap
 from ar_relight.core.validate import check_array
 
 BACKENDS = ("V4L2", "DSHOW", "MSMF", "AVFOUNDATION")
@@ -115,19 +115,7 @@ def calibration_rays(calibration, yaw_deg=0.0, pitch_deg=0.0, supersample=2):
 def _bilinear_taps(h, rays, valid):
     """The four (flat pixel index, weight) taps of ``sample_bilinear`` on an (h, 2h) map
     for each ray (weights 0 for invalid rays): (N, 4) int64 and (N, 4) float32."""
-    w = 2 * h
-    u, v = direction_to_uv(rays)
-    x = u * w - 0.5
-    y = np.clip(v * h - 0.5, 0.0, h - 1.0)
-    x0 = np.floor(x)
-    y0 = np.minimum(np.floor(y), h - 2) if h > 1 else np.zeros_like(y)
-    fx, fy = x - x0, y - y0
-    x0 = x0.astype(np.int64) % w
-    x1 = (x0 + 1) % w
-    y0 = y0.astype(np.int64)
-    y1 = np.minimum(y0 + 1, h - 1)
-    idx = np.stack([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1], axis=1)
-    wt = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
+    idx, wt = bilinear_taps(h, rays)
     return idx, (wt * valid[:, None]).astype(np.float32)
 
 
