@@ -127,15 +127,16 @@ def composite_targets(ev):
     1.3 % in the shadow ratio): the issue's targets — object mean within 2 %, interior (fully
     covered pixels) relative RMS within 5 %, shadow within 4 %, PSNR over object and shadow
     at least 35 dB. Over all covered pixels the rim adds the tracked pose's registration: the
-    filtered pose lags the hand-held camera by ~1.4 mm (1-2 px) and a steep edge moved by a
-    pixel errs by tens of per cent over the ~18 % of the object's pixels on its rim:
-    sqrt(0.82 * 0.04**2 + 0.18 * 0.15**2) ~ 7 %; at most 8.5 % (5.5 % with the true pose)."""
+    filtered pose is ~1.1 mm (about a pixel) from the true one on the hand-held path and a
+    steep edge moved by a pixel errs by tens of per cent over the ~18 % of the object's pixels
+    on its rim: sqrt(0.82 * 0.03**2 + 0.18 * 0.12**2) ~ 6 %; at most 7 % (5.5 % with the true
+    pose, 6.0 % measured)."""
     # 8 truth frames; one (frame 120) taken before the probe had seen its light is apart
     assert len(ev["composites"]) >= 7
     assert len(ev["composites"]) + len(ev.get("light_not_seen", [])) == 8
     assert abs(ev["object_mean_rel_median"]) <= 0.02, ev["summary"]
     assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]
-    assert ev["object_rel_rms_median"] <= 0.085, ev["summary"]
+    assert ev["object_rel_rms_median"] <= 0.07, ev["summary"]
     assert ev["shadow_rel_rms_median"] <= 0.04, ev["summary"]
     assert ev["psnr_db_median"] >= 35, ev["summary"]
     # The composite's shadow is far closer to the truth than the bare frame.

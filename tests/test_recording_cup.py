@@ -62,17 +62,19 @@ def test_cup_composite_against_truth(cup_replayed):
     bounds the error then is the inputs, not the method (``bench composite``: with the true
     pose, map, response and albedo the cup is within 0.1 % in the mean): the recovered AR
     response's scale (2.6 % of the mean under the saturated lamps) and the sphere's error
-    against the box room (~0.6 % in irradiance): the mean within 3.5 %. The interior's RMS
-    and the shadow meet the issue's targets (5 %, 4 %; measured 4.2 %, 2.6 %). PSNR at least
-    32.5 dB (measured 33.5; 34.9 with the true pose, whose filter lag moves the rim): the
-    35 dB target and the mean's 2 % are met only with the true pose and response."""
+    against the box room (~0.6 % in irradiance): the mean within 3.5 %. The RMS over all
+    covered pixels and over the interior, the shadow and PSNR meet the issue's targets (5 %,
+    5 %, 4 %, 35 dB; measured 4.8 %, 3.75 %, 2.5 %, 35.3 dB; run to run the lighting
+    versions' timing moved them by under 0.05 dB); the mean's 2 % is met only with the true
+    response."""
     out, ev, printed = cup_replayed
     assert ev["light_not_seen"] == [80, 85, 90, 95]
     assert len(ev["composites"]) == 4
     assert abs(ev["object_mean_rel_median"]) <= 0.035, ev["summary"]
     assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]
+    assert ev["object_rel_rms_median"] <= 0.05, ev["summary"]
     assert ev["shadow_rel_rms_median"] <= 0.04, ev["summary"]
-    assert ev["psnr_db_median"] >= 32.5, ev["summary"]
+    assert ev["psnr_db_median"] >= 35, ev["summary"]
     assert ev["shadow_rel_rms_median"] < 0.5 * ev["shadow_bare_rel_rms_median"]
     assert "left out: taken before the probe had seen their light" in printed
     html = (out / "report.html").read_text()

@@ -30,7 +30,8 @@ def rot_err(Ra, Rb):
 def test_static_jitter_is_reduced():
     """White jitter of 0.5 mm and 0.05 degree per axis (about what corner noise gives a board
     at 0.5 m), 10 s at 30 fps. A fixed 1 Hz first-order filter would leave 31 % (3.2x less);
-    noise raises the speed estimate and so the cutoff a little: require 2.3x, measured 2.7x.
+    noise raises the speed estimate and so the cutoff a little (the more, the higher beta): require
+    2.3x, measured 2.5x.
     The mean must stay put (no bias): within 0.1 mm, 5x the standard error of a mean over
     ~30 correlated samples."""
     rng = np.random.default_rng(5)
@@ -64,7 +65,7 @@ def _run(make_pose, n=60):
 
 def test_translation_ramp_lags_less_than_a_frame():
     """Hand motion at 0.3 m/s along x. Once the speed estimate has settled (after 0.5 s) the
-    lag is 1 / (2 pi (min_cutoff + beta v)) = 6 ms; starting from rest it is largest in the
+    lag is 1 / (2 pi (min_cutoff + beta v)) = 3.5 ms; starting from rest it is largest in the
     first frames, while the speed estimate catches up: still under one frame (33 ms)."""
     v = 0.3
 

@@ -17,7 +17,7 @@ the world frame (the board's, Z up), maps are (H, 2H, 3) float32, equirectangula
 frame. Each output pixel averages ``SUPERSAMPLE``² bilinear lookups.
 
 The warp depends on the positions and the map's size only, so it is computed once per size
-and each map then costs one gather (14 ms at 128 rows here, ``bench composite``).
+and each map then costs one gather (14-22 ms at 128 rows here, ``bench composite``).
 
 The sphere is a proxy: a room's walls and lamps are not all at one distance. On the second
 recorded world (a 5 x 4.4 x 2.8 m room, lamps 1.9-2.3 m from the table, the probe 0.2 m from

@@ -34,13 +34,15 @@ from ar_relight.core.validate import check_array, check_number
 # At speed v the cutoff is MIN_CUTOFF_HZ + BETA_S_PER_M * v and the steady lag of a ramp is
 # 1 / (2 pi cutoff): under one frame (33 ms) at 0.3 m/s needs beta > 12.7 s/m. The speed
 # estimate itself lags (D_CUTOFF_HZ), so a ramp from rest lags more at first. Lag shows as
-# the overlay trailing the board by (image speed x lag): on the bundled recording (camera
-# turning at 0.2-0.45 rad/s) beta = 20 s/m gives a median 0.65 degree rotation error, ~7 px,
-# against 0.08 degree unfiltered. beta = 80 s/m gives 25 Hz and 6 ms (0.2 frame) at 0.3 m/s
-# once the speed is known, 18 ms (0.5 frame) at worst while starting from rest, and 0.23
-# degree on the recording.
+# the overlay trailing the board by (image speed x lag), and it is what the composite's
+# error on the object's rim measures against the truth frames (bench composite): beta
+# 80 / 150 / 200 / 300 s/m leave the knot's object RMS 6.6 / 6.0 / 5.9 / 5.2 % and the cup's
+# 5.9 / 4.8 / 4.5 / 4.2 % (PSNR 33.5 / 35.3 / 35.7 / 36.2 dB; unfiltered 4.1 %, 36.4 dB),
+# while the jitter left at rest grows: reduced 2.8 / 2.5 / 2.35 / 2.1x. 150 s/m: the rim's
+# error at most 0.7 % above the unfiltered pose's on both recordings, jitter still 2.5x less;
+# 46 Hz and 3.5 ms of lag at 0.3 m/s once the speed is known.
 MIN_CUTOFF_HZ = 1.0
-BETA_S_PER_M = 80.0
+BETA_S_PER_M = 150.0
 D_CUTOFF_HZ = 1.0  # the speed estimate's own low-pass: Casiez et al.'s recommended 1 Hz
 
 # A gap longer than this restarts the filter from the new pose. A quarter second is a few
