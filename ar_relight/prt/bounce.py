@@ -52,7 +52,7 @@ from ar_relight.prt.cache import (
     load_bounce,
     save_bounce,
 )
-from ar_relight.prt.visibility import origin_offset
+from ar_relight.prt.visibility import EmbreeScene, origin_offset
 
 
 def _square(value, what):
@@ -191,25 +191,6 @@ class PlaneGrid:
         return inside, idx, w
 
 
-class _Intersector:
-    """Closest hits of rays on a triangle mesh (Embree; float32 crosses into it here)."""
-
-    def __init__(self, vertices, faces):
-        from embreex import mesh_construction, rtcore_scene
-
-        self._scene = rtcore_scene.EmbreeScene()
-        tris = np.asarray(vertices, np.float32)[np.asarray(faces)]
-        mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(tris))
-
-    def hits(self, origins, dirs):
-        """primID (K,) int (-1: none), t (K,) float64, barycentrics u, v (K,) float64."""
-        r = self._scene.run(np.ascontiguousarray(origins, np.float32),
-                            np.ascontiguousarray(dirs, np.float32), output=1)
-        f = r["primID"].astype(np.int64)
-        t = np.where(f >= 0, r["tfar"].astype(np.float64), np.inf)
-        return f, t, r["u"].astype(np.float64), r["v"].astype(np.float64)
-
-
 def _gather(tracer, origins, dirs, plane_z=True):
     """Per ray: object hit (f, t, u, v) and, for rays that reach z = 0 first, the plane's t
     (inf elsewhere)."""
@@ -288,7 +269,7 @@ def compute_maps(vertices, faces, normals, plane_vertices=None, rays=BOUNCE_RAYS
     vertices = check_array("vertices", np.asarray(vertices, np.float32), (None, 3))
     faces = check_array("faces", np.asarray(faces, np.int64), (None, 3))
     normals = check_array("normals", np.asarray(normals, np.float64), (len(vertices), 3))
-    tracer = tracer or _Intersector(vertices, faces).hits
+    tracer = tracer or EmbreeScene(vertices, faces).hits
     grid = PlaneGrid.of(plane_vertices) if plane_vertices is not None else None
     pts = [vertices] + ([np.asarray(plane_vertices, np.float32)] if grid is not None else [])
     offset = origin_offset(np.concatenate(pts))

@@ -40,7 +40,8 @@ def ray_batch(vertices, normals, res, offset, charts=CHARTS):
 
 
 class EmbreeScene:
-    """One Embree scene of a triangle mesh: occlusion queries only."""
+    """One Embree scene of a triangle mesh: occlusion and closest-hit queries (float32
+    crosses into Embree here)."""
 
     def __init__(self, vertices, faces):
         from embreex import mesh_construction, rtcore_scene
@@ -52,6 +53,15 @@ class EmbreeScene:
     def occluded(self, origins, directions):
         """(K,) bool: does the ray hit any triangle (t in (0, inf))."""
         return self._scene.run(origins, directions, query="OCCLUDED") != -1
+
+    def hits(self, origins, dirs):
+        """Closest hits: primID (K,) int (-1: none), t (K,) float64, barycentrics u, v (K,)
+        float64."""
+        r = self._scene.run(np.ascontiguousarray(origins, np.float32),
+                            np.ascontiguousarray(dirs, np.float32), output=1)
+        f = r["primID"].astype(np.int64)
+        t = np.where(f >= 0, r["tfar"].astype(np.float64), np.inf)
+        return f, t, r["u"].astype(np.float64), r["v"].astype(np.float64)
 
 
 def visibility(scene, vertices, normals, res, offset, charts=CHARTS):
