@@ -16,8 +16,9 @@ more pixels at the same radiance and gives more light, as it should. Positions a
 the world frame (the board's, Z up), maps are (H, 2H, 3) float32, equirectangular in the same
 frame. Each output pixel averages ``SUPERSAMPLE``² bilinear lookups.
 
-The warp depends on the positions and the map's size only, so it is computed once per size
-and each map then costs one gather (14-22 ms at 128 rows here, ``bench composite``).
+The warp depends on the positions and the map's size only, so it is computed once per size,
+as a sparse matrix from the probe's pixels to the target's, and each map then costs one
+product (0.8 ms at 128 rows here, ``bench composite``).
 
 The sphere is a proxy: a room's walls and lamps are not all at one distance. On the second
 recorded world (a 5 x 4.4 x 2.8 m room, lamps 1.9-2.3 m from the table, the probe 0.2 m from
@@ -31,6 +32,7 @@ the worse light state, one of 1 m 11.5 % (``tests/test_envmap_parallax.py``,
 import logging
 
 import numpy as np
+import scipy.sparse as sp
 
 from ar_relight.core.equirect import bilinear_taps, check_envmap, uv_to_direction
 from ar_relight.core.errors import ParameterError
@@ -78,32 +80,29 @@ class Parallax:
         self.room_radius = ROOM_RADIUS.check(room_radius)
         self.supersample = int(supersample)
         self.offset_m = self.target_m - self.probe_m
-        dist = float(np.linalg.norm(self.offset_m))
-        if dist >= self.room_radius:
-            raise ParameterError("room_radius", f"the object is {dist:.3f} m from the probe, "
-                                                f"not inside a room of radius "
+        self.distance_m = float(np.linalg.norm(self.offset_m))
+        if self.distance_m >= self.room_radius:
+            raise ParameterError("room_radius", f"the object is {self.distance_m:.3f} m from "
+                                                f"the probe, not inside a room of radius "
                                                 f"{self.room_radius:g} m around it")
         self._warps = {}
 
-    @property
-    def distance_m(self):
-        return float(np.linalg.norm(self.offset_m))
-
     def _warp(self, h):
-        """Bilinear taps (4, N) int64 flat indices and (4, N) float32 weights for an (h, 2h)
-        map, N = h·2h·s² in output-pixel-major order."""
+        """(h·2h, h·2h) float32 CSR: each target pixel's weights over the probe's pixels."""
         w, s = 2 * h, self.supersample
         u = (np.arange(w * s) + 0.5) / (w * s)
         v = (np.arange(h * s) + 0.5) / (h * s)
-        d = uv_to_direction(u[None, :], v[:, None])  # (h s, w s, 3)
-        # Output-pixel-major: (h, w, s, s) so each pixel's lookups are contiguous.
-        d = d.reshape(h, s, w, s, 3).transpose(0, 2, 1, 3, 4).reshape(-1, 3)
+        d = uv_to_direction(u[None, :], v[:, None]).reshape(-1, 3)  # (h s · w s, 3)
         q = self.offset_m
         b = d @ q
         t = -b + np.sqrt(b * b - (q @ q - self.room_radius**2))  # > 0: q is inside
         x = q + t[:, None] * d
         idx, wts = bilinear_taps(h, x / np.linalg.norm(x, axis=1, keepdims=True))
-        return idx.T.copy(), (wts.T / s**2).astype(np.float32)
+        # The output pixel of each lookup (row-major sub-samples); repeated taps are summed.
+        iy, ix = np.divmod(np.arange(len(d)), w * s)
+        pixel = np.repeat((iy // s) * w + ix // s, 4)
+        return sp.csr_matrix(((wts / s**2).ravel().astype(np.float32),
+                              (pixel, idx.ravel())), shape=(h * w, h * w))
 
     def __call__(self, env):
         """``env`` (H, 2H, 3) float32 seen from the probe → the same map seen from the
@@ -113,13 +112,7 @@ class Parallax:
         warp = self._warps.get(h)
         if warp is None:
             warp = self._warps[h] = self._warp(h)
-        idx, wts = warp
-        flat = env.reshape(-1, 3)
-        s2 = self.supersample**2
-        out = np.zeros((h * w * s2, 3), np.float32)
-        for k in range(4):
-            out += flat[idx[k]] * wts[k][:, None]
-        return out.reshape(h * w, s2, 3).sum(axis=1).reshape(h, w, 3)
+        return (warp @ env.reshape(-1, 3)).reshape(h, w, 3)
 
 
 def parallax_for(probe_m, target_m, room_radius=ROOM_RADIUS.default, what="the object"):

@@ -243,8 +243,9 @@ class VirtualObject:
         a map (H, 2H, 3) or the relighter's prepared map, at the method's last fidelity, with
         the bounce (``table_albedo`` overriding the object's; see
         :func:`ar_relight.relight.bounce.check_table_albedo`; ``bounces`` overriding the
-        object's, up to it: 0 gives the direct light alone). Not for a thread that shares
-        the object with a running lighting worker."""
+        object's, up to it: 0 gives the direct light alone). The map is used as given: a
+        probe's is moved to the object first by the caller (:attr:`parallax`). Not for a
+        thread that shares the object with a running lighting worker."""
         r = self.relighter
         prepared = env_or_prepared
         if isinstance(env_or_prepared, np.ndarray):
