@@ -21,9 +21,11 @@ from ar_relight.capture.response import (
     RESPONSE_METHODS,
     WELL_EXPOSED,
     InverseResponse,
+    calibrated_response,
     read_response,
     recover_response,
     response_path,
+    srgb_response,
     write_response,
 )
 
@@ -43,6 +45,7 @@ __all__ = [
     "ProbeCapture",
     "assemble",
     "build_operator",
+    "calibrated_response",
     "consistent_frames",
     "fill_from_neighbours",
     "find_circle",
@@ -53,5 +56,6 @@ __all__ = [
     "read_response",
     "recover_response",
     "response_path",
+    "srgb_response",
     "write_response",
 ]

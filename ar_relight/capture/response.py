@@ -481,6 +481,37 @@ def read_response(path):
         raise InputError(path, e.problem) from None
 
 
+def srgb_response():
+    """The sRGB decoding curve (IEC 61966-2-1) as an inverse response: the assumption for a
+    camera whose response was never measured."""
+    v = np.arange(LEVELS, dtype=np.float64) / 255.0
+    lin = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+    lin[0] = 1e-6  # strictly increasing from level 0
+    return InverseResponse(np.repeat(lin[:, None], 3, axis=1).astype(np.float32), "srgb",
+                           {"assumed": "sRGB decoding curve"})
+
+
+def calibrated_response(calibration, camera, consequence):
+    """A camera's inverse response and where it came from, by the one rule every camera without
+    a recording follows: ``NAME_response.csv`` beside its calibration ``NAME.yml`` when there is
+    one, else the sRGB curve, assumed and logged as a warning.
+
+    ``calibration``: the calibration file's path, or None (none given). ``camera``: its name in
+    the log ("AR camera", "probe camera"); ``consequence``: what the assumption costs, said in
+    the warning. Returns (InverseResponse, source description).
+    """
+    if calibration is not None:
+        path = response_path(Path(calibration))
+        if path.is_file():
+            return read_response(path), str(path)
+        where = f"assumed sRGB (no measured response at {path})"
+    else:
+        where = f"assumed sRGB (no {camera} calibration given)"
+    log.warning("%s response: %s; %s (ar-relight calibrate-response measures it)", camera,
+                where, consequence)
+    return srgb_response(), where
+
+
 # The AR camera's static bracket is one noisy view (no motion between exposures): see blur.
 AR_RESPONSE_BLUR = 5
 

@@ -36,12 +36,7 @@ import numpy as np
 
 from ar_relight.capture import ProbeCapture
 from ar_relight.capture.device import DeviceError
-from ar_relight.capture.response import (
-    InverseResponse,
-    probe_camera_response,
-    read_response,
-    response_path,
-)
+from ar_relight.capture.response import calibrated_response, probe_camera_response
 from ar_relight.core.board import DEFAULT_BOARD, BoardSpec
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError, ParameterError
@@ -126,16 +121,6 @@ class LiveOptions(SceneOptions):
             raise ParameterError("transfer_coeffs", f"is the paper's budget; method "
                                                     f"{self.method} starts from its {b.name} "
                                                     f"setting, got {self.transfer_coeffs!r}")
-
-
-def srgb_response():
-    """The sRGB decoding curve (IEC 61966-2-1) as an inverse response: the assumption for a
-    camera whose response was never measured."""
-    v = np.arange(256, dtype=np.float64) / 255.0
-    lin = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
-    lin[0] = 1e-6  # strictly increasing from level 0
-    return InverseResponse(np.repeat(lin[:, None], 3, axis=1).astype(np.float32), "srgb",
-                           {"assumed": "sRGB decoding curve"})
 
 
 def _recent(values):
@@ -236,14 +221,8 @@ class Live:
                     raise InputError(o.calibration, "has no image size; a camera device "
                                                     "needs it to know its frame size")
                 self.size, self.fps = (self.calibration.width, self.calibration.height), 30.0
-            path = response_path(Path(o.calibration))
-            if path.is_file():
-                response, where = read_response(path), str(path)
-            else:
-                response, where = srgb_response(), "assumed sRGB (no measured response " \
-                                                   f"at {path})"
-                log.warning("AR camera response: %s; the object's brightness is approximate",
-                            where)
+            response, where = calibrated_response(o.calibration, "AR camera",
+                                                  "the object's brightness is approximate")
             self.camera = VideoCamera(spec, self.slot, self.clock, o.exposure_s, o.loop)
         log.info("AR camera response: %s", where)
         self.compositor = Compositor(CameraRadiometry(response.table))

@@ -44,7 +44,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -53,7 +52,7 @@ from ar_relight.capture import ProbeCapture
 from ar_relight.capture.device import DeviceError
 from ar_relight.capture.merge import merge_bracket, set_merge_threads
 from ar_relight.capture.probe import MAP_HEIGHT
-from ar_relight.capture.response import read_response, response_path
+from ar_relight.capture.response import calibrated_response
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.errors import ArRelightError, ParameterError
 from ar_relight.core.params import Param
@@ -95,20 +94,10 @@ REOPEN_S = 1.0
 THUMB_WIDTH = 240
 THUMB_QUALITY = 80
 def probe_response(calibration):
-    """The probe camera's inverse response and where it came from: beside ``calibration``
-    (``NAME_response.csv``) when there is one, else the sRGB curve, assumed and logged."""
-    if calibration is not None:
-        path = response_path(Path(calibration))
-        if path.is_file():
-            return read_response(path), str(path)
-        where = f"assumed sRGB (no measured response at {path})"
-    else:
-        where = "assumed sRGB (no probe calibration given)"
-    from ar_relight.pipeline.live import srgb_response
-
-    log.warning("probe camera response: %s; the map's absolute scale is approximate "
-                "(ar-relight calibrate-response measures it)", where)
-    return srgb_response(), where
+    """The probe camera's inverse response and where it came from
+    (:func:`ar_relight.capture.response.calibrated_response`)."""
+    return calibrated_response(calibration, "probe camera",
+                               "the map's absolute scale is approximate")
 
 
 def open_camera(index):
