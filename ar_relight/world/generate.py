@@ -147,57 +147,18 @@ def make_recording(config, out_dir, calibration_dir):
     calibration_dir = Path(calibration_dir)
     timings = {}
 
-    # Lighting states, the truth of the room.
     t0 = time.perf_counter()
     w = world_setup(config)
-    states, envs = w["states"], w["envs"]
-    for s, env in zip(states, envs, strict=True):
-        write_exr(staging / "truth" / f"env_{s.name}.exr", to_file(env))  # files run clockwise
-    if w["probe_envs"] is not envs:
-        for s, env in zip(states, w["probe_envs"], strict=True):
-            write_exr(staging / "truth" / f"env_{s.name}_probe.exr", to_file(env))
+    _write_room_maps(w, staging)
     timings["room_s"] = time.perf_counter() - t0
 
-    # Probe sequences: one per lighting state, the second right after the change.
     t0 = time.perf_counter()
-    cam_p = config.probe_camera
-    views = rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)
-    change_t = config.change_frame / config.fps
-    n_probe = len(views) * len(config.probe_exposures_s)
-    starts = [-(n_probe + 6) * config.probe_frame_interval_s, change_t + 0.1]
-    probe_sequences, probe_states = [], []
-    rays = pixel_rays(cam_p.K, cam_p.dist, cam_p.width, cam_p.height, config.probe_supersample)
-    for s, (state, env) in enumerate(zip(states, w["probe_envs"], strict=True)):
-        seq_id = f"seq_{s:03d}"
-        rng = _rng(config, _PROBE_NOISE, s)
-        t = starts[s]
-        seq_views = []
-        for v, (yaw, pitch) in enumerate(progress(views, desc=f"probe {state.name}")):
-            rad = view_radiance(env, cam_p, yaw, pitch, config.probe_supersample, rays)
-            frames = []
-            for e, exposure in enumerate(config.probe_exposures_s):
-                rel = f"probe/{seq_id}/v{v:02d}_e{e}.jpg"
-                write_image8(staging / rel, cam_p.sensor.expose(rad, exposure, rng))
-                frames.append(ExposureFrame(Path(rel), exposure, round(t, 6)))
-                t += config.probe_frame_interval_s
-            seq_views.append(ProbeView(yaw, pitch, tuple(frames)))
-        probe_sequences.append(ProbeSequence(seq_id, tuple(seq_views)))
-        probe_states.append(state.name)
+    probe_sequences, probe_states = _write_probe_sequences(config, w, staging)
     timings["probe_s"] = time.perf_counter() - t0
 
-    # AR session, rendered by Mitsuba; the light changes at change_frame.
     t0 = time.perf_counter()
-    cam = config.ar_camera
-    poses, boxes, exposures = w["poses"], w["boxes"], w["exposures"]
     renderers = _renderers(config, w)
-    frames, frame_meta = [], []
-    for i in progress(range(config.n_frames), desc="AR frames", unit="frame"):
-        s = 0 if i < config.change_frame else 1
-        seed = _mitsuba_seed(config, _AR_NOISE, i)
-        rad = renderers[s].render(poses[i], cam, seed, occluder=boxes[i])
-        frames.append(cam.sensor.expose(rad, exposures[s], _rng(config, _AR_NOISE, i)))
-        frame_meta.append(ARFrame(i, round(i / config.fps, 6), exposures[s]))
-    _write_video(staging / "ar" / "frames.avi", frames, config.fps, config.video_quality)
+    frame_meta = _write_ar_session(config, w, renderers, staging)
     timings["ar_s"] = time.perf_counter() - t0
 
     # Truth composites: the object really there, at low noise, over a crop.
@@ -205,71 +166,19 @@ def make_recording(config, out_dir, calibration_dir):
     comp_meta = truth_composites(config, w, renderers, staging / "truth")
     timings["truth_s"] = time.perf_counter() - t0
 
-    # Calibration sequences and the AR camera's response bracket.
     t0 = time.perf_counter()
-    cboard = config.calibration_board
-    calib_renderer = TabletopRenderer(envs[0], cboard, config)
-    calib_seqs, calib_poses = [], {}
-    for c, (camera, n, dist) in enumerate([
-            (cam, config.n_calibration_ar, config.calibration_distance_ar_m),
-            (cam_p, config.n_calibration_probe, config.calibration_distance_probe_m)]):
-        rel_images = []
-        cposes = _calibration_poses(_rng(config, _CALIB_POSES, c), n, cboard, camera, dist)
-        for k, pose in enumerate(progress(cposes, desc=f"calibration {camera.name}")):
-            rad = calib_renderer.render(pose, camera, _mitsuba_seed(config, _CALIB_NOISE,
-                                                                    100 * c + k))
-            img = camera.sensor.expose(rad, exposures[0], _rng(config, _CALIB_NOISE, 100 * c + k))
-            rel = f"calibration/{camera.name}/img_{k:03d}.jpg"
-            write_image8(staging / rel, img, jpeg_quality=90)
-            rel_images.append(rel)
-        calib_seqs.append(CalibrationSequence(camera.name, cboard, tuple(rel_images)))
-        calib_poses[camera.name] = [p.tolist() for p in cposes]
-    calib_renderer.close()
-    response_frames = write_response_bracket(config, renderers[0], poses[0], staging)
+    calib_seqs, calib_poses = _write_calibration_images(config, w, staging)
+    response_frames = write_response_bracket(config, renderers[0], w["poses"][0], staging)
     for r in renderers:
         r.close()
     timings["calibration_render_s"] = time.perf_counter() - t0
 
-    # Calibrate both cameras from their images with the project's own calibration code.
     t0 = time.perf_counter()
-    calib_files, calib_report = {}, {}
-    for seq, model in zip(calib_seqs, ("k1k2p1p2k3", "k1k2"), strict=True):
-        result = calibrate_charuco([staging / p for p in seq.images], cboard, model)
-        path = calibration_dir / f"{config.name}_{seq.camera}.yml"
-        write_calibration(path, result.calibration)
-        calib_files[seq.camera] = path
-        calib_report[seq.camera] = {"rms_px": result.rms_px, "images_used": len(result.used)}
+    calib_files, calib_report = _calibrate_cameras(config, calib_seqs, staging, calibration_dir)
     timings["calibrate_s"] = time.perf_counter() - t0
 
-    truth = {
-        "note": "Ground truth of the stand-in world. The pipeline never reads this folder.",
-        "generator": f"ar-relight {__version__}", "seed": config.seed,
-        "lighting_states": [dict(s.to_dict(), env=f"env_{s.name}.exr") for s in states],
-        "change_frame": config.change_frame, "change_time_s": change_t,
-        "frame_state": [0 if i < config.change_frame else 1 for i in range(config.n_frames)],
-        "ar_camera": cam.to_dict(), "probe_camera": cam_p.to_dict(),
-        "ar_poses_T_cam_world": [p.tolist() for p in poses],
-        "occluder": [None if b is None else {"centre": b[0].tolist(), "half_size": b[1].tolist()}
-                     for b in boxes],
-        "away_frames": list(config.away_frames),
-        "probe_sequences": [{"id": p.id, "state": state}
-                            for p, state in zip(probe_sequences, probe_states, strict=True)],
-        "calibration_poses_T_cam_world": calib_poses,
-        "object": _object_entry(w),
-        "probe_at_m": None if config.probe_at is None else list(config.probe_at),
-        "truth_eye_m": None if config.truth_eye is None else list(config.truth_eye),
-        "composites": comp_meta,
-        "table": {"albedo": list(config.table_albedo),
-                  "extent_m": [list(r) for r in TABLE_EXTENT_M], "height_m": 0.0},
-        "board_albedo": {"white": config.board_white, "black": config.board_black},
-        "render": _render_entry(config),
-    }
-    for name, camera in (("ar", cam), ("probe", cam_p)):
-        table = camera.sensor.response.inverse_table()
-        lines = ["z,r,g,b"] + [f"{z},{r:.9g},{g:.9g},{b:.9g}" for z, (r, g, b) in
-                               enumerate(table)]
-        with atomic_path(staging / "truth" / f"response_{name}.csv") as tmp:
-            tmp.write_text("\n".join(lines) + "\n")
+    truth = _truth_entry(config, w, probe_sequences, probe_states, calib_poses, comp_meta)
+    _write_true_responses(config, staging)
     write_json(staging / "truth" / "truth.json", truth)
 
     # Calibration paths relative to the final folder, which staging becomes (same parent).
@@ -286,9 +195,146 @@ def make_recording(config, out_dir, calibration_dir):
     staging.rename(out)
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     timings["total_s"] = time.perf_counter() - t_start
+    n_probe = len(rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)) * \
+        len(config.probe_exposures_s)
     return {"recording": str(out), "frames": config.n_frames, "probe_frames": 2 * n_probe,
             "composites": len(comp_meta), "bytes": size, "calibration": calib_report,
             "timings": timings}
+
+
+def _write_room_maps(w, staging):
+    """The truth of the room: each lighting state's map (and the probe's, where it stands
+    elsewhere), as files run clockwise."""
+    states, envs = w["states"], w["envs"]
+    for s, env in zip(states, envs, strict=True):
+        write_exr(staging / "truth" / f"env_{s.name}.exr", to_file(env))
+    if w["probe_envs"] is not envs:
+        for s, env in zip(states, w["probe_envs"], strict=True):
+            write_exr(staging / "truth" / f"env_{s.name}_probe.exr", to_file(env))
+
+
+def _write_probe_sequences(config, w, staging):
+    """Probe sequences: one per lighting state, the second right after the change. Returns
+    (the manifest's ProbeSequence entries, the lighting state's name of each)."""
+    cam_p = config.probe_camera
+    views = rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)
+    change_t = config.change_frame / config.fps
+    n_probe = len(views) * len(config.probe_exposures_s)
+    starts = [-(n_probe + 6) * config.probe_frame_interval_s, change_t + 0.1]
+    probe_sequences, probe_states = [], []
+    rays = pixel_rays(cam_p.K, cam_p.dist, cam_p.width, cam_p.height, config.probe_supersample)
+    for s, (state, env) in enumerate(zip(w["states"], w["probe_envs"], strict=True)):
+        seq_id = f"seq_{s:03d}"
+        rng = _rng(config, _PROBE_NOISE, s)
+        t = starts[s]
+        seq_views = []
+        for v, (yaw, pitch) in enumerate(progress(views, desc=f"probe {state.name}")):
+            rad = view_radiance(env, cam_p, yaw, pitch, config.probe_supersample, rays)
+            frames = []
+            for e, exposure in enumerate(config.probe_exposures_s):
+                rel = f"probe/{seq_id}/v{v:02d}_e{e}.jpg"
+                write_image8(staging / rel, cam_p.sensor.expose(rad, exposure, rng))
+                frames.append(ExposureFrame(Path(rel), exposure, round(t, 6)))
+                t += config.probe_frame_interval_s
+            seq_views.append(ProbeView(yaw, pitch, tuple(frames)))
+        probe_sequences.append(ProbeSequence(seq_id, tuple(seq_views)))
+        probe_states.append(state.name)
+    return probe_sequences, probe_states
+
+
+def _write_ar_session(config, w, renderers, staging):
+    """The AR session, rendered by Mitsuba; the light changes at ``change_frame``. Returns the
+    manifest's ARFrame entries."""
+    cam = config.ar_camera
+    poses, boxes, exposures = w["poses"], w["boxes"], w["exposures"]
+    frames, frame_meta = [], []
+    for i in progress(range(config.n_frames), desc="AR frames", unit="frame"):
+        s = 0 if i < config.change_frame else 1
+        seed = _mitsuba_seed(config, _AR_NOISE, i)
+        rad = renderers[s].render(poses[i], cam, seed, occluder=boxes[i])
+        frames.append(cam.sensor.expose(rad, exposures[s], _rng(config, _AR_NOISE, i)))
+        frame_meta.append(ARFrame(i, round(i / config.fps, 6), exposures[s]))
+    _write_video(staging / "ar" / "frames.avi", frames, config.fps, config.video_quality)
+    return frame_meta
+
+
+def _write_calibration_images(config, w, staging):
+    """Each camera's ChArUco calibration images. Returns (the manifest's
+    CalibrationSequence entries, camera name -> its true poses as lists)."""
+    cboard = config.calibration_board
+    calib_renderer = TabletopRenderer(w["envs"][0], cboard, config)
+    calib_seqs, calib_poses = [], {}
+    cam, cam_p = config.ar_camera, config.probe_camera
+    for c, (camera, n, dist) in enumerate([
+            (cam, config.n_calibration_ar, config.calibration_distance_ar_m),
+            (cam_p, config.n_calibration_probe, config.calibration_distance_probe_m)]):
+        rel_images = []
+        cposes = _calibration_poses(_rng(config, _CALIB_POSES, c), n, cboard, camera, dist)
+        for k, pose in enumerate(progress(cposes, desc=f"calibration {camera.name}")):
+            rad = calib_renderer.render(pose, camera, _mitsuba_seed(config, _CALIB_NOISE,
+                                                                    100 * c + k))
+            img = camera.sensor.expose(rad, w["exposures"][0],
+                                       _rng(config, _CALIB_NOISE, 100 * c + k))
+            rel = f"calibration/{camera.name}/img_{k:03d}.jpg"
+            write_image8(staging / rel, img, jpeg_quality=90)
+            rel_images.append(rel)
+        calib_seqs.append(CalibrationSequence(camera.name, cboard, tuple(rel_images)))
+        calib_poses[camera.name] = [p.tolist() for p in cposes]
+    calib_renderer.close()
+    return calib_seqs, calib_poses
+
+
+def _calibrate_cameras(config, calib_seqs, staging, calibration_dir):
+    """Both cameras calibrated from their images with the project's own calibration code.
+    Returns (camera name -> calibration file, camera name -> fit report)."""
+    calib_files, calib_report = {}, {}
+    for seq, model in zip(calib_seqs, ("k1k2p1p2k3", "k1k2"), strict=True):
+        result = calibrate_charuco([staging / p for p in seq.images], config.calibration_board,
+                                   model)
+        path = calibration_dir / f"{config.name}_{seq.camera}.yml"
+        write_calibration(path, result.calibration)
+        calib_files[seq.camera] = path
+        calib_report[seq.camera] = {"rms_px": result.rms_px, "images_used": len(result.used)}
+    return calib_files, calib_report
+
+
+def _truth_entry(config, w, probe_sequences, probe_states, calib_poses, comp_meta):
+    """``truth/truth.json``: everything the world knows that the pipeline must find."""
+    cam, cam_p = config.ar_camera, config.probe_camera
+    boxes = w["boxes"]
+    return {
+        "note": "Ground truth of the stand-in world. The pipeline never reads this folder.",
+        "generator": f"ar-relight {__version__}", "seed": config.seed,
+        "lighting_states": [dict(s.to_dict(), env=f"env_{s.name}.exr") for s in w["states"]],
+        "change_frame": config.change_frame, "change_time_s": config.change_frame / config.fps,
+        "frame_state": [0 if i < config.change_frame else 1 for i in range(config.n_frames)],
+        "ar_camera": cam.to_dict(), "probe_camera": cam_p.to_dict(),
+        "ar_poses_T_cam_world": [p.tolist() for p in w["poses"]],
+        "occluder": [None if b is None else {"centre": b[0].tolist(), "half_size": b[1].tolist()}
+                     for b in boxes],
+        "away_frames": list(config.away_frames),
+        "probe_sequences": [{"id": p.id, "state": state}
+                            for p, state in zip(probe_sequences, probe_states, strict=True)],
+        "calibration_poses_T_cam_world": calib_poses,
+        "object": _object_entry(w),
+        "probe_at_m": None if config.probe_at is None else list(config.probe_at),
+        "truth_eye_m": None if config.truth_eye is None else list(config.truth_eye),
+        "composites": comp_meta,
+        "table": {"albedo": list(config.table_albedo),
+                  "extent_m": [list(r) for r in TABLE_EXTENT_M], "height_m": 0.0},
+        "board_albedo": {"white": config.board_white, "black": config.board_black},
+        "render": _render_entry(config),
+    }
+
+
+def _write_true_responses(config, staging):
+    """Each camera's true inverse response, ``truth/response_NAME.csv``."""
+    for name, camera in (("ar", config.ar_camera), ("probe", config.probe_camera)):
+        table = camera.sensor.response.inverse_table()
+        lines = ["z,r,g,b"] + [f"{z},{r:.9g},{g:.9g},{b:.9g}" for z, (r, g, b) in
+                               enumerate(table)]
+        with atomic_path(staging / "truth" / f"response_{name}.csv") as tmp:
+            tmp.write_text("\n".join(lines) + "\n")
 
 
 def world_setup(config):
