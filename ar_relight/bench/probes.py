@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, summary, write_report
-from ar_relight.capture.geometry import GEOMETRIES
+from ar_relight.capture.geometry import GEOMETRIES, DualFisheye, Equirect, FisheyeUp, MirrorBall
 from ar_relight.capture.photos import load_photos, merge_photos, read_photo_exposures
 from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError
@@ -42,7 +42,11 @@ MAP_HEIGHT = 64
 TIMES_S = tuple(2.0 ** (-13 + 2 * k) for k in range(9))
 SOURCE_RADIUS_DEG = 10.0
 FORMATS = ("radiance", "png", "jpg", "tiff16")
-PAIR = "mirror-ball pair"
+PAIR = f"{MirrorBall.name} pair"
+#: The cases, in the registry's order: every geometry that maps one photo, and the ball pair
+#: after the ball.
+CASES = tuple(c for name, g in GEOMETRIES.items() if g.one_photo
+              for c in ((name, PAIR) if isinstance(g, MirrorBall) else (name,)))
 
 
 def _render(geometry, env, size):
@@ -58,11 +62,11 @@ def _render(geometry, env, size):
 def _render_one(geometry, env, size):
     from ar_relight.world import probe_photos as pp
 
-    if geometry == "equirect":
+    if geometry == Equirect.name:
         return pp.render_360_equirect(env, size // 2)
-    if geometry == "dual-fisheye":
+    if geometry == DualFisheye.name:
         return pp.render_dual_fisheye(env, size // 2)
-    if geometry == "fisheye-up":
+    if geometry == FisheyeUp.name:
         return pp.render_fisheye_up(env, size)
     return pp.render_mirror_ball(env, size, int(0.4 * size))
 
@@ -126,7 +130,7 @@ def _merged(photo, fmt, folder, name):
 def _case(geometry, fmt, photos, repeats, folder):
     """Time the capture of rendered probe photos (one, or a ball pair) in one format: (row
     timings, GeometryResult)."""
-    geom = GEOMETRIES["mirror-ball" if geometry == PAIR else geometry]
+    geom = GEOMETRIES[MirrorBall.name if geometry == PAIR else geometry]
     settings = geom.settings({})  # defaults: the circles found, as a user would leave them
     stages = []
     merges = [_merged(p, fmt, folder, f"photo{k}") for k, p in enumerate(photos)]
@@ -153,11 +157,10 @@ def _case(geometry, fmt, photos, repeats, folder):
 
 def run(out_dir, repeats=3, quick=False, shared_data=None):
     normals = fibonacci_normals(256)
-    geometries = ("equirect",) if quick else ("equirect", "dual-fisheye", "mirror-ball", PAIR,
-                                              "fisheye-up")
+    geometries = CASES[:1] if quick else CASES
     formats = ("png",) if quick else FORMATS
-    sizes = {"equirect": 512, "dual-fisheye": 512, "mirror-ball": 384, PAIR: 384,
-             "fisheye-up": 384}
+    sizes = {Equirect.name: 512, DualFisheye.name: 512, MirrorBall.name: 384, PAIR: 384,
+             FisheyeUp.name: 384}
     rows = []
     for scene, env in _scenes(shared_data, quick).items():
         for g in geometries:

@@ -50,6 +50,7 @@ import numpy as np
 
 from ar_relight.capture import ProbeCapture
 from ar_relight.capture.device import DeviceError
+from ar_relight.capture.geometry import GEOMETRIES, FisheyeUp
 from ar_relight.capture.merge import merge_bracket, set_merge_threads
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.capture.response import calibrated_response
@@ -64,10 +65,11 @@ log = logging.getLogger(__name__)
 
 # Probe geometries a live probe camera can have: the geometry module's, and the rig.
 RIG = "rig"
-PROBE_GEOMETRY = Param("probe_geometry", "fisheye-up", "how the probe camera sees the room: "
-                       "fisheye-up, equirect, dual-fisheye, mirror-ball or rig",
-                       kind=str, choices=("fisheye-up", "equirect", "dual-fisheye",
-                                          "mirror-ball", RIG), metavar="GEOMETRY")
+# The registry's geometries, the default (an upward fisheye) first.
+_GEOMETRY_CHOICES = (FisheyeUp.name, *(name for name in GEOMETRIES if name != FisheyeUp.name))
+PROBE_GEOMETRY = Param("probe_geometry", _GEOMETRY_CHOICES[0], "how the probe camera sees the "
+                       f"room: {', '.join(_GEOMETRY_CHOICES[:-1])} or {_GEOMETRY_CHOICES[-1]}",
+                       kind=str, choices=_GEOMETRY_CHOICES, metavar="GEOMETRY")
 PROBE_REFRESH_S = Param("probe_refresh", 5.0, "seconds between brackets while the probe "
                                               "camera's picture does not change (0: bracket "
                                               "continuously)", kind=float, lo=0.0,

@@ -1,4 +1,5 @@
-"""Equidistant circular fisheye lenses: the lens model and finding the image circle.
+"""Equidistant circular fisheye lenses: the lens model, finding the image circle, and reading
+photos through lenses (``dual_fisheye`` and ``fisheye_up`` share it).
 
 Convention
 ----------
@@ -10,8 +11,13 @@ azimuth about the axis is the pixel offset's angle (x right, y down).
 
 import numpy as np
 
+from ar_relight.capture.geometry.mapper import smoothstep
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.errors import InputError
+
+# A lens's image circle is not read within this many pixels of its edge: those pixels are
+# partly outside the circle (and vignetted, on a real lens).
+_LENS_EDGE_PX = 1.0
 
 
 def focal(radius_px, fov_rad):
@@ -102,3 +108,40 @@ def _edge_radius(y, cx, cy, r, samples=360):
     if crossing.sum() < samples // 4:
         return float(r)
     return float(np.median(radii[np.argmax(below, axis=0)[crossing]]))
+
+
+def lens_views(d, lenses, fov, shape, halves=False):
+    """(x, y, weight, gain) per lens for world directions d. ``lenses``: (R_world_cam,
+    circle). Weight 1 within 90 deg - (fov/2 - 90 deg) of the axis, falling smoothly to 0 at
+    the circle's edge, so back-to-back lenses blend over their overlap; ``halves``: lens k
+    reads only its half of the image (side by side)."""
+    h, w = shape
+    half_fov = fov / 2
+    ramp = max(half_fov - np.pi / 2, np.radians(2.0))
+    out = []
+    for k, (rot, (cx, cy, rad)) in enumerate(lenses):
+        dx, dy, theta = camera_to_pixel(d @ rot, rad, fov)
+        x, y = cx + dx, cy + dy
+        wt = smoothstep((half_fov - theta) / (2 * ramp))
+        edge = theta > half_fov * (1 - _LENS_EDGE_PX / rad)  # the circle's vignetted edge
+        wt[edge | (x < -0.5) | (x > w - 0.5) | (y < -0.5) | (y > h - 0.5)] = 0
+        if halves:
+            wt[(x < k * w / 2 - 0.5) | (x > (k + 1) * w / 2 - 0.5)] = 0
+        out.append((x, y, wt, np.ones_like(wt)))
+    return out
+
+
+def lens_rays(shape, lenses, fov, halves=False):
+    """World unit directions (H, W, 3) float64 seen by each pixel of a photo of ``shape``
+    through ``lenses`` ((R_world_cam, circle) each), NaN outside every circle; ``halves`` as
+    :func:`lens_views`."""
+    h, w = int(shape[0]), int(shape[1])
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    out = np.full((h, w, 3), np.nan)
+    for k, (rot, (cx, cy, rad)) in enumerate(lenses):
+        d = pixel_to_camera(xx - cx, yy - cy, rad, fov) @ rot.T
+        mine = np.isfinite(d[..., 0])
+        if halves:
+            mine &= (xx >= k * w / 2 - 0.5) & (xx < (k + 1) * w / 2 - 0.5)
+        out[mine] = d[mine]
+    return out
