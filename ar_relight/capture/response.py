@@ -20,7 +20,7 @@ Methods (``RESPONSE_METHODS``):
   flat patches (so JPEG coding and sub-pixel motion do not enter) and stratified over the
   whole radiance range of all views together; clipped samples are kept out of the solve and
   used for the scale, and so are samples read below 255 that a shorter exposure proves
-  clipped (the merge's test, ``capture.photos.proved_clipped``: JPEG reads a clipped
+  clipped (the merge's test, ``capture.clipping.proved_clipped``: JPEG reads a clipped
   plateau's edge at 250-254).
 - ``opencv-debevec``, ``opencv-robertson``: OpenCV's ``CalibrateDebevec`` and
   ``CalibrateRobertson`` fed the same samples, scaled by the same rule.
@@ -33,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ar_relight.capture.clipping import proved_clipped
 from ar_relight.core.atomic import write_text
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.validate import check_int
@@ -276,12 +277,10 @@ def _opencv(samples, times, which):
 
 def _proved_clipped(g, z, times):
     """(N, E) bool: samples of one channel read below 255 that a shorter exposure proves
-    clipped, by the merge's test (``capture.photos.proved_clipped``) on the curve ``g`` in its
+    clipped, by the merge's test (``capture.clipping.proved_clipped``) on the curve ``g`` in its
     own units (the test compares ratios). Only unclipped levels prove: a sample that reads
     255 in a shorter exposure and less in a longer one contradicts itself (a registration
     border, as Debevec's Memorial photos have, or motion) and proves nothing."""
-    from ar_relight.capture.photos import proved_clipped
-
     order = np.argsort(times, kind="stable")
     zs = z[:, order]
     out = np.empty(z.shape, bool)
