@@ -1,5 +1,13 @@
 """Capture stage: bracketed probe frames (a recording, photos or a camera) → camera response,
-HDR merge, environment map through the probe's geometry."""
+HDR merge, environment map through the probe's geometry.
+
+Where things live: ``bracket`` (a bracket's frames and times), ``response`` (the camera's
+inverse response), ``clipping`` (the "proved clipped" rule the merge and the response share),
+``merge`` (the HDR merge of 8-bit frames), ``panorama`` and ``probe`` (the scanning rig's
+views → map), ``photos`` (offline photos: exposures, alignment, ghosts, merge),
+``rig_photos`` (loose photos of the rig), ``device`` (a live UVC probe camera) and
+``geometry`` (the probe geometries, one module each, and their registry ``GEOMETRIES``).
+"""
 
 from ar_relight.capture.bracket import Bracket, load_sequence, load_view, make_bracket
 from ar_relight.capture.geometry import (
