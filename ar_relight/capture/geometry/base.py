@@ -123,10 +123,11 @@ class Geometry(abc.ABC):
 
     Orientation
     -----------
-    ``yaw_deg`` (every geometry's first setting) turns the result about world +Z, from +X
-    towards +Y: a geometry's camera looks along (or, looking up, has its image's top towards)
-    F = (cos yaw, sin yaw, 0), and a level camera's frame is :func:`level_frame`'s (right =
-    F x Z, down = -Z). Each geometry's module says where its image's axes point.
+    ``yaw_deg`` (the first setting of every geometry that maps one photo) turns the result
+    about world +Z, from +X towards +Y: a geometry's camera looks along (or, looking up, has
+    its image's top towards) F = (cos yaw, sin yaw, 0), and a level camera's frame is
+    :func:`level_frame`'s (right = F x Z, down = -Z). Each geometry's module says where its
+    image's axes point.
     """
 
     name = ""
