@@ -1,4 +1,4 @@
-"""The composite's error against truth frames (bench.truth): metrics on known answers, and
+"""The composite's error against truth frames (evaluate): metrics on known answers, and
 truth folders that do not match their recording refused naming the file."""
 
 import json
@@ -8,15 +8,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ar_relight.bench.truth import (
+from ar_relight.core.errors import InputError
+from ar_relight.core.imageio import write_exr, write_image8
+from ar_relight.evaluate import (
     TruthFrame,
     error_maps,
     frame_errors,
     load_truth_frames,
     summarise,
 )
-from ar_relight.core.errors import InputError
-from ar_relight.core.imageio import write_exr, write_image8
 
 EXPOSURE = 0.01
 
@@ -139,7 +139,7 @@ def test_a_missing_render_is_refused_naming_it(tmp_path):
 def test_frames_before_the_probe_saw_their_light_are_left_out():
     """A truth frame of lighting state 1 taken before state 1's probe sequence was complete
     cannot show that light: it is listed apart; state 0's, seen before the session, counts."""
-    from ar_relight.bench.replay import unseen_light
+    from ar_relight.evaluate import unseen_light
 
     seqs = [SimpleNamespace(id="seq_000", complete_s=-1.0),
             SimpleNamespace(id="seq_001", complete_s=5.0)]

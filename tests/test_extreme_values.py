@@ -293,8 +293,8 @@ def test_frames_csv_writes_missing_and_non_finite_values_as_empty_fields(tmp_pat
 
 
 def test_finite_json_turns_non_finite_numbers_into_null():
-    from ar_relight.bench.truth import _ratio
     from ar_relight.core.atomic import finite_json
+    from ar_relight.evaluate.errors import _ratio
 
     ev = {"a": float("nan"), "b": [np.float32("inf"), 1.5, np.int64(3)],
           "c": {"d": np.array([1.0, np.nan])}, "e": None, "f": "x"}

@@ -25,7 +25,7 @@ KERNEL_SOURCES = {
     "relight/kernels.py": "import ar_relight.relight.kernels",
     "render/kernels.py": "import ar_relight.render.kernels",
     "capture/merge.py": "from ar_relight.capture.merge import _kernel; _kernel()",
-    "relight/truth.py": "from ar_relight.relight.truth import _kernels; _kernels()",
+    "evaluate/vertex_truth.py": "from ar_relight.evaluate.vertex_truth import _kernels; _kernels()",
 }
 
 
@@ -142,7 +142,8 @@ def test_every_cached_kernel_is_in_the_user_cache_and_closes_over_no_kernel(tmp_
 
 def test_importing_the_package_or_building_the_help_imports_no_numba():
     code = ("import contextlib, io, sys\n"
-            "import ar_relight.capture, ar_relight.lighting.grid, ar_relight.relight.truth\n"
+            "import ar_relight.capture, ar_relight.lighting.grid, "
+            "ar_relight.evaluate.vertex_truth\n"
             "import ar_relight.render, ar_relight.pipeline.live, ar_relight.pipeline.replay\n"
             "from ar_relight.cli import main\n"
             "for cmd in ([], ['replay'], ['live'], ['relight'], ['capture']):\n"

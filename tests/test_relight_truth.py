@@ -7,8 +7,8 @@ import pytest
 import trimesh
 
 from ar_relight.core.errors import InputError
+from ar_relight.evaluate import ground_truth, sample_vertices
 from ar_relight.prt.mesh import load_mesh
-from ar_relight.relight.truth import ground_truth, sample_vertices
 
 
 def _rows_of_pixels(h):
@@ -66,7 +66,7 @@ def test_white_furnace_on_a_sphere(caplog):
     v, f, n = _icosphere()
     h = 64
     env = np.ones((h, 2 * h, 3), np.float32)
-    with caplog.at_level(logging.INFO, logger="ar_relight.relight.truth"):
+    with caplog.at_level(logging.INFO, logger="ar_relight.evaluate.vertex_truth"):
         r, st = ground_truth(v, f, n, np.ones_like(v), env, return_stats=True)
     assert st["convex"] and st["rays"] == 0
     assert "closed and convex" in caplog.text and "no rays cast" in caplog.text

@@ -133,7 +133,7 @@ def check_truth_frames(recording, truth):
     object's per-pixel noise (measured from independent renders) at most 1 %, the shadow
     ratio's at most 2 %; the 8-bit composite is the object's radiance through the camera; the
     stored ratio darkens the frame where the shadow is."""
-    from ar_relight.bench.truth import load_truth_frames, true_response_table
+    from ar_relight.evaluate import load_truth_frames, true_response_table
 
     comps = truth["composites"]
     assert len(comps) >= 8

@@ -1,9 +1,9 @@
 """``bench accuracy``: every relighting method over a sweep of its settings, error against
 ground truth next to relight time.
 
-For each demo object and environment map: the ground truth (``relight.truth``: one Embree
-shadow ray per pixel of the full-resolution map, shared with nothing else) on a fixed random
-sample of vertices, then each method's relative RMS error over those vertices (RGB,
+For each demo object and environment map: the ground truth (``evaluate.vertex_truth``: one
+Embree shadow ray per pixel of the full-resolution map, shared with nothing else) on a fixed
+random sample of vertices, then each method's relative RMS error over those vertices (RGB,
 ``sqrt(sum |B - B_true|^2 / sum |B_true|^2)``) and its relight time (``lighting`` +
 ``shade``, warm-up then repeats, median and p95), precompute time and bytes per vertex.
 Writes ``accuracy.csv``, ``accuracy.json``, ``accuracy.md`` and ``accuracy.png`` (error
@@ -26,13 +26,13 @@ from ar_relight.bench.timing import machine, summary, write_report
 from ar_relight.core.atomic import write_bytes, write_json, write_text
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
 from ar_relight.envmap import read_envmap
+from ar_relight.evaluate.vertex_truth import ground_truth, sample_vertices
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
 from ar_relight.relight.methods import make_relighter
 from ar_relight.relight.ng2003 import NgPRT
 from ar_relight.relight.paper import ONE_CHART_CAP_DEG, ExactRelighter
 from ar_relight.relight.sh import SHPRT
-from ar_relight.relight.truth import ground_truth, sample_vertices
 from ar_relight.relight.worldvis import cube_visibility
 
 log = logging.getLogger(__name__)

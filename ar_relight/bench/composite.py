@@ -2,7 +2,7 @@
 
 Per recording with truth: the replay runs once as the pipeline runs (tracked pose, maps
 captured by the probe, the recovered AR response, the table albedo found in the frames) and
-its composites on the truth frames are scored (``bench.truth``). Then each truth frame is
+its composites on the truth frames are scored (``evaluate``). Then each truth frame is
 composited again from the same pieces, replacing one piece at a time with its true value:
 
 - *true pose*: the camera's true pose and intrinsics instead of the tracked pose and the
@@ -32,35 +32,25 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.bench.replay import _decoded, composite_rows, report_truth, truth_frames
 from ar_relight.bench.timing import machine, write_report
-from ar_relight.bench.truth import (
+from ar_relight.core.atomic import finite_json
+from ar_relight.evaluate import (
+    composite_rows,
+    decode_frames,
+    evaluate,
     load_truth_frames,
     read_truth,
+    report_truth,
     summarise,
+    tracked_poses,
     true_response_table,
+    truth_frames,
     truth_noise,
 )
-from ar_relight.core.atomic import finite_json
 
 log = logging.getLogger(__name__)
 
 RECORDINGS = ("recordings/tabletop_default", "recordings/tabletop_cup")
-
-
-def tracked_poses(rows):
-    """{frame: (4, 4) T_cam_world} of the frames a replay rendered at a pose."""
-    import cv2
-
-    out = {}
-    for r in rows:
-        if r.get("rvec_x", "") == "":
-            continue
-        T = np.eye(4)
-        T[:3, :3] = cv2.Rodrigues(np.array([r["rvec_x"], r["rvec_y"], r["rvec_z"]]))[0]
-        T[:3, 3] = (r["tvec_x_m"], r["tvec_y_m"], r["tvec_z_m"])
-        out[r["frame"]] = T
-    return out
 
 
 def true_calibration(truth):
@@ -176,7 +166,7 @@ def budget(replay, result, truth=None, tframes=None):
     if tframes is None:
         tframes = load_truth_frames(rec, truth, replay.size)
     table = true_response_table(rec)
-    frames = _decoded(rec.ar_video, {tf.frame for tf in tframes})
+    frames = decode_frames(rec.ar_video, {tf.frame for tf in tframes})
     poses = {"ours": tracked_poses(result.rows),
              "true": {i: np.asarray(T) for i, T in enumerate(truth["ar_poses_T_cam_world"])}}
     # Every row scores the same frames: those the replay rendered at a tracked pose.
@@ -293,7 +283,6 @@ def _replay(rec, mesh, placement, bounces=None):
 
 def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
     """``ar-relight bench composite`` on every recording given that has truth."""
-    from ar_relight.bench.replay import evaluate
     from ar_relight.core.recording import load_recording
 
     out_dir = Path(out_dir)
@@ -348,7 +337,7 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
         notes.append(f"{rec.name}: {mesh}, {len(tframes)} truth frames; truth noise per pixel "
                      f"{_fmt(noise['object_rel'])} over the object, {_fmt(noise['shadow_rel'])} "
                      f"over the shadow (median over frames).")
-        frames = _decoded(rec.ar_video, set(result.kept))
+        frames = decode_frames(rec.ar_video, set(result.kept))
         truth_sections = report_truth(tframes, ev["composites"], result.kept, frames, rec,
                                       true_response_table(rec), noise, rows)
         from ar_relight.pipeline import write_outputs

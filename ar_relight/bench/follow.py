@@ -5,7 +5,7 @@ frames, as fast as the machine goes, the lighting rebuilt beside the video as in
 once to warm up and ``repeats`` times timed. Per change of light (a probe sequence complete →
 frames), two latencies: to the first composited frame showing the new light (the coarse
 version where a method has one) and to the first frame at the method's full accuracy; next to
-them the composite's error against the recording's truth frames (``bench.replay.evaluate``:
+them the composite's error against the recording's truth frames (``evaluate.evaluate``:
 the object's and the shadow's pixels) and the whole loop's fps. The first lighting, before
 frame 0, is not a change and is not counted.
 """
@@ -46,14 +46,14 @@ def _changes(result):
 
 def _truth_object(recording):
     """The demo object the recording's truth frames were rendered with (None: no truth)."""
-    from ar_relight.bench.replay import read_truth
+    from ar_relight.evaluate import read_truth
 
     truth = read_truth(recording)
     return None if truth is None else truth.get("object", {}).get("name")
 
 
 def _one(rec, mesh, method, label, settings, repeats):
-    from ar_relight.bench.replay import evaluate, truth_frames
+    from ar_relight.evaluate import evaluate, truth_frames
     from ar_relight.pipeline import Replay, ReplayOptions
     from ar_relight.sinks import VideoSink
 

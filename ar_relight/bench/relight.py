@@ -23,7 +23,7 @@ import numpy as np
 from ar_relight.bench.accuracy import RECORDING, SAMPLE_VERTICES, SEED, Case, relative_rms
 from ar_relight.bench.timing import machine, write_report
 from ar_relight.envmap import downsample_area, read_envmap
-from ar_relight.relight.truth import ground_truth
+from ar_relight.evaluate.vertex_truth import ground_truth
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,8 @@ Independence
 Nothing here is shared with the relighting pipeline except the mesh arrays: the equirect pixel
 directions and solid angles, the Embree scene (built with ``embreex`` directly, in robust
 mode), and the ray-origin offset rule are all written out in this module, so that an error in
-the pipeline's versions cannot cancel out in a comparison against this one.
+the pipeline's versions cannot cancel out in a comparison against this one. No stage uses it:
+``bench accuracy``, ``bench relight`` and the tests measure the relighting methods against it.
 
 Map convention (world frame, Z up): for a unit direction (x, y, z), u = (atan2(y, x) / 2 pi)
 mod 1 (u = 0 at +X, increasing towards +Y), v = acos(z) / pi (v = 0 at +Z); an (H, W = 2H)

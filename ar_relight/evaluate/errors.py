@@ -1,4 +1,6 @@
-"""A recording's truth composites, read and checked, and the composite's error against them.
+"""The composite's error against a recording's truth frames (read by ``evaluate.frames``; their
+format is ``core.truth``, in ``core`` because the stand-in world writes it), its maps for the
+report, and its medians over frames.
 
 Convention
 ----------
@@ -22,124 +24,16 @@ so a wrong recovered response shows as error instead of cancelling.
   ``10 log10(255² / MSE)``.
 """
 
-import json
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from ar_relight.core.equirect import REC709_LUMINANCE
-from ar_relight.core.errors import InputError
-from ar_relight.core.imageio import read_exr, read_image8
-from ar_relight.core.truth import SHADOW_PIXEL_RATIO, TRUTH_FILES
+from ar_relight.core.truth import SHADOW_PIXEL_RATIO
+from ar_relight.evaluate.frames import crop
 from ar_relight.render.radiometry import CameraRadiometry
 
-RADIANCE_KEYS = tuple(TRUTH_FILES)
 _Y = np.asarray(REC709_LUMINANCE, np.float32)
-
-
-def read_truth(recording):
-    """truth.json of a recording, or None when it has none."""
-    if recording.truth is None or not (recording.truth / "truth.json").is_file():
-        return None
-    path = recording.truth / "truth.json"
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(path, f"not valid JSON: {e}") from None
-
-
-@dataclass
-class TruthFrame:
-    """One truth frame, cropped to ``crop`` (x, y, w, h) of the AR frame.
-
-    cover : (h, w) float32 in [0, 1], the object's pixel coverage.
-    composite : (bh, bw, 3) uint8, what the camera would have delivered (sensor noise
-        included) over ``box`` (x, y, w, h), the object's box within the crop.
-    radiance : {key of RADIANCE_KEYS: (h, w, 3) float32}, radiance before the sensor (on the
-        object's pixels) and shadow ratios (off them); keys the recording lacks are absent (an
-        older truth has none).
-    """
-
-    frame: int
-    crop: tuple
-    cover: np.ndarray
-    composite: np.ndarray
-    radiance: dict
-    noise: dict
-    state: int | None
-    box: tuple = None
-
-    def ratio(self, direct=False):
-        """(h, w, 3) float32 per-channel truth shadow ratio, or None without it (the truth
-        keeps no direct-light ratio: a direct-light comparison has no shadow)."""
-        return None if direct else self.radiance.get("ratio")
-
-
-def _image(path, shape, dtype_name):
-    if not path.is_file():
-        raise InputError(path, "missing: the truth folder does not hold what truth.json lists")
-    img = read_image8(path) if dtype_name == "png" else read_exr(path)
-    if img.shape[:2] != shape:
-        raise InputError(path, f"is {img.shape[1]}x{img.shape[0]}, not the {shape[1]}x"
-                               f"{shape[0]} its crop says")
-    return img
-
-
-def load_truth_frames(recording, truth=None, size=None):
-    """Every truth frame of a recording, read and checked against it.
-
-    ``size`` (w, h): the AR video's frame size, which every crop must lie in.
-
-    Raises
-    ------
-    InputError
-        Naming truth.json or the file: a frame number the recording does not have, a crop
-        outside the frame, a render whose size is not its crop's, a missing file.
-    """
-    truth = read_truth(recording) if truth is None else truth
-    if truth is None:
-        return []
-    meta = recording.truth / "truth.json"
-    n = len(recording.ar_frames)
-    out = []
-    for c in truth.get("composites", []):
-        i = c.get("frame")
-        if not isinstance(i, int) or not 0 <= i < n:
-            raise InputError(meta, f"composite frame {i!r}: the recording has frames 0..{n - 1}")
-        x, y, w, h = (int(v) for v in c["crop_xywh"])
-        if size is not None and (x < 0 or y < 0 or w < 1 or h < 1 or x + w > size[0]
-                                 or y + h > size[1]):
-            raise InputError(meta, f"frame {i}: crop {[x, y, w, h]} lies outside the "
-                                   f"{size[0]}x{size[1]} frames")
-        cover = read_image8(recording.truth / c["object_coverage"])
-        cover = cover[..., 0] if cover.ndim == 3 else cover
-        if size is not None and cover.shape != (size[1], size[0]):
-            raise InputError(recording.truth / c["object_coverage"],
-                             f"is {cover.shape[1]}x{cover.shape[0]}, not the video's "
-                             f"{size[0]}x{size[1]}")
-        cover = cover[y:y + h, x:x + w].astype(np.float32) / 255.0
-        bx, by, bw, bh = (int(v) for v in c.get("object_box_xywh", (0, 0, w, h)))
-        if bx < 0 or by < 0 or bw < 1 or bh < 1 or bx + bw > w or by + bh > h:
-            raise InputError(meta, f"frame {i}: object box {[bx, by, bw, bh]} lies outside "
-                                   f"its {w}x{h} crop")
-        comp = _image(recording.truth / c["file"], (bh, bw), "png")
-        radiance = {k: _image(recording.truth / c[k], (h, w), "exr")
-                    for k in RADIANCE_KEYS if k in c}
-        out.append(TruthFrame(i, (x, y, w, h), cover, comp, radiance, c.get("noise", {}),
-                              c.get("state"), (bx, by, bw, bh)))
-    return out
-
-
-def true_response_table(recording):
-    """(256, 3) float32 inverse response of the AR camera from the truth, or None."""
-    path = recording.truth / "response_ar.csv" if recording.truth is not None else None
-    if path is None or not path.is_file():
-        return None
-    table = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64)
-    if table.shape != (256, 4):
-        raise InputError(path, f"expected 256 rows of z,r,g,b, got shape {table.shape}")
-    return table[:, 1:].astype(np.float32)
 
 
 def _encode(table, x):
@@ -268,6 +162,26 @@ def summarise(rows):
     return out
 
 
+def composite_rows(tframes, composites, frames_rgb, recording, table, truth="full"):
+    """:func:`frame_errors` of every truth frame with a composite, in frame order.
+
+    ``tframes``: the :class:`~ar_relight.evaluate.frames.TruthFrame` list; ``composites`` and
+    ``frames_rgb``: {frame: (H, W, 3) uint8} full AR frames, ours and the recorded ones;
+    ``table``: (256, 3) float32 true inverse response; ``truth`` as in :func:`frame_errors`.
+    Each row also has the frame's ``timestamp_s``.
+    """
+    exposure = {f.index: f.exposure_s for f in recording.ar_frames}
+    rows = []
+    for tf in tframes:
+        if tf.frame not in composites or tf.frame not in frames_rgb:
+            continue
+        row = frame_errors(tf, crop(composites[tf.frame], tf.crop),
+                           crop(frames_rgb[tf.frame], tf.crop), exposure[tf.frame], table, truth)
+        row["timestamp_s"] = recording.ar_frames[tf.frame].timestamp_s
+        rows.append(row)
+    return rows
+
+
 def truth_noise(frames):
     """Median per-pixel truth noise over the frames: object and shadow (None if unknown)."""
     out = {}
@@ -276,7 +190,3 @@ def truth_noise(frames):
         out[key] = float(np.median(vals)) if vals else None
     return out
 
-
-def crop(img, c):
-    x, y, w, h = c
-    return np.ascontiguousarray(img[y:y + h, x:x + w])
