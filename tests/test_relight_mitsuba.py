@@ -6,7 +6,8 @@ import pytest
 from ar_relight.core.equirect import pixel_directions
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
-from ar_relight.relight.paper import ExactRelighter, GridRelighter
+from ar_relight.relight.exact import ExactRelighter
+from ar_relight.relight.paper import GridRelighter
 from ar_relight.relight.truth import ground_truth, sample_vertices
 
 from conftest import mitsuba_or_skip

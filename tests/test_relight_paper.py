@@ -7,7 +7,8 @@ import trimesh
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
-from ar_relight.relight.paper import ExactRelighter, GridRelighter
+from ar_relight.relight.exact import ExactRelighter
+from ar_relight.relight.paper import GridRelighter
 
 LUM = np.array([0.2126, 0.7152, 0.0722])
 

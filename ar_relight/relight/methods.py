@@ -1,27 +1,16 @@
 """The relighting methods: one registry whose entries declare their own parameters.
 
-Every method is a class built once per mesh (its precompute) with
+Every method is a :class:`~ar_relight.relight.base.Relighter` subclass in its own module
+(``paper``, ``exact``, ``sh``, ``ng2003``); the contract (what it is built from, what
+``prepare``, ``lighting`` and ``shade`` take and give, the budget) is stated there once.
 
-- ``prepare(env)``: the (H, 2H, 3) float32 map, world frame, checked once per change of light,
-  with the work every later step shares (the paper's ``PreparedMap``; the peers' checked map);
-- ``fidelities``: the lighting versions one change of light produces, coarse first, the last
-  one exact for the method;
-- ``lighting(prepared, fidelity=None)``: the light's representation for this method (Haar
-  grid, SH vector, the k largest cube-map wavelet coefficients), with its ``fidelity``; a raw
-  map is prepared on the spot;
-- ``shade(lighting)``: per-vertex outgoing radiance (V, 3) float32, scene-linear, albedo
-  included, not clipped;
-- the *budget* the viewer changes at run time: ``budget``, ``set_budget(value)`` and
-  ``budget_keeps_lighting`` (the last lighting can be shaded again after a change, or must be
-  recomputed from the last prepared map);
-- ``nbytes`` (what shading holds per mesh) and ``precompute_s``.
-
-``METHODS`` maps each name to its :class:`Method`: what it needs (the mesh's transfer or not),
-its settings as :class:`~ar_relight.core.params.Param` declarations (default, domain, help),
-what a count of *lighting coefficients* means for it (:class:`LightCoeffs`) and its budget (a
-``Param``). The CLI builds its flags and help from these, the viewer its budget control, the
-benchmarks name settings by them, and :func:`make_relighter` checks every setting against them
-once.
+``METHODS`` maps each name to its :class:`Method`: its relighter class, what it needs (the
+mesh's transfer or not), whether it follows a changing light (replay and live),
+its settings as :class:`~ar_relight.core.params.Param` declarations (default, domain,
+help), what a count of *lighting coefficients* means for it (:class:`LightCoeffs`) and its
+budget (a ``Param``). The CLI builds its flags and help from these, the viewer its budget
+control, the benchmarks name settings by them, and :func:`make_relighter` checks every setting
+against them once.
 
 Convention
 ----------
@@ -36,16 +25,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ar_relight.core.equirect import check_envmap
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.params import Param, resolve
-from ar_relight.core.validate import check_int
 from ar_relight.lighting.grid import ENV_HEIGHT, GRID, KEEP, SUBSAMPLES
-from ar_relight.lighting.power import peak_radiance
 from ar_relight.lighting.sources import SOURCES
+from ar_relight.relight.exact import ExactRelighter
 from ar_relight.relight.ng2003 import K as NG_K
-from ar_relight.relight.paper import CAP_DEG, SHADING, ExactRelighter, GridRelighter
-from ar_relight.relight.sh import ORDER
+from ar_relight.relight.ng2003 import NgRelighter
+from ar_relight.relight.paper import CAP_DEG, SHADING, GridRelighter
+from ar_relight.relight.sh import ORDER, SHRelighter
 
 # The paper's budget: each vertex's largest transfer coefficients shaded with (the Haar
 # visibility truncated, ``GridRelighter.set_transfer_coeffs``); at most N * N.
@@ -90,7 +78,7 @@ class Method:
     Attributes
     ----------
     name, summary : its name and one line saying what it is.
-    make : ``make(mesh, transfer, prt, **settings)`` → relighter; settings already checked.
+    relighter : its :class:`~ar_relight.relight.base.Relighter` subclass.
     needs_transfer : it shades from the mesh's precomputed Haar transfer (``prt.precompute``).
     params : its settings, declared with their defaults and domains.
     light_coeffs : what a count of lighting coefficients sets, or None (no such setting).
@@ -99,18 +87,27 @@ class Method:
     budget_limit : ``budget_limit(relighter)`` → the largest budget that relighter takes (what
         its precompute holds), or None for the declaration's own bound.
     not_live : why the method cannot follow a changing light in replay and live ("" if it
-        can).
+        can); :attr:`live` says whether it can.
     """
 
     name: str
     summary: str
-    make: Callable
+    relighter: type
     needs_transfer: bool
     params: tuple = ()
     light_coeffs: LightCoeffs | None = None
     budget: Param | None = None
     budget_limit: Callable | None = None
     not_live: str = ""
+
+    @property
+    def live(self):
+        """It follows a changing light: replay and live can use it."""
+        return not self.not_live
+
+    def make(self, mesh, transfer, prt, **settings):
+        """The relighter of ``mesh`` (``Relighter.build``); ``settings`` already checked."""
+        return self.relighter.build(mesh, transfer, prt, **settings)
 
     def param(self, name):
         return next(p for p in self.params if p.name == name)
@@ -168,153 +165,26 @@ class Method:
         return None if v is None else self.light_coeffs.from_param(v)
 
 
-def _make_paper(mesh, transfer, prt, **s):
-    return GridRelighter(transfer, mesh.normals, mesh.albedo, **s)
-
-
-def _make_exact(mesh, transfer, prt, **s):
-    return ExactRelighter(transfer, mesh.normals, mesh.albedo, **s)
-
-
-@dataclass(frozen=True)
-class PeerLighting:
-    """A peer method's lighting: ``data`` as its PRT class gives it (sh: (order^2, 3) float64
-    coefficients; ng2003: (indices (k,), values (k, 3))), the ``budget`` (order, k) it was
-    built with and its ``fidelity``."""
-
-    data: object
-    budget: int
-    fidelity: str = "full"
-
-
-def _into(out, radiance):
-    """``radiance`` (V, 3) float32, written into ``out`` when given."""
-    if out is None:
-        return radiance
-    out[...] = radiance
-    return out
-
-
-class _Peer:
-    """What the peers share of the relighter protocol: one version (``full``), a budget that
-    changes the lighting (``budget_keeps_lighting`` False: a new one needs the lighting built
-    again from the last prepared map) and a prepared map that is the checked map itself.
-    Subclasses set ``name`` and ``_budget`` and define ``set_budget``, ``_light(env)`` (the
-    lighting's data at the current budget) and ``shade``."""
-
-    fidelities = ("full",)
-    budget_keeps_lighting = False
-
-    @property
-    def budget(self):
-        return self._budget
-
-    def prepare(self, env):
-        """The (H, 2H, 3) float32 map checked once (shape, dtype, NaN and Inf) per change of
-        light."""
-        env = check_envmap(env)
-        peak_radiance(env)
-        return env
-
-    def lighting(self, prepared, fidelity=None, out=None):
-        if fidelity is not None and fidelity not in self.fidelities:
-            raise ParameterError("fidelity", f"{self.name} builds "
-                                             f"{', '.join(self.fidelities)}, got {fidelity!r}")
-        return PeerLighting(self._light(prepared), self._budget)
-
-
-class _SH(_Peer):
-    """Sloan et al. 2002 at a given order (the precompute holds up to its own order). Its
-    budget is the order: a new one needs the lighting projected again."""
-
-    name = "sh"
-
-    def __init__(self, mesh, order, prt=None):
-        from ar_relight.relight.sh import SHPRT
-
-        self.prt = prt or SHPRT.precompute(mesh, order=order)
-        self.set_budget(order)
-        self.precompute_s = self.prt.precompute_s
-
-    @property
-    def order(self):
-        return self._budget
-
-    @property
-    def nbytes(self):
-        return self.prt.transfer[:, : self.order**2].nbytes
-
-    def set_budget(self, order):
-        """Shade with ``order`` bands from the next lighting on (1..the precompute's)."""
-        self._budget = check_int(order, "order", ORDER.lo, self.prt.order)
-
-    def _light(self, env):
-        return self.prt.lighting(env, order=self.order)
-
-    def shade(self, lighting, out=None):
-        return _into(out, self.prt.shade(lighting.data, order=lighting.budget))
-
-
-class _Ng(_Peer):
-    """Ng et al. 2003: the k largest cube-map Haar coefficients of the light. Its budget is k:
-    a new one needs the lighting's coefficients ranked again."""
-
-    name = "ng2003"
-
-    def __init__(self, mesh, k, prt=None):
-        from ar_relight.relight.ng2003 import NgPRT
-
-        self.prt = prt or NgPRT.precompute(mesh)
-        self.set_budget(k)
-        self.precompute_s = self.prt.precompute_s
-
-    @property
-    def k(self):
-        return self._budget
-
-    @property
-    def nbytes(self):
-        return self.prt.nbytes
-
-    def set_budget(self, k):
-        """Keep the ``k`` largest coefficients from the next lighting on (1..all of them)."""
-        self._budget = check_int(k, "k", NG_K.lo, self.prt.transfer.shape[1])
-
-    def _light(self, env):
-        return self.prt.lighting(env, k=self.k)
-
-    def shade(self, lighting, out=None):
-        return _into(out, self.prt.shade(lighting.data))
-
-
-def _make_sh(mesh, transfer, prt, order):
-    return _SH(mesh, order, prt)
-
-
-def _make_ng(mesh, transfer, prt, k):
-    return _Ng(mesh, k, prt)
-
-
 METHODS = {m.name: m for m in (
     Method("paper", "the paper's Haar lighting grid, interpolated per vertex, bright pixels "
-           "shaded exactly as point sources", _make_paper, True,
+           "shaded exactly as point sources", GridRelighter, True,
            (GRID, SOURCES, CAP_DEG, KEEP, ENV_HEIGHT, SUBSAMPLES, SHADING),
            LightCoeffs("keep", "lighting coefficients kept per grid normal (default: all "
                        "N x N)", _same, lambda v: v),
            budget=TRANSFER_COEFFS, budget_limit=lambda r: r.transfer.res ** 2),
     # Measured on the 20,000-vertex torus knot, 2 cores: 29 s for one map (128 rows).
     Method("exact", "every vertex's own Haar lighting, integrated at its normal (the grid's "
-           "reference)", _make_exact, True, (ENV_HEIGHT, SUBSAMPLES),
+           "reference)", ExactRelighter, True, (ENV_HEIGHT, SUBSAMPLES),
            not_live="it integrates every vertex's own lighting, about 30 s per change of "
                     "light for a 20,000-vertex mesh"),
     Method("sh", "spherical-harmonic PRT (Sloan et al. 2002) on world-frame visibility",
-           _make_sh, False, (ORDER,),
+           SHRelighter, False, (ORDER,),
            LightCoeffs("order", f"SH coefficients per channel, order^2: a square "
                        f"{ORDER.lo ** 2}..{ORDER.hi ** 2} (default {ORDER.default ** 2})",
                        _sh_order, lambda n: n * n),
            budget=ORDER, budget_limit=lambda r: r.prt.order),
     Method("ng2003", "Ng et al. 2003 wavelet PRT: the k largest cube-map Haar coefficients "
-           "of the light", _make_ng, False, (NG_K,),
+           "of the light", NgRelighter, False, (NG_K,),
            LightCoeffs("k", f"largest cube-map wavelet coefficients of the light kept "
                        f"(default {NG_K.default})", _same, lambda k: k),
            budget=NG_K, budget_limit=lambda r: r.prt.transfer.shape[1]),
@@ -329,12 +199,18 @@ def method(name):
     return METHODS[name]
 
 
+def live_methods():
+    """The names of the methods that follow a changing light (replay and live), in the
+    registry's order: what their ``--method`` offers."""
+    return tuple(n for n, m in METHODS.items() if m.live)
+
+
 def live_method(name):
     """The :class:`Method` called ``name`` for replay and live, which follow a changing light:
     a method too slow for that is refused, saying why."""
     m = method(name)
-    if m.not_live:
-        usable = ", ".join(n for n, x in METHODS.items() if not x.not_live)
+    if not m.live:
+        usable = ", ".join(live_methods())
         raise ParameterError("method", f"{name} is too slow for replay and live: "
                                        f"{m.not_live}; use {usable}")
     return m
@@ -345,11 +221,7 @@ def budget_prt(name, mesh):
     its highest order, so the viewer can raise it), or None (the method makes its own).
     Computed each time: nothing caches the peers' cube-map visibility (Embree rays, about
     20 s for a 20,000-vertex mesh on 2 cores)."""
-    if name == "sh":
-        from ar_relight.relight.sh import SHPRT
-
-        return SHPRT.precompute(mesh, order=ORDER.hi)
-    return None
+    return method(name).relighter.budget_prt(mesh)
 
 
 def make_relighter(name, mesh, transfer=None, prt=None, light_coeffs=None, **settings):

@@ -33,6 +33,7 @@ from ar_relight.core.haar import haar2d
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
 from ar_relight.lighting.power import F32_MAX, float32_operand, peak_radiance
+from ar_relight.relight.peer import PeerRelighter, into
 from ar_relight.relight.worldvis import (
     CUBE_RES,
     check_cube_res,
@@ -206,3 +207,37 @@ class NgPRT:
         if s != 1.0:  # an extreme light: the product scaled back in float64
             rad = (rad.astype(np.float64) * s).clip(-F32_MAX, F32_MAX).astype(np.float32)
         return np.clip(rad, 0.0, None, out=rad)
+
+
+class NgRelighter(PeerRelighter):
+    """Ng et al. 2003: the k largest cube-map Haar coefficients of the light. Its budget is k:
+    a new one needs the lighting's coefficients ranked again."""
+
+    name = "ng2003"
+
+    def __init__(self, mesh, k, prt=None):
+        self.prt = prt or NgPRT.precompute(mesh)
+        self.set_budget(k)
+        self.precompute_s = self.prt.precompute_s
+
+    @classmethod
+    def build(cls, mesh, transfer=None, prt=None, *, k):
+        return cls(mesh, k, prt)
+
+    @property
+    def k(self):
+        return self._budget
+
+    @property
+    def nbytes(self):
+        return self.prt.nbytes
+
+    def set_budget(self, k):
+        """Keep the ``k`` largest coefficients from the next lighting on (1..all of them)."""
+        self._budget = check_int(k, "k", K.lo, self.prt.transfer.shape[1])
+
+    def _light(self, env):
+        return self.prt.lighting(env, k=self.k)
+
+    def shade(self, lighting, out=None):
+        return into(out, self.prt.shade(lighting.data))

@@ -16,8 +16,8 @@ the lighting use two charts (``core.frame``): each vertex interpolates only rows
 chart, which is smooth wherever that chart is used, so there is no such region left. For a
 one-chart transfer (the paper's scheme), vertices within ``cap_deg`` of -Z can instead get
 their own lighting, integrated exactly at their normal, as extra rows of the same pass.
-*Exact* (:class:`ExactRelighter`): every vertex's own lighting, in chunks, the reference for
-the grid's error.
+*Exact* (:class:`ar_relight.relight.exact.ExactRelighter`): every vertex's own lighting, in
+chunks, the reference for the grid's error.
 
 *Range*: both are sums of non-negative terms, finite for any finite map (an extreme one is
 shaded scaled by a power of two, :mod:`ar_relight.lighting.power`), and clipped at 0: a
@@ -51,13 +51,9 @@ from ar_relight.lighting.grid import (
     DEFAULT_GRID,
     DEFAULT_SUBSAMPLES,
     ENV_HEIGHT,
-    SUBSAMPLES,
     LightingGrid,
-    build_footprints,
     check_grid_memory,
-    check_normals_memory,
     check_rows,
-    integrate_footprints,
     lighting_bytes,
     padded,
     resample_env,
@@ -65,6 +61,7 @@ from ar_relight.lighting.grid import (
 from ar_relight.lighting.power import finish_radiance
 from ar_relight.lighting.prepare import as_prepared, blas_on_caller, prepare_map
 from ar_relight.lighting.sources import SOURCES
+from ar_relight.relight.base import Relighter
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +105,9 @@ def visibility_bits(transfer, chunk=2048):
     return bits
 
 
-def _check_inputs(transfer, normals, albedo):
+def check_inputs(transfer, normals, albedo):
+    """``normals`` (V, 3) float64 and ``albedo`` (V, 3) float32, checked against the
+    transfer's V vertices."""
     v = transfer.n_vertices
     normals = check_array("normals", np.asarray(normals, np.float64), (v, 3))
     albedo = check_array("albedo", np.asarray(albedo, np.float32), (v, 3))
@@ -235,7 +234,7 @@ class GLGridLighting:
     source_power: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
 
 
-class GridRelighter:
+class GridRelighter(Relighter):
     """The paper's method: lighting on a G x G normal grid, in the transfer's chart(s).
 
     Parameters
@@ -262,7 +261,7 @@ class GridRelighter:
                  env_height=DEFAULT_ENV_HEIGHT, subsamples=DEFAULT_SUBSAMPLES, keep=None,
                  sources=SOURCES.default, shading=SHADING.default):
         self.shading = SHADING.check(shading)
-        normals, self.albedo = _check_inputs(transfer, normals, albedo)
+        normals, self.albedo = check_inputs(transfer, normals, albedo)
         self.sources = SOURCES.check(sources)
         cap_deg = CAP_DEG.check(cap_deg)
         self.cap = normals[:, 2] < -np.cos(np.radians(cap_deg)) if cap_deg > 0 else \
@@ -314,6 +313,11 @@ class GridRelighter:
         if cap_deg > 0:
             log.info("paper relighting: %d of %d vertices in the %.0f-degree cap around -Z "
                      "get their own lighting", self.cap.sum(), len(normals), cap_deg)
+
+    @classmethod
+    def build(cls, mesh, transfer=None, prt=None, **settings):
+        """The grid relighter of a :class:`~ar_relight.prt.PreparedMesh` and its transfer."""
+        return cls(transfer, mesh.normals, mesh.albedo, **settings)
 
     def _gl_shader(self, keep):
         """The full version's lighting and dot products on OpenGL compute shaders
@@ -420,9 +424,6 @@ class GridRelighter:
         out *= self._kd_over_pi
         return finish_radiance(out, lighting.scale)
 
-    def relight(self, env):
-        return self.shade(self.lighting(env))
-
     def set_transfer_coeffs(self, k):
         """Shade with only each vertex's ``k`` largest-magnitude transfer coefficients (None:
         every stored one). This truncates the per-vertex visibility (the paper's sparse vertex
@@ -442,83 +443,3 @@ class GridRelighter:
     def set_budget(self, value):
         """:meth:`set_transfer_coeffs` (the paper's budget); the last lighting stays valid."""
         self.set_transfer_coeffs(value)
-
-
-@dataclass
-class ExactLighting:
-    """What :class:`ExactRelighter` shades: the map resampled for the integration,
-    (env_height * 2 env_height, 3) float32, times ``scale`` (a power of two, see
-    :mod:`ar_relight.lighting.power`)."""
-
-    pixels: np.ndarray
-    scale: float = 1.0
-
-
-class ExactRelighter:
-    """Every vertex's own hemisphere lighting (no grid): the reference for the grid's error.
-
-    Same integration and dot products as :class:`GridRelighter`, in chunks of ``chunk``
-    vertices (footprints are built per chunk and dropped: ~ 0.1 MB per vertex). ``rows``
-    shades only those vertices (an int array), in that order: (len(rows), 3).
-    :meth:`lighting` gives an :class:`ExactLighting`.
-    """
-
-    name = "exact"
-    fidelities = ("full",)
-
-    def __init__(self, transfer, normals, albedo, env_height=DEFAULT_ENV_HEIGHT,
-                 subsamples=DEFAULT_SUBSAMPLES, chunk=512, rows=None):
-        self.normals, self.albedo = _check_inputs(transfer, normals, albedo)
-        if rows is not None:
-            rows = np.asarray(rows, np.int64)
-            transfer = Reordered(transfer, rows)
-            self.normals, self.albedo = self.normals[rows], self.albedo[rows]
-        self.env_height, self.subsamples = ENV_HEIGHT.check(env_height), \
-            SUBSAMPLES.check(subsamples)
-        self.transfer, self.chunk = transfer, check_int(chunk, "chunk", 1)
-        check_normals_memory(min(self.chunk, transfer.n_vertices), transfer.res,
-                             self.env_height, self.subsamples, extra_bytes=transfer.nbytes)
-        self.setup_s = 0.0
-
-    @property
-    def nbytes(self):
-        return self.transfer.nbytes
-
-    def prepare(self, env):
-        """The map checked, scaled and resampled once (no sources: each vertex integrates
-        the whole map)."""
-        return prepare_map(env, self.env_height, 0)
-
-    def lighting(self, env, fidelity=None, out=None, stages=False):
-        """An :class:`ExactLighting` of a map or of what :meth:`prepare` returned."""
-        if fidelity not in (None, "full"):
-            raise ParameterError("fidelity", f"must be full, got {fidelity!r}")
-        # The lighting of every vertex does not fit in memory: keep the map, shade in chunks.
-        prep = as_prepared(env, self.env_height, 0, keep_sources=False)
-        return ExactLighting(prep.small, prep.scale)
-
-    def shade(self, lighting, out=None):
-        """Per-vertex radiance (V, 3) float32, >= 0, for a :meth:`lighting` result (or a
-        map already resampled by ``resample_env``, unscaled)."""
-        if not isinstance(lighting, ExactLighting):
-            lighting = ExactLighting(lighting, 1.0)
-        env_small = lighting.pixels
-        tr, res = self.transfer, self.transfer.res
-        v = tr.n_vertices
-        out = np.empty((v, 3), np.float32) if out is None else out
-        coef = np.empty((min(self.chunk, v), res * res, 3), np.float32)
-        for a in range(0, v, self.chunk):
-            b = min(a + self.chunk, v)
-            fp = build_footprints(self.normals[a:b], res, self.env_height, self.subsamples,
-                                  charts=tr.charts)
-            integrate_footprints(fp, env_small, res, coef[: b - a])
-            rows = np.zeros((b - a, 4), np.int32)
-            rows[:, 0] = np.arange(b - a)
-            weights = np.zeros((b - a, 4), np.float32)
-            weights[:, 0] = 1.0
-            dot_products(Reordered(tr, np.arange(a, b)), rows, weights, coef, out=out[a:b])
-            out[a:b] *= self.albedo[a:b] / np.float32(np.pi)
-        return finish_radiance(out, lighting.scale)
-
-    def relight(self, env):
-        return self.shade(self.lighting(env))

@@ -37,6 +37,7 @@ from ar_relight.core.errors import InputError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_int
 from ar_relight.lighting.power import F32_MAX, float32_operand, peak_radiance
+from ar_relight.relight.peer import PeerRelighter, into
 from ar_relight.relight.worldvis import (
     CUBE_RES,
     check_cube_res,
@@ -207,3 +208,42 @@ class SHPRT:
         if s != 1.0:  # an extreme light: the product scaled back in float64, then clipped
             rad = np.clip(rad.astype(np.float64) * s, -F32_MAX, F32_MAX).astype(np.float32)
         return rad  # ringing kept
+
+
+class SHRelighter(PeerRelighter):
+    """Sloan et al. 2002 at a given order (the precompute holds up to its own order). Its
+    budget is the order: a new one needs the lighting projected again."""
+
+    name = "sh"
+
+    def __init__(self, mesh, order, prt=None):
+        self.prt = prt or SHPRT.precompute(mesh, order=order)
+        self.set_budget(order)
+        self.precompute_s = self.prt.precompute_s
+
+    @classmethod
+    def build(cls, mesh, transfer=None, prt=None, *, order):
+        return cls(mesh, order, prt)
+
+    @classmethod
+    def budget_prt(cls, mesh):
+        """Every order up to the highest, so the viewer can raise it."""
+        return SHPRT.precompute(mesh, order=ORDER.hi)
+
+    @property
+    def order(self):
+        return self._budget
+
+    @property
+    def nbytes(self):
+        return self.prt.transfer[:, : self.order**2].nbytes
+
+    def set_budget(self, order):
+        """Shade with ``order`` bands from the next lighting on (1..the precompute's)."""
+        self._budget = check_int(order, "order", ORDER.lo, self.prt.order)
+
+    def _light(self, env):
+        return self.prt.lighting(env, order=self.order)
+
+    def shade(self, lighting, out=None):
+        return into(out, self.prt.shade(lighting.data, order=lighting.budget))
