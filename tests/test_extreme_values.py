@@ -33,8 +33,9 @@ from ar_relight.lighting.power import F32_MAX, headroom_scale, scaled_map
 from ar_relight.pipeline.common import SceneOptions, check_placement
 from ar_relight.pipeline.live import LiveOptions
 from ar_relight.pipeline.replay import ReplayOptions
+from ar_relight.sinks.hosts import check_host
 from ar_relight.sinks.metrics import write_frames_csv
-from ar_relight.sinks.web import WebViewer, check_host
+from ar_relight.sinks.web import WebViewer
 
 from conftest import RECORDING, ROOT
 
