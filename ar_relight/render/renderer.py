@@ -36,7 +36,9 @@ import numpy as np
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array
+from ar_relight.render import shaders
 from ar_relight.render.distortion import OverlayDistorter
+from ar_relight.render.gl_objects import Geometry, Target
 from ar_relight.render.projection import _projection64, _view64
 
 
@@ -54,69 +56,10 @@ MSAA_COUNTS = (0, 1, 2, 4, 8)
 SAMPLES = Param("samples", 4, "MSAA samples for the object (0: none, the low-latency "
                 "setting)", lo=0, rule=_msaa_count)
 
-_MESH_VS = """
-#version 330
-uniform mat4 u_mvp;
-in vec3 in_pos;
-in vec3 in_rad;
-// Interpolated at the pixel centre, also on edge pixels (extrapolated there by under a pixel):
-// llvmpipe's centroid interpolation was measured 1.7e-4 off on constant values.
-out vec3 v_rad;
-void main() {
-    v_rad = in_rad;
-    gl_Position = u_mvp * vec4(in_pos, 1.0);
-}
-"""
-_MESH_FS = """
-#version 330
-in vec3 v_rad;
-layout(location = 0) out vec4 o_color;
-void main() { o_color = vec4(v_rad, 1.0); }
-"""
-_PLANE_VS = """
-#version 330
-uniform mat4 u_mvp;
-in vec3 in_pos;
-in float in_ratio;
-out float v_dark;
-void main() {
-    v_dark = 1.0 - in_ratio;
-    gl_Position = u_mvp * vec4(in_pos, 1.0);
-}
-"""
-_PLANE_FS = """
-#version 330
-in float v_dark;
-layout(location = 0) out float o_dark;
-void main() { o_dark = v_dark; }
-"""
-# One triangle covering the viewport, for show(): no vertex buffer needed.
-_IMAGE_VS = """
-#version 330
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
-_IMAGE_FS = """
-#version 330
-uniform sampler2D u_image;
-uniform vec2 u_size;
-out vec4 o_color;
-void main() {
-    // Texture row 0 is image row 0 (the top): flip y so the window shows it upright.
-    vec2 uv = gl_FragCoord.xy / u_size;
-    o_color = texture(u_image, vec2(uv.x, 1.0 - uv.y));
-}
-"""
 # Shadow ratios within this of 1 count as no shadow: a 0.1 % change of linear radiance is an
 # eighth of the smallest step between 8-bit levels of an sRGB-like camera above level 128
 # (0.8 %), and less relative to the larger steps below.
 SHADOW_EPS = 1e-3
-_RESOLVE_STEP = 64  # resolve targets come in multiples of 64 px, so a handful get reused
-_RESOLVE_CACHE = 6
-
-
 @dataclass
 class RenderOutput:
     """One rendered frame, distorted to the camera, OpenCV orientation (row 0 at the top).
@@ -146,70 +89,6 @@ class RenderOutput:
     bbox: tuple | None
     timings_ms: dict
     object_bbox: tuple | None = None
-
-
-class _Geometry:
-    """One indexed mesh in GL buffers: positions, one per-vertex attribute, faces."""
-
-    def __init__(self, ctx, prog, vertices, faces, attr, attr_name, cull):
-        self.n = len(vertices)
-        self.width = attr.shape[1]
-        self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
-        self.empty = False  # nothing to draw (see Renderer._shadow_bounds)
-        self.cull = cull
-        self.vbo_pos = ctx.buffer(vertices.tobytes())
-        self.vbo_attr = ctx.buffer(attr.tobytes())
-        self.ibo = ctx.buffer(faces.tobytes())
-        fmt = f"{self.width}f"
-        self.vao = ctx.vertex_array(prog, [(self.vbo_pos, "3f", "in_pos"),
-                                           (self.vbo_attr, fmt, attr_name)],
-                                    index_buffer=self.ibo, index_element_size=4)
-
-    def write_attr(self, attr):
-        self.vbo_attr.write(attr.tobytes())
-
-    def release(self):
-        for o in (self.vao, self.vbo_pos, self.vbo_attr, self.ibo):
-            o.release()
-
-
-class _Target:
-    """A (multisampled) float colour target + depth at canvas size, and its resolve targets."""
-
-    def __init__(self, ctx, size, components, samples):
-        self.ctx, self.components, self.samples = ctx, components, samples
-        self.size = size
-        self.color = ctx.renderbuffer(size, components, samples=samples, dtype="f4")
-        self.depth = ctx.depth_renderbuffer(size, samples=samples)
-        self.fbo = ctx.framebuffer([self.color], self.depth)
-        self._resolved = {}  # (w, h) → (renderbuffer, framebuffer), least recently used first
-
-    def resolved(self, w, h):
-        """The framebuffer holding the resolved (w, h) rectangle at the origin."""
-        if self.samples == 0:
-            return self.fbo
-        key = (min(-(-w // _RESOLVE_STEP) * _RESOLVE_STEP, self.size[0]),
-               min(-(-h // _RESOLVE_STEP) * _RESOLVE_STEP, self.size[1]))
-        entry = self._resolved.pop(key, None)
-        if entry is None:
-            rb = self.ctx.renderbuffer(key, self.components, dtype="f4")
-            entry = (rb, self.ctx.framebuffer([rb]))
-            if len(self._resolved) >= _RESOLVE_CACHE:
-                old = self._resolved.pop(next(iter(self._resolved)))
-                for o in reversed(old):
-                    o.release()
-        self._resolved[key] = entry
-        # Blits the origin-anchored min(src, dst) rectangle: exactly the sub-window drawn.
-        self.ctx.copy_framebuffer(entry[1], self.fbo)
-        return entry[1]
-
-    def release(self):
-        for rb, fb in self._resolved.values():
-            fb.release()
-            rb.release()
-        self._resolved.clear()
-        for o in (self.fbo, self.color, self.depth):
-            o.release()
 
 
 def _gl(method):
@@ -315,10 +194,12 @@ class Renderer:
             self.samples = samples if samples > 1 else 0
             with ctx:  # released on leaving, for use from any thread (see _gl)
                 self._progs = {
-                    "mesh": ctx.program(vertex_shader=_MESH_VS, fragment_shader=_MESH_FS),
-                    "plane": ctx.program(vertex_shader=_PLANE_VS, fragment_shader=_PLANE_FS),
+                    "mesh": ctx.program(vertex_shader=shaders.MESH_VS,
+                                        fragment_shader=shaders.MESH_FS),
+                    "plane": ctx.program(vertex_shader=shaders.PLANE_VS,
+                                         fragment_shader=shaders.PLANE_FS),
                 }
-                self._targets = {"mesh": _Target(ctx, self.distorter.canvas_size, 4,
+                self._targets = {"mesh": Target(ctx, self.distorter.canvas_size, 4,
                                                  self.samples)}
         except BaseException:
             self.release()
@@ -448,7 +329,7 @@ class Renderer:
         if "plane" not in self._targets:
             # No multisampling: the ratio is smooth inside and 1 at the plane's rim, so there
             # is no edge to antialias (the object's own edges come from its pass).
-            self._targets["plane"] = _Target(self._ctx, self.distorter.canvas_size, 1, 0)
+            self._targets["plane"] = Target(self._ctx, self.distorter.canvas_size, 1, 0)
         self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
         self._plane = (vertices, faces)
         self._shadow_bounds(ratio)
@@ -488,7 +369,7 @@ class Renderer:
         old = self._geoms.pop(name, None)
         if old is not None:
             old.release()
-        self._geoms[name] = _Geometry(self._ctx, self._progs[name], vertices, faces, attr,
+        self._geoms[name] = Geometry(self._ctx, self._progs[name], vertices, faces, attr,
                                       attr_name, cull)
 
     # -- rendering --------------------------------------------------------------------------
@@ -623,7 +504,7 @@ class Renderer:
                 for o in self._image_tex[1:]:
                     o.release()
             ctx = self._ctx
-            prog = ctx.program(vertex_shader=_IMAGE_VS, fragment_shader=_IMAGE_FS)
+            prog = ctx.program(vertex_shader=shaders.IMAGE_VS, fragment_shader=shaders.IMAGE_FS)
             tex = ctx.texture((w, h), c, dtype=dtype)
             tex.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             self._image_tex = (key, tex, ctx.vertex_array(prog, []), prog)

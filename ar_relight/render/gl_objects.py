@@ -1,0 +1,70 @@
+"""The renderer's GL objects: one indexed mesh in buffers, and a (multisampled) float target
+with the resolve targets that the sub-window rendering of
+:mod:`~ar_relight.render.renderer` reuses."""
+
+RESOLVE_STEP = 64  # resolve targets come in multiples of 64 px, so a handful get reused
+RESOLVE_CACHE = 6
+
+
+class Geometry:
+    """One indexed mesh in GL buffers: positions, one per-vertex attribute, faces."""
+
+    def __init__(self, ctx, prog, vertices, faces, attr, attr_name, cull):
+        self.n = len(vertices)
+        self.width = attr.shape[1]
+        self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
+        self.empty = False  # nothing to draw (see Renderer._shadow_bounds)
+        self.cull = cull
+        self.vbo_pos = ctx.buffer(vertices.tobytes())
+        self.vbo_attr = ctx.buffer(attr.tobytes())
+        self.ibo = ctx.buffer(faces.tobytes())
+        fmt = f"{self.width}f"
+        self.vao = ctx.vertex_array(prog, [(self.vbo_pos, "3f", "in_pos"),
+                                           (self.vbo_attr, fmt, attr_name)],
+                                    index_buffer=self.ibo, index_element_size=4)
+
+    def write_attr(self, attr):
+        self.vbo_attr.write(attr.tobytes())
+
+    def release(self):
+        for o in (self.vao, self.vbo_pos, self.vbo_attr, self.ibo):
+            o.release()
+
+
+class Target:
+    """A (multisampled) float colour target + depth at canvas size, and its resolve targets."""
+
+    def __init__(self, ctx, size, components, samples):
+        self.ctx, self.components, self.samples = ctx, components, samples
+        self.size = size
+        self.color = ctx.renderbuffer(size, components, samples=samples, dtype="f4")
+        self.depth = ctx.depth_renderbuffer(size, samples=samples)
+        self.fbo = ctx.framebuffer([self.color], self.depth)
+        self._resolved = {}  # (w, h) → (renderbuffer, framebuffer), least recently used first
+
+    def resolved(self, w, h):
+        """The framebuffer holding the resolved (w, h) rectangle at the origin."""
+        if self.samples == 0:
+            return self.fbo
+        key = (min(-(-w // RESOLVE_STEP) * RESOLVE_STEP, self.size[0]),
+               min(-(-h // RESOLVE_STEP) * RESOLVE_STEP, self.size[1]))
+        entry = self._resolved.pop(key, None)
+        if entry is None:
+            rb = self.ctx.renderbuffer(key, self.components, dtype="f4")
+            entry = (rb, self.ctx.framebuffer([rb]))
+            if len(self._resolved) >= RESOLVE_CACHE:
+                old = self._resolved.pop(next(iter(self._resolved)))
+                for o in reversed(old):
+                    o.release()
+        self._resolved[key] = entry
+        # Blits the origin-anchored min(src, dst) rectangle: exactly the sub-window drawn.
+        self.ctx.copy_framebuffer(entry[1], self.fbo)
+        return entry[1]
+
+    def release(self):
+        for rb, fb in self._resolved.values():
+            fb.release()
+            rb.release()
+        self._resolved.clear()
+        for o in (self.fbo, self.color, self.depth):
+            o.release()
