@@ -13,7 +13,7 @@ class Geometry:
         self.n = len(vertices)
         self.width = attr.shape[1]
         self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
-        self.empty = False  # nothing to draw (see Renderer._shadow_bounds)
+        self.empty = False  # nothing to draw: the bound of renderer._dark_box is empty
         self.cull = cull
         self.vbo_pos = ctx.buffer(vertices.tobytes())
         self.vbo_attr = ctx.buffer(attr.tobytes())

@@ -9,9 +9,11 @@ Convention
 ----------
 Inputs and outputs follow the project's conventions (OpenCV camera frame, ``T_cam_world``,
 pixel centres at integers, images with row 0 at the top, world Z up out of the table).
-OpenGL's conventions stay inside this module and :mod:`ar_relight.render.projection`: the
-canvas is drawn in OpenGL's orientation (window row 0 at the bottom, front faces
-counter-clockwise there, as for the world) and its rows are flipped once, on reading.
+OpenGL's conventions stay inside this module, its GL programs and objects
+(:mod:`~ar_relight.render.shaders`, :mod:`~ar_relight.render.gl_objects`) and
+:mod:`ar_relight.render.projection`: the canvas is drawn in OpenGL's orientation (window row 0
+at the bottom, front faces counter-clockwise there, as for the world) and its rows are
+flipped once, on reading.
 
 *Decision — sub-window rendering.* The canvas rectangle that the projected bounding box of a
 mesh can cover is drawn at the origin of the targets with a projection whose principal point
@@ -27,7 +29,6 @@ the ratio over samples with 1.0 where the plane is absent, but "no plane" then s
 
 import functools
 import itertools
-import os
 import time
 from dataclasses import dataclass
 
@@ -37,6 +38,7 @@ from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array
 from ar_relight.render import shaders
+from ar_relight.render.context import ImageDrawer, close_window, open_context
 from ar_relight.render.distortion import OverlayDistorter
 from ar_relight.render.gl_objects import Geometry, Target
 from ar_relight.render.projection import _projection64, _view64
@@ -138,6 +140,48 @@ def _nonzero_box(mask, x0, y0):
     return (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
 
 
+def _canvas_roi(lo, hi, T, distorter, near, far, bound=True):
+    """Canvas box (x0, y0, x1, y1) that a mesh within the world box ``lo``..``hi`` (3,) can
+    cover at pose T (4, 4), or None; the whole canvas where it crosses the near plane or
+    ``bound`` is False."""
+    corners = np.array(list(itertools.product(*zip(lo, hi, strict=True))), np.float64)
+    cam = corners @ T[:3, :3].T + T[:3, 3]
+    z = cam[:, 2]
+    if z.max() < near or z.min() > far:  # wholly outside the depth range
+        return None
+    cw, ch = distorter.canvas_size
+    if not bound or z.min() <= near:  # crosses the near plane: no bound
+        return (0, 0, cw, ch)
+    # In front of the camera the projected box lies in the hull of its projected corners.
+    # MSAA samples sit within half a pixel of a pixel's centre: pad 0.5 and one more pixel.
+    uv = cam @ distorter.canvas_K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    x0 = max(int(np.floor(uv[:, 0].min() - 0.5)) - 1, 0)
+    y0 = max(int(np.floor(uv[:, 1].min() - 0.5)) - 1, 0)
+    x1 = min(int(np.ceil(uv[:, 0].max() + 0.5)) + 2, cw)
+    y1 = min(int(np.ceil(uv[:, 1].max() + 0.5)) + 2, ch)
+    return (x0, y0, x1, y1) if x0 < x1 and y0 < y1 else None
+
+
+def _union_box(boxes):
+    """The box (x0, y0, x1, y1) around every box of ``boxes`` that is not None, or None."""
+    b = np.array([b for b in boxes if b is not None])
+    if not len(b):
+        return None
+    return (int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()), int(b[:, 3].max()))
+
+
+def _dark_box(vertices, faces, ratio):
+    """(lo, hi) world box of the triangles with a corner whose shadow ratio is under
+    1 − SHADOW_EPS, or None: the rest of the plane multiplies the frame by 1 within
+    SHADOW_EPS, so it is neither drawn, read nor warped."""
+    dark = (ratio < 1.0 - SHADOW_EPS)[faces].any(axis=1)
+    if not dark.any():
+        return None
+    v = vertices[faces[dark].ravel()]
+    return v.min(axis=0), v.max(axis=0)
+
+
 class Renderer:
     """Offscreen (EGL) moderngl renderer of an object and a shadow plane into a real lens.
 
@@ -181,11 +225,11 @@ class Renderer:
         self._ctx = None
         self._window = None
         self._geoms, self._targets, self._progs = {}, {}, {}
-        self._image_tex = None
         import moderngl
 
         self._mgl = moderngl
-        self._ctx = self._create_context(window)
+        self._ctx, self._window = open_context(window, self.width, self.height, moderngl)
+        self._images = ImageDrawer(self._ctx, moderngl)
         try:
             ctx = self._ctx
             if samples > ctx.max_samples:
@@ -207,45 +251,6 @@ class Renderer:
 
     # -- context ----------------------------------------------------------------------------
 
-    def _create_context(self, window):
-        mgl = self._mgl
-        if not window:
-            from ar_relight.core.gl import GLUnavailable, create_context
-
-            try:
-                return create_context(330, compute=False)
-            except GLUnavailable as e:  # the driver's own words are the useful part
-                raise InputError("renderer", f"cannot create an offscreen EGL OpenGL 3.3 "
-                                             f"context: {e.reason}") from None
-        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            raise InputError("window", "no display (DISPLAY and WAYLAND_DISPLAY are unset); "
-                                       "render offscreen with window=False")
-        try:
-            import glfw
-        except ImportError:
-            raise InputError("window", "no display support: a visible window needs the glfw "
-                                       "package; render offscreen with window=False") from None
-        if not glfw.init():
-            raise InputError("window", "no display: GLFW could not be initialised")
-        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
-        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
-        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
-        glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
-        win = glfw.create_window(self.width, self.height, "ar-relight", None, None)
-        if not win:
-            glfw.terminate()
-            raise InputError("window", "no display: GLFW could not create an OpenGL 3.3 window")
-        glfw.make_context_current(win)
-        try:
-            ctx = mgl.create_context(require=330)
-        except Exception as e:
-            glfw.destroy_window(win)
-            glfw.terminate()
-            raise InputError("window", f"no display: the window's OpenGL context cannot be "
-                                       f"used: {e}") from None
-        self._window = (glfw, win)
-        return ctx
-
     @property
     def context(self):
         """The ``moderngl.Context`` (for error checks and tests), None after :meth:`release`.
@@ -264,16 +269,11 @@ class Renderer:
                     t.release()
                 for p in self._progs.values():
                     p.release()
-                if self._image_tex is not None:
-                    for o in self._image_tex[1:]:
-                        o.release()
+                self._images.release()
             self._ctx.release()
         self._ctx, self._geoms, self._targets, self._progs = None, {}, {}, {}
-        self._image_tex = None
         if self._window is not None:
-            glfw, win = self._window
-            glfw.destroy_window(win)
-            glfw.terminate()
+            close_window(self._window)
             self._window = None
 
     def __enter__(self):
@@ -345,18 +345,14 @@ class Renderer:
         self._shadow_bounds(ratio)
 
     def _shadow_bounds(self, ratio):
-        """Bound the plane pass by the triangles that darken anything (a ratio under
-        1 − SHADOW_EPS at a corner): the rest of the plane multiplies the frame by 1 within
-        SHADOW_EPS, so it is neither drawn, read nor warped. With ``roi=False`` the whole
-        plane is drawn (the reference the bound is tested against)."""
+        """Bound the plane pass by the triangles that darken anything (see
+        :func:`_dark_box`); with ``roi=False`` the whole plane is drawn (the reference the
+        bound is tested against)."""
         g = self._geoms["plane"]
-        vertices, faces = self._plane
-        dark = (ratio < 1.0 - SHADOW_EPS)[faces].any(axis=1)
-        g.empty = not dark.any()
-        if g.empty:
-            return
-        v = vertices[faces[dark].ravel()]
-        g.lo, g.hi = v.min(axis=0), v.max(axis=0)
+        box = _dark_box(*self._plane, ratio)
+        g.empty = box is None
+        if box is not None:
+            g.lo, g.hi = box
 
     @_gl
     def clear_shadow_plane(self):
@@ -374,32 +370,12 @@ class Renderer:
 
     # -- rendering --------------------------------------------------------------------------
 
-    def _canvas_roi(self, g, T):
-        """Canvas box (x0, y0, x1, y1) that mesh ``g`` can cover at pose T, or None."""
-        if self.roi and g.empty:
-            return None
-        corners = np.array(list(itertools.product(*zip(g.lo, g.hi, strict=True))), np.float64)
-        cam = corners @ T[:3, :3].T + T[:3, 3]
-        z = cam[:, 2]
-        if z.max() < self.near or z.min() > self.far:  # wholly outside the depth range
-            return None
-        cw, ch = self.distorter.canvas_size
-        if not self.roi or z.min() <= self.near:  # crosses the near plane: no bound
-            return (0, 0, cw, ch)
-        # In front of the camera the projected box lies in the hull of its projected corners.
-        # MSAA samples sit within half a pixel of a pixel's centre: pad 0.5 and one more pixel.
-        uv = cam @ self.distorter.canvas_K.T
-        uv = uv[:, :2] / uv[:, 2:]
-        x0 = max(int(np.floor(uv[:, 0].min() - 0.5)) - 1, 0)
-        y0 = max(int(np.floor(uv[:, 1].min() - 0.5)) - 1, 0)
-        x1 = min(int(np.ceil(uv[:, 0].max() + 0.5)) + 2, cw)
-        y1 = min(int(np.ceil(uv[:, 1].max() + 0.5)) + 2, ch)
-        return (x0, y0, x1, y1) if x0 < x1 and y0 < y1 else None
-
     def _render_layer(self, name, T, V, timings):
         """Draw, resolve, read and warp one mesh; (frame part, frame box) or None."""
         g, target, mgl = self._geoms[name], self._targets[name], self._mgl
-        roi = self._canvas_roi(g, T)
+        if self.roi and g.empty:
+            return None
+        roi = _canvas_roi(g.lo, g.hi, T, self.distorter, self.near, self.far, self.roi)
         if roi is None:
             return None
         x0, y0, x1, y1 = roi
@@ -478,12 +454,7 @@ class Renderer:
             err = self._ctx.error
             if err != "GL_NO_ERROR":
                 raise RuntimeError(f"OpenGL error after render: {err}")
-        boxes = [b for b in boxes if b is not None]
-        bbox = None
-        if boxes:
-            b = np.array(boxes)
-            bbox = (int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()),
-                    int(b[:, 3].max()))
+        bbox = _union_box(boxes)
         return RenderOutput(radiance, alpha, shadow, bbox, timings, object_bbox)
 
     # -- display ----------------------------------------------------------------------------
@@ -491,31 +462,7 @@ class Renderer:
     def _draw_image(self, fbo, image):
         """Draw an image (row 0 at the top) over the whole of ``fbo``, upright (call with the
         context current)."""
-        image = np.asarray(image)
-        if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype not in (
-                np.uint8, np.float32):
-            raise InputError("image", f"expected (H, W, 3|4) uint8 or float32, got "
-                                      f"{tuple(image.shape)} {image.dtype}")
-        h, w, c = image.shape
-        dtype = "f1" if image.dtype == np.uint8 else "f4"
-        key = (w, h, c, dtype)
-        if self._image_tex is None or self._image_tex[0] != key:
-            if self._image_tex is not None:
-                for o in self._image_tex[1:]:
-                    o.release()
-            ctx = self._ctx
-            prog = ctx.program(vertex_shader=shaders.IMAGE_VS, fragment_shader=shaders.IMAGE_FS)
-            tex = ctx.texture((w, h), c, dtype=dtype)
-            tex.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
-            self._image_tex = (key, tex, ctx.vertex_array(prog, []), prog)
-        _, tex, vao, prog = self._image_tex
-        tex.write(np.ascontiguousarray(image).tobytes())
-        fbo.use()
-        fbo.viewport = (0, 0, *fbo.size)
-        prog["u_size"].value = tuple(float(s) for s in fbo.size)
-        tex.use(location=0)
-        self._ctx.enable_only(self._mgl.NOTHING)
-        vao.render(self._mgl.TRIANGLES, vertices=3)
+        self._images.draw(fbo, image)
 
     @_gl
     def show(self, image):
