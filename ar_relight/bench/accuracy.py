@@ -29,9 +29,10 @@ from ar_relight.envmap import read_envmap
 from ar_relight.evaluate.vertex_truth import ground_truth, sample_vertices
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
+from ar_relight.relight.exact import ExactRelighter
 from ar_relight.relight.methods import make_relighter
 from ar_relight.relight.ng2003 import NgPRT
-from ar_relight.relight.paper import ONE_CHART_CAP_DEG, ExactRelighter
+from ar_relight.relight.paper import ONE_CHART_CAP_DEG
 from ar_relight.relight.sh import SHPRT
 from ar_relight.relight.worldvis import cube_visibility
 
