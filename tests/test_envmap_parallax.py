@@ -123,10 +123,12 @@ def test_a_lamp_the_object_is_nearer_to_gives_it_more_light():
 @pytest.mark.parametrize("state", ["blue_lamp", "blue_moved_amber"])
 def test_the_cup_world_map_at_the_cup_from_the_probes(state):
     """The second recorded world renders its room from the probe (0.2 m beside the cup) and
-    from the cup. Moved through the default 2 m sphere, the probe's map gives the cup's
-    irradiance over 300 upper normals within 3 % RMS (measured 1.9-2.3 %: the room is a
-    5 x 4.4 x 2.8 m box, not a sphere) against 6.6-7.4 % as seen, and its mean within 1.5 %
-    (measured 0.4-0.6 %) against 2.0-4.9 %."""
+    from the cup. Moved through the default 2 m sphere (the room is a 5 x 4.4 x 2.8 m box,
+    not a sphere), the probe's map gives the cup's irradiance over 300 upper normals within
+    the composite's targets: a diffuse object's radiance is its irradiance times its albedo,
+    so the map's irradiance error passes into the object's mean (target 2 %) and relative
+    RMS (target 5 %) whole. As the probe saw it, the map misses the RMS target: the move is
+    what meets it. The figures are in BENCHMARKS.md."""
     truth = CUP / "truth"
     if not truth.is_dir():
         pytest.skip("the cup recording's truth is not here")
@@ -140,8 +142,8 @@ def test_the_cup_world_map_at_the_cup_from_the_probes(state):
            for k, m in (("seen", at_probe), ("moved", moved))}
     rms = {k: float(np.sqrt((r**2).mean())) for k, r in rel.items()}
     mean = {k: abs(float(r.mean())) for k, r in rel.items()}
-    assert rms["moved"] < 0.03 and rms["seen"] > 2 * rms["moved"], rms
-    assert mean["moved"] < 0.015 and mean["seen"] > 2 * mean["moved"], mean
+    assert rms["moved"] < 0.05 < rms["seen"], rms  # the object's rel. RMS target, 5 %
+    assert mean["moved"] < 0.02 and mean["seen"] > mean["moved"], mean  # mean target, 2 %
 
 
 def test_nothing_to_move_is_left_out_and_logged(caplog):

@@ -27,16 +27,23 @@ def rot_err(Ra, Rb):
     return Rotation.from_matrix(Ra.T @ Rb).as_rotvec()
 
 
+def smoothing(dt, cutoff_hz):
+    """Smoothing factor of a first-order low-pass at ``cutoff_hz`` sampled every ``dt`` s
+    (exponential smoothing with time constant 1 / (2 pi cutoff))."""
+    return 1.0 / (1.0 + 1.0 / (2.0 * math.pi * cutoff_hz * dt))
+
+
 def test_static_jitter_is_reduced():
     """White jitter of 0.5 mm and 0.05 degree per axis (about what corner noise gives a board
-    at 0.5 m), 10 s at 30 fps. A fixed 1 Hz first-order filter would leave 31 % (3.2x less);
-    noise raises the speed estimate and so the cutoff a little (the more, the higher beta): require
-    2.3x, measured 2.5x.
-    The mean must stay put (no bias): within 0.1 mm, 5x the standard error of a mean over
-    ~30 correlated samples."""
+    at 0.5 m), 10 s at 30 fps. At rest the filter is a first-order low-pass at the cutoff its
+    speed estimate gives (min_cutoff + beta x the noise's speed), which leaves
+    sqrt(alpha / (2 - alpha)) of white jitter: checked against the cutoffs it reports, and
+    never better than the fixed filter at min_cutoff (3.2x at 1 Hz), since noise can only
+    raise the cutoff. The mean must stay put (no bias): within 0.1 mm, 5x the standard error
+    of a mean over ~30 correlated samples."""
     rng = np.random.default_rng(5)
     f = OneEuroPose()
-    raw, out = [], []
+    raw, out, alphas = [], [], []
     for k in range(300):
         T = pose(BASE_R @ Rotation.from_rotvec(rng.normal(0, math.radians(0.05), 3)).as_matrix(),
                  BASE_T + rng.normal(0, 0.5e-3, 3))
@@ -44,16 +51,26 @@ def test_static_jitter_is_reduced():
         if k >= 30:  # after the start-up transient (~1/min_cutoff)
             raw.append(np.r_[T[:3, 3] - BASE_T, rot_err(BASE_R, T[:3, :3])])
             out.append(np.r_[F[:3, 3] - BASE_T, rot_err(BASE_R, F[:3, :3])])
-    raw, out = np.array(raw), np.array(out)
+            alphas.append(smoothing(FRAME_S, f.last_cutoff_hz))
+    raw, out, alphas = np.array(raw), np.array(out), np.array(alphas)
 
     def rms(a):
         return float(np.sqrt(np.mean(np.sum(a ** 2, axis=1))))
 
+    def reduction(alpha):  # white noise through a first-order low-pass: variance alpha/(2-alpha)
+        return 1.0 / math.sqrt(float(np.mean(alpha / (2.0 - alpha))))
+
+    expected = reduction(alphas)
+    at_rest = reduction(np.array([smoothing(FRAME_S, f.min_cutoff)]))
     gain_t = rms(raw[:, :3]) / rms(out[:, :3])
     gain_r = rms(raw[:, 3:]) / rms(out[:, 3:])
     msg = (f"jitter reduction: translation {gain_t:.2f}x ({rms(raw[:, :3]) * 1e3:.3f} → "
-           f"{rms(out[:, :3]) * 1e3:.3f} mm), rotation {gain_r:.2f}x")
-    assert gain_t >= 2.3 and gain_r >= 2.3, msg
+           f"{rms(out[:, :3]) * 1e3:.3f} mm), rotation {gain_r:.2f}x, expected {expected:.2f}x "
+           f"from the cutoffs, {at_rest:.2f}x at min_cutoff")
+    assert expected <= at_rest, msg
+    # An RMS over 270 frames whose output is correlated over ~2/alpha ~ 7 frames: ~110
+    # independent samples over 3 axes, so ~7 % standard error; 3 of them is 20 %.
+    assert 0.8 * expected <= min(gain_t, gain_r) and max(gain_t, gain_r) <= 1.2 * at_rest, msg
     assert np.all(np.abs(out[:, :3].mean(axis=0)) < 1e-4), msg
 
 
