@@ -142,6 +142,8 @@ def test_the_cup_world_map_at_the_cup_from_the_probes(state):
            for k, m in (("seen", at_probe), ("moved", moved))}
     rms = {k: float(np.sqrt((r**2).mean())) for k, r in rel.items()}
     mean = {k: abs(float(r.mean())) for k, r in rel.items()}
+    print(f"{state}: irradiance RMS {rms['moved']:.2%} moved, {rms['seen']:.2%} as seen; "
+          f"|mean| {mean['moved']:.2%} moved, {mean['seen']:.2%} as seen")
     assert rms["moved"] < 0.05 < rms["seen"], rms  # the object's rel. RMS target, 5 %
     assert mean["moved"] < 0.02 and mean["seen"] > mean["moved"], mean  # mean target, 2 %
 

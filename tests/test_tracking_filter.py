@@ -67,6 +67,7 @@ def test_static_jitter_is_reduced():
     msg = (f"jitter reduction: translation {gain_t:.2f}x ({rms(raw[:, :3]) * 1e3:.3f} → "
            f"{rms(out[:, :3]) * 1e3:.3f} mm), rotation {gain_r:.2f}x, expected {expected:.2f}x "
            f"from the cutoffs, {at_rest:.2f}x at min_cutoff")
+    print(msg)
     assert expected <= at_rest, msg
     # An RMS over 270 frames whose output is correlated over ~2/alpha ~ 7 frames: ~110
     # independent samples over 3 axes, so ~7 % standard error; 3 of them is 20 %.
