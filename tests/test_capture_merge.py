@@ -122,7 +122,7 @@ def test_static_views_keep_every_frame(probe_brackets, probe_response):
             active, dis = consistent_frames(b.frames, b.times, table)
             assert active.all(), b.files
             worst = max(worst, dis.max())
-    assert worst < 0.05  # measured 3.3 %; the rejection threshold is 10 %
+    assert worst < 0.05  # static frames stay within half the 10 % rejection threshold
 
 
 def test_a_frame_that_moved_is_left_out_and_counted(probe_brackets, probe_response):

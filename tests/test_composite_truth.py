@@ -59,13 +59,17 @@ def test_a_perfect_composite_has_no_error_but_rounding():
                                     table[frame8, [0, 1, 2]] / EXPOSURE * ratio))
     row = frame_errors(tf, ours8, frame8, EXPOSURE, table)
     assert row["object_px"] == int((tf.cover > 0).sum()) and row["shadow_px"] == 20 * 12
-    # 8-bit rounding through gamma 2.2 at these levels (~100-150): a level's step is
-    # 2.2/z ~ 1.5-2 % of the signal, rounding error at most half a step, ~0.5 % RMS
+    # 8-bit rounding through gamma 2.2: a level's step is 2.2/z of the signal. The object
+    # (z ~ 186) is rounded once: at most half a step, 0.6 %.
     assert abs(row["object_mean_rel"]) < 0.01 and row["object_rel_rms"] < 0.01
-    assert abs(row["shadow_mean_rel"]) < 0.01 and row["shadow_rel_rms"] < 0.01
+    # The shadow is rounded twice: the frame's half step (z ~ 151: 0.73 %) carried through
+    # the ratio, then its own (z ~ 117: 0.94 %): at most 1.7 %.
+    assert abs(row["shadow_mean_rel"]) < 0.017 and row["shadow_rel_rms"] < 0.017
     # the bare frame misses the shadow: 1/0.6 - 1 = 67 % too bright there
     assert row["shadow_bare_rel_rms"] == pytest.approx(1 / 0.6 - 1, rel=0.03)
-    assert row["psnr_db"] > 45  # rounding only: RMS <= 0.29 level -> >= 58.8 dB
+    # Rounding only: every level within half a step of its own and, in the shadow, the
+    # frame's half step carried through (0.6^(1/2.2) < 1 of it): under 1 level, >= 48.1 dB.
+    assert row["psnr_db"] > 20 * np.log10(255 / 1.0)
 
 
 def test_a_scaled_object_is_measured_as_that_scale():

@@ -139,7 +139,8 @@ def check_truth_frames(recording, truth):
     assert len(comps) >= 8
     assert {c["state"] for c in comps} == {0, 1}
     for c in comps:
-        assert c["noise"]["object_rel"] <= 0.01, c
+        assert c["noise"]["object_rel"] <= 0.01, c  # the truth's rule: <= 1 % per pixel
+        # half the shadow's 4 % target: in quadrature it adds at most 0.5 % to a 4 % error
         assert c["noise"]["shadow_rel"] <= 0.02, c
     table = true_response_table(recording)
     tframes = load_truth_frames(recording, truth, (truth["ar_camera"]["width"],
