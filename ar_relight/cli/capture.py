@@ -1,0 +1,255 @@
+"""``ar-relight capture``: bracketed probe frames → HDR environment map (EXR or HDR).
+
+The input is a recording's probe sequence (the rig: its views merged and reprojected), one
+probe view's bracketed photos through a geometry (``capture.GEOMETRIES``), or the rig's views
+as loose photos with a list of each photo's rig angles. Every setting is checked before a
+frame or photo is decoded."""
+
+import time
+from pathlib import Path
+
+from ar_relight.capture import (
+    GEOMETRIES,
+    MAP_HEIGHT,
+    MAX_HOLE_FRACTION,
+    RESPONSE_METHODS,
+    ProbeCapture,
+    load_sequence,
+    read_response,
+    recover_response,
+)
+from ar_relight.capture.photos import (
+    LIST_TIMES,
+    load_photos,
+    merge_photos,
+    read_photo_exposures,
+)
+from ar_relight.capture.probe import check_capture
+from ar_relight.capture.response import probe_camera_response
+from ar_relight.capture.rig_photos import rig_brackets
+from ar_relight.cli.args import check_outputs, flag_of, number, parse_size
+from ar_relight.core.calibration import read_calibration
+from ar_relight.core.errors import InputError
+from ar_relight.core.recording import MANIFEST, load_recording
+from ar_relight.envmap import check_envmap_path, write_envmap, write_preview
+
+# The rig's name in ``capture.GEOMETRIES``: the geometry of a recording's probe sequence and
+# of photos taken on the rig.
+RIG = "rig"
+# ``--response-method``'s default (one of ``capture.RESPONSE_METHODS``).
+RESPONSE_METHOD = "debevec"
+
+
+def add_parser(sub):
+    cp = sub.add_parser("capture", help="bracketed probe frames → HDR environment map (EXR)")
+    cp.add_argument("probe_sequence", nargs="+", metavar="INPUT",
+                    help="a recording folder, or a probe sequence's folder inside one (the "
+                         "rig); or bracketed photos of one probe view (JPEG/PNG 8-bit, "
+                         "PNG/TIFF 16-bit linear) with --geometry")
+    views = ", ".join(n for n in GEOMETRIES if n != RIG)
+    cp.add_argument("--geometry", help=f"photos: the probe's geometry ({views}; {RIG}: with "
+                                       f"--list giving each photo's YAW PITCH and "
+                                       f"--calibration)")
+    cp.add_argument("--list", help="photos: exposures from a list file, 'NAME VALUE' per line "
+                                   "(OpenCV's list.txt form; default: each photo's EXIF)")
+    cp.add_argument("--list-times", choices=LIST_TIMES,
+                    help="photos: the list's values are seconds or 1/t (OpenCV's own lists); "
+                         "default: what the file says ('# times: seconds')")
+    cp.add_argument("--calibration", help="photos, rig: the probe camera's calibration (.yml)")
+    cp.add_argument("--no-align", action="store_true", help="photos: do not align (tripod)")
+    cp.add_argument("--no-ghosts", action="store_true",
+                    help="photos: keep every exposure at every pixel (no ghost rejection)")
+    _add_geometry_args(cp)
+    cp.add_argument("--sequence", help="probe sequence id (default: the folder's name, or the "
+                                       "recording's first)")
+    cp.add_argument("--out", required=True, help="environment map to write: .exr (float32) or "
+                                                  ".hdr (Radiance RGBE, ~1 %% precision)")
+    cp.add_argument("--size", default=f"{2 * MAP_HEIGHT}x{MAP_HEIGHT}",
+                    help=f"map size WIDTHxHEIGHT, WIDTH = 2 HEIGHT (default "
+                         f"{2 * MAP_HEIGHT}x{MAP_HEIGHT})")
+    cp.add_argument("--response", help="inverse response CSV (default: the one stored next to "
+                                       "the probe calibration, recovered and stored if absent)")
+    cp.add_argument("--recover-response", action="store_true",
+                    help="recover the response from this sequence even if one is stored")
+    others = [n for n in RESPONSE_METHODS if n != RESPONSE_METHOD]
+    cp.add_argument("--response-method", default=RESPONSE_METHOD,
+                    help=f"{RESPONSE_METHOD} (default), {', '.join(others[:-1])} or "
+                         f"{others[-1]}")
+    cp.add_argument("--max-hole", type=number,
+                    help="unseen share of the sphere above which to refuse (default 0.02)")
+    cp.add_argument("--preview", help="also write a tone-mapped sRGB preview (PNG)")
+    return cp
+
+
+def _add_geometry_args(cp):
+    """Every geometry's settings as flags: a setting several geometries share is one flag
+    (each keeps its default; differing help texts are each named with their geometries)."""
+    seen = {}
+    for g in GEOMETRIES.values():
+        for prm in g.params:
+            seen.setdefault(prm.name, {}).setdefault(prm.help_text(), (prm, []))[1].append(
+                g.name)
+    for name, helps in seen.items():
+        prm = next(iter(helps.values()))[0]
+        kind = {float: number, int: int}.get(prm.kind, str)
+        cp.add_argument("--yaw" if name == "yaw_deg" else prm.flag, dest=name, type=kind,
+                        choices=prm.choices or None, metavar=prm.metavar, help="; ".join(
+                            f"{', '.join(owners)}: {text}" for text, (_, owners) in
+                            helps.items()))
+
+
+def run(args):
+    check_envmap_path(args.out)
+    check_outputs(args.out)
+    if args.preview:
+        check_outputs(args.preview, flag="--preview")
+    height = parse_size(args.size)
+    inputs = args.probe_sequence
+    if len(inputs) > 1 or not Path(inputs[0]).is_dir():
+        return _capture_photos(args, height)
+    if args.geometry not in (None, RIG):
+        raise InputError("--geometry", f"{inputs[0]} is a recording folder (the rig); "
+                                       f"--geometry {args.geometry} needs photos")
+    max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
+    rec, seq = _resolve_sequence(inputs[0], args.sequence)
+    calib = read_calibration(rec.probe_calibration)
+    where = f"{rec.root / MANIFEST}: probe sequence {seq.id}"
+    # Settings, the calibration's image size and the memory at this size, before decoding.
+    check_capture(calib, seq, height, max_hole, where)
+    t0 = time.perf_counter()
+    brackets = load_sequence(seq)
+    decode_ms = 1e3 * (time.perf_counter() - t0)
+    if args.response:
+        response = read_response(args.response)
+        source = args.response
+    else:
+        response, source = probe_camera_response(rec, brackets, args.recover_response,
+                                                 args.response_method)
+    cap = ProbeCapture(calib, response, height, max_hole_fraction=max_hole)
+    result = cap.capture(brackets, where)
+    write_envmap(args.out, result.env)
+    st, tm = result.stats, result.timings_ms
+    print(f"{seq.id}: {st['views']} views, {st['frames']} frames → {2 * height}x{height} map "
+          f"{args.out}")
+    print(f"  response: {source}")
+    print(f"  decode {decode_ms:.0f} ms | operator {tm['operator_ms']:.0f} ms (once per rig) | "
+          f"consistency {tm['consistency_ms']:.0f} ms | merge {tm['merge_ms']:.0f} ms | "
+          f"reprojection+blend {tm['reproject_blend_ms']:.0f} ms")
+    _print_coverage(st)
+    for f in st["rejected_frames"]:
+        print(f"    left out: {f}")
+    print(f"  empty views (black or clipped in every exposure): {len(st['empty_views'])}")
+    for e in st["empty_views"]:
+        print(f"    {e['kind']}: view {e['view']} ({e['file']})")
+    _write_preview(args, result.env)
+    return 0
+
+
+def _print_coverage(st):
+    print(f"  rejected frames (moved): {len(st['rejected_frames'])}; clipped in every exposure "
+          f"(lower bound): {st['lower_bound_sphere_fraction']:.3%} of the sphere, "
+          f"{st['lower_bound_power_fraction']:.1%} of the map's power; unseen and "
+          f"filled: {st['filled_sphere_fraction']:.3%}")
+
+
+def _write_preview(args, env):
+    if args.preview:
+        write_preview(args.preview, env)
+        print(f"  preview: {args.preview}")
+
+
+def _resolve_sequence(path, sequence_id):
+    """INPUT → (recording, sequence). Accepts a recording folder (with --sequence, default
+    its first) or a sequence's frame folder inside a recording."""
+    path = Path(path).resolve()
+    root = next((p for p in (path, *path.parents) if (p / MANIFEST).is_file()), None)
+    if root is None:
+        raise InputError(path, f"not inside a recording (no {MANIFEST} here or above)")
+    rec = load_recording(root)
+    if sequence_id is None and path != root:
+        sequence_id = path.name
+    ids = [s.id for s in rec.probe_sequences]
+    if sequence_id is None:
+        return rec, rec.probe_sequences[0]
+    if sequence_id not in ids:
+        raise InputError("--sequence", f"no probe sequence {sequence_id!r} in {root}; it has "
+                                       f"{', '.join(ids)}")
+    return rec, rec.probe_sequences[ids.index(sequence_id)]
+
+
+def _capture_photos(args, height):
+    """``capture PHOTOS... --geometry NAME``: one view's bracketed photos → exposures (EXIF
+    or a list), aligned, merged with ghosts left out → the geometry's map. Every setting is
+    checked before a photo is decoded."""
+    known = ", ".join(GEOMETRIES)
+    if args.geometry is None:
+        raise InputError("--geometry", f"photos need the probe's geometry: one of {known}")
+    if args.geometry not in GEOMETRIES:
+        raise InputError("--geometry", f"unknown geometry {args.geometry!r}; known: {known}")
+    geom = GEOMETRIES[args.geometry]
+    if geom.name == RIG:
+        return _capture_rig_photos(args, height)
+    own = {p.name for p in geom.params}
+    others = {p.name for g in GEOMETRIES.values() for p in g.params} - own
+    for name in sorted(others):
+        if getattr(args, name, None) is not None:
+            raise InputError(flag_of(args.parser, name), f"not a setting of geometry "
+                                                         f"{geom.name} (its settings: "
+                                                         f"{', '.join(sorted(own)) or 'none'})")
+    settings = geom.settings({n: getattr(args, n, None) for n in own})
+    t0 = time.perf_counter()
+    exposures = read_photo_exposures(args.probe_sequence, args.list, args.list_times)
+    bracket = load_photos(args.probe_sequence, exposures, align=not args.no_align)
+    t1 = time.perf_counter()
+    response = read_response(args.response) if args.response and bracket.bits == 8 else None
+    merged = merge_photos(bracket, response, ghosts=not args.no_ghosts,
+                          response_method=args.response_method)
+    t2 = time.perf_counter()
+    result = geom.to_envmap(merged.radiance, merged.lower, height, where=bracket.files[0],
+                            **settings)
+    t3 = time.perf_counter()
+    write_envmap(args.out, result.env)
+    print(f"{len(bracket.files)} photos ({bracket.bits}-bit), geometry {geom.name} → "
+          f"{2 * height}x{height} map {args.out}")
+    for e in exposures:
+        print(f"    {Path(e.path).name}: {e.time_s:.6g} s" + (
+            f" f/{e.f_number:g}" if e.f_number else "") + (f" ISO {e.iso:g}" if e.iso else "")
+            + f" → relative {e.relative:.6g} s")
+    if args.response and bracket.bits == 8:
+        print(f"  response: {args.response}")
+    for line in [*exposures.notes, *bracket.notes, *merged.notes, *result.notes]:
+        print(f"  {line}")
+    print(f"  decode+align {1e3 * (t1 - t0):.0f} ms | merge {1e3 * (t2 - t1):.0f} ms | "
+          f"geometry {1e3 * (t3 - t2):.0f} ms")
+    _write_preview(args, result.env)
+    return 0
+
+
+def _capture_rig_photos(args, height):
+    """``capture PHOTOS... --geometry rig --list LIST --calibration PROBE.yml``: the rig's views
+    from loose photos (a list with each photo's rig angles), merged and reprojected exactly as
+    a recording's probe sequence is."""
+    if args.calibration is None:
+        raise InputError("--calibration", "the rig needs the probe camera's calibration (.yml, "
+                                          "ar-relight calibrate)")
+    if args.list is None:
+        raise InputError("--list", "the rig needs each photo's view: a list of NAME VALUE "
+                                   "YAW_DEG PITCH_DEG")
+    calib = read_calibration(args.calibration)
+    max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
+    response = read_response(args.response) if args.response else None
+    exposures = read_photo_exposures(args.probe_sequence, args.list, args.list_times)
+    brackets = rig_brackets(exposures)
+    if response is None:
+        response = recover_response(brackets, args.response_method)
+    result = ProbeCapture(calib, response, height, max_hole_fraction=max_hole).capture(
+        brackets, f"{args.list}")
+    write_envmap(args.out, result.env)
+    st = result.stats
+    print(f"{len(brackets)} views, {st['frames']} photos (rig) → {2 * height}x{height} map "
+          f"{args.out}")
+    source = args.response or f"recovered from the photos ({args.response_method})"
+    print(f"  response: {source}")
+    _print_coverage(st)
+    _write_preview(args, result.env)
+    return 0
