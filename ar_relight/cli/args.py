@@ -33,6 +33,9 @@ def number(text):
     return value
 
 
+# ``--method``'s default (``SceneOptions.method``'s too).
+DEFAULT_METHOD = "paper"
+
 # Library parameters whose flag has another name (the rest are their own flag, dashed).
 _FLAG_OF = {"placement": "at", "hold_s": "hold", "keep": "light_coeffs", "k": "light_coeffs",
             "order": "light_coeffs", "height": "size", "max_hole_fraction": "max_hole",
@@ -86,8 +89,9 @@ def add_method_args(parser, live=False):
     # The methods that run live: relight.methods.live_methods() where it exists.
     names = [n for n, m in METHODS.items() if not m.not_live] if live else list(METHODS)
     shown = [METHODS[n] for n in names]
-    parser.add_argument("--method", default="paper", choices=tuple(METHODS), help="; ".join(
-        f"{m.name}: {m.summary}" for m in shown) + " (default paper)")
+    parser.add_argument("--method", default=DEFAULT_METHOD, choices=tuple(METHODS),
+                        help="; ".join(f"{m.name}: {m.summary}" for m in shown)
+                        + f" (default {DEFAULT_METHOD})")
     parser.add_argument("--light-coeffs", type=int, metavar="K", help="lighting "
                         "coefficients: " + "; ".join(f"{m.name}: {m.light_coeffs.meaning}"
                                                      for m in shown if m.light_coeffs))

@@ -20,7 +20,7 @@ def add_parser(sub):
                          "manual exposure")
     cr.add_argument("--out", required=True, help="response CSV to write (z,r,g,b)")
     cr.add_argument("--mains", type=int, choices=(50, 60),
-                    help="mains frequency of the room's lamps, Hz (default 50)")
+                    help=f"mains frequency of the room's lamps, Hz (default {MAINS.default})")
     return cr
 
 

@@ -76,7 +76,8 @@ def add_parser(sub):
                     help=f"{RESPONSE_METHOD} (default), {', '.join(others[:-1])} or "
                          f"{others[-1]}")
     cp.add_argument("--max-hole", type=number,
-                    help="unseen share of the sphere above which to refuse (default 0.02)")
+                    help=f"unseen share of the sphere above which to refuse (default "
+                         f"{MAX_HOLE_FRACTION:g})")
     cp.add_argument("--preview", help="also write a tone-mapped sRGB preview (PNG)")
     return cp
 
