@@ -9,11 +9,10 @@ from ar_relight.cli.args import add_method_args, add_param, check_outputs, parse
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.hemisphere import RES, check_resolution
 from ar_relight.envmap import read_envmap
-from ar_relight.lighting.grid import check_grid_memory, check_keep
 from ar_relight.objects import DEMO_OBJECTS
 from ar_relight.relight.methods import method
 from ar_relight.relight.result import check_result_path, write_result
-from ar_relight.relight.settings import method_settings
+from ar_relight.relight.settings import check_fit, method_settings
 
 
 def add_parser(sub):
@@ -41,11 +40,7 @@ def run(args):
     check_outputs(args.out)
     m = method(args.method)
     settings = method_settings(m, vars(args), args.light_coeffs)
-    if settings.get("keep") is not None:
-        check_keep(settings["keep"], res, "light_coeffs")
-    if "grid" in settings:  # a grid that cannot fit is refused now, not after precompute
-        check_grid_memory(settings["grid"], res, settings["env_height"],
-                          settings["subsamples"])
+    check_fit(settings, res, "light_coeffs")  # a grid that cannot fit: now, not after precompute
     env = read_envmap(args.env)
     mesh = load_mesh(args.mesh, albedo=parse_albedo(args.albedo), res=res)
     transfer = None

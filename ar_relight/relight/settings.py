@@ -4,10 +4,12 @@ Every method declares its settings (:mod:`.methods`); a command offers one flag 
 name across the methods it shows (a setting several methods share is one flag), plus one
 count of lighting coefficients, ``--light-coeffs``, which sets whichever setting the method
 counts its light with (``LightCoeffs.param``). A value given for a setting that the chosen
-method does not have is refused, naming the ones it has, rather than silently ignored.
+method does not have is refused, naming the ones it has, rather than silently ignored. The
+settings are checked against the transfer's resolution before any transfer is computed.
 """
 
 from ar_relight.core.errors import InputError
+from ar_relight.lighting.grid import check_grid_memory, check_keep
 from ar_relight.relight.methods import METHODS
 
 
@@ -47,6 +49,18 @@ def method_settings(m, given, light_coeffs=None):
             raise InputError(flags[name].flag, f"not a setting of method {m.name} (its "
                                                f"settings: {', '.join(valid) or 'none'})")
     return m.settings(light_coeffs, **values)
+
+
+def check_fit(settings, res, what="keep"):
+    """A method's settings (:func:`method_settings`'s) against the transfer resolution
+    ``res``, before any transfer is computed: the lighting coefficients kept per grid normal
+    (at most res * res; a ParameterError names ``what``) and whether the grid fits in memory.
+    Settings without a grid (the peers', exact's) pass."""
+    if settings.get("keep") is not None:
+        check_keep(settings["keep"], res, what)
+    if "grid" in settings:
+        check_grid_memory(settings["grid"], res, settings["env_height"],
+                          settings["subsamples"])
 
 
 def check_transfer_coeffs(m, transfer_coeffs):
