@@ -265,7 +265,8 @@ def test_capture_reports_a_view_black_in_every_exposure(rec_copy):
 
 
 def test_capture_recovers_a_response_with_a_light_clipped_in_every_exposure(rec_copy):
-    """A bare bulb metered for the room: it used to make the response solve singular."""
+    """A bare bulb metered for the room: its samples have fewer than two usable exposures,
+    carry no equation and are kept out of the solve, which they would make singular."""
     m, write, cal = rec_copy
 
     def bulb(img):

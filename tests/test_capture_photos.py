@@ -168,11 +168,11 @@ def test_16bit_black_stays_black(tmp_path):
     ratio = m.radiance[:, 32:] / rad[:, 32:]
     print(f"black: max {black.max():.3g}, {black.sum() / (rad[:, 32:] @ LUM).sum():.2e} of the "
           f"lit power; lit: median |error| {np.median(np.abs(ratio - 1)):.3%}")
-    # Measured over 3 seeds: max 5e-4 (before: 1.7-2.2, against a median radiance of 10; the
-    # black held 0.2-0.3 % of the lit power). A black pixel with no weight takes its 1 s
+    # Measured over 3 seeds: max 5e-4 against a median radiance of 10 (a black pixel must not
+    # borrow a lit neighbour's power). A black pixel with no weight takes its 1 s
     # photo's level: at most ~5 read sigmas, 1e-3 / 1 s.
     assert black.max() < 1e-3
-    # Lit pixels as in the 16-bit test above (measured 0.72-0.77 %, unchanged).
+    # Lit pixels as in the 16-bit test above (measured 0.72-0.77 %).
     assert np.median(np.abs(ratio - 1)) < 0.015
 
 

@@ -66,7 +66,7 @@ def test_a_grid_that_cannot_fit_is_refused_before_anything_is_built(monkeypatch)
     with pytest.raises(ParameterError) as e:
         LightingGrid(grid=10000)
     elapsed = time.perf_counter() - t0
-    assert elapsed < 0.1, elapsed  # arithmetic on the settings only (was 47 s, then OOM)
+    assert elapsed < 0.1, elapsed  # refused from the settings' arithmetic alone
     text = str(e.value)
     assert e.value.what == "grid" and text.startswith("grid: 10000 would need about")
     assert "GiB of memory" in text and "GiB available" in text
@@ -211,7 +211,8 @@ def test_a_map_with_nan_or_inf_is_refused_with_the_count(relighters, method):
 
 
 def test_ordinary_maps_are_not_scaled():
-    """Up to 2.6e31 (every real map) the scale is 1: results bit for bit as before."""
+    """Up to 2.6e31 (every real map) the scale is 1, so ordinary maps are shaded bit
+    for bit as without the headroom scaling."""
     assert headroom_scale(np.full((4, 8, 3), 2e31, np.float32)) == 1.0
     env = np.full((4, 8, 3), 3e38, np.float32)
     scaled, s = scaled_map(env)

@@ -460,8 +460,9 @@ def _relit(relighter, env):
 
 def test_the_relighter_on_gl_gives_the_cpu_radiance(gl_ok, mesh_transfer):
     """GridRelighter(shading="gl") end to end, sources split off and shaded on the CPU
-    as before: the full version equals the CPU one within the dot products' float32
-    rounding (a few hundred terms per vertex, relative ~1e-5 at most, measured ~3e-6 above);
+    in both paths (they are few and per vertex): the full version equals the CPU one
+    within the dot products' float32 rounding (a few hundred terms per vertex, relative ~1e-5
+    at most, measured ~3e-6 above);
     the coarse version runs on the CPU in both, bit for bit. From a worker thread, as the
     pipeline's lighting worker calls it."""
     mesh, tr = mesh_transfer

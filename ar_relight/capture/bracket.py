@@ -95,7 +95,7 @@ def make_bracket(frames, times, files=None, yaw_deg=0.0, pitch_deg=0.0):
 def load_view(view, threads=1):
     """Read a manifest view (``core.recording.ProbeView``) into a :class:`Bracket`, its
     frames decoded on ``threads`` threads (OpenCV releases the GIL while decoding: 2 threads
-    decode a 5-exposure 640x480 view in 7.5 ms instead of 11.8 here)."""
+    decode a 5-exposure 640x480 view in 7.5 ms, one thread in 11.8 ms, on 2 cores)."""
     if threads > 1:
         with ThreadPoolExecutor(max_workers=threads) as pool:
             frames = list(pool.map(read_image8, [f.file for f in view.frames]))

@@ -11,7 +11,7 @@ from pathlib import Path
 from ar_relight.core.atomic import check_folder, check_target
 from ar_relight.core.board import parse_board_spec
 from ar_relight.core.errors import InputError
-from ar_relight.relight.methods import METHODS
+from ar_relight.relight.methods import METHODS, live_methods
 from ar_relight.relight.settings import shared_flags
 
 
@@ -86,10 +86,10 @@ def add_method_args(parser, live=False):
     registry (a setting several methods share is one flag); ``live``: for replay and live,
     whose help names only the methods that can follow a changing light (any name is taken:
     ``relight.methods.live_method`` refuses the others, saying why)."""
-    # The methods that run live: relight.methods.live_methods() where it exists.
-    names = [n for n, m in METHODS.items() if not m.not_live] if live else list(METHODS)
+    names = live_methods() if live else tuple(METHODS)
     shown = [METHODS[n] for n in names]
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=tuple(METHODS),
+                        metavar="{" + ",".join(names) + "}",
                         help="; ".join(f"{m.name}: {m.summary}" for m in shown)
                         + f" (default {DEFAULT_METHOD})")
     parser.add_argument("--light-coeffs", type=int, metavar="K", help="lighting "

@@ -18,6 +18,7 @@ from ar_relight.capture import (
     read_response,
     recover_response,
 )
+from ar_relight.capture.geometry import Rig
 from ar_relight.capture.photos import (
     LIST_TIMES,
     load_photos,
@@ -35,7 +36,7 @@ from ar_relight.envmap import check_envmap_path, write_envmap, write_preview
 
 # The rig's name in ``capture.GEOMETRIES``: the geometry of a recording's probe sequence and
 # of photos taken on the rig.
-RIG = "rig"
+RIG = Rig.name
 # ``--response-method``'s default (one of ``capture.RESPONSE_METHODS``).
 RESPONSE_METHOD = "debevec"
 

@@ -30,7 +30,7 @@ def add_parser(sub):
 
 def run(args):
     # The renderer's OpenGL, Embree, the video encoder: only when a session is replayed.
-    from ar_relight.bench.replay import evaluate, truth_frames
+    from ar_relight.evaluate import evaluate, summary_lines, truth_frames
     from ar_relight.pipeline import Replay, ReplayOptions, write_outputs
     from ar_relight.sinks import VideoSink
 
@@ -65,35 +65,9 @@ def run(args):
         print(f"  {line}")
     if not args.no_truth and ev is None:
         print("  no truth in this recording: no composite error to report")
+    for line in summary_lines(ev):
+        print(line)
     if ev:
-        for line in _truth_lines(ev):
-            print(f"  {line}")
         write_json(out / "truth_errors.json", ev)
     print_written(out / n for n in REPLAY_OUTPUTS)
     return 0
-
-
-def _truth_lines(ev):
-    """The evaluation against the truth (``bench.replay.evaluate``'s dict), one line each."""
-    def f(key, spec, scale=1.0):  # a value the evaluation could not give is "–"
-        v = ev.get(key)
-        return "–" if v is None else format(v * scale, spec)
-
-    lines = []
-    if "rotation_median_deg" in ev:
-        lines.append(f"pose vs truth ({ev['pose_frames']} frames): rotation median "
-                     f"{f('rotation_median_deg', '.3f')} deg, translation median "
-                     f"{f('translation_median_m', '.2f', 1e3)} mm")
-    if ev.get("light_not_seen"):
-        lines.append(f"truth frames {', '.join(map(str, ev['light_not_seen']))} left out: "
-                     f"taken before the probe had seen their light")
-    if ev.get("composites"):
-        noise = ev.get("truth_noise", {}).get("object_rel")
-        lines.append(f"composite vs truth ({len(ev['composites'])} frames, median): object "
-                     f"mean {f('object_mean_rel_median', '+.1%')}, "
-                     f"{f('object_rel_rms_median', '.1%')} rel. RMS; shadow "
-                     f"{f('shadow_rel_rms_median', '.1%')} rel. RMS (bare frame "
-                     f"{f('shadow_bare_rel_rms_median', '.1%')}); PSNR "
-                     f"{f('psnr_db_median', '.1f')} dB; truth noise "
-                     f"{'–' if noise is None else format(noise, '.1%')}")
-    return lines

@@ -1,5 +1,5 @@
 """The format of a recording's truth frames (``truth/truth.json`` "composites"): written by
-the stand-in world (``world.truth``), read by the benchmarks (``bench.truth``).
+the stand-in world (``world.truth``), read by the evaluation (``evaluate.frames``).
 
 Convention
 ----------

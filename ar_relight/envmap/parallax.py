@@ -25,8 +25,7 @@ recorded world (a 5 x 4.4 x 2.8 m room, lamps 1.9-2.3 m from the table, the prob
 the cup), the proxy at 2 m leaves the irradiance over 300 upper normals 1.9-2.3 % RMS from
 the map rendered at the cup (mean 0.4-0.6 %), against 6.6-7.4 % (2.0-4.9 %) as seen. The
 distance matters less than the move: a sphere of 1.5, 3 or 5 m leaves 4.7, 2.0 or 4.0 % in
-the worse light state, one of 1 m 11.5 % (``tests/test_envmap_parallax.py``,
-``bench composite``).
+the worse light state, one of 1 m 11.5 % (``bench composite``, BENCHMARKS.md).
 """
 
 import logging

@@ -1,7 +1,6 @@
 """The relight stage: per-vertex radiance from precomputed transfer and the lighting, by the
 paper's grid method, exactly per vertex, or by the classic peers (SH PRT, Ng 2003), each a
-:class:`Relighter` (the contract, ``relight.base``); the independent ground truth; the result
-file.
+:class:`Relighter` (the contract, ``relight.base``); the result file.
 
 The names below are imported on first use (PEP 562), so that reading the methods'
 declarations (``relight.methods``, which the CLI needs to build its flags) does not load

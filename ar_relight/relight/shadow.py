@@ -17,8 +17,8 @@ the object's vertices shade the same sources (``GridRelighter.shade``), so the o
 shadow see one lamp at one place, and it is exact for the split (map = rest + sources, pixel
 by pixel). Putting a source back into the resampled pixel it falls in would instead spread it
 over that pixel (2.8 degrees at 64 rows) and equal the raw map's resampling only when the
-input's height is a multiple of ``env_height``. A raw map is prepared without sources, as
-before: the numbers of the raw-map path are unchanged.
+input's height is a multiple of ``env_height``. A raw map is prepared without sources: its
+shadow ratio is the plain integral of the map.
 """
 
 import numpy as np

@@ -29,8 +29,8 @@ from ar_relight.core.validate import check_array, check_number
 # Defaults, for a hand-held camera at 30 fps about 0.5 m from the board.
 # At rest the cutoff is MIN_CUTOFF_HZ: a first-order filter at 1 Hz sampled at 30 fps
 # (alpha = 0.17) leaves sqrt(alpha / (2 - alpha)) = 31 % of white jitter, 3.2x less; noise
-# alone raises the speed estimate a little, and the measured reduction of 0.5 mm / 0.05 degree
-# jitter is 2.7x (tests/test_tracking_filter.py).
+# alone raises the speed estimate a little, so the measured reduction is somewhat less
+# (BENCHMARKS.md, with the test's expectation from the reported cutoffs).
 # At speed v the cutoff is MIN_CUTOFF_HZ + BETA_S_PER_M * v and the steady lag of a ramp is
 # 1 / (2 pi cutoff): under one frame (33 ms) at 0.3 m/s needs beta > 12.7 s/m. The speed
 # estimate itself lags (D_CUTOFF_HZ), so a ramp from rest lags more at first. Lag shows as
