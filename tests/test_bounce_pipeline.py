@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 import ar_relight.pipeline.replay as replay_module
+import ar_relight.pipeline.session as session_module
 from ar_relight.cli import build_parser
 from ar_relight.core.errors import ParameterError
-from ar_relight.pipeline.common import SceneOptions, VirtualObject
 from ar_relight.pipeline.lighting import LightingWorker
+from ar_relight.pipeline.options import SceneOptions
+from ar_relight.pipeline.virtual_object import VirtualObject
 from ar_relight.relight.bounce import parse_table_albedo
 
 from conftest import RECORDING
@@ -36,8 +38,8 @@ def _replay(monkeypatch, bounces, table_albedo=None):
         return made["worker"]
 
     with monkeypatch.context() as m:
-        m.setattr(replay_module, "VirtualObject", obj)
-        m.setattr(replay_module, "LightingWorker", worker)
+        m.setattr(session_module, "VirtualObject", obj)
+        m.setattr(session_module, "LightingWorker", worker)
         rp = replay_module.Replay(str(RECORDING), MESH, replay_module.ReplayOptions(
             max_frames=FRAMES, bounces=bounces, table_albedo=table_albedo,
             keep_frames=(FRAMES - 1,)))

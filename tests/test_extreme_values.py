@@ -30,8 +30,8 @@ from ar_relight.lighting.grid import (
     lighting_bytes,
 )
 from ar_relight.lighting.power import F32_MAX, headroom_scale, scaled_map
-from ar_relight.pipeline.common import SceneOptions, check_placement
 from ar_relight.pipeline.live import LiveOptions
+from ar_relight.pipeline.options import SceneOptions, check_placement
 from ar_relight.pipeline.replay import ReplayOptions
 from ar_relight.sinks.metrics import write_frames_csv
 from ar_relight.sinks.web import WebViewer, check_host

@@ -26,7 +26,7 @@ from conftest import RECORDING, ROOT
 # Versions per change of light of the paper's method (coarse, full): change k (from 1) is
 # versions (k - 1) N + 1 .. k N + T, its full one k N + T, where T = 2 versions of the first
 # light bounced again with the table's albedo found in the frames (the first tracked frame,
-# then four; relight.bounce, pipeline.common.TableAlbedoEstimate), both within the first
+# then four; relight.bounce, pipeline.table_albedo.TableAlbedoEstimate), both within the first
 # second, long before the light changes.
 N = len(GridRelighter.fidelities)
 T = 2

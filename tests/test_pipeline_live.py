@@ -488,12 +488,13 @@ def _cut_exr(folder):
 @pytest.mark.parametrize("how", ["probe", "fallback"])
 def test_a_broken_probe_map_is_refused_before_the_object_is_set_up(monkeypatch, tmp_path, how):
     from ar_relight.pipeline import live as live_module
+    from ar_relight.pipeline import session as session_module
 
     def never(*args, **kwargs):
         raise AssertionError("the object was set up before the probe map was read")
 
-    monkeypatch.setattr(live_module, "VirtualObject", never)
-    monkeypatch.setattr(live_module, "open_probe_device",
+    monkeypatch.setattr(session_module, "VirtualObject", never)
+    monkeypatch.setattr(session_module, "open_probe_device",
                         lambda index, open_device=None: (None, f"probe camera {index} cannot "
                                                                f"be opened"))
     cut = _cut_exr(tmp_path)

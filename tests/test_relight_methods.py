@@ -6,7 +6,7 @@ from ar_relight.cli import build_parser
 from ar_relight.core.errors import ParameterError
 from ar_relight.lighting.grid import GRID
 from ar_relight.lighting.sources import SOURCES
-from ar_relight.pipeline.common import SceneOptions
+from ar_relight.pipeline.options import SceneOptions
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.relight.methods import METHODS, make_relighter, method
 

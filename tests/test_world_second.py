@@ -128,7 +128,7 @@ def test_default_config_keeps_the_recorded_path():
 
 
 def test_second_config_differs_from_the_default():
-    from ar_relight.pipeline.common import check_placement
+    from ar_relight.pipeline.options import check_placement
 
     d, s = WORLDS["default"](), WORLDS["second"]()
     assert s == WorldConfig.second() and s.name != d.name

@@ -56,9 +56,9 @@ from ar_relight.capture.response import calibrated_response
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.errors import ArRelightError, ParameterError
 from ar_relight.core.params import Param
-from ar_relight.pipeline.common import lower_priority
 from ar_relight.pipeline.rig import ManualRig, SerialRig, default_rig_views
 from ar_relight.pipeline.sources import POLL_S, _Thread
+from ar_relight.pipeline.threads import PROBE_NICE, lower_priority
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +72,6 @@ PROBE_REFRESH_S = Param("probe_refresh", 5.0, "seconds between brackets while th
                                               "camera's picture does not change (0: bracket "
                                               "continuously)", kind=float, lo=0.0,
                          metavar="S")
-# The probe thread yields to the video loop (nice 5) and to the lighting worker (nice 0).
-PROBE_NICE = 10
 # Between brackets one frame is read this often and compared with the bracket's frame at
 # that exposure (see DeviceProbe._changed).
 WATCH_S = 0.1

@@ -9,7 +9,9 @@ state between frames, so frames keep coming while lighting is rebuilt and no fra
 two lightings. Sequences already complete when the session starts are captured before its
 first frame (there is no light to show the object in before them).
 
-The object is placed as :mod:`ar_relight.pipeline.common` says.
+The scene (cameras, object, probe capture) is set up by
+:class:`~ar_relight.pipeline.session.Session`; the object is placed as
+:mod:`ar_relight.pipeline.virtual_object` says.
 """
 
 import logging
@@ -21,34 +23,18 @@ from pathlib import Path
 
 import cv2
 
-from ar_relight.capture import ProbeCapture
-from ar_relight.capture.response import ar_camera_response, probe_camera_response
-from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import Recording, load_recording
 from ar_relight.core.validate import check_int
-from ar_relight.pipeline.common import (
-    VIDEO_NICE,
-    FrameCompositor,
-    SceneOptions,
-    VirtualObject,
-    check_placement,
-    check_video_size,
-    lower_priority,
-    one_blas_thread,
-    pose_fields,
-    video_size,
-)
-from ar_relight.pipeline.lighting import LightingWorker
-from ar_relight.render.composite import Compositor
-from ar_relight.render.radiometry import CameraRadiometry
-from ar_relight.tracking.tracker import Tracker
+from ar_relight.pipeline.frame import FRAME_STAGES, pose_fields
+from ar_relight.pipeline.options import SceneOptions
+from ar_relight.pipeline.session import CameraSource, ProbeSource, Session
+from ar_relight.pipeline.threads import VIDEO_NICE, lower_priority, one_blas_thread
 
 log = logging.getLogger(__name__)
 
 # The per-frame stages timed in frames.csv, in loop order.
-STAGES = ("decode", "detect", "pose", "upload", "render", "read", "distort", "composite",
-          "encode")
+STAGES = ("decode", *FRAME_STAGES, "encode")
 
 
 @dataclass
@@ -75,46 +61,25 @@ class ReplayResult:
 
 
 class Replay:
-    """Everything a replay sets up once: cameras, object, transfer, renderer, tracker."""
+    """A recording's session set up once (:class:`~ar_relight.pipeline.session.Session`: the
+    cameras, the object and its transfer, the probe capture) and played by :meth:`run`."""
 
     def __init__(self, recording, mesh, options=None):
         self.options = o = options or ReplayOptions()
         # A path (str or Path; a Path has a .root too) or a loaded Recording.
         self.rec = rec = recording if isinstance(recording, Recording) else \
             load_recording(recording)
-        check_placement(o.placement, rec.board)  # before any set-up
         if o.max_frames is not None and o.max_frames > len(rec.ar_frames):
             log.info("max_frames %d: the recording has %d frames, all played", o.max_frames,
                      len(rec.ar_frames))
         t0 = time.perf_counter()
-        self.calibration = read_calibration(rec.ar_calibration)
-        self.size, self.fps = video_size(rec.ar_video)
-        check_video_size(self.calibration, *self.size, rec.ar_calibration)
-        response, source = ar_camera_response(rec)
-        log.info("AR camera response: %s", source)
-        self.compositor = Compositor(CameraRadiometry(response.table))
-        self.object = VirtualObject(
-            mesh, rec.board, o.method, o.method_settings, o.shadow, o.placement,
-            bounces=o.bounces, table_albedo=o.table_albedo,
-            probe_at=o.probe_at if o.probe_at is not None else rec.probe_position_m,
-            room_radius=o.room_radius)
+        self.session = s = Session(o, CameraSource(rec), ProbeSource(rec), mesh)
+        self.calibration, self.size, self.fps = s.calibration, s.size, s.fps
+        self.compositor, self.object, self.probe = s.compositor, s.object, s.probe_capture
         self.mesh, self.vertices = self.object.mesh, self.object.vertices
         self.relighter, self.plane = self.object.relighter, self.object.plane
         self.shadow = self.object.shadow
-        probe_cal = read_calibration(rec.probe_calibration)
-        self.probe = ProbeCapture(probe_cal, probe_camera_response(rec)[0],
-                                  o.env_height)
         self.setup_s = time.perf_counter() - t0
-
-    def frame_compositor(self):
-        """A :class:`FrameCompositor` with a new renderer and tracker (call on the thread
-        that renders)."""
-        o = self.options
-        return FrameCompositor(self.object,
-                               self.object.renderer(self.size, self.calibration, o.samples),
-                               Tracker(self.rec.board, self.calibration, hold_s=o.hold_s,
-                                       filter=o.filter),
-                               self.compositor)
 
     def run(self, video_sink=None, on_frame=None):
         """Replay the session; ``video_sink`` (a :class:`ar_relight.sinks.VideoSink`, entered)
@@ -125,9 +90,7 @@ class Replay:
         on a machine with few cores a lighting rebuild is not starved by frames: the video
         only has to keep up, the lighting has to be fast. Ctrl-C stops it at the next frame.
         """
-        worker = LightingWorker(self.probe, self.relighter, self.shadow,
-                                interreflection=self.object.interreflection,
-                                parallax=self.object.parallax)
+        worker = self.session.lighting_worker()
         stop, box = threading.Event(), {}
 
         def loop():
@@ -162,7 +125,7 @@ class Replay:
         views = sorted(((max(f.timestamp_s for f in v.frames), i, s)
                         for s in pending for i, v in enumerate(s.views)),
                        key=lambda e: (e[0], e[1]))
-        fc = self.frame_compositor()
+        fc = self.session.frame_compositor()
         cap = cv2.VideoCapture(str(rec.ar_video))
         rows, kept = [], {}
         counts = {"decode_failed": 0, "behind_camera": 0, "no_lighting": 0}

@@ -1,0 +1,157 @@
+"""The virtual object: a mesh placed on the board with its relighter, shadow plane, bounce
+and parallax.
+
+Convention
+----------
+The object's mesh is in its own frame, metres, Z up, z = 0 its resting plane; it is placed
+with its origin at ``placement`` on the board (world frame, default the board's centre;
+checked by :func:`~ar_relight.pipeline.options.check_placement`), translated only, so its
+normals (and transfer) hold in the world frame unchanged.
+"""
+
+import logging
+import math
+
+import numpy as np
+
+from ar_relight.core.errors import ParameterError
+from ar_relight.core.frame import CHARTS
+from ar_relight.core.hemisphere import RES
+from ar_relight.envmap.parallax import ROOM_RADIUS, parallax_for
+from ar_relight.pipeline.options import check_placement
+from ar_relight.prt.bounce import BOUNCE_RAYS, bounce_maps
+from ar_relight.prt.mesh import load_mesh
+from ar_relight.prt.plane import plane_grid, rests_on_table, support_plane
+from ar_relight.prt.precompute import precompute
+from ar_relight.relight.bounce import BOUNCES, Interreflection, check_table_albedo
+from ar_relight.relight.methods import budget_prt, live_method, make_relighter
+from ar_relight.relight.shadow import ShadowRatio
+
+log = logging.getLogger(__name__)
+
+# A mesh more than this many board diagonals across is almost surely not in metres.
+MAX_MESH_BOARD_RATIO = 10.0
+
+
+def place_mesh(mesh, board, placement=None):
+    """The mesh's vertices in the world frame (V, 3) float32, origin at ``placement``
+    (checked by :func:`~ar_relight.pipeline.options.check_placement`)."""
+    bw, bh = board.size_m
+    placement = check_placement(placement, board)
+    xy = (bw / 2, -bh / 2) if placement is None else placement
+    extent = float(np.max(np.ptp(mesh.vertices, axis=0)))
+    diag = math.hypot(bw, bh)
+    if extent > MAX_MESH_BOARD_RATIO * diag:
+        raise ParameterError("mesh", f"{mesh.name} is {extent:.3g} m across, {extent / diag:.0f}x "
+                                   f"the board's {diag:.3g} m diagonal; meshes are read in "
+                                   f"metres")
+    offset = np.array([xy[0], xy[1], 0.0], np.float32)
+    return np.asarray(mesh.vertices, np.float32) + offset
+
+
+class VirtualObject:
+    """A mesh placed on the board with its relighter (and the precompute it needs) and, if it
+    rests on the table, the shadow plane.
+
+    Parameters
+    ----------
+    mesh : str or path, a bundled object's name or a mesh file (metres).
+    board : core.board.BoardSpec, where the object is placed.
+    method : a name of :data:`ar_relight.relight.methods.METHODS`; settings : its settings
+        (checked by :func:`~ar_relight.relight.methods.make_relighter`). The paper's method
+        needs the mesh's Haar transfer (``prt.precompute``, cached on disk); sh and ng2003
+        their cube-map precompute instead (computed here, at every budget they declare:
+        nothing caches it).
+    shadow : bool, build the shadow plane when the object rests on the table; its ratio is
+        the same for every method (the plane's own Haar transfer, ``relight.shadow``).
+    placement : (x, y) metres, world frame, or None: the board's centre.
+    bounces : interreflected light, :data:`ar_relight.relight.bounce.BOUNCES` (0: none, no
+        maps built; else :attr:`interreflection`, applied after any method's shading).
+    table_albedo : the table's albedo for the bounce ((3,) in (0, 1]), or None: estimated
+        from the AR frames (:class:`~ar_relight.pipeline.frame.FrameCompositor`).
+        bounce_rays : rays per vertex of the bounce maps (``prt.bounce.BOUNCE_RAYS``).
+    probe_at : (x, y, z) metres, world frame, where the probe stands, or None (its maps are
+        taken as seen from the object); room_radius : metres (``envmap.parallax``).
+        :attr:`parallax` moves a probe's map to the centre of the object's bounding box, or
+        is None (logged) when there is nothing to move.
+    """
+
+    def __init__(self, mesh, board, method="paper", settings=None, shadow=True,
+                 placement=None, bounces=BOUNCES.default, table_albedo=None,
+                 bounce_rays=BOUNCE_RAYS.default, probe_at=None,
+                 room_radius=ROOM_RADIUS.default):
+        bounces = BOUNCES.check(bounces)
+        self.table_albedo = check_table_albedo(table_albedo)
+        self.mesh = load_mesh(mesh)
+        self.vertices = place_mesh(self.mesh, board, placement)
+        self.centre_m = (self.vertices.min(axis=0) + self.vertices.max(axis=0)) / 2.0
+        self.parallax = parallax_for(probe_at, self.centre_m, room_radius,
+                                     what=f"the object's centre {np.round(self.centre_m, 3)}")
+        self.method = live_method(method)
+        transfer = precompute(self.mesh).transfer if self.method.needs_transfer else None
+        self.relighter = make_relighter(method, self.mesh, transfer,
+                                        budget_prt(method, self.mesh), **(settings or {}))
+        res, charts = (transfer.res, transfer.charts) if transfer is not None else \
+            (RES.default, CHARTS)
+        self.plane = None
+        resting = rests_on_table(self.vertices)
+        if not shadow:
+            log.info("shadow pass skipped: turned off")
+        elif not resting:
+            log.info("shadow pass skipped: the object does not rest on the table (lowest "
+                     "point %.3f m above it): no support plane", float(self.vertices[:, 2].min()))
+        else:
+            self.plane = support_plane(self.vertices, self.mesh.faces, res=res, charts=charts)
+        self.shadow = ShadowRatio(self.plane) if self.plane is not None else None
+        self.interreflection = None
+        if bounces:
+            # The table bounces light onto a resting object with or without a drawn shadow.
+            grid = self.plane.vertices if self.plane is not None else (
+                plane_grid(self.vertices)[0] if resting else None)
+            maps = bounce_maps(self.vertices, self.mesh.faces, self.mesh.normals, grid,
+                               bounce_rays, name=self.mesh.name)
+            self.interreflection = Interreflection(maps, self.mesh.albedo, bounces, grid,
+                                                   self.table_albedo)
+
+    @property
+    def bounces(self):
+        return 0 if self.interreflection is None else self.interreflection.bounces
+
+    def light(self, env_or_prepared, table_albedo=None, bounces=None):
+        """(radiance (V, 3) float32, shadow ratio (M,) float32 or None) of the object under
+        a map (H, 2H, 3) or the relighter's prepared map, at the method's last fidelity, with
+        the bounce (``table_albedo`` overriding the object's; see
+        :func:`ar_relight.relight.bounce.check_table_albedo`; ``bounces`` overriding the
+        object's, up to it: 0 gives the direct light alone). The map is used as given: a
+        probe's is moved to the object first by the caller (:attr:`parallax`). Not for a
+        thread that shares the object with a running lighting worker."""
+        r = self.relighter
+        prepared = env_or_prepared
+        if isinstance(env_or_prepared, np.ndarray):
+            prepared = r.prepare(env_or_prepared)
+        direct = r.shade(r.lighting(prepared, fidelity=r.fidelities[-1]))
+        ratio = self.shadow.ratio(prepared) if self.shadow is not None else None
+        ir = self.interreflection
+        if ir is None or bounces == 0:
+            # a copy: a relighter may shade into one buffer it reuses at the next call
+            return direct.copy(), ratio
+        saved = ir.bounces
+        ir.bounces = saved if bounces is None else BOUNCES.check(bounces)
+        try:
+            return ir.apply(direct, prepared, ratio, table_albedo)
+        finally:
+            ir.bounces = saved
+
+    def renderer(self, size, calibration, samples):
+        """A :class:`ar_relight.render.Renderer` for frames of ``size`` (w, h) with this
+        object and its shadow plane loaded (GL is imported here, not at import time)."""
+        from ar_relight.render.renderer import Renderer
+
+        w, h = size
+        r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples)
+        r.set_mesh(self.vertices, self.mesh.faces,
+                   closed=bool(self.mesh.report.get("watertight", False)))
+        if self.plane is not None:
+            r.set_shadow_plane(self.plane.vertices, self.plane.faces,
+                               np.ones(len(self.plane.vertices), np.float32))
+        return r
