@@ -54,19 +54,20 @@ caller through :meth:`LightingWorker.shown`; and ``skipped``, ``superseded`` or 
 where it says so.
 """
 
-import collections
+import functools
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from ar_relight.capture import load_sequence
-from ar_relight.capture.bracket import load_view
 from ar_relight.core.errors import ArRelightError
 from ar_relight.envmap import LightMonitor
-from ar_relight.relight.bounce import COARSE_BOUNCES
+from ar_relight.pipeline.lighting_events import EventLog, version_list
+from ar_relight.pipeline.lighting_jobs import Job, JobQueue, Superseded
+from ar_relight.pipeline.probe_maps import ProbeMaps
+from ar_relight.pipeline.shading import Shading
 from ar_relight.relight.methods import METHODS
 
 log = logging.getLogger(__name__)
@@ -102,30 +103,6 @@ class LightingState:
     table_irradiance: np.ndarray | None = None
 
 
-# Jobs that say what the light is: a newer one supersedes every older one.
-LIGHT_JOBS = ("sequence", "env")
-# Versions whose first frame :meth:`LightingWorker.shown` still records (older ones are
-# shown long ago or never).
-SHOWN_VERSIONS = 64
-
-
-@dataclass(eq=False)
-class _Job:
-    kind: str  # view, sequence, env, budget, table, close
-    key: str
-    payload: object
-    available: float  # perf_counter time its input became available
-    force: bool = False
-    reason: str | None = None
-    index: int | None = None  # a view's, in its sequence
-    serial: int = 0  # order of submission
-    event: dict | None = field(default=None, repr=False)
-
-
-class _Superseded(Exception):
-    """A newer light job came: the running rebuild stops here."""
-
-
 class LightingWorker:
     """Builds lighting on a thread of its own (see the module docstring).
 
@@ -150,28 +127,24 @@ class LightingWorker:
                  interreflection=None, parallax=None):
         self.capture, self.relighter, self.shadow = probe_capture, relighter, shadow
         self.parallax = parallax  # envmap.Parallax: the probe's maps moved to the object
+        self._maps = ProbeMaps(probe_capture, parallax)  # the capture step
+        self._shading = Shading(relighter, shadow, interreflection)  # the shading steps
         self.keep_going, self.on_publish = keep_going, on_publish
         self.interreflection = interreflection
         self._direct = None  # (direct radiance, direct shadow ratio) of the newest version
         if interreflection is not None:
             interreflection.listeners.append(self.set_table_albedo)
         self.monitor = LightMonitor()
-        self.events = []
         self.status = {"status": "idle", "message": "waiting for the first probe sequence"}
         self.building = False
         self._latest = None
         self._version = 0
-        self._views = {}  # sequence key -> capture.MapAhead, its map summed view by view
+        self._views = self._maps.views  # sequence key -> its map summed view by view
         self._last = None  # (prepared map, lighting) of the newest version, to build again
         self._owed = None  # why the next light job is rebuilt even if unchanged, or None
-        self._shown = {}  # version -> (its event, its entry in the event's versions)
         self._lock = threading.Lock()  # the latest state and the events' shown fields
-        self._cv = threading.Condition()  # the job queue and its counts
-        self._jobs = collections.deque()
-        self._unfinished = 0
-        self._serial = self._newest = 0  # the newest light job's serial
-        self._newest_key = None
-        self._dropped = []  # (job, key of the job that superseded it), to report
+        self._log = EventLog(relighter, self._lock)
+        self._queue = JobQueue()
         self._error = None
         self._thread = threading.Thread(target=self._run, name="lighting", daemon=True)
         self._thread.start()
@@ -208,31 +181,7 @@ class LightingWorker:
 
     def _put(self, kind, key, payload, available, **kw):
         available = time.perf_counter() if available is None else available
-        job = _Job(kind, key, payload, available, **kw)
-        with self._cv:
-            self._serial += 1
-            job.serial = self._serial
-            if kind in LIGHT_JOBS:
-                self._supersede_queued(job)
-                self._newest, self._newest_key = job.serial, job.key
-            self._jobs.append(job)
-            self._unfinished += 1
-            self._cv.notify_all()
-
-    def _supersede_queued(self, job):
-        """Drop the queued light jobs ``job`` makes stale, and the views of their sequences
-        (called with the queue's lock held; reported by the worker's thread)."""
-        stale = [j for j in self._jobs if j.kind in LIGHT_JOBS]
-        keys = {j.key for j in stale} - {job.key}
-        gone = [j for j in self._jobs if j.kind in LIGHT_JOBS
-                or (j.kind == "view" and j.key in keys)]
-        for j in gone:
-            self._jobs.remove(j)
-        self._unfinished -= len(gone)
-        forced = [j for j in stale if j.force]
-        if forced and not job.force:  # what the user asked for is not lost
-            job.force, job.reason = True, job.reason or forced[-1].reason
-        self._dropped += [(j, job.key) for j in gone]
+        self._queue.put(Job(kind, key, payload, available, **kw))
 
     # -- results ----------------------------------------------------------------------------
 
@@ -242,57 +191,40 @@ class LightingWorker:
         with self._lock:
             return self._latest
 
+    @property
+    def events(self):
+        """One dict per light or budget job (see the module docstring)."""
+        return self._log.events
+
     def shown(self, version, frame, t_shown):
         """Version ``version`` was first shown in ``frame`` at ``t_shown`` (perf_counter): its
-        entry's and its event's latencies (first shown, full accuracy) are filled once.
-        Returns its latency (ms from its input's availability), None if already known or
-        the version is not (or no longer) recorded."""
-        with self._lock:
-            found = self._shown.get(version)
-            if found is None:
-                return None
-            ev, entry = found
-            if entry["first_frame"] is not None:
-                return None
-            ms = (t_shown - ev["available_wall"]) * 1e3
-            entry["first_frame"], entry["latency_ms"] = frame, ms
-            if ev["first_frame"] is None:
-                ev["first_frame"], ev["latency_ms"] = frame, ms
-            if entry["fidelity"] == self.relighter.fidelities[-1] and \
-                    ev["full_first_frame"] is None:
-                ev["full_first_frame"], ev["full_latency_ms"] = frame, ms
-            return ms
+        entry's and its event's latencies are filled once (:meth:`EventLog.shown`). Returns
+        its latency (ms from its input's availability), None if already known or the version
+        is not (or no longer) recorded."""
+        return self._log.shown(version, frame, t_shown)
 
     def drain(self):
         """Wait until every submitted job is done (or dropped)."""
-        with self._cv:
-            while self._unfinished:
-                self._cv.wait()
+        self._queue.join()
         if self._error is not None:
             raise self._error
 
     def close(self, timeout=None):
-        with self._cv:
-            self._jobs.append(_Job("close", "", None, 0.0))
-            self._unfinished += 1
-            self._cv.notify_all()
+        self._queue.put(Job("close", "", None, 0.0))
         self._thread.join(timeout)
 
     # -- the thread -------------------------------------------------------------------------
 
     def _run(self):
         while True:
-            with self._cv:
-                while not self._jobs:
-                    self._cv.wait()
-                job = self._jobs.popleft()
-                dropped, self._dropped = self._dropped, []
+            job, dropped = self._queue.take()
             try:
                 self._report_dropped(dropped)
                 if job.kind == "close":
                     return
                 if job.kind == "view":
-                    self._merge_view(job.key, job.payload, job.index)
+                    self.status = {"status": "building", "message": self._maps.merge_view(
+                        job.key, job.payload, job.index)}
                 else:
                     self.building = True
                     self._build(job)
@@ -304,9 +236,7 @@ class LightingWorker:
                     self._failed(job, e)
             finally:
                 self.building = False
-                with self._cv:
-                    self._unfinished -= 1
-                    self._cv.notify_all()
+                self._queue.done()
 
     def _report_dropped(self, dropped):
         for job, by in dropped:
@@ -315,8 +245,7 @@ class LightingWorker:
                 continue
             why = f"by {by}: dropped before it started"
             log.info("%s: superseded %s", job.key, why)
-            self.events.append(_event(job.key, job.available, {}, self.relighter.name,
-                                      superseded=why))
+            self._log.add(job.key, job.available, {}, superseded=why)
 
     def _failed(self, job, e):
         if not isinstance(e, ArRelightError):  # a bug, not bad input: keep its traceback
@@ -328,25 +257,13 @@ class LightingWorker:
         log.warning("probe failed: %s", msg)
         self.status = {"status": "failing", "message": msg}
         if job.event is None:
-            job.event = _event(job.key, job.available, {}, self.relighter.name)
-            self.events.append(job.event)
+            job.event = self._log.add(job.key, job.available, {})
         job.event["failed"] = str(e)
 
-    def _merge_view(self, key, seq, index):
-        bracket = load_view(seq.views[index], threads=2)  # the last one delays the rebuild
-        acc = self._views.get(key)
-        if acc is None:  # the operator needs every view's angles: all are in the manifest
-            acc = self._views[key] = self.capture.ahead(_rig_brackets(seq, bracket),
-                                                        f"probe sequence {seq.id}")
-        if index not in acc.added:  # a view submitted twice is merged once
-            acc.add(index, bracket, self.capture.merge_view(bracket, acc.operator))
-        self.status = {"status": "building",
-                       "message": f"{key}: view {len(acc.added)} of {len(seq.views)} merged"}
-
     def _check(self, job, stage):
-        """Raise :class:`_Superseded` when a light job newer than ``job`` was submitted."""
-        if job.serial < self._newest:
-            raise _Superseded(stage)
+        """Raise :class:`Superseded` when a light job newer than ``job`` was submitted."""
+        if job.serial < self._queue.newest:
+            raise Superseded(stage)
 
     def _build(self, job):
         t, t0 = {}, time.perf_counter()
@@ -358,14 +275,13 @@ class LightingWorker:
             self._retable(job, t, t0)
             return
         try:
-            env = self._input_map(job, t, t0)
+            env = self._maps.input_map(job, t, t0)
             self._check(job, "the light monitor")
             t1 = time.perf_counter()
             change = self.monitor.update(env)
             t["monitor_ms"] = (time.perf_counter() - t1) * 1e3
-            job.event = _event(job.key, job.available, t, self.relighter.name,
-                               relative_change=change.relative_change)
-            self.events.append(job.event)
+            job.event = self._log.add(job.key, job.available, t,
+                                      relative_change=change.relative_change)
             if not change.changed and not job.force and self._owed is None:
                 self._skipped(job, change)
                 return
@@ -373,35 +289,8 @@ class LightingWorker:
                                  "forced" if job.force else self._owed)
             job.event["reason"] = why
             self._rebuild(job, env, t, t0, why)
-        except _Superseded as s:
+        except Superseded as s:
             self._superseded(job, t, t0, str(s))
-
-    def _input_map(self, job, t, t0):
-        """The job's map (H, 2H, 3) float32: given, or captured from its sequence."""
-        if job.kind == "env":
-            env = np.asarray(job.payload, np.float32)
-        else:
-            seq, key = job.payload, job.key
-            where = f"probe sequence {seq.id}"
-            acc = self._views.pop(key, None)
-            if acc is None:  # nothing merged ahead
-                brackets = load_sequence(seq)
-                t["decode_ms"] = (time.perf_counter() - t0) * 1e3
-                cap = self.capture.capture(brackets, where)
-                t["merged_ahead"] = 0
-            else:  # the map is summed view by view: only the views not in yet remain
-                rest = {i: load_view(seq.views[i], threads=2) for i in range(len(seq.views))
-                        if i not in acc.added}
-                t["decode_ms"] = (time.perf_counter() - t0) * 1e3
-                t["merged_ahead"] = len(seq.views) - len(rest)
-                cap = acc.finish(rest)
-            env = cap.env
-        t["capture_ms"] = (time.perf_counter() - t0) * 1e3
-        if self.parallax is not None:
-            a = time.perf_counter()
-            env = self.parallax(env)
-            t["parallax_ms"] = (time.perf_counter() - a) * 1e3
-        return env
 
     def _skipped(self, job, change):
         ev = job.event
@@ -413,19 +302,15 @@ class LightingWorker:
     def _rebuild(self, job, env, t, t0, why):
         """prepare → shadow ratios → each fidelity's lighting, shading and version."""
         self._owed = f"rebuilt after the superseded {job.key}"  # until the full version
-        a = time.perf_counter()
-        prepared = self.relighter.prepare(env)
-        t["prepare_ms"] = (time.perf_counter() - a) * 1e3
+        prepared = self._shading.prepare(env, t)
         self._check(job, "the shadow")
-        a = time.perf_counter()
-        ratio = self.shadow.ratio(prepared) if self.shadow is not None else None
-        t["shadow_ms"] = (time.perf_counter() - a) * 1e3
+        ratio = self._shading.ratio(prepared, t)
         self._versions(job, prepared, ratio, env, t, t0, why)
         self._owed = None
         ev = job.event
         log.info("%s: lighting %s (%s, %s) ready %.0f ms after its input was available "
                  "(capture %.0f, prepare %.0f, shadow %.0f, %s)", job.key,
-                 _version_list(ev), self.relighter.name, why,
+                 version_list(ev), self.relighter.name, why,
                  ev["versions"][-1]["ready_ms"], t.get("capture_ms", 0.0), t["prepare_ms"],
                  t["shadow_ms"], ", ".join(f"{e['fidelity']} lighting {e['lighting_ms']:.0f} "
                                            f"+ shading {e['shade_ms']:.0f}"
@@ -435,48 +320,26 @@ class LightingWorker:
         """A version per fidelity of the relighter, coarse first, from ``prepared``."""
         t["lighting_ms"] = t["shade_ms"] = 0.0
         for fid in self.relighter.fidelities:
-            self._check(job, f"the {fid} lighting")
-            a = time.perf_counter()
-            lighting = self.relighter.lighting(prepared, fidelity=fid)
-            b = time.perf_counter()
-            self._check(job, f"the {fid} shading")
-            radiance = self.relighter.shade(lighting)
-            c = time.perf_counter()
-            times = {"lighting_ms": (b - a) * 1e3, "shade_ms": (c - b) * 1e3}
-            t[f"{fid}_lighting_ms"], t[f"{fid}_shade_ms"] = times.values()
-            t["lighting_ms"] += times["lighting_ms"]
-            t["shade_ms"] += times["shade_ms"]
+            lighting, radiance, times = self._shading.fidelity(
+                prepared, fid, t, functools.partial(self._check, job))
             radiance, shown, e_up = self._bounced(radiance, prepared, ratio, t, times, fid)
             t["total_ms"] = (time.perf_counter() - t0) * 1e3
             self._publish(job, radiance, shown, t, why, env, prepared, lighting, times, e_up)
 
     def _bounced(self, direct, prepared, ratio, t, times, fid):
-        """(radiance, shadow ratio, table irradiance) to publish for a shading's ``direct``
-        radiance and the rebuild's direct ``ratio``: the interreflection's, timed into ``t``
-        and ``times`` (``bounce_ms``); without one, the inputs themselves and None."""
+        """What to publish for a shading's ``direct`` radiance (:meth:`Shading.bounce`); the
+        direct light is kept, to be bounced again once the table's albedo is found."""
         self._direct = (direct, ratio)
-        ir = self.interreflection
-        if ir is None:
-            return direct, ratio, None
-        a = time.perf_counter()
-        coarse = fid is not None and fid != self.relighter.fidelities[-1]
-        radiance, shown = ir.apply(direct, prepared, ratio,
-                                   bounces=COARSE_BOUNCES if coarse else None)
-        e_up = ir.table_irradiance(prepared)
-        times["bounce_ms"] = ms = (time.perf_counter() - a) * 1e3
-        t[f"{fid}_bounce_ms"] = ms
-        t["bounce_ms"] = t.get("bounce_ms", 0.0) + ms
-        return radiance, shown, e_up
+        return self._shading.bounce(direct, prepared, ratio, t, times, fid)
 
     def _superseded(self, job, t, t0, stage):
-        why = f"by {self._newest_key} before {stage}"
+        why = f"by {self._queue.newest_key} before {stage}"
         t["total_ms"] = (time.perf_counter() - t0) * 1e3
         if job.event is None:
-            job.event = _event(job.key, job.available, t, self.relighter.name)
-            self.events.append(job.event)
+            job.event = self._log.add(job.key, job.available, t)
         job.event["superseded"] = why
         log.info("%s: superseded %s (%s)", job.key, why,
-                 f"published {_version_list(job.event)}" if job.event["versions"]
+                 f"published {version_list(job.event)}" if job.event["versions"]
                  else "nothing published")
         self.status = {"status": "building", "message": f"{job.key}: superseded {why}"}
 
@@ -490,8 +353,7 @@ class LightingWorker:
         if last is None or self._last is None:
             self.status = {"status": "ok", "message": why}
             return
-        job.event = _event(last.sequence, job.available, t, r.name, reason=why)
-        self.events.append(job.event)
+        job.event = self._log.add(last.sequence, job.available, t, reason=why)
         prepared, lighting = self._last
         ratio = self._direct[1] if self._direct is not None else last.shadow
         try:
@@ -509,10 +371,10 @@ class LightingWorker:
                 t["total_ms"] = (time.perf_counter() - t0) * 1e3
                 self._publish(job, radiance, shown, t, why, last.env, prepared, lighting,
                               times, e_up)
-        except _Superseded as s:
+        except Superseded as s:
             self._superseded(job, t, t0, str(s))
             return
-        log.info("lighting %s: %s (%s %.0f ms)", _version_list(job.event), why,
+        log.info("lighting %s: %s (%s %.0f ms)", version_list(job.event), why,
                  "shading" if r.budget_keeps_lighting else "lighting and shading",
                  t["total_ms"])
 
@@ -525,12 +387,10 @@ class LightingWorker:
                 self.interreflection is None:
             log.info("%s: used from the next lighting on", job.key)
             return
-        if job.serial < self._newest:
+        if job.serial < self._queue.newest:
             log.info("%s: used by the newer lighting being built", job.key)
             return
-        job.event = _event(last.sequence, job.available, t, self.relighter.name,
-                           reason=job.key)
-        self.events.append(job.event)
+        job.event = self._log.add(last.sequence, job.available, t, reason=job.key)
         prepared, lighting = self._last
         direct, ratio = self._direct
         times = {"lighting_ms": 0.0, "shade_ms": 0.0}
@@ -540,7 +400,7 @@ class LightingWorker:
         self._publish(job, radiance, shown, t, job.key, last.env, prepared, lighting, times,
                       e_up)
         log.info("%s: lighting %s bounced again (%.0f ms)", job.key,
-                 _version_list(job.event), t["total_ms"])
+                 version_list(job.event), t["total_ms"])
 
     def _publish(self, job, radiance, ratio, timings, reason, env, prepared, lighting,
                  times, table_irradiance=None):
@@ -549,19 +409,10 @@ class LightingWorker:
         state = LightingState(self._version, ev["sequence"], radiance, ratio, job.available,
                               dict(timings), reason, env, r.name, lighting.fidelity, r.budget,
                               table_irradiance)
-        entry = {"version": state.version, "fidelity": state.fidelity,
-                 "budget": state.budget,
-                 "ready_ms": (time.perf_counter() - job.available) * 1e3, **times,
-                 "first_frame": None, "latency_ms": None}
         self._last = (prepared, lighting)
         with self._lock:
             self._latest = state
-            ev["versions"].append(entry)
-            self._shown[state.version] = (ev, entry)
-            self._shown.pop(state.version - SHOWN_VERSIONS, None)  # a session runs for days
-            ev["version"] = ev["version"] or state.version
-            if state.fidelity == r.fidelities[-1]:
-                ev["full_version"] = state.version
+            self._log.published(ev, state, job.available, times)
         self.status = {"status": "ok", "message": f"lighting v{state.version} "
                                                   f"({state.fidelity}) from {ev['sequence']}"}
         if self.on_publish is not None:
@@ -569,31 +420,8 @@ class LightingWorker:
         return state
 
 
-def _event(label, available, timings, method, **more):
-    """A job's event with nothing published or shown yet (see the module docstring)."""
-    return {"sequence": label, "available_wall": available, "timings_ms": timings,
-            "method": method, "version": None, "full_version": None, "versions": [],
-            "latency_ms": None, "first_frame": None, "full_latency_ms": None,
-            "full_first_frame": None, **more}
-
-
-def _version_list(event):
-    return ", ".join(f"v{e['version']} {e['fidelity']}" for e in event["versions"]) or "none"
-
-
 def budget_text(relighter, value):
     """How a relighter's budget is said in reasons and messages, by its method's declaration
     (the paper's: ``transfer coefficients per vertex: 32``)."""
     b = METHODS[relighter.name].budget
     return f"{b.help}: {'all' if value is None else value}"
-
-
-def _rig_brackets(seq, bracket):
-    """Stand-ins for every view of ``seq`` with its angles, its exposure times (from the
-    manifest) and ``bracket``'s frame size: all that :meth:`ProbeCapture.operator` reads,
-    its memory check included, before the other views' frames exist."""
-    from types import SimpleNamespace
-
-    return [SimpleNamespace(yaw_deg=float(v.yaw_deg), pitch_deg=float(v.pitch_deg),
-                            times=[f.exposure_s for f in v.frames], shape=bracket.shape)
-            for v in seq.views]

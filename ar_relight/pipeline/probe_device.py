@@ -9,13 +9,13 @@ geometry (``capture.geometry.GEOMETRIES``; an image circle found in the first br
 and submits it to the lighting worker, whose light monitor decides whether the light changed:
 nobody has to ask for a recapture.
 
-Between brackets the probe *watches*: one frame every :data:`WATCH_S` at one of the last
-bracket's exposures, compared with the picture right after that bracket. A changed picture
-(a lamp switched, moved, the daylight gone) is bracketed at once; an unchanged one again after
-:data:`PROBE_REFRESH_S` (slow drifts below the watch's threshold). So a change of light is
-mapped within about a bracket of happening, and the probe costs the CPU it shares with the
-video loop only when the light moves (measured, tests/test_live_device_probe.py: the probe
-thread 12 % of a core while bracketing back to back at 160x120, 4-5 % while watching). A
+Between brackets the probe *watches* (:mod:`.probe_watch`): one frame every ``WATCH_S`` at one
+of the last bracket's exposures, compared with the picture right after that bracket. A changed
+picture (a lamp switched, moved, the daylight gone) is bracketed at once; an unchanged one
+again after :data:`PROBE_REFRESH_S` (slow drifts below the watch's threshold). So a change of
+light is mapped within about a bracket of happening, and the probe costs the CPU it shares
+with the video loop only when the light moves (measured, tests/test_live_device_probe.py: the
+probe thread 12 % of a core while bracketing back to back at 160x120, 4-5 % while watching). A
 bracket during which the light changed (the picture before and after it differ) is taken
 again; one whose frames contradict their exposure times is refused by the merge, said, and
 taken again. A change undone within one bracket goes unseen until the refresh.
@@ -56,6 +56,13 @@ from ar_relight.capture.response import calibrated_response
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.errors import ArRelightError, ParameterError
 from ar_relight.core.params import Param
+from ar_relight.pipeline.probe_watch import (
+    CHANGE_RATIO,
+    CHANGE_RATIO_FLICKER,
+    WATCH_AGREE_FRAMES,
+    WATCH_S,
+    picture_change,
+)
 from ar_relight.pipeline.rig import ManualRig, SerialRig, default_rig_views
 from ar_relight.pipeline.sources import POLL_S, _Thread
 from ar_relight.pipeline.threads import PROBE_NICE, lower_priority
@@ -72,20 +79,6 @@ PROBE_REFRESH_S = Param("probe_refresh", 5.0, "seconds between brackets while th
                                               "camera's picture does not change (0: bracket "
                                               "continuously)", kind=float, lo=0.0,
                          metavar="S")
-# Between brackets one frame is read this often and compared with the bracket's frame at
-# that exposure (see DeviceProbe._changed).
-WATCH_S = 0.1
-# A pixel changed when its linear level moved by more than this factor (a flicker-safe
-# exposure; a shorter one sees the lamps' flicker, up to 1.2 / 0.8 = 1.5 at 20 % depth) ...
-CHANGE_RATIO = 1.5
-CHANGE_RATIO_FLICKER = 2.0
-# ... and the picture changed when this share of its pixels did (a lamp 4 degrees across in
-# a 180 degree fisheye of 240 rows is ~0.2 % of the image circle), at least CHANGE_MIN_PX.
-CHANGE_SHARE = 0.0005
-CHANGE_MIN_PX = 8
-# Frames read at most, after the watch's exposure took effect, until two in a row agree (its
-# reference).
-WATCH_AGREE_FRAMES = 6
 # A device that stops delivering is reopened this often.
 REOPEN_S = 1.0
 # The bracket's picture on the page: this many pixels wide, JPEG at this quality.
@@ -382,7 +375,7 @@ class DeviceProbe(_Thread):
                 self.rig.close()
 
     def _wait_for_change(self):
-        """Between brackets: one frame every :data:`WATCH_S` at one of the last bracket's
+        """Between brackets: one frame every ``WATCH_S`` at one of the last bracket's
         exposures (the longest flicker-safe one a frame period allows), compared with the
         picture at that exposure right after the bracket; True (bracket now) when the
         picture changed or :data:`PROBE_REFRESH_S` passed, False when stopped."""
@@ -430,24 +423,9 @@ class DeviceProbe(_Thread):
         return self.bracketer.read()
 
     def _changed(self, ref, frame, ratio):
-        """Why ``frame`` shows another light than ``ref`` (both (H, W, 3) uint8 RGB at one
-        exposure), or None: pixels inside the mask, at most ~100k of them, whose linear
-        level moved by more than ``ratio`` where either is well above black (level 32) and
-        not both clipped, more than :data:`CHANGE_SHARE` of them."""
-        mask = self.bracketer.mask
-        step = max(1, int(np.sqrt(ref.shape[0] * ref.shape[1] / 1e5)))
-        a, b = ref[::step, ::step], frame[::step, ::step]
-        if mask is not None:
-            a, b = a[mask[::step, ::step]], b[mask[::step, ::step]]
-        a, b = a.reshape(-1, 3), b.reshape(-1, 3)
-        ch = np.arange(3)
-        la, lb = self._table[a, ch], self._table[b, ch]
-        moved = np.abs(np.log(np.maximum(la, 1e-6) / np.maximum(lb, 1e-6))) > np.log(ratio)
-        moved &= (np.maximum(a, b) >= 32) & ~((a >= 251) & (b >= 251))
-        n = int(moved.any(axis=1).sum())
-        if n <= max(CHANGE_MIN_PX, CHANGE_SHARE * len(a)):
-            return None
-        return f"{n} of {len(a)} pixels changed by more than {ratio:g}x"
+        """Why ``frame`` shows another light than ``ref`` inside the bracket's mask, by the
+        probe's response, or None (:func:`~.probe_watch.picture_change`)."""
+        return picture_change(ref, frame, ratio, self.bracketer.mask, self._table)
 
     def _still_open(self):
         try:
