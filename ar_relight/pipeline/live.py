@@ -37,7 +37,7 @@ from ar_relight.core.board import BoardSpec
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.validate import check_int
 from ar_relight.pipeline.frame import FRAME_STAGES, pose_fields
-from ar_relight.pipeline.live_controls import LiveControls
+from ar_relight.pipeline.live_controls import LiveControls, event
 from ar_relight.pipeline.live_stats import LiveStats, recent
 from ar_relight.pipeline.options import SceneOptions
 from ar_relight.pipeline.session import CameraSource, ProbeSource, Session
@@ -120,11 +120,12 @@ class Live:
         self.slot = LatestFrame()
         self.stop_event = threading.Event()
         self.viewer = viewer
-        self._events = collections.deque(maxlen=20)  # the page's event lines
+        self._events = collections.deque(maxlen=20)  # the page's event lines, set-up's too
         self.session = s = Session(
             o, CameraSource(camera, o.calibration, o.board),
             ProbeSource(probe, o.probe_fallback, o.device_probe, open_device,
-                        viewer.publish_probe_image if viewer else None), mesh)
+                        viewer.publish_probe_image if viewer else None), mesh,
+            note=lambda level, text: self._events.append(event(level, text)))
         self.rec, self.board, self.calibration = s.rec, s.board, s.calibration
         self.size, self.fps, self.compositor = s.size, s.fps, s.compositor
         self.camera_kind, self.object, self.method = s.camera_kind, s.object, s.method
@@ -142,8 +143,6 @@ class Live:
         self.frame_rows = collections.deque(maxlen=keep)
         self.frames_done = 0
         self.panel = LiveControls(self.object, self.worker, self.probe, self._events)
-        for level, text in s.notes:  # said during set-up (a probe fallback)
-            self.panel.note(level, text)
         self.controls = self.panel.table
         self.stats = LiveStats(self, LIVE_STAGES, keep)
         if viewer is not None:

@@ -14,6 +14,11 @@ from ar_relight.pipeline.rig import ManualRig
 from ar_relight.sinks.controls import Control, check_bool, run_control
 
 
+def event(level, text):
+    """An event line for the page, stamped with the time it is made."""
+    return {"time": time.strftime("%H:%M:%S"), "level": level, "text": text}
+
+
 class LiveControls:
     """The controls of a live session, run on the web server's executor threads.
 
@@ -59,7 +64,7 @@ class LiveControls:
 
     def note(self, level, text):
         """An event line for the page."""
-        self.events.append({"time": time.strftime("%H:%M:%S"), "level": level, "text": text})
+        self.events.append(event(level, text))
 
     def _recapture(self, _value):
         out = self.probe.recapture()

@@ -124,12 +124,14 @@ class Session:
         probe_capture : the recording's probe capture (None for the others, whose maps come
         whole); probe_position : the recording's probe position (metres, world frame) or None.
     object : the VirtualObject; method : its relighting method's declaration.
-    notes : (level, text) said during set-up for a viewer's events (a probe fallback).
+
+    ``note``: callable(level, text) or None, told what a viewer's events should say of the
+    set-up (a probe fallback), when it happens.
     """
 
-    def __init__(self, options, camera, probe, mesh):
+    def __init__(self, options, camera, probe, mesh, note=None):
         self.options = o = options
-        self.notes = []
+        self._note = note
         self._setup_camera(camera)
         check_placement(o.placement, self.board)  # the board is known: before the probe
         self._setup_probe(probe)  # before the object: bad input is said in a moment
@@ -199,7 +201,8 @@ class Session:
                 raise ParameterError("probe_fallback", f"needed: {why}; give a recording or "
                                                        f"an environment map to use instead")
             log.warning("%s: using %s instead", why, src.fallback)
-            self.notes.append(("warning", f"{why}; using {src.fallback}"))
+            if self._note is not None:
+                self._note("warning", f"{why}; using {src.fallback}")
             probe, kind = src.fallback, probe_kind(src.fallback)
         self.probe_kind = kind
         if kind == "recording":
