@@ -454,7 +454,8 @@ def test_the_viewer_serves_the_last_bracket_and_the_probe_state():
     try:
         with pytest.raises(urllib.error.HTTPError) as e:
             urllib.request.urlopen(v.url + "probe.jpg", timeout=5)
-        assert e.value.code == 404
+        with e.value:  # its response holds the socket: closed here, not when collected
+            assert e.value.code == 404
         probe = DeviceProbe(cam, 0, _Maps(), DeviceProbeOptions(), height=H,
                             on_image=v.publish_probe_image)
         probe.initial()

@@ -403,7 +403,8 @@ def _http(url, body=None):
         with urllib.request.urlopen(req, timeout=10) as r:
             return r.status, json.loads(r.read())
     except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read())
+        with e:
+            return e.code, json.loads(e.read())
 
 
 @pytest.mark.parametrize(("method", "budget", "bad", "refusal"), [

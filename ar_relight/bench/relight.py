@@ -136,7 +136,7 @@ def _paper_rows(case, label, params, envs, truth):
 
 
 def run(out_dir, quick=False, changes=CHANGES, mesh="torus_knot"):
-    from ar_relight.pipeline.common import one_blas_thread
+    from ar_relight.pipeline.threads import one_blas_thread
 
     out_dir = Path(out_dir)
     if quick:

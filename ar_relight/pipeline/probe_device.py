@@ -50,7 +50,7 @@ import numpy as np
 
 from ar_relight.capture import ProbeCapture
 from ar_relight.capture.device import DeviceError
-from ar_relight.capture.geometry import GEOMETRIES, FisheyeUp
+from ar_relight.capture.geometry import GEOMETRIES, FisheyeUp, Rig
 from ar_relight.capture.merge import merge_bracket, set_merge_threads
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.capture.response import calibrated_response
@@ -70,8 +70,8 @@ from ar_relight.pipeline.threads import PROBE_NICE, lower_priority
 
 log = logging.getLogger(__name__)
 
-# Probe geometries a live probe camera can have: the geometry module's, and the rig.
-RIG = "rig"
+# The geometry whose views a rig turns the probe through (its maps come from ProbeCapture).
+RIG = Rig.name
 # The registry's geometries, the default (an upward fisheye) first.
 _GEOMETRY_CHOICES = (FisheyeUp.name, *(name for name in GEOMETRIES if name != FisheyeUp.name))
 PROBE_GEOMETRY = Param("probe_geometry", _GEOMETRY_CHOICES[0], "how the probe camera sees the "
@@ -177,8 +177,6 @@ class DeviceProbeOptions:
 
 def _geometry(name):
     """The geometry called ``name`` (``capture.geometry.GEOMETRIES``)."""
-    from ar_relight.capture.geometry import GEOMETRIES
-
     if name not in GEOMETRIES:
         raise ParameterError("probe_geometry", f"must be one of "
                                                f"{', '.join(PROBE_GEOMETRY.choices)}, got "
