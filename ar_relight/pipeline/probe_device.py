@@ -57,6 +57,7 @@ from ar_relight.capture.response import calibrated_response
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.errors import ArRelightError, ParameterError
 from ar_relight.core.params import Param
+from ar_relight.pipeline.probe_mapping import FrameMapping
 from ar_relight.pipeline.probe_watch import (
     CHANGE_RATIO,
     CHANGE_RATIO_FLICKER,
@@ -263,9 +264,9 @@ class DeviceProbe(_Thread):
         self.response, self.response_where = probe_response(o.calibration)
         self._measured = not self.response_where.startswith("assumed")
         self._table = self.response.table.astype(np.float64)
-        self.settings = dict(o.settings)
         self.rig = o.rig if o.geometry == RIG else None
-        self.geometry = None if self.rig is not None else _geometry(o.geometry)
+        self.mapping = None if self.rig is not None else \
+            FrameMapping(_geometry(o.geometry), o.settings, height, self.where)
         self.capture = None
         if self.rig is not None:
             from ar_relight.core.calibration import read_calibration
@@ -273,7 +274,6 @@ class DeviceProbe(_Thread):
             self.capture = ProbeCapture(read_calibration(o.calibration), self.response,
                                         height)
         self.bracketer = self._bracketer(cap)
-        self._mapper = self._mapper_shape = None  # the geometry's mapping, once per frame size
         self.n = 0  # maps submitted
         self.image_n = 0  # pictures made
         self.image = None  # the last bracket's picture (JPEG bytes)
@@ -290,14 +290,6 @@ class DeviceProbe(_Thread):
     def describe(self):
         return f"{self.where} ({self.options.geometry})"
 
-    def _mask(self, shape):
-        """(H, W) bool, the pixels that see the room by the geometry's settings (an image
-        circle), for the bracket to judge clipping and darkness on; None: all."""
-        if self.geometry is None or shape is None:
-            return None
-        ok = np.isfinite(self.geometry.rays(shape, **self.settings)[..., 0])
-        return None if ok.all() else ok
-
     def _bracketer(self, cap):
         from ar_relight.capture.device import Bracketer
 
@@ -305,7 +297,8 @@ class DeviceProbe(_Thread):
         w, h = (int(cap.get(p)) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
         return Bracketer(cap, self.where, mains_hz=o.mains_hz, budget_s=o.budget_s,
                          response=self.response if self._measured else None,
-                         mask=self._mask((h, w) if w > 0 and h > 0 else None))
+                         mask=None if self.mapping is None else
+                         self.mapping.mask((h, w) if w > 0 and h > 0 else None))
 
     # -- the viewer's state ---------------------------------------------------------------
 
@@ -478,32 +471,12 @@ class DeviceProbe(_Thread):
             self.on_image(self.image, self.image_n)
         return db, merged, time.perf_counter() - t0
 
-    def _map(self, db, merged):
-        """The bracket's map (GeometryResult); an image circle found in it is kept for the
-        next brackets (found once, and their clipping judged inside it)."""
-        lower = merged.clipped.max(axis=2) > 0
-        shape = merged.radiance.shape
-        if self._mapper is None or self._mapper_shape != shape:
-            # Built once per frame size: circles found in this bracket are kept, and every
-            # later bracket is one sparse product (milliseconds, not the build's 0.1-2 s).
-            names = [n for n in ("circle", "circle_back") if n in self.settings]
-            found = any(self.settings[n] is None for n in names)
-            self.settings = self.geometry.find_circles(merged.radiance, self.where,
-                                                       **self.settings)
-            if found:
-                self.bracketer.mask = self._mask(shape[:2])
-                log.info("%s: image circle %s, kept", self.where, "; ".join(
-                    f"({c[0]:.1f}, {c[1]:.1f}) r {c[2]:.1f} px"
-                    for c in (self.settings[n] for n in names)))
-            t = time.perf_counter()
-            self._mapper = self.geometry.mapper(shape, self.height, **self.settings)
-            self._mapper_shape = shape
-            log.info("%s: %s mapper for %dx%d frames built in %.0f ms (%.1f MiB)", self.where,
-                     self.geometry.name, shape[1], shape[0], 1e3 * (time.perf_counter() - t),
-                     self._mapper.nbytes / 2**20)
-        res = self._mapper.apply(merged.radiance, lower)
-        for line in res.notes:
-            log.debug("%s: %s", self.where, line)
+    def _map(self, merged):
+        """The bracket's map (GeometryResult); an image circle found in it is kept, and the
+        next brackets' clipping judged inside it."""
+        res, found = self.mapping.map(merged)
+        if found is not None:
+            self.bracketer.mask = found
         return res
 
     def _one_map(self):
@@ -517,7 +490,7 @@ class DeviceProbe(_Thread):
         else:
             db, merged, work = self._bracket()
             a = time.perf_counter()
-            env, clipped, note = self._map(db, merged).env, db.clipped, ""
+            env, clipped, note = self._map(merged).env, db.clipped, ""
             work += time.perf_counter() - a
             self._watching = db
         t_end = time.perf_counter()
