@@ -18,9 +18,9 @@ from ar_relight.core.errors import ParameterError
 from ar_relight.core.hemisphere import RES
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.envmap.parallax import ROOM_RADIUS, check_position
-from ar_relight.lighting.grid import check_grid_memory, check_keep
 from ar_relight.relight.bounce import BOUNCES, check_table_albedo
 from ar_relight.relight.methods import live_method
+from ar_relight.relight.settings import check_fit
 from ar_relight.render.renderer import SAMPLES
 from ar_relight.tracking.tracker import HOLD_S
 
@@ -109,7 +109,5 @@ class SceneOptions:
                 given[name] = value
         s = self.method_settings = m.settings(**given)
         self.grid, self.sources = s.get("grid"), s.get("sources")
-        if "grid" in s:  # a grid that cannot fit is refused now, not after the precompute
-            check_keep(s["keep"], RES.default)
-            check_grid_memory(s["grid"], RES.default, s["env_height"], s["subsamples"])
+        check_fit(s, RES.default)  # a grid that cannot fit is refused now, not after the precompute
 
