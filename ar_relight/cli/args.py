@@ -11,7 +11,7 @@ from pathlib import Path
 from ar_relight.core.atomic import check_folder, check_target
 from ar_relight.core.board import parse_board_spec
 from ar_relight.core.errors import InputError
-from ar_relight.relight.methods import METHODS, live_methods
+from ar_relight.relight.methods import DEFAULT_METHOD, METHODS, live_methods
 from ar_relight.relight.settings import shared_flags
 
 
@@ -34,7 +34,6 @@ def number(text):
 
 
 # ``--method``'s default (``SceneOptions.method``'s too).
-DEFAULT_METHOD = "paper"
 
 # Library parameters whose flag has another name (the rest are their own flag, dashed).
 _FLAG_OF = {"placement": "at", "hold_s": "hold", "keep": "light_coeffs", "k": "light_coeffs",

@@ -7,7 +7,7 @@ from ar_relight.cli.args import check_outputs, parse_board
 from ar_relight.core.calibration import check_calibration_path, write_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import MANIFEST, load_recording
-from ar_relight.tracking.calibrate import calibrate_charuco
+from ar_relight.tracking.calibrate import DEFAULT_DIST_MODEL, DIST_MODELS, calibrate_charuco
 
 # The image files of a folder of board images.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif")
@@ -19,7 +19,7 @@ def add_parser(sub):
     c.add_argument("--camera", default="ar", help="which camera of a recording (default: ar)")
     c.add_argument("--board", help="board of a folder of images: "
                                    "KIND:DICTIONARY:NXxNY:SQUARE_M:MARKER_M")
-    c.add_argument("--dist-model", choices=("k1k2p1p2k3", "k1k2"), default="k1k2p1p2k3",
+    c.add_argument("--dist-model", choices=tuple(DIST_MODELS), default=DEFAULT_DIST_MODEL,
                    help="distortion coefficients to estimate (default: all five)")
     c.add_argument("--out", required=True, help="calibration YAML to write")
     return c

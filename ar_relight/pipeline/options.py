@@ -19,7 +19,7 @@ from ar_relight.core.hemisphere import RES
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.envmap.parallax import ROOM_RADIUS, check_position
 from ar_relight.relight.bounce import BOUNCES, check_table_albedo
-from ar_relight.relight.methods import live_method
+from ar_relight.relight.methods import DEFAULT_METHOD, live_method
 from ar_relight.relight.settings import check_fit
 from ar_relight.render.renderer import SAMPLES
 from ar_relight.tracking.tracker import HOLD_S
@@ -73,7 +73,7 @@ class SceneOptions:
     filter: bool = True
     samples: int = SAMPLES.default
     placement: tuple | None = None  # (x, y) metres, world frame; None: the board's centre
-    method: str = "paper"
+    method: str = DEFAULT_METHOD
     method_settings: dict = field(default_factory=dict)
     bounces: int = BOUNCES.default  # interreflected light (relight.bounce); 0: direct only
     # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]

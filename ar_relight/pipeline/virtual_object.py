@@ -24,7 +24,7 @@ from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.plane import plane_grid, rests_on_table, support_plane
 from ar_relight.prt.precompute import precompute
 from ar_relight.relight.bounce import BOUNCES, Interreflection, check_table_albedo
-from ar_relight.relight.methods import budget_prt, live_method, make_relighter
+from ar_relight.relight.methods import DEFAULT_METHOD, budget_prt, live_method, make_relighter
 from ar_relight.relight.shadow import ShadowRatio
 
 log = logging.getLogger(__name__)
@@ -76,7 +76,7 @@ class VirtualObject:
         is None (logged) when there is nothing to move.
     """
 
-    def __init__(self, mesh, board, method="paper", settings=None, shadow=True,
+    def __init__(self, mesh, board, method=DEFAULT_METHOD, settings=None, shadow=True,
                  placement=None, bounces=BOUNCES.default, table_albedo=None,
                  bounce_rays=BOUNCE_RAYS.default, probe_at=None,
                  room_radius=ROOM_RADIUS.default):

@@ -4,7 +4,7 @@ paper's grid method, exactly per vertex, or by the classic peers (SH PRT, Ng 200
 
 The names below are imported on first use (PEP 562), so that reading the methods'
 declarations (``relight.methods``, which the CLI needs to build its flags) does not load
-Embree, SciPy's sparse matrices or the peers' precompute.
+Embree or trimesh.
 """
 
 import importlib

@@ -189,6 +189,8 @@ METHODS = {m.name: m for m in (
                        f"(default {NG_K.default})", _same, lambda k: k),
            budget=NG_K, budget_limit=lambda r: r.prt.transfer.shape[1]),
 )}
+# The method replay, live and relight use when none is named.
+DEFAULT_METHOD = "paper"
 
 
 def method(name):

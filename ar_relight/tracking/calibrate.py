@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from ar_relight.core.calibration import CameraCalibration
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.imageio import read_image8
 from ar_relight.core.progress import progress
 
@@ -28,15 +28,22 @@ class CalibrationResult:
     skipped: list
 
 
-def calibrate_charuco(images, board, dist_model="k1k2p1p2k3"):
+# The lens models a calibration can estimate: name -> what it fits. The first is the default.
+DIST_MODELS = {
+    "k1k2p1p2k3": "OpenCV's five coefficients (k1, k2, p1, p2, k3)",
+    "k1k2": "radial only, for lenses whose tangential terms few views cannot identify",
+}
+DEFAULT_DIST_MODEL = next(iter(DIST_MODELS))
+
+
+def calibrate_charuco(images, board, dist_model=DEFAULT_DIST_MODEL):
     """Calibrate one camera from ChArUco images.
 
     Parameters
     ----------
     images : list of paths to 8-bit images of ``board``, all the same size.
     board : BoardSpec of kind 'charuco'.
-    dist_model : 'k1k2p1p2k3' (OpenCV's 5 coefficients) or 'k1k2' (radial only, for lenses
-        where tangential terms are not identifiable from few views).
+    dist_model : a name of :data:`DIST_MODELS`.
 
     Raises
     ------
@@ -44,6 +51,9 @@ def calibrate_charuco(images, board, dist_model="k1k2p1p2k3"):
         Naming the image that is unreadable or of another size, or saying how many images
         had usable corners when too few did.
     """
+    if dist_model not in DIST_MODELS:
+        raise ParameterError("dist_model", f"must be one of {', '.join(DIST_MODELS)}, got "
+                                           f"{dist_model!r}")
     if board.kind != "charuco":
         raise InputError("board.kind", f"calibration needs a 'charuco' board, got {board.kind!r}")
     detector = cv2.aruco.CharucoDetector(board.cv2_board())
@@ -68,7 +78,7 @@ def calibrate_charuco(images, board, dist_model="k1k2p1p2k3"):
     if len(used) < MIN_IMAGES:
         raise InputError("images", f"only {len(used)} of {len(images)} images show at least "
                                    f"{MIN_CORNERS} board corners; need {MIN_IMAGES}")
-    flags = 0 if dist_model == "k1k2p1p2k3" else (
+    flags = 0 if dist_model == DEFAULT_DIST_MODEL else (
         cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3)
     rms, K, dist, _, _ = cv2.calibrateCamera(obj_all, img_all, size, None, None, flags=flags)
     calib = CameraCalibration(K, dist.reshape(-1), size[0], size[1],
