@@ -5,7 +5,8 @@ dependency). ``pipeline`` sees every stage; ``bench`` and ``cli`` see everything
 (the stand-in world that makes recordings) is no stage, and no stage may import it.
 ``evaluate`` (the evaluation against the truth) is no stage either: it sees every stage, and
 only ``bench`` and ``cli`` may import it. Within ``cli``, only the bench command imports
-``bench`` (the parser reads the benchmarks' names from ``bench.registry``).
+``bench`` (the parser reads the benchmarks' names from ``bench.registry``). And no module
+imports, even lazily, a module that imports it back: no import circle.
 """
 
 import ast
@@ -170,3 +171,91 @@ def test_the_bench_rule_catches_another_command(tmp_path):
     assert cli_bench_imports(tmp_path) == ["cli.py:5: ar_relight.bench.replay.evaluate",
                                            "cli/main.py:1: ar_relight.bench",
                                            "cli/replay.py:2: ar_relight.bench.timing"]
+
+
+def _module_name(path, root):
+    parts = list(path.relative_to(root.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _module_graph(root=PACKAGE):
+    """Module -> the project's modules it imports (every statement, lazy ones too; a name
+    imported from a package counts as its module where it is one). A module's own parent
+    packages are left out: Python runs them first whatever the module imports."""
+    paths = {_module_name(p, root): p for p in root.rglob("*.py")}
+    graph = {}
+    for name, path in paths.items():
+        here = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        out = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join(here[: len(here) - node.level + 1] + ([base] if base else []))
+                targets = [base] + [f"{base}.{a.name}" for a in node.names]
+            else:
+                continue
+            out |= {t for t in targets if t in paths and t != name
+                    and not name.startswith(t + ".")}
+        graph[name] = out
+    return graph
+
+
+def circles(graph):
+    """The import circles of ``graph`` (module -> modules it imports): each strongly connected
+    set of more than one module, sorted (Tarjan's algorithm, iterative)."""
+    index, low, stack, on, found, counter = {}, {}, [], set(), [], [0]
+    for start in sorted(graph):
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = counter[0]
+        counter[0] += 1
+        stack.append(start)
+        on.add(start)
+        while work:
+            node, children = work[-1]
+            for child in children:
+                if child not in index:
+                    index[child] = low[child] = counter[0]
+                    counter[0] += 1
+                    stack.append(child)
+                    on.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                    break
+                if child in on:
+                    low[node] = min(low[node], index[child])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
+                if low[node] == index[node]:
+                    group = []
+                    while True:
+                        m = stack.pop()
+                        on.discard(m)
+                        group.append(m)
+                        if m == node:
+                            break
+                    if len(group) > 1:
+                        found.append(sorted(group))
+    return sorted(found)
+
+
+def test_no_import_circle():
+    assert circles(_module_graph()) == []
+
+
+def test_the_circle_check_finds_a_lazy_circle(tmp_path):
+    pkg = tmp_path / "ar_relight"
+    (pkg / "capture").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "capture" / "__init__.py").write_text("")
+    (pkg / "capture" / "a.py").write_text("from ar_relight.capture import b\n")
+    (pkg / "capture" / "b.py").write_text("def f():\n    from . import c\n")
+    (pkg / "capture" / "c.py").write_text("import ar_relight.capture.a\n")
+    (pkg / "capture" / "d.py").write_text("from ar_relight.capture.a import x\n")
+    assert circles(_module_graph(pkg)) == [["ar_relight.capture.a", "ar_relight.capture.b",
+                                            "ar_relight.capture.c"]]
