@@ -12,9 +12,10 @@ from ar_relight.core.equirect import (
     pixel_solid_angles,
 )
 from ar_relight.core.errors import ParameterError
-from ar_relight.world.config import WORLDS, WorldConfig
+from ar_relight.world.config import WorldConfig
+from ar_relight.world.config_file import load_world
 from ar_relight.world.geometry import project
-from ar_relight.world.room import STATES, default_states, render_room, second_states
+from ar_relight.world.room import default_states, render_room
 from ar_relight.world.trajectory import ar_trajectory
 
 from conftest import RECORDING
@@ -28,13 +29,14 @@ def _poses(config):
 
 
 def test_origin_eye_renders_the_recorded_map_bit_for_bit():
-    # The bundled truth map was written by the room before it could be seen from elsewhere
-    # (float32 EXR, read back exactly): the origin must give the same bits (~5 s at 256 rows).
+    # The bundled truth map was written by the room from the world's truth eye (float32 EXR,
+    # read back exactly): the same eye must give the same bits (~5 s at 256 rows).
     from ar_relight.envmap import read_envmap
 
-    state = default_states()[0]
+    cfg = load_world("default")
+    state = cfg.lights[0]
     want = read_envmap(RECORDING / "truth" / f"env_{state.name}.exr")
-    np.testing.assert_array_equal(render_room(state, 256, 4, eye=(0, 0, 0)), want)
+    np.testing.assert_array_equal(render_room(state, 256, 4, eye=cfg.truth_eye), want)
     np.testing.assert_array_equal(render_room(state, 32, 2, eye=None),
                                   render_room(state, 32, 2, eye=(0.0, 0.0, 0.0)))
 
@@ -51,8 +53,8 @@ def _lamp_pixel_and_power(env, direction, cone_rad):
 
 
 def test_lamp_moves_and_grows_with_the_eye():
-    cfg = WorldConfig.second()
-    state = second_states()[0]
+    cfg = load_world("second")
+    state = cfg.lights[0]
     (lamp,) = state.lamps
     h = 128
     pixel = np.pi / h  # a pixel's angular height (its width is that times sin(theta))
@@ -86,8 +88,7 @@ def test_second_states_are_coloured_brighter_and_change():
     def saturation(c):
         return (max(c) - min(c)) / max(c)
 
-    default, second = default_states(), second_states()
-    assert STATES["default"]() == default and STATES["second"]() == second
+    default, second = load_world("default").lights, load_world("second").lights
     assert max(saturation(lp.radiance) for s in default for lp in s.lamps) <= 0.5
     assert min(saturation(lp.radiance) for s in second for lp in s.lamps) >= 0.7
     # Two hues: the brightest channel of the lamps in the second state differ (blue, red).
@@ -96,7 +97,7 @@ def test_second_states_are_coloured_brighter_and_change():
         np.testing.assert_allclose(np.divide(s.sky_radiance, default[0].sky_radiance), 3.0)
     # The lamp moves between the states.
     assert second[0].lamps[0].centre != second[1].lamps[0].centre
-    cfg = WorldConfig.second()
+    cfg = load_world("second")
     w = pixel_solid_angles(64)[..., None] * np.clip(pixel_directions(64)[..., 2:], 0, None)
     irr = []
     for s in second:
@@ -113,9 +114,8 @@ def test_second_states_are_coloured_brighter_and_change():
 
 
 def test_default_config_keeps_the_recorded_path():
-    cfg = WorldConfig()
-    assert (cfg.states, cfg.object_at, cfg.probe_at, cfg.truth_eye, cfg.trajectory) == (
-        "default", None, None, None, {})
+    cfg = load_world("default")
+    assert (cfg.object_at, cfg.trajectory) == (None, {})
     truth = json.loads((RECORDING / "truth" / "truth.json").read_text())
     # The recording was made by this code; its JSON floats round-trip exactly, and 1e-12
     # leaves room only for another machine's last-bit rounding (measured 3e-16).
@@ -130,12 +130,16 @@ def test_default_config_keeps_the_recorded_path():
 def test_second_config_differs_from_the_default():
     from ar_relight.pipeline.options import check_placement
 
-    d, s = WORLDS["default"](), WORLDS["second"]()
-    assert s == WorldConfig.second() and s.name != d.name
-    for field in ("object_name", "object_at", "states", "probe_at", "truth_eye", "trajectory",
-                  "n_frames", "change_frame", "seed"):
+    d, s = load_world("default"), load_world("second")
+    assert s.name != d.name
+    for field in ("object_name", "object_at", "lights", "probe_at", "truth_eye", "trajectory",
+                  "n_frames", "change_frame", "seed", "ar_camera", "probe_camera",
+                  "ar_exposure_steps"):
         assert getattr(s, field) != getattr(d, field), field
-    assert (s.ar_camera, s.probe_camera, s.board) == (d.ar_camera, d.probe_camera, d.board)
+    assert s.board == d.board
+    # The AR camera more sensitive than the probe in one world, less in the other.
+    assert d.ar_camera.sensor.gain > d.probe_camera.sensor.gain
+    assert s.ar_camera.sensor.gain < s.probe_camera.sensor.gain
     assert check_placement(s.object_at, s.board) == s.object_at
     assert np.linalg.norm(s.placement - d.placement) > 0.05
     np.testing.assert_array_equal(d.placement, [0.14, -0.1, 0.0])
@@ -148,7 +152,7 @@ def test_second_config_differs_from_the_default():
 
 
 def test_second_path_keeps_the_board_in_view():
-    cfg = WorldConfig.second()
+    cfg = load_world("second")
     bw, bh = cfg.board.size_m
     corners = np.array([[0, 0, 0], [bw, 0, 0], [bw, -bh, 0], [0, -bh, 0.0]])
     cam = cfg.ar_camera
@@ -166,12 +170,12 @@ def test_second_path_keeps_the_board_in_view():
 
 
 def test_bad_settings_are_refused_by_name():
-    with pytest.raises(ParameterError, match=r"^states:"):
-        WorldConfig(states="dusk")
+    with pytest.raises(ParameterError, match=r"^lights:"):
+        WorldConfig(lights=default_states()[:1])
     with pytest.raises(ParameterError, match=r"^probe_at:.*outside the room"):
         WorldConfig(probe_at=(0.0, 0.0, 3.0))
     with pytest.raises(ParameterError, match=r"^truth_eye:.*inside the lamp"):
-        WorldConfig(states="second", truth_eye=(1.3, 0.9, 1.35))
+        WorldConfig(lights=load_world("second").lights, truth_eye=(1.3, 0.9, 1.35))
     with pytest.raises(ParameterError, match=r"^object_at:"):
         WorldConfig(object_at=(0.1,))
     with pytest.raises(ParameterError, match=r"^trajectory:.*azimuth_stat_deg"):
@@ -190,7 +194,7 @@ def test_a_sample_count_the_sampler_would_round_is_refused_by_name():
 
     check_samples(WorldConfig())
     check_samples(WorldConfig.small())
-    check_samples(WorldConfig.second())
+    check_samples(load_world("second"))
     for name in ("spp", "truth_spp", "truth_shadow_spp", "budget_spp"):
         with pytest.raises(InputError, match=rf"^{name}: .*power of 4, got 32$"):
             check_samples(WorldConfig(**{name: 32}))

@@ -3,6 +3,7 @@ rendered with Mitsuba 3 (the 'truth' extra), or its truth frames rendered again 
 
 import json
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 from ar_relight.cli.args import check_outputs
@@ -20,9 +21,13 @@ def add_parser(sub):
                    help="where the calibration YAML files go (default: calibration)")
     m.add_argument("--seed", type=int, default=None,
                    help="random seed (default: the world's own, 7 for the default world)")
-    m.add_argument("--world", default="default",
-                   help="which stand-in world: default (torus knot on the board's centre) or "
-                        "second (a cup off the centre, coloured lamps, the probe elsewhere)")
+    m.add_argument("--world", default=None,
+                   help="a bundled world by name: default (the torus knot on the board's "
+                        "centre; the default) or second (the cup off the centre, coloured "
+                        "lamps, the probe elsewhere)")
+    m.add_argument("--config", metavar="FILE",
+                   help="a world file (TOML or JSON; keys in docs/WORLD_CONFIG.md) instead of "
+                        "a bundled world")
     m.add_argument("--truth-only", action="store_true",
                    help="render only the truth frames of an existing recording of that world "
                         "again (replaces its truth composites)")
@@ -37,17 +42,26 @@ def add_parser(sub):
 
 def run(args):
     # The stand-in world loads its renderer's modules: only when a recording is made.
-    from ar_relight.world.config import WORLDS, WorldConfig
+    from ar_relight.world.config import WorldConfig
+    from ar_relight.world.config_file import WORLDS, load_world, read_world_config
     from ar_relight.world.generate import make_recording, make_truth, refine_truth
 
     if args.summary:
         check_outputs(args.summary, flag="--summary")
-    if args.small and args.world != "default":
-        raise InputError("--small", f"is a small default world; not with --world {args.world}")
-    if args.world not in WORLDS:
+    if args.small and (args.world or args.config):
+        raise InputError("--small", "is a small world of its own; not with --world or --config")
+    if args.world and args.config:
+        raise InputError("--config", "a world file or --world, not both")
+    if args.world is not None and args.world not in WORLDS:
         raise InputError("--world", f"unknown world {args.world!r}; valid: {', '.join(WORLDS)}")
-    config = WorldConfig.small(7 if args.seed is None else args.seed) if args.small else (
-        WORLDS[args.world]() if args.seed is None else WORLDS[args.world](seed=args.seed))
+    if args.small:
+        config = WorldConfig.small(7 if args.seed is None else args.seed)
+    elif args.config:
+        config = read_world_config(args.config)
+        if args.seed is not None:
+            config = replace(config, seed=args.seed)
+    else:
+        config = load_world(args.world or "default", args.seed)
     out = Path(args.out or f"recordings/{config.name}")
     if args.refine_noise is not None:
         if not 0 < args.refine_noise < 1:
@@ -63,6 +77,7 @@ def run(args):
               f"{summary['seconds']:.0f} s")
         return 0
     summary = make_recording(config, out, args.calibration_dir)
+    summary["responses"] = write_responses(out)
     if args.summary:
         write_json(args.summary, summary)
     t = summary["timings"]
@@ -72,5 +87,19 @@ def run(args):
     for cam, rep in summary["calibration"].items():
         print(f"  {cam} camera calibrated: RMS {rep['rms_px']:.3f} px from "
               f"{rep['images_used']} images")
+    for cam, source in summary["responses"].items():
+        print(f"  {cam} camera response {source}")
     log.info("timings: %s", json.dumps(t))
     return 0
+
+
+def write_responses(recording_dir):
+    """Both cameras' inverse responses recovered from the recording as the pipeline recovers
+    them (``capture.response``) and stored beside their calibrations, so every file under the
+    calibration folder is what the code makes. Returns camera -> where it came from."""
+    from ar_relight.capture.response import ar_camera_response, probe_camera_response
+    from ar_relight.core.recording import load_recording
+
+    rec = load_recording(recording_dir)
+    return {"AR": ar_camera_response(rec, recover=True)[1],
+            "probe": probe_camera_response(rec, recover=True)[1]}

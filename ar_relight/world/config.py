@@ -1,13 +1,16 @@
-"""Every knob of the stand-in world, with the default recording's values, a small preset and
-a second world that differs from the default in everything the default fixes."""
+"""Every knob of the stand-in world. The dataclass's defaults are what a world file's missing
+key means; the bundled worlds are files (``world/worlds/*.toml``, read and named by
+:mod:`ar_relight.world.config_file`); :meth:`WorldConfig.small` is a few frames for tests of
+the generator itself."""
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.errors import ParameterError
-from ar_relight.world.room import STATES, check_eye
+from ar_relight.world.room import check_eye, check_lamp, default_states
 from ar_relight.world.sensor import ResponseCurve, Sensor
 from ar_relight.world.trajectory import path_settings
 
@@ -116,24 +119,66 @@ class WorldConfig:
     away_frames: tuple = (122, 146)
     video_quality: int = 90
     extra: dict = field(default_factory=dict)
-    states: str = "default"
+    # The room's lighting states (room.LightingState), the first until change_frame.
+    lights: tuple = field(default_factory=default_states)
+    # The AR camera's exposure: None, metered per lighting state (ar_target_exposure, with
+    # the camera's gain) and announced in the manifest; or fixed seconds. Steps: (frame,
+    # factor, announced) from that frame on the exposure is factor times what it was; an
+    # unannounced one is not in the manifest (a webcam that will not lock its exposure).
+    ar_exposure_s: float | None = None
+    ar_exposure_steps: tuple = ()
+    # A mesh file (metres, Z up, its origin placed at ``placement``) instead of the demo
+    # object, and the object's diffuse albedo (linear RGB; None: the demo's own, 0.7 for a
+    # file).
+    object_mesh: str | None = None
+    object_albedo: tuple | None = None
     object_at: tuple | None = None
     probe_at: tuple | None = None
     truth_eye: tuple | None = None
     trajectory: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.states not in STATES:
-            raise ParameterError("states", f"must be one of {', '.join(STATES)}, got "
-                                           f"{self.states!r}")
+        if len(self.lights) < 2:
+            raise ParameterError("lights", f"a session needs 2 lighting states (before and "
+                                           f"after the change), got {len(self.lights)}")
+        for k, state in enumerate(self.lights):
+            for j, lamp in enumerate(state.lamps):
+                check_lamp(lamp, f"lights[{k}].lamps[{j}]")
         v = self.object_at
         if v is not None and (len(v) != 2 or not np.all(np.isfinite(np.asarray(v, float)))):
             raise ParameterError("object_at", f"must be 2 finite numbers (metres) or None, "
                                               f"got {v!r}")
-        for state in STATES[self.states]():  # both points must lie in the room, off the lamps
+        for state in self.lights:  # both points must lie in the room, off the lamps
             check_eye(self.probe_at, state, "probe_at")
             check_eye(self.truth_eye, state, "truth_eye")
+        if not 0 < self.change_frame < self.n_frames:
+            raise ParameterError("change_frame", f"must lie inside the session's "
+                                                 f"{self.n_frames} frames, got "
+                                                 f"{self.change_frame}")
+        t = self.ar_exposure_s
+        if t is not None and not (np.isfinite(t) and t > 0):
+            raise ParameterError("ar_exposure_s", f"must be positive seconds or None, got {t!r}")
+        for k, step in enumerate(self.ar_exposure_steps):
+            frame, factor, _ = step
+            if not (0 < frame < self.n_frames and np.isfinite(factor) and factor > 0):
+                raise ParameterError(f"ar_exposure_steps[{k}]", f"needs a frame inside the "
+                                     f"session and a positive factor, got {tuple(step)}")
+        if self.object_mesh is not None and not Path(self.object_mesh).is_file():
+            raise ParameterError("object_mesh", f"no such file: {self.object_mesh}")
         path_settings(self.trajectory)
+
+    def ar_exposures(self, base):
+        """(actual, reported) exposure times (n_frames,) float64 of the AR camera: ``base``
+        (one per lighting state, seconds) times the steps so far, announced ones only in
+        the reported."""
+        state = np.arange(self.n_frames) >= self.change_frame
+        actual = np.asarray(base, float)[state.astype(int)]
+        reported = actual.copy()
+        for frame, factor, announced in self.ar_exposure_steps:
+            actual[frame:] *= factor
+            if announced:
+                reported[frame:] *= factor
+        return actual, reported
 
     @property
     def placement(self):
@@ -150,31 +195,10 @@ class WorldConfig:
         return cls(name="tabletop_small", seed=seed, env_height=64, env_supersample=2,
                    ar_camera=ar, probe_camera=probe, n_frames=12, change_frame=6,
                    n_composites=2, n_calibration_ar=8, n_calibration_probe=8,
-                   response_exposures_s=(1 / 1000, 1 / 250, 1 / 60), spp=4, render_scale=1,
+                   response_exposures_s=(1 / 60, 1 / 8, 1.0, 2.0), spp=4, render_scale=1,
                    calibration_distance_ar_m=(0.2, 0.28),
                    max_depth=2, board_px_per_m=3000.0, occluder_frames=(2, 4),
                    truth_spp=16, truth_renders=2, truth_shadow_spp=4, truth_shadow_renders=2,
                    truth_max_depth=3, budget_spp=4,
-                   away_frames=(8, 9), probe_supersample=1)
-
-    @classmethod
-    def second(cls, seed=11):
-        """A shorter session unlike the default in what it fixes: the cup off the board's
-        centre under a saturated blue lamp and a bright window (then the lamp moved and an
-        amber one on), the probe beside the board 0.2 m from the cup, the truth seen from the
-        cup's centre, a lower, closer orbit on the board's other side turning the other way;
-        a short occluder pass and a short swing away. Same cameras and boards."""
-        object_at = (0.20, -0.06)  # on the board (x 0..0.28, y -0.2..0), 7 cm off its centre
-        return cls(name="tabletop_cup", seed=seed, object_name="cup", object_at=object_at,
-                   states="second", probe_at=(0.40, -0.10, 0.05),
-                   truth_eye=(*object_at, 0.045),  # the cup is 9 cm tall
-                   trajectory={"azimuth_start_deg": 100.0, "azimuth_span_deg": -120.0,
-                               "elevation_deg": 37.0, "elevation_swing_deg": 5.0,
-                               "radius_m": 0.42, "radius_swing_m": 0.03,
-                               "away_dx_m": -0.2, "away_dy_m": -0.14},
-                   n_frames=96, change_frame=48, n_composites=8, occluder_frames=(20, 32),
-                   away_frames=(66, 80), n_calibration_ar=10, n_calibration_probe=8)
-
-
-# The worlds by name: each callable returns its WorldConfig (``--world NAME``).
-WORLDS = {"default": WorldConfig, "second": WorldConfig.second}
+                   away_frames=(8, 9), probe_supersample=1, probe_at=(0.42, 0.06, 0.10),
+                   ar_exposure_steps=((3, 2.0, False),))

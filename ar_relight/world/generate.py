@@ -17,8 +17,6 @@ from ar_relight import __version__
 from ar_relight.core.atomic import atomic_path, write_json
 from ar_relight.core.calibration import write_calibration
 from ar_relight.core.equirect import (
-    pixel_directions,
-    pixel_solid_angles,
     to_file,
 )
 from ar_relight.core.errors import InputError
@@ -32,12 +30,13 @@ from ar_relight.core.recording import (
     ProbeView,
     write_manifest,
 )
-from ar_relight.objects import demo_object
+from ar_relight.objects import DemoMesh, demo_object
 from ar_relight.tracking.calibrate import calibrate_charuco
 from ar_relight.world.geometry import look_at, pixel_rays, project
 from ar_relight.world.mitsuba_render import TABLE_EXTENT_M, TabletopRenderer
 from ar_relight.world.probe import rig_angles, view_radiance
-from ar_relight.world.room import STATES, render_room
+from ar_relight.world.room import render_room
+from ar_relight.world.tabletop import TableTop, upper_irradiance
 from ar_relight.world.trajectory import ar_trajectory, occluder_boxes
 from ar_relight.world.truth import render_truth, truth_crop, truth_noise, write_truth_frame
 
@@ -45,8 +44,11 @@ log = logging.getLogger(__name__)
 
 # Random stream ids, one per use, so adding a stream never shifts another.
 _PROBE_NOISE, _AR_NOISE, _TRAJ, _CALIB_POSES, _CALIB_NOISE, _RESPONSE_NOISE, _TRUTH = range(7)
-# Truth frames start this long after a change of light (the composite's latency is apart).
+# Truth frames of a new light start this long after its probe sequence is complete: the
+# pipeline's capture and relighting (about 1 s on 2 cores) before it can show that light.
 TRUTH_SETTLE_S = 1.0
+# The second probe sequence starts this long after the change of light.
+PROBE_AFTER_CHANGE_S = 0.1
 
 
 def _rng(config, stream, index=0):
@@ -57,17 +59,25 @@ def _mitsuba_seed(config, stream, index):
     return int(np.random.default_rng([config.seed, 100 + stream, index]).integers(1 << 30))
 
 
-def upper_irradiance(env):
-    """Irradiance on an upward-facing plane from the upper hemisphere, (3,)."""
-    h = env.shape[0]
-    cos = np.clip(pixel_directions(h)[..., 2], 0, None)
-    return np.einsum("hw,hwc->c", cos * pixel_solid_angles(h), env)
-
-
 def _auto_exposure(config, env):
-    """Exposure time (s) putting the table's radiance at the target linear signal."""
-    table = np.mean(config.table_albedo) / np.pi * upper_irradiance(env).mean()
-    return float(config.ar_target_exposure / table)
+    """Exposure time (s) putting the table's mean linear signal at the target, as the AR
+    camera's own metering sees it (its gain and white balance included); or the config's
+    fixed exposure."""
+    if config.ar_exposure_s is not None:
+        return float(config.ar_exposure_s)
+    table = np.asarray(config.table_albedo) / np.pi * upper_irradiance(env)
+    per_s = config.ar_camera.sensor.signal_per_radiance(1.0)
+    return float(config.ar_target_exposure / np.mean(table * per_s))
+
+
+def probe_starts(config):
+    """Start times (s) of the two probe sequences: the first complete just before the first
+    AR frame, the second ``PROBE_AFTER_CHANGE_S`` after the change; and the sequence's
+    duration."""
+    views = rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)
+    n = len(views) * len(config.probe_exposures_s)
+    dt = config.probe_frame_interval_s
+    return [-(n + 6) * dt, config.change_frame / config.fps + PROBE_AFTER_CHANGE_S], n * dt
 
 
 def _calibration_poses(rng, n, board, camera, distance, min_visible=0.85):
@@ -107,12 +117,13 @@ def _write_video(path, frames, fps, quality):
 
 def _composite_frames(config, boxes):
     """Truth frames: the board in view and unoccluded, half in each lighting state, spread
-    evenly over each state's frames, none in the first ``TRUTH_SETTLE_S`` after the change
-    (where the composite still shows the old light: latency, which ``bench replay``
-    measures) unless that leaves the state without one."""
+    evenly over each state's frames, none before ``TRUTH_SETTLE_S`` after the new light's
+    probe sequence is complete (where the composite still shows the old light: latency,
+    which ``bench replay`` measures) unless that leaves the state without one."""
     a0, a1 = config.away_frames
     ok = [i for i in range(config.n_frames) if boxes[i] is None and not a0 <= i < a1]
-    settle = config.change_frame + round(TRUTH_SETTLE_S * config.fps)
+    starts, length = probe_starts(config)
+    settle = int(np.ceil((starts[1] + length + TRUTH_SETTLE_S) * config.fps))
     before = [i for i in ok if i < config.change_frame]
     after = [i for i in ok if i >= settle] or [i for i in ok if i >= config.change_frame]
     n_after = config.n_composites // 2 if before else config.n_composites
@@ -218,9 +229,7 @@ def _write_probe_sequences(config, w, staging):
     (the manifest's ProbeSequence entries, the lighting state's name of each)."""
     cam_p = config.probe_camera
     views = rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)
-    change_t = config.change_frame / config.fps
-    n_probe = len(views) * len(config.probe_exposures_s)
-    starts = [-(n_probe + 6) * config.probe_frame_interval_s, change_t + 0.1]
+    starts, _ = probe_starts(config)
     probe_sequences, probe_states = [], []
     rays = pixel_rays(cam_p.K, cam_p.dist, cam_p.width, cam_p.height, config.probe_supersample)
     for s, (state, env) in enumerate(zip(w["states"], w["probe_envs"], strict=True)):
@@ -229,7 +238,8 @@ def _write_probe_sequences(config, w, staging):
         t = starts[s]
         seq_views = []
         for v, (yaw, pitch) in enumerate(progress(views, desc=f"probe {state.name}")):
-            rad = view_radiance(env, cam_p, yaw, pitch, config.probe_supersample, rays)
+            rad = view_radiance(env, cam_p, yaw, pitch, config.probe_supersample, rays,
+                                w["tables"][s], config.probe_at)
             frames = []
             for e, exposure in enumerate(config.probe_exposures_s):
                 rel = f"probe/{seq_id}/v{v:02d}_e{e}.jpg"
@@ -246,14 +256,15 @@ def _write_ar_session(config, w, renderers, staging):
     """The AR session, rendered by Mitsuba; the light changes at ``change_frame``. Returns the
     manifest's ARFrame entries."""
     cam = config.ar_camera
-    poses, boxes, exposures = w["poses"], w["boxes"], w["exposures"]
+    poses, boxes = w["poses"], w["boxes"]
+    actual, reported = w["ar_actual_s"], w["ar_reported_s"]
     frames, frame_meta = [], []
     for i in progress(range(config.n_frames), desc="AR frames", unit="frame"):
         s = 0 if i < config.change_frame else 1
         seed = _mitsuba_seed(config, _AR_NOISE, i)
         rad = renderers[s].render(poses[i], cam, seed, occluder=boxes[i])
-        frames.append(cam.sensor.expose(rad, exposures[s], _rng(config, _AR_NOISE, i)))
-        frame_meta.append(ARFrame(i, round(i / config.fps, 6), exposures[s]))
+        frames.append(cam.sensor.expose(rad, actual[i], _rng(config, _AR_NOISE, i)))
+        frame_meta.append(ARFrame(i, round(i / config.fps, 6), float(reported[i])))
     _write_video(staging / "ar" / "frames.avi", frames, config.fps, config.video_quality)
     return frame_meta
 
@@ -316,7 +327,11 @@ def _truth_entry(config, w, probe_sequences, probe_states, calib_poses, comp_met
         "probe_sequences": [{"id": p.id, "state": state}
                             for p, state in zip(probe_sequences, probe_states, strict=True)],
         "calibration_poses_T_cam_world": calib_poses,
-        "object": _object_entry(w),
+        "object": _object_entry(config, w),
+        "ar_exposure_actual_s": [float(t) for t in w["ar_actual_s"]],
+        "ar_exposure_steps": [{"frame": int(f), "factor": float(k), "announced": bool(a)}
+                              for f, k, a in config.ar_exposure_steps],
+        "camera_scale": _camera_scales(config, w),
         "probe_at_m": None if config.probe_at is None else list(config.probe_at),
         "truth_eye_m": None if config.truth_eye is None else list(config.truth_eye),
         "composites": comp_meta,
@@ -342,7 +357,7 @@ def world_setup(config):
     lighting states, the maps the scene is lit by (``envs``, seen from ``truth_eye``) and the
     probe sees (``probe_envs``, from ``probe_at``; the same list when both are the origin),
     the AR camera's poses, occluder boxes, auto exposures, the object and its placement."""
-    states = STATES[config.states]()
+    states = config.lights
     envs = [render_room(s, config.env_height, config.env_supersample, eye=config.truth_eye)
             for s in states]
     if config.probe_at is None and config.truth_eye is None:
@@ -350,12 +365,35 @@ def world_setup(config):
     else:
         probe_envs = [render_room(s, config.env_height, config.env_supersample,
                                   eye=config.probe_at) for s in states]
+    exposures = [_auto_exposure(config, env) for env in envs]
+    actual, reported = config.ar_exposures(exposures)
     return {"states": states, "envs": envs, "probe_envs": probe_envs,
+            "tables": [TableTop(config.board, config, env) for env in envs],
             "poses": ar_trajectory(config, _rng(config, _TRAJ)),
             "boxes": occluder_boxes(config),
-            "exposures": [_auto_exposure(config, env) for env in envs],
-            "mesh": demo_object(config.object_name),
+            "exposures": exposures, "ar_actual_s": actual, "ar_reported_s": reported,
+            "mesh": world_object(config),
             "placement": np.asarray(config.placement, float)}
+
+
+def world_object(config):
+    """The object the world places: its demo object, or ``object_mesh`` read as it is
+    (metres, Z up, its origin where it is placed), with ``object_albedo`` when given."""
+    if config.object_mesh is None:
+        mesh = demo_object(config.object_name)
+    else:
+        import trimesh
+
+        try:
+            tm = trimesh.load(config.object_mesh, force="mesh", process=False)
+        except Exception as e:  # trimesh raises many kinds on a broken file
+            raise InputError(config.object_mesh, f"not a mesh trimesh can read: {e}") from None
+        if len(tm.faces) == 0:
+            raise InputError(config.object_mesh, "has no faces")
+        mesh = DemoMesh(Path(config.object_mesh).stem, tm.vertices, tm.faces, (0.7, 0.7, 0.7))
+    if config.object_albedo is not None:
+        mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
+    return mesh
 
 
 def _renderers(config, w):
@@ -365,12 +403,23 @@ def _renderers(config, w):
     return renderers
 
 
-def _object_entry(w):
+def _object_entry(config, w):
     mesh = w["mesh"]
+    how = (f"ar_relight.objects.demo_object({mesh.name!r})" if config.object_mesh is None
+           else f"the mesh file {config.object_mesh}")
     return {"name": mesh.name, "vertices": len(mesh.vertices), "albedo": list(mesh.albedo),
             "translation_world_m": w["placement"].tolist(),
-            "placement_xy_m": w["placement"][:2].tolist(),
-            "how_to_make": f"ar_relight.objects.demo_object({mesh.name!r})"}
+            "placement_xy_m": w["placement"][:2].tolist(), "how_to_make": how}
+
+
+def _camera_scales(config, w):
+    """Per AR frame, the true per-channel scale (n_frames, 3) from the probe's radiance units
+    to the AR camera's as the manifest's exposures read them: AR signal per unit radiance at
+    its actual exposure over its reported one, divided by the probe's per second."""
+    ar, probe = config.ar_camera.sensor, config.probe_camera.sensor
+    per_s = probe.signal_per_radiance(1.0)
+    return [(ar.signal_per_radiance(a) / r / per_s).tolist()
+            for a, r in zip(w["ar_actual_s"], w["ar_reported_s"], strict=True)]
 
 
 def _render_entry(config):
@@ -400,12 +449,14 @@ def truth_composites(config, w, renderers, truth_dir):
         renders = render_truth(renderers[s], pose, cam, seeds, crop, cover, config)
         bx, by, bw, bh = renders["object_box"]
         comp = cam.sensor.expose(renders["radiance"][by:by + bh, bx:bx + bw],
-                                 w["exposures"][s], _rng(config, _AR_NOISE, i))
+                                 w["ar_actual_s"][i], _rng(config, _AR_NOISE, i))
         entry = write_truth_frame(Path(truth_dir), i, crop, cover, renders, comp,
                                   {"object": config.truth_spp * config.truth_renders,
                                    "shadow": config.truth_shadow_spp
                                    * config.truth_shadow_renders, "budget": config.budget_spp})
         entry["state"] = s
+        entry["signal_per_radiance"] = cam.sensor.signal_per_radiance(
+            w["ar_actual_s"][i]).tolist()
         log.info("truth frame %d: crop %s, noise object %.2f %%, shadow %s", i, crop,
                  100 * (entry["noise"]["object_rel"] or 0),
                  "–" if entry["noise"]["shadow_rel"] is None
@@ -510,7 +561,8 @@ def make_truth(config, recording_dir):
         shutil.rmtree(old)
     (staging / "composites").rename(old)
     staging.rmdir()
-    meta.update(composites=entries, object=_object_entry(w), render=_render_entry(config))
+    meta.update(composites=entries, object=_object_entry(config, w),
+                render=_render_entry(config))
     write_json(meta_path, meta)
     return {"recording": str(recording_dir), "composites": len(entries),
             "seconds": time.perf_counter() - t0}

@@ -20,9 +20,9 @@ import numpy as np
 
 from ar_relight.core.errors import ArRelightError
 from ar_relight.world.geometry import pixel_rays
+from ar_relight.world.tabletop import TABLE_EXTENT_M
 
 ENV_TO_WORLD = [[0, 0, -1, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1]]
-TABLE_EXTENT_M = ((-0.5, 0.8), (-0.6, 0.4))
 SKIN = (0.55, 0.38, 0.3)
 
 

@@ -16,16 +16,27 @@ def rig_angles(yaw_steps, pitch_deg):
     return views
 
 
-def view_radiance(env, camera, yaw_deg, pitch_deg, supersample=2, rays=None):
+def view_radiance(env, camera, yaw_deg, pitch_deg, supersample=2, rays=None, table=None,
+                  eye=None):
     """Radiance reaching each pixel of one probe view: (H, W, 3) float32, relative units.
 
     The mean over ``supersample``^2 sub-pixel rays through the camera's true lens model
-    (intrinsics and distortion), each a bilinear lookup of the environment map. ``rays``
-    (from :func:`pixel_rays` with the same ``supersample``) saves recomputing the lens.
+    (intrinsics and distortion), each a bilinear lookup of the environment map (the room
+    seen from ``eye``) or, with ``table`` (a :class:`~ar_relight.world.tabletop.TableTop`)
+    and ``eye`` (3,) metres above the table, the table and board where a ray meets them.
+    ``rays`` (from :func:`pixel_rays` with the same ``supersample``) saves recomputing the
+    lens.
     """
     if rays is None:
         rays = pixel_rays(camera.K, camera.dist, camera.width, camera.height, supersample)
     d = rays @ rig_rotation(yaw_deg, pitch_deg).T
     rad = sample_bilinear(env, d)
+    if table is not None and eye is not None:
+        flat = d.reshape(-1, 3)
+        hit, p = table.hit(eye, flat)
+        if hit.any():
+            rad = rad.reshape(-1, 3)
+            rad[hit] = table.radiance(p[hit])
+            rad = rad.reshape(d.shape)
     s = supersample
     return rad.reshape(camera.height, s, camera.width, s, 3).mean(axis=(1, 3))

@@ -64,24 +64,6 @@ def default_states():
     )
 
 
-def second_states():
-    """A saturated blue lamp under a bright window; then that lamp moved to the other side
-    and a saturated amber lamp on. The lamps hang 1.9-2.3 m from the table's centre, as room
-    lamps do; the probe beside the board sees them up to ~6 degrees off their direction from
-    the object."""
-    blue, amber = (1600.0, 2800.0, 7200.0), (7000.0, 3000.0, 900.0)
-    sky = (72.0, 90.0, 120.0)  # three times the default's window
-    return (
-        LightingState("blue_lamp", (Lamp((1.3, 0.9, 1.35), 0.06, blue),), sky),
-        LightingState("blue_moved_amber", (Lamp((-1.5, -1.1, 1.2), 0.06, blue),
-                                           Lamp((1.2, 1.5, 1.6), 0.065, amber)), sky),
-    )
-
-
-# The rooms' lighting sequences by name: each callable returns its LightingState tuple.
-STATES = {"default": default_states, "second": second_states}
-
-
 def _albedo(surface, p):
     """Diffuse albedo (n, 3) of the room surfaces at points p (n, 3)."""
     a = np.empty((len(p), 3))
@@ -194,6 +176,31 @@ def _radiance(state, d, ambient, eye=_ORIGIN):
         hit = (b**2 - (c @ c - lamp.radius**2) > 0) & (b > 0)
         rad[hit] = lamp.radiance
     return rad
+
+
+def check_lamp(lamp, what="lamp"):
+    """Refuse (``ParameterError(what)``) a lamp that is not a sphere of positive size and
+    non-negative finite radiance inside the room, clear of the table top (z = 0 over
+    ``TABLE_EXTENT_M``) and above it."""
+    from ar_relight.world.tabletop import TABLE_EXTENT_M
+
+    c = check_array(f"{what}.centre_m", np.asarray(lamp.centre, float), (3,), finite=True)
+    r = float(lamp.radius)
+    rad = np.asarray(lamp.radiance, float)
+    if not (np.isfinite(r) and r > 0):
+        raise ParameterError(f"{what}.radius_m", f"must be a positive length, got {r!r}")
+    if rad.shape != (3,) or not np.all(np.isfinite(rad)) or np.any(rad < 0):
+        raise ParameterError(f"{what}.radiance", f"must be 3 finite numbers >= 0, got "
+                                                 f"{rad.tolist()}")
+    if np.any(c - r <= ROOM_MIN) or np.any(c + r >= ROOM_MAX):
+        raise ParameterError(f"{what}.centre_m", f"{tuple(c.tolist())} m (radius {r} m) does not "
+                                               f"fit inside the room {tuple(ROOM_MIN.tolist())}"
+                                               f"..{tuple(ROOM_MAX.tolist())}")
+    (x0, x1), (y0, y1) = TABLE_EXTENT_M
+    if c[2] - r <= 0 and x0 - r < c[0] < x1 + r and y0 - r < c[1] < y1 + r:
+        raise ParameterError(f"{what}.centre_m", f"{tuple(c.tolist())} m (radius {r} m) lies in "
+                                               f"or under the table (its top is z = 0 over x "
+                                               f"{x0}..{x1}, y {y0}..{y1} m)")
 
 
 def check_eye(eye, state, what="eye"):

@@ -2,14 +2,20 @@
 
 Convention
 ----------
-Radiance is in the pipeline's relative units. The sensor's linear signal is
-``X = radiance * exposure_s`` with X = 1 at full well (saturation), so that the ideal
-inverse, ``f^-1(Z) / t``, returns radiance in the same units.
+Radiance is in the world's relative units. The sensor's linear signal is
+``X_c = gain * white_balance_c * radiance_c * exposure_s`` with X = 1 at full well
+(saturation): ``gain`` is the camera's sensitivity (aperture, pixel size, analogue gain) and
+``white_balance`` its per-channel gains, so two cameras at one exposure time differ by
+``gain * white_balance`` as real ones do. The ideal inverse, ``f^-1(Z) / t``, returns
+radiance times ``gain * white_balance``: that camera's own units
+(:meth:`Sensor.signal_per_radiance`).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from ar_relight.core.errors import ParameterError
 
 
 @dataclass(frozen=True)
@@ -69,18 +75,35 @@ class Sensor:
     response : ResponseCurve
     full_well_e : electrons at saturation (shot noise is Poisson in electrons).
     read_noise_e : standard deviation of the read noise, electrons.
+    gain : > 0, the sensitivity: linear signal per unit radiance per second.
+    white_balance : (3,) > 0, per-channel gains on top of ``gain``.
     """
 
     response: ResponseCurve
     full_well_e: float = 9000.0
     read_noise_e: float = 3.0
+    gain: float = 1.0
+    white_balance: tuple = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        g, wb = np.asarray(self.gain, float), np.asarray(self.white_balance, float)
+        if g.shape != () or not np.isfinite(g) or g <= 0:
+            raise ParameterError("gain", f"must be a positive number, got {self.gain!r}")
+        if wb.shape != (3,) or not np.all(np.isfinite(wb)) or np.any(wb <= 0):
+            raise ParameterError("white_balance", f"must be 3 positive numbers, got "
+                                                  f"{self.white_balance!r}")
+
+    def signal_per_radiance(self, exposure_s):
+        """(3,) float64: the linear signal X one unit of radiance gives at ``exposure_s``."""
+        return self.gain * np.asarray(self.white_balance, np.float64) * float(exposure_s)
 
     def expose(self, radiance, exposure_s, rng):
         """Radiance (H, W, 3) float, relative units → 8-bit frame (H, W, 3) uint8.
 
         Non-finite radiance is treated as saturated; the result is always a valid frame.
         """
-        x = np.nan_to_num(np.asarray(radiance, np.float64) * exposure_s, nan=2.0, posinf=2.0)
+        x = np.nan_to_num(np.asarray(radiance, np.float64) * self.signal_per_radiance(
+            exposure_s), nan=2.0, posinf=2.0)
         electrons = rng.poisson(np.clip(x, 0.0, 2.0) * self.full_well_e).astype(np.float64)
         electrons += rng.normal(0.0, self.read_noise_e, size=electrons.shape)
         y = self.response(np.clip(electrons / self.full_well_e, 0.0, 1.0))
@@ -88,5 +111,7 @@ class Sensor:
 
     def to_dict(self):
         return {"response": self.response.to_dict(), "full_well_e": self.full_well_e,
-                "read_noise_e": self.read_noise_e, "bits": 8,
-                "linear_signal": "X = radiance * exposure_s, X = 1 at full well"}
+                "read_noise_e": self.read_noise_e, "bits": 8, "gain": self.gain,
+                "white_balance": list(self.white_balance),
+                "linear_signal": "X = gain * white_balance * radiance * exposure_s, X = 1 at "
+                                 "full well"}
