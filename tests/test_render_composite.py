@@ -77,3 +77,26 @@ def test_composite_rules(ar_table):
     # Outside the given box nothing changes.
     out2, n2 = c.composite(frame, t, rad, alpha, shadow, bbox=(0, 0, 15, 15))
     assert n2 == 25 and np.array_equal(out2[20:30, 20:30], frame[20:30, 20:30])
+
+
+def test_composite_gain_scales_the_object_only(ar_table):
+    """The camera scale multiplies the object's radiance per channel and nothing else: the
+    object composited with gain g is the object of radiance g * L composited without, and
+    the shadow on the frame is the same either way."""
+    rng = np.random.default_rng(2)
+    h, w, t = 30, 40, 0.05
+    frame = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+    rad = rng.uniform(0, 4, (h, w, 3)).astype(np.float32)
+    alpha = rng.uniform(0, 1, (h, w)).astype(np.float32)
+    alpha[:, :10] = rad[:, :10] = 0.0  # premultiplied: no coverage, no radiance
+    shadow = rng.uniform(0.3, 1, (h, w)).astype(np.float32)
+    g = np.array([2.5, 1.0, 0.4], np.float32)
+    c = Compositor(ar_table)
+    a, na = c.composite(frame, t, rad, alpha, shadow, gain=g)
+    b, nb = c.composite(frame, t, rad * g, alpha, shadow)
+    assert na == nb and np.array_equal(a, b)
+    ones, _ = c.composite(frame, t, rad, alpha, shadow, gain=np.ones(3))
+    assert np.array_equal(ones, c.composite(frame, t, rad, alpha, shadow)[0])
+    assert np.array_equal(a[:, :10], ones[:, :10])  # no object there: the shadow alone
+    with pytest.raises(Exception, match="gain"):
+        c.composite(frame, t, rad, alpha, shadow, gain=[1.0, np.nan, 1.0])

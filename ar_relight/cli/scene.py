@@ -5,6 +5,7 @@ from pathlib import Path
 
 from ar_relight.cli.args import add_method_args, add_param, parse_xy, parse_xyz
 from ar_relight.envmap.parallax import ROOM_RADIUS
+from ar_relight.pipeline.camera_scale import DEFAULT_MODE, MODES, parse_mode
 from ar_relight.relight.bounce import BOUNCES, parse_table_albedo
 from ar_relight.relight.methods import live_method
 from ar_relight.relight.settings import method_settings
@@ -34,6 +35,13 @@ def add_scene_args(p):
                         "from there to the object (default: a recording's own, else the "
                         "probe is taken to stand at the object)")
     add_param(p, ROOM_RADIUS, given_only=False)
+    p.add_argument("--camera-scale", default=DEFAULT_MODE, metavar="|".join(MODES),
+                   help="how the probe's radiance is put in the AR camera's units: table (from "
+                        "the table around the board, seen by both cameras, followed as the "
+                        "session runs), grey:R (that table is a surface of reflectance R, e.g. "
+                        "grey:0.18: for a probe that does not see it), none (both cameras' "
+                        "responses taken to clip alike) or a fixed R,G,B (default "
+                        f"{DEFAULT_MODE})")
 
 
 def scene_options(args, cls, **more):
@@ -46,7 +54,8 @@ def scene_options(args, cls, **more):
                samples=args.samples, placement=parse_xy(args.at, "--at") if args.at else None,
                bounces=args.bounces, table_albedo=parse_table_albedo(args.table_albedo),
                probe_at=parse_xyz(args.probe_at, "--probe-at") if args.probe_at else None,
-               room_radius=args.room_radius, **more)
+               room_radius=args.room_radius,
+               camera_scale=parse_mode(args.camera_scale, "--camera-scale"), **more)
 
 
 def print_written(paths):

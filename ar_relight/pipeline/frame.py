@@ -10,7 +10,8 @@ from ar_relight.pipeline.table_albedo import TableAlbedoEstimate
 
 # The stages :meth:`FrameCompositor.process` times, in its order (replay and live time theirs
 # around them).
-FRAME_STAGES = ("detect", "pose", "upload", "render", "read", "distort", "composite")
+FRAME_STAGES = ("detect", "pose", "upload", "scale", "render", "read", "distort",
+                "composite")
 
 
 def behind_camera(vertices, T_cam_world):
@@ -37,6 +38,7 @@ class FrameResult:
     timings_ms: dict
     object_bbox: tuple | None = None  # the object's own pixels
     fidelity: str | None = None  # of the lighting version shown, None if none
+    scale: object = None  # the camera scale composited with (camera_scale.ScaleEstimate)
 
 
 class FrameCompositor:
@@ -53,9 +55,10 @@ class FrameCompositor:
     (whose listener, the lighting worker, shades the object again with it).
     """
 
-    def __init__(self, obj, renderer, tracker, compositor):
+    def __init__(self, obj, renderer, tracker, compositor, camera_scale=None):
         self.obj, self.renderer, self.tracker, self.compositor = obj, renderer, tracker, \
             compositor
+        self.camera_scale = camera_scale  # pipeline.camera_scale.CameraScale or None (1)
         self.shadows = obj.plane is not None
         self._version = 0
         self._shadow_ratio = None
@@ -97,10 +100,14 @@ class FrameCompositor:
                     self.renderer.update_shadow_ratio(light.shadow)
             self._version = light.version
         tm["upload"] = (time.perf_counter() - a) * 1e3
+        a = time.perf_counter()
+        scale = self._scale(rgb, exposure_s, st, light)
+        tm["scale"] = (time.perf_counter() - a) * 1e3
+        gain = None if scale is None else scale.scale
         if self.table is not None and st.status == "tracked" and light is not None and \
                 getattr(light, "table_irradiance", None) is not None:
             rho = self.table.add(rgb, exposure_s, timestamp_s, st.T_cam_world,
-                                 light.table_irradiance)
+                                 light.table_irradiance, gain)
             if rho is not None:
                 self.obj.interreflection.set_table_albedo(rho)
                 self.table_estimates += 1
@@ -119,11 +126,33 @@ class FrameCompositor:
                 if r.bbox is not None:
                     out, changed = self.compositor.composite(
                         rgb, exposure_s, r.radiance, r.alpha,
-                        r.shadow if self.shadows else None, r.bbox)
+                        r.shadow if self.shadows else None, r.bbox, gain=gain)
                     bbox, obox = r.bbox, r.object_bbox
                 tm["composite"] = (time.perf_counter() - a) * 1e3
                 version, fid = light.version, light.fidelity
-        return FrameResult(out, status, st, version, bbox, changed, tm, obox, fid)
+        return FrameResult(out, status, st, version, bbox, changed, tm, obox, fid, scale)
+
+    def _scale(self, rgb, exposure_s, st, light):
+        """This frame's camera scale (a ScaleEstimate), or None without one: the probe's map
+        of the lighting shown (a new sequence starts its window again) and, on a tracked
+        frame, the table around the board in this frame."""
+        cs = self.camera_scale
+        if cs is None:
+            return None
+        if light is not None and light.probe_env is not None:
+            cs.set_map(light.probe_env, light.sequence)
+        return cs.update(rgb, exposure_s, st.T_cam_world if st.status == "tracked" else None)
+
+
+def scale_fields(scale):
+    """The camera scale's frames.csv columns (``sinks.metrics``) of a ScaleEstimate or None."""
+    if scale is None:
+        return {}
+    row = {f"camera_scale_{c}": float(v) for c, v in zip("rgb", scale.scale, strict=True)}
+    row.update({f"camera_scale_sigma_{c}": float(v)
+                for c, v in zip("rgb", scale.sigma, strict=True)})
+    row.update(camera_scale_points=scale.points, camera_scale_status=scale.status)
+    return row
 
 
 def pose_fields(T_cam_world):

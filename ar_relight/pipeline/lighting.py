@@ -101,6 +101,9 @@ class LightingState:
     # (3,) float64 unshadowed irradiance of an up-facing table point from its map, with a
     # bounce (None without): what the table albedo's estimate divides by
     table_irradiance: np.ndarray | None = None
+    # (H, 2H, 3) float32 the probe's own map before the parallax (``env`` itself without one):
+    # what the camera scale (pipeline.camera_scale) reads the table in
+    probe_env: np.ndarray | None = None
 
 
 class LightingWorker:
@@ -275,7 +278,7 @@ class LightingWorker:
             self._retable(job, t, t0)
             return
         try:
-            env = self._maps.input_map(job, t, t0)
+            raw, env = self._maps.input_map(job, t, t0)
             self._check(job, "the light monitor")
             t1 = time.perf_counter()
             change = self.monitor.update(env)
@@ -288,7 +291,7 @@ class LightingWorker:
             why = job.reason or ("light changed" if change.changed else
                                  "forced" if job.force else self._owed)
             job.event["reason"] = why
-            self._rebuild(job, env, t, t0, why)
+            self._rebuild(job, env, t, t0, why, raw)
         except Superseded as s:
             self._superseded(job, t, t0, str(s))
 
@@ -299,13 +302,13 @@ class LightingWorker:
         log.info("%s: %s", job.key, ev["skipped"])
         self.status = {"status": "ok", "message": f"{job.key}: {ev['skipped']}"}
 
-    def _rebuild(self, job, env, t, t0, why):
+    def _rebuild(self, job, env, t, t0, why, probe_env):
         """prepare → shadow ratios → each fidelity's lighting, shading and version."""
         self._owed = f"rebuilt after the superseded {job.key}"  # until the full version
         prepared = self._shading.prepare(env, t)
         self._check(job, "the shadow")
         ratio = self._shading.ratio(prepared, t)
-        self._versions(job, prepared, ratio, env, t, t0, why)
+        self._versions(job, prepared, ratio, env, t, t0, why, probe_env)
         self._owed = None
         ev = job.event
         log.info("%s: lighting %s (%s, %s) ready %.0f ms after its input was available "
@@ -316,7 +319,7 @@ class LightingWorker:
                                            f"+ shading {e['shade_ms']:.0f}"
                                            for e in ev["versions"]))
 
-    def _versions(self, job, prepared, ratio, env, t, t0, why):
+    def _versions(self, job, prepared, ratio, env, t, t0, why, probe_env):
         """A version per fidelity of the relighter, coarse first, from ``prepared``."""
         t["lighting_ms"] = t["shade_ms"] = 0.0
         for fid in self.relighter.fidelities:
@@ -324,7 +327,8 @@ class LightingWorker:
                 prepared, fid, t, functools.partial(self._check, job))
             radiance, shown, e_up = self._bounced(radiance, prepared, ratio, t, times, fid)
             t["total_ms"] = (time.perf_counter() - t0) * 1e3
-            self._publish(job, radiance, shown, t, why, env, prepared, lighting, times, e_up)
+            self._publish(job, radiance, shown, t, why, env, prepared, lighting, times, e_up,
+                          probe_env)
 
     def _bounced(self, direct, prepared, ratio, t, times, fid):
         """What to publish for a shading's ``direct`` radiance (:meth:`Shading.bounce`); the
@@ -359,7 +363,7 @@ class LightingWorker:
         try:
             if not r.budget_keeps_lighting:
                 self._owed = f"rebuilt after the superseded change of budget ({why})"
-                self._versions(job, prepared, ratio, last.env, t, t0, why)
+                self._versions(job, prepared, ratio, last.env, t, t0, why, last.probe_env)
                 self._owed = None
             else:
                 self._check(job, "shading")
@@ -370,7 +374,7 @@ class LightingWorker:
                                                       lighting.fidelity)
                 t["total_ms"] = (time.perf_counter() - t0) * 1e3
                 self._publish(job, radiance, shown, t, why, last.env, prepared, lighting,
-                              times, e_up)
+                              times, e_up, last.probe_env)
         except Superseded as s:
             self._superseded(job, t, t0, str(s))
             return
@@ -398,17 +402,17 @@ class LightingWorker:
                                               lighting.fidelity)
         t["total_ms"] = (time.perf_counter() - t0) * 1e3
         self._publish(job, radiance, shown, t, job.key, last.env, prepared, lighting, times,
-                      e_up)
+                      e_up, last.probe_env)
         log.info("%s: lighting %s bounced again (%.0f ms)", job.key,
                  version_list(job.event), t["total_ms"])
 
     def _publish(self, job, radiance, ratio, timings, reason, env, prepared, lighting,
-                 times, table_irradiance=None):
+                 times, table_irradiance=None, probe_env=None):
         self._version += 1
         r, ev = self.relighter, job.event
         state = LightingState(self._version, ev["sequence"], radiance, ratio, job.available,
                               dict(timings), reason, env, r.name, lighting.fidelity, r.budget,
-                              table_irradiance)
+                              table_irradiance, env if probe_env is None else probe_env)
         self._last = (prepared, lighting)
         with self._lock:
             self._latest = state

@@ -36,7 +36,7 @@ import numpy as np
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.validate import check_int
-from ar_relight.pipeline.frame import FRAME_STAGES, pose_fields
+from ar_relight.pipeline.frame import FRAME_STAGES, pose_fields, scale_fields
 from ar_relight.pipeline.live_controls import LiveControls, event
 from ar_relight.pipeline.live_stats import LiveStats, recent
 from ar_relight.pipeline.options import SceneOptions
@@ -289,6 +289,7 @@ class Live:
                        "latency_ms": (t_done - f.t_capture) * 1e3, "timings_ms": tm}
                 if res.track.T_cam_world is not None:
                     row.update(pose_fields(res.track.T_cam_world))
+                row.update(scale_fields(res.scale))
                 with self._out_lock:  # the record and its rows end together, at stop
                     if self._closed:
                         break

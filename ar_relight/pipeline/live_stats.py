@@ -119,6 +119,10 @@ class LiveStats:
                 "method": light.method, "fidelity": light.fidelity, "budget": light.budget,
                 "budget_name": method.budget.name,
                 "budget_label": method.budget.help},
+            "camera_scale": None if res is None or res.scale is None else {
+                "scale": [float(v) for v in res.scale.scale],
+                "sigma": [float(v) if np.isfinite(v) else None for v in res.scale.sigma],
+                "points": res.scale.points, "status": res.scale.status, "note": res.scale.note},
             "probe": {**live.worker.status, "source": live.probe.describe()},
             "probe_device": live.probe.device_state() if isinstance(live.probe, DeviceProbe)
             else None,

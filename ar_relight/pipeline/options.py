@@ -18,6 +18,7 @@ from ar_relight.core.errors import ParameterError
 from ar_relight.core.hemisphere import RES
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.envmap.parallax import ROOM_RADIUS, check_position
+from ar_relight.pipeline.camera_scale import DEFAULT_MODE, parse_mode
 from ar_relight.relight.bounce import BOUNCES, check_table_albedo
 from ar_relight.relight.methods import DEFAULT_METHOD, live_method
 from ar_relight.relight.settings import check_fit
@@ -83,6 +84,9 @@ class SceneOptions:
     # from the object.
     probe_at: tuple | None = None
     room_radius: float = ROOM_RADIUS.default
+    # The probe → AR camera radiance scale (pipeline.camera_scale): table, grey:R, none or
+    # R,G,B (text or a parsed ScaleMode)
+    camera_scale: object = DEFAULT_MODE
 
     def __post_init__(self):
         self._check_method()
@@ -91,6 +95,7 @@ class SceneOptions:
         if self.probe_at is not None:
             self.probe_at = tuple(check_position(self.probe_at, "probe_at").tolist())
         self.room_radius = ROOM_RADIUS.check(self.room_radius)
+        self.camera_scale = parse_mode(self.camera_scale, "camera_scale")
         self.hold_s, self.samples = HOLD_S.check(self.hold_s), SAMPLES.check(self.samples)
         self.env_height = check_int(self.env_height, "env_height", 8)
         if self.placement is not None:

@@ -33,8 +33,9 @@ class ProbeMaps:
         return f"{key}: view {len(acc.added)} of {len(seq.views)} merged"
 
     def input_map(self, job, t, t0):
-        """The job's map (H, 2H, 3) float32: given, or captured from its sequence; stage
-        times into ``t`` (ms since ``t0``, perf_counter)."""
+        """(the probe's own map, the map moved to the object), each (H, 2H, 3) float32 (the
+        same array without a parallax): given, or captured from its sequence; stage times
+        into ``t`` (ms since ``t0``, perf_counter)."""
         if job.kind == "env":
             env = np.asarray(job.payload, np.float32)
         else:
@@ -54,11 +55,12 @@ class ProbeMaps:
                 cap = acc.finish(rest)
             env = cap.env
         t["capture_ms"] = (time.perf_counter() - t0) * 1e3
+        raw = env
         if self.parallax is not None:
             a = time.perf_counter()
             env = self.parallax(env)
             t["parallax_ms"] = (time.perf_counter() - a) * 1e3
-        return env
+        return raw, env
 
 
 def _rig_brackets(seq, bracket):

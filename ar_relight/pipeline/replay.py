@@ -26,7 +26,7 @@ import cv2
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import Recording, load_recording
 from ar_relight.core.validate import check_int
-from ar_relight.pipeline.frame import FRAME_STAGES, pose_fields
+from ar_relight.pipeline.frame import FRAME_STAGES, pose_fields, scale_fields
 from ar_relight.pipeline.options import SceneOptions
 from ar_relight.pipeline.session import CameraSource, ProbeSource, Session
 from ar_relight.pipeline.threads import VIDEO_NICE, lower_priority, one_blas_thread
@@ -191,6 +191,7 @@ class Replay:
                        "wall_s": now - t_start}
                 if st.T_cam_world is not None:
                     row.update(pose_fields(st.T_cam_world))
+                row.update(scale_fields(res.scale))
                 rows.append(row)
                 if on_frame is not None:
                     on_frame(fr.index, len(frames))
@@ -208,10 +209,26 @@ class Replay:
                    "tracked": sum(r["status"] == "tracked" for r in rows),
                    "held": sum(r["status"] == "held" for r in rows),
                    "lost": sum(r["status"] == "lost" for r in rows),
-                   "shadow": self.plane is not None}
+                   "shadow": self.plane is not None, **_scale_summary(fc, rows)}
         events = [{k: v for k, v in ev.items() if k != "available_wall"}
                   for ev in worker.events]
         return ReplayResult(rows, events, summary, kept)
+
+
+def _scale_summary(fc, rows):
+    """The camera scale's entries of a replay's summary: its mode and source, the frames
+    that estimated it and the scale (and uncertainty) on the last frame."""
+    cs = fc.camera_scale
+    if cs is None:
+        return {}
+    last = next((r for r in reversed(rows) if r.get("camera_scale_r") is not None), {})
+    return {"camera_scale": str(cs.mode), "camera_scale_source": cs.source,
+            "camera_scale_frames": sum(r.get("camera_scale_status") == "estimated"
+                                       for r in rows),
+            "camera_scale_last": [last.get(f"camera_scale_{c}") for c in "rgb"] if last
+            else None,
+            "camera_scale_sigma_last": [last.get(f"camera_scale_sigma_{c}") for c in "rgb"]
+            if last else None}
 
 
 def _shown(value):
@@ -245,7 +262,11 @@ def write_outputs(result, out_dir, title, truth=None):
               "decode_failed": "frames not decodable",
               "behind_camera": "frames with the object behind the camera",
               "no_lighting": "frames before the first lighting",
-              "shadow": "shadow on the table"}
+              "shadow": "shadow on the table", "camera_scale": "camera scale (probe → AR)",
+              "camera_scale_source": "camera scale from",
+              "camera_scale_frames": "frames that estimated the camera scale",
+              "camera_scale_last": "camera scale on the last frame (R, G, B)",
+              "camera_scale_sigma_last": "its relative uncertainty (R, G, B)"}
     shares = {"tracked": "frames tracked (%)", "held": "frames held: last pose kept (%)",
               "lost": "frames lost: object hidden (%)"}
     summary = []

@@ -37,6 +37,7 @@ from ar_relight.core.board import DEFAULT_BOARD, BoardSpec
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.recording import Recording
+from ar_relight.pipeline.camera_scale import CameraScale
 from ar_relight.pipeline.frame import FrameCompositor
 from ar_relight.pipeline.lighting import LightingWorker
 from ar_relight.pipeline.options import check_placement
@@ -264,4 +265,12 @@ class Session:
         return FrameCompositor(self.object,
                                self.object.renderer(self.size, self.calibration, o.samples),
                                self.tracker(hold_s=o.hold_s, filter=o.filter),
-                               self.compositor)
+                               self.compositor, self.camera_scale())
+
+    def camera_scale(self):
+        """A new :class:`~ar_relight.pipeline.camera_scale.CameraScale` of the options' mode
+        for this AR camera, board and probe position (one per frame compositor)."""
+        o = self.options
+        return CameraScale(o.camera_scale, self.board, self.calibration,
+                           self.compositor.radiometry,
+                           o.probe_at if o.probe_at is not None else self.probe_position)

@@ -22,8 +22,9 @@ class TableAlbedoEstimate:
 
     On a tracked frame each plane vertex (world frame) is projected into it (calibration and
     pose), the frame's linear radiance read there (3 x 3 pixels, the compositor's radiometry
-    divided by the exposure) and ``rho = pi L / E_up`` taken with ``E_up`` (3,) the unshadowed
-    irradiance of the lighting shown. After the first frame, and again after ``TABLE_FRAMES``
+    divided by the exposure, then by the camera scale into the probe's units) and
+    ``rho = pi L / E_up`` taken with ``E_up`` (3,) the unshadowed irradiance of the lighting
+    shown. After the first frame, and again after ``TABLE_FRAMES``
     frames: the median per vertex; vertices never seen (out of view, a level clipped or near
     black) take the median of the others; clipped to ``TABLE_ALBEDO_RANGE``. :meth:`add`
     returns it, (M, 3) float32, at those two frames.
@@ -34,7 +35,7 @@ class TableAlbedoEstimate:
         self.calibration, self.radiometry = calibration, radiometry
         self.samples, self.last_s, self.done = [], None, False
 
-    def add(self, rgb, exposure_s, timestamp_s, T_cam_world, e_up):
+    def add(self, rgb, exposure_s, timestamp_s, T_cam_world, e_up, scale=None):
         if self.done or (self.last_s is not None and
                          timestamp_s - self.last_s < TABLE_SPACING_S):
             return None
@@ -42,7 +43,8 @@ class TableAlbedoEstimate:
         if not np.all(e_up > 0):
             return None
         self.last_s = timestamp_s
-        self.samples.append(self._sample(rgb, exposure_s, T_cam_world) * np.pi / e_up)
+        s = np.ones(3) if scale is None else np.asarray(scale, np.float64)
+        self.samples.append(self._sample(rgb, exposure_s, T_cam_world) * np.pi / (e_up * s))
         # A first estimate from the first frame (until then the table is missing from the
         # bounce: the object is ~4 % too dark), the final one from TABLE_FRAMES.
         if len(self.samples) not in (1, TABLE_FRAMES):

@@ -3,10 +3,12 @@
 Convention
 ----------
 Per pixel of the frame, in scene-linear radiance (``render.radiometry``):
-``L = L_obj + (1 - alpha) * ratio * L_frame`` with ``L_obj`` the object's premultiplied
-radiance, ``alpha`` its coverage and ``ratio`` the shadow ratio on the table (1 without a
-shadow), then encoded back to levels through the same camera's response at the frame's
-exposure. Pixels with ``alpha == 0`` and ``ratio == 1`` are the frame's own bytes, untouched.
+``L = g * L_obj + (1 - alpha) * ratio * L_frame`` with ``L_obj`` the object's premultiplied
+radiance (in the probe's units), ``g`` (3,) the scale from those to this camera's
+(``pipeline.camera_scale``; 1 by default), ``alpha`` its coverage and ``ratio`` the shadow
+ratio on the table (1 without a shadow), then encoded back to levels through the same
+camera's response at the frame's exposure. Pixels with ``alpha == 0`` and ``ratio == 1``
+are the frame's own bytes, untouched.
 """
 
 import numpy as np
@@ -46,7 +48,8 @@ class Compositor:
         self._lut = _lut(radiometry._mid)
         self._kernel = _kernel()  # numba imported at set-up, not in the first frame
 
-    def composite(self, frame, exposure_s, radiance, alpha, shadow=None, bbox=None, out=None):
+    def composite(self, frame, exposure_s, radiance, alpha, shadow=None, bbox=None, out=None,
+                  gain=None):
         """The composited frame.
 
         Parameters
@@ -59,6 +62,8 @@ class Compositor:
         shadow : (H, W) float32 shadow ratio in [0, 1], or None (no shadow pass).
         bbox : (x0, y0, x1, y1) the region outside of which nothing changes (None: all).
         out : (H, W, 3) uint8 to write into (may be ``frame`` itself); default a copy.
+        gain : (3,) float, the object's radiance scale per channel (the probe → camera
+            scale), or None (1).
 
         Returns
         -------
@@ -75,10 +80,12 @@ class Compositor:
             shadow = self._ones
         else:
             check_array("shadow", shadow, (h, w), np.float32)
+        g = np.ones(3, np.float32) if gain is None else check_array(
+            "gain", np.asarray(gain, np.float32), (3,), finite=True)
         out = frame.copy() if out is None else out
         x0, y0, x1, y1 = (0, 0, w, h) if bbox is None else bbox
         box = np.array([max(y0, 0), min(y1, h), max(x0, 0), min(x1, w)], np.int64)
         rm = self.radiometry
         changed = self._kernel(frame, box, rm.table, rm._mid, self._lut, _LUT_SCALE,
-                               np.float32(exposure_s), radiance, alpha, shadow, out)
+                               np.float32(exposure_s), radiance, alpha, shadow, g, out)
         return out, int(changed)

@@ -26,13 +26,14 @@ def encode(x, mid_c, lut_c, lut_scale):
 
 
 @nb.njit(nogil=True, cache=True)
-def composite(frame, box, table, mid, lut, lut_scale, t, obj, alpha, ratio, out):
+def composite(frame, box, table, mid, lut, lut_scale, t, obj, alpha, ratio, gain, out):
     """Composite inside ``box`` (y0, y1, x0, x1) int64; returns the pixels changed.
 
     frame, out (H, W, 3) uint8; table (256, 3) the inverse response; mid (3, 255) and lut
     (3, bins) the encoder's tables (:func:`encode`); t float32 exposure (s); obj (H, W, 3)
-    float32 premultiplied radiance; alpha, ratio (H, W) float32. A pixel with no coverage
-    and no shadow keeps the frame's bytes.
+    float32 premultiplied radiance; alpha, ratio (H, W) float32; gain (3,) float32 the
+    object's radiance scale per channel. A pixel with no coverage and no shadow keeps the
+    frame's bytes.
     """
     y0, y1, x0, x1 = box
     changed = 0
@@ -45,6 +46,6 @@ def composite(frame, box, table, mid, lut, lut_scale, t, obj, alpha, ratio, out)
             changed += 1
             for c in range(3):
                 bg = table[frame[y, x, c], c] / t
-                out[y, x, c] = encode((obj[y, x, c] + (1.0 - a) * r * bg) * t, mid[c], lut[c],
-                                      lut_scale)
+                out[y, x, c] = encode((gain[c] * obj[y, x, c] + (1.0 - a) * r * bg) * t,
+                                      mid[c], lut[c], lut_scale)
     return changed

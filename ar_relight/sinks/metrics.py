@@ -17,10 +17,15 @@ from ar_relight.core.atomic import write_text
 
 # Columns in order; stage timings follow as ``<stage>_ms``. ``lighting_fidelity`` is which of
 # the method's versions of one change of light the frame shows (``coarse``, ``full``; empty
-# with no lighting), ``lighting_method`` the relighting method.
+# with no lighting), ``lighting_method`` the relighting method. ``camera_scale_*`` is the
+# probe → AR radiance scale the object was composited with (``pipeline.camera_scale``): per
+# channel, its relative uncertainty, the shared points read on the frame and its status.
 BASE_COLUMNS = ("frame", "timestamp_s", "status", "lighting_version", "lighting_fidelity",
                 "lighting_method", "rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m",
-                "tvec_z_m", "n_points", "reprojection_px", "composited_px")
+                "tvec_z_m", "n_points", "reprojection_px", "composited_px", "camera_scale_r",
+                "camera_scale_g", "camera_scale_b", "camera_scale_sigma_r",
+                "camera_scale_sigma_g", "camera_scale_sigma_b", "camera_scale_points",
+                "camera_scale_status")
 
 
 def cell(value, spec=".6g"):

@@ -189,6 +189,24 @@ def _plots(rows, stages, lighting, pose_errors):
         ax.legend(fontsize=7, ncol=5)
         out.append(("Lighting-change latency", _figure_png(fig)))
 
+    scaled = [r for r in rows if r.get("camera_scale_r") is not None]
+    if scaled:
+        fig = Figure(figsize=(9, 2.8))
+        ax = fig.add_subplot()
+        f = np.array([r["frame"] for r in scaled])
+        for c, colour in zip("rgb", ("tab:red", "tab:green", "tab:blue"), strict=True):
+            v = np.array([r[f"camera_scale_{c}"] for r in scaled], float)
+            s = np.array([r.get(f"camera_scale_sigma_{c}") or np.nan for r in scaled], float)
+            ax.plot(f, v, "-", color=colour, lw=1.2, label=c.upper())
+            ax.fill_between(f, v * (1 - 2 * s), v * (1 + 2 * s), color=colour, alpha=0.2,
+                            lw=0)
+        _mark_lighting(ax, lighting)
+        ax.set_xlabel("frame")
+        ax.set_ylabel("AR / probe")
+        ax.set_title("Camera scale composited with, per channel (band: ±2 sigma)")
+        ax.legend(fontsize=8, ncol=3)
+        out.append(("Camera scale", _figure_png(fig)))
+
     if pose_errors is not None and len(pose_errors["frame"]):
         fig = Figure(figsize=(9, 2.8))
         ax = fig.add_subplot()
