@@ -13,11 +13,17 @@ composited again from the same pieces, replacing one piece at a time with its tr
 - *probe's map not moved*: where the pipeline moves the probe's maps to the object, the
   captured map as the probe saw it instead (what the parallax buys);
 - *true response*: the AR camera's true response in the compositor;
+- *true camera scale*: the truth's probe → AR radiance scale of each frame (both cameras'
+  gains, white balances and the AR camera's actual exposure over the one its manifest says)
+  instead of the one the pipeline estimated from the table (``pipeline.camera_scale``);
+- *cameras not aligned*: scale 1, each camera's units as its response gives them (the
+  composite before the alignment existed);
 - *true table albedo*: the table's and board's true albedo under the object (for the bounce);
 - *direct-light truth*: our object without interreflection (``bounces`` 0) against a truth
   rendered with direct light only (Mitsuba ``max_depth`` 2) — what interreflection costs;
 - *no table*: our object without bounce or shadow against a truth with neither table nor board;
-- *all true*: pose, map, response and albedo together: what is left is the method's own.
+- *all true*: pose, map, response, camera scale and albedo together: what is left is the
+  method's own.
 
 Each row gives the object's mean and RMS error, the shadow's RMS and the PSNR (medians over
 the truth frames) and the change from the first offline row. Rows whose piece the recording or
@@ -109,7 +115,8 @@ class _Offline:
             self._light[k] = self.obj.light(env, table_albedo=albedo, bounces=bounces)
         return self._light[k]
 
-    def render(self, frame_rgb, exposure, T, camera, response, radiance, ratio, shadow=True):
+    def render(self, frame_rgb, exposure, T, camera, response, radiance, ratio, shadow=True,
+               gain=None):
         r = self.renderers.get(camera)
         if r is None:
             r = self.renderers[camera] = self.obj.renderer(self.replay.size,
@@ -123,7 +130,7 @@ class _Offline:
             return frame_rgb.copy()
         comp, _ = self.compositors[response].composite(
             frame_rgb, exposure, out.radiance, out.alpha,
-            out.shadow if shadow and self.obj.plane is not None else None, out.bbox)
+            out.shadow if shadow and self.obj.plane is not None else None, out.bbox, gain=gain)
         return comp
 
     def close(self):
@@ -132,29 +139,52 @@ class _Offline:
 
 
 def _rows_spec(has_plane, bounces, has_parallax=False):
-    """(label, pose, map, response, albedo, bounces, truth, shadow) per budget row."""
+    """(label, pose, map, response, albedo, bounces, truth, shadow, scale) per budget row."""
     b = bounces
-    rows = [("ours (offline, as the pipeline runs)", "ours", "ours", "ours", "ours", b, "full",
-             True),
-            ("true pose and intrinsics", "true", "ours", "ours", "ours", b, "full", True),
-            ("true map (seen from the object)", "ours", "true", "ours", "ours", b, "full", True)]
+    rows = [("ours (offline, cameras aligned as the pipeline does)", "ours", "ours", "ours",
+             "ours", b, "full", True, "ours"),
+            ("the true camera scale", "ours", "ours", "ours", "ours", b, "full", True, "true"),
+            ("cameras not aligned (scale 1)", "ours", "ours", "ours", "ours", b, "full", True,
+             "none"),
+            ("true pose and intrinsics", "true", "ours", "ours", "ours", b, "full", True,
+             "ours"),
+            ("true map (seen from the object)", "ours", "true", "ours", "ours", b, "full", True,
+             "ours")]
     if has_parallax:
         rows.append(("the probe's map not moved to the object", "ours", "seen", "ours", "ours",
-                     b, "full", True))
-    rows += [("true AR camera response", "ours", "ours", "true", "ours", b, "full", True)]
+                     b, "full", True, "ours"))
+    rows += [("true AR camera response", "ours", "ours", "true", "ours", b, "full", True,
+              "ours")]
     if has_plane and b:
-        rows.append(("true table albedo", "ours", "ours", "ours", "true", b, "full", True))
+        rows.append(("true table albedo", "ours", "ours", "ours", "true", b, "full", True,
+                     "ours"))
     if b:
-        rows.append(("ours with --bounces 0", "ours", "ours", "ours", "ours", 0, "full", True))
+        rows.append(("ours with --bounces 0", "ours", "ours", "ours", "ours", 0, "full", True,
+                     "ours"))
     rows += [("direct-light truth, ours --bounces 0", "ours", "ours", "ours", "ours", 0,
-              "direct", True),
+              "direct", True, "ours"),
              ("no table in the truth, ours --bounces 0, no shadow", "ours", "ours", "ours",
-              "ours", 0, "no_table", False),
-             ("all true (pose, map, response, albedo)", "true", "true", "true", "true", b,
-              "full", True)]
+              "ours", 0, "no_table", False, "ours"),
+             ("all true (pose, map, response, scale, albedo)", "true", "true", "true", "true",
+              b, "full", True, "true")]
     if b:
-        rows.append(("all true, --bounces 0", "true", "true", "true", "true", 0, "full", True))
+        rows.append(("all true, --bounces 0", "true", "true", "true", "true", 0, "full", True,
+                     "true"))
     return rows
+
+
+def frame_scales(result, truth):
+    """{"ours": {frame: (3,)} the scale the replay composited each frame with, "true": the
+    truth's (``camera_scale``; 1 where an older truth has none), "none": 1}."""
+    ours = {}
+    for r in result.rows:
+        v = [r.get(f"camera_scale_{c}") for c in "rgb"]
+        if all(x is not None for x in v):
+            ours[r["frame"]] = np.asarray(v, np.float32)
+    n = len(truth["frame_state"])
+    true = truth.get("camera_scale") or [[1.0, 1.0, 1.0]] * n
+    return {"ours": ours, "true": {i: np.asarray(v, np.float32) for i, v in enumerate(true)},
+            "none": {i: np.ones(3, np.float32) for i in range(n)}}
 
 
 def budget(replay, result, truth=None, tframes=None):
@@ -190,10 +220,11 @@ def budget(replay, result, truth=None, tframes=None):
                "true": (true_plane_albedo(truth, rec.board, obj.plane.vertices)
                         if obj.plane is not None else None)}
     bounces = obj.bounces
+    scales = frame_scales(result, truth)
     off = _Offline(replay, truth, table)
     out, per_row = [], []
     try:
-        for label, pose, env, resp, alb, b, kind, shadow in _rows_spec(
+        for label, pose, env, resp, alb, b, kind, shadow, scale in _rows_spec(
                 obj.plane is not None, bounces, obj.parallax is not None):
             t0 = time.perf_counter()
             comps = {}
@@ -204,7 +235,8 @@ def budget(replay, result, truth=None, tframes=None):
                     continue
                 radiance, ratio = off.light((env, state), envs[env][state], albedos[alb], b)
                 comps[tf.frame] = off.render(frames[tf.frame], exposure[tf.frame], T, pose, resp,
-                                             radiance, ratio, shadow)
+                                             radiance, ratio, shadow,
+                                             scales[scale].get(tf.frame))
             rows = composite_rows(tframes, comps, frames, rec, table, kind)
             s = summarise(rows)
             out.append({"swap": label, **s, "seconds": time.perf_counter() - t0})
@@ -267,11 +299,13 @@ def parallax_figures(replay, truth, repeats=PARALLAX_REPEATS):
             "room_radius_sweep": {f"{r:g}": max(rms[r], default=None) for r in radii}}
 
 
-def _replay(rec, mesh, placement, bounces=None):
+def _replay(rec, mesh, placement, bounces=None, camera_scale=None):
     from ar_relight.pipeline import Replay, ReplayOptions
     from ar_relight.sinks import VideoSink
 
     kw = {} if bounces is None else {"bounces": bounces}
+    if camera_scale is not None:
+        kw["camera_scale"] = camera_scale
     opts = ReplayOptions(placement=placement, **kw)
     opts.keep_frames = truth_frames(rec)
     replay = Replay(rec, mesh, opts)
@@ -300,16 +334,19 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
         xy = truth["object"].get("placement_xy_m")
         placement = tuple(xy) if xy is not None else None
         runs = {}
-        for b in (0, None):  # today's transfer, then the default bounces
+        # Without the bounce, without the camera scale (each camera's own units), then as the
+        # pipeline runs by default.
+        for key, b, cs in (("off", 0, None), ("unaligned", None, "none"), ("on", None, None)):
             t0 = time.perf_counter()
-            replay, result = _replay(rec, mesh, placement, b)
+            replay, result = _replay(rec, mesh, placement, b, cs)
             ev = evaluate(replay, result)
-            runs["off" if b == 0 else "on"] = (replay, result, ev, time.perf_counter() - t0)
+            runs[key] = (replay, result, ev, time.perf_counter() - t0)
         replay, result, _, _ = runs["on"]
         tframes = load_truth_frames(rec, truth, replay.size)
         rows, per_row = budget(replay, result, truth, tframes)
         noise = truth_noise(tframes)
-        for label, key in (("replay, --bounces 0", "off"), ("replay", "on")):
+        for label, key in (("replay, --bounces 0", "off"),
+                           ("replay, --camera-scale none", "unaligned"), ("replay", "on")):
             _, rs, e, w = runs[key]
             s = e["summary"]
             table_rows.append({"recording": rec.name, "swap": label, **s,

@@ -10,7 +10,8 @@ so a wrong recovered response shows as error instead of cancelling.
 
 - **Object pixels**: the truth's coverage > 0. Truth: the path-traced radiance with the object
   present (``radiance``). Ours: our composite's levels through the true response, divided by
-  the frame's exposure.
+  the camera's true linear signal per unit radiance on that frame (its actual exposure, gain
+  and white balance: ``TruthFrame.meter``; an older truth: the manifest's exposure).
 - **Shadow pixels**: coverage 0 and the truth's luminance ratio (with / without the object)
   below ``core.truth.SHADOW_PIXEL_RATIO``. Truth: the recorded frame's radiance times the
   truth's per-channel ratio — the camera's own noise and coding are then the same in truth and ours,
@@ -22,6 +23,9 @@ so a wrong recovered response shows as error instead of cancelling.
 - **PSNR** over object + shadow pixels, all three channels, in 8-bit levels: the truth
   radiance encoded by the true response without noise or rounding, against our levels;
   ``10 log10(255² / MSE)``.
+- **Pooled** (:func:`pooled`, the headline): the same figures over every pixel of every
+  scored frame at once (sums carried in each row's ``sums``), so no frame or pixel is
+  outvoted; :func:`summarise` gives the medians over frames beside them.
 """
 
 import math
@@ -45,6 +49,15 @@ def _encode(table, x):
     return out
 
 
+def _radiance(table, levels, meter):
+    """(..., 3) float32 true radiance of uint8 ``levels`` through the true inverse response
+    ``table`` (256, 3), divided by ``meter`` (3,) (:meth:`TruthFrame.meter`)."""
+    out = np.empty(levels.shape, np.float32)
+    for c in range(3):
+        out[..., c] = table[:, c][levels[..., c]] / meter[c]
+    return out
+
+
 def _ratio(num, den):
     return float(num) / float(den) if den > 0 else None
 
@@ -63,9 +76,9 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
     ``object_mean_rel_rgb``, ``psnr_db`` and the bare frame's shadow RMS (None: no pixels).
     """
     key = {"full": "radiance", "direct": "radiance_direct", "no_table": "radiance_no_table"}[truth]
-    t = np.float32(exposure_s)
-    meter = CameraRadiometry(table)
-    ours, bare = meter.to_radiance(ours8, exposure_s), meter.to_radiance(frame8, exposure_s)
+    t = tf.meter(exposure_s)
+    table = CameraRadiometry(table).table
+    ours, bare = _radiance(table, ours8, t), _radiance(table, frame8, t)
     # Without a table the truth's partly covered pixels mix the object with the room behind
     # it, not with the frame: only fully covered pixels compare.
     obj = tf.cover > 0 if truth != "no_table" else tf.cover >= 1.0 - 1e-3
@@ -77,7 +90,7 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
     if ratio is not None:
         shadow = ~obj & (ratio @ _Y < SHADOW_PIXEL_RATIO)
         target = np.where(shadow[..., None], bare * ratio, target)
-    row = {"frame": tf.frame, "truth": truth}
+    row = {"frame": tf.frame, "truth": truth, "sums": {}}
     # The object's fully covered pixels apart: its rim mixes it with the table, where a
     # pixel of registration (the pose's 1-2 mm at 0.5 m) moves a steep edge.
     interior = tf.cover >= 1.0 - 1e-3
@@ -88,6 +101,13 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
             continue
         yo, yt = ours[m] @ _Y, target[m] @ _Y
         rms_t = float(np.sqrt(np.mean(yt.astype(np.float64) ** 2)))
+        yo64, yt64 = yo.astype(np.float64), yt.astype(np.float64)
+        row["sums"][name] = {"n": int(m.sum()), "ours": float(yo64.sum()),
+                             "truth": float(yt64.sum()),
+                             "sq_diff": float(np.sum((yo64 - yt64) ** 2)),
+                             "sq_truth": float(np.sum(yt64 ** 2)),
+                             "ours_rgb": ours[m].sum(axis=0, dtype=np.float64).tolist(),
+                             "truth_rgb": target[m].sum(axis=0, dtype=np.float64).tolist()}
         row[f"{name}_rel_rms"] = _ratio(np.sqrt(np.mean((yo - yt).astype(np.float64) ** 2)),
                                         rms_t)
         mr = _ratio(yo.mean(dtype=np.float64), yt.mean(dtype=np.float64))
@@ -103,8 +123,10 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
     both = obj | shadow
     if both.any():
         ref = _encode(table, target[both] * t)
-        mse = float(np.mean((ours8[both].astype(np.float64) - ref) ** 2))
+        sq = (ours8[both].astype(np.float64) - ref) ** 2
+        mse = float(np.mean(sq))
         row["psnr_db"] = 10 * math.log10(255.0 ** 2 / mse) if mse > 0 else None
+        row["sums"]["psnr"] = {"n": int(sq.size), "sq_diff": float(sq.sum())}
     else:
         row["psnr_db"] = None
     return row
@@ -114,8 +136,8 @@ def truth_levels(tf, frame8, exposure_s, table):
     """(h, w, 3) uint8: what the errors compare against, as the camera would show it without
     noise — the truth's radiance on the object, the recorded frame times the truth's ratio
     elsewhere — through the true response (for the report)."""
-    t = np.float32(exposure_s)
-    bare = CameraRadiometry(table).to_radiance(frame8, exposure_s)
+    t = tf.meter(exposure_s)
+    bare = _radiance(CameraRadiometry(table).table, frame8, t)
     target = bare if tf.ratio() is None else bare * tf.ratio()
     if "radiance" in tf.radiance:
         target = np.where((tf.cover > 0)[..., None], tf.radiance["radiance"], target)
@@ -125,9 +147,9 @@ def truth_levels(tf, frame8, exposure_s, table):
 def error_maps(tf, ours8, frame8, exposure_s, table):
     """Signed relative error maps of one frame for the report: object (h, w) and shadow ratio
     ours / truth (h, w), NaN off their pixels."""
-    meter = CameraRadiometry(table)
-    ours = meter.to_radiance(ours8, exposure_s) @ _Y
-    bare = meter.to_radiance(frame8, exposure_s) @ _Y
+    table, t = CameraRadiometry(table).table, tf.meter(exposure_s)
+    ours = _radiance(table, ours8, t) @ _Y
+    bare = _radiance(table, frame8, t) @ _Y
     obj = tf.cover > 0
     ratio = tf.ratio()
     out = {"object_error": np.full(obj.shape, np.nan, np.float32),
@@ -159,6 +181,34 @@ def summarise(rows):
     for key in SUMMARY_KEYS:
         vals = [r[key] for r in rows if r.get(key) is not None and math.isfinite(r[key])]
         out[key] = float(np.median(vals)) if vals else None
+    return out
+
+
+def pooled(rows):
+    """The figures of :data:`SUMMARY_KEYS` (and ``object_mean_rel_rgb``) over every pixel of
+    every row at once, from their ``sums``; None where no row has the pixels."""
+    out = {"frames": len(rows)}
+    for name in ("object", "interior", "shadow"):
+        parts = [r["sums"][name] for r in rows if name in r.get("sums", {})]
+        n = sum(p["n"] for p in parts)
+        if not n:
+            out[f"{name}_mean_rel"] = out[f"{name}_rel_rms"] = None
+            continue
+        o, t = sum(p["ours"] for p in parts), sum(p["truth"] for p in parts)
+        out[f"{name}_mean_rel"] = o / t - 1.0 if t > 0 else None
+        sq_t = sum(p["sq_truth"] for p in parts)
+        out[f"{name}_rel_rms"] = (math.sqrt(sum(p["sq_diff"] for p in parts) / sq_t)
+                                  if sq_t > 0 else None)
+        out[f"{name}_px"] = n
+        if name == "object":
+            o3 = np.sum([p["ours_rgb"] for p in parts], axis=0)
+            t3 = np.sum([p["truth_rgb"] for p in parts], axis=0)
+            out["object_mean_rel_rgb"] = [float(a / b - 1.0) if b > 0 else None
+                                          for a, b in zip(o3, t3, strict=True)]
+    parts = [r["sums"]["psnr"] for r in rows if "psnr" in r.get("sums", {})]
+    n = sum(p["n"] for p in parts)
+    sq = sum(p["sq_diff"] for p in parts)
+    out["psnr_db"] = 10 * math.log10(255.0 ** 2 * n / sq) if n and sq > 0 else None
     return out
 
 

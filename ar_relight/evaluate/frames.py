@@ -55,6 +55,16 @@ class TruthFrame:
     noise: dict
     state: int | None
     box: tuple = None
+    # (3,) the AR camera's linear signal per unit of true radiance on this frame (its actual
+    # exposure times its gain and white balance), None: an older truth (the manifest's
+    # exposure, gain 1)
+    signal_per_radiance: tuple | None = None
+
+    def meter(self, exposure_s):
+        """(3,) float32: what turns the true response's linear signal into true radiance
+        (divide by it): :attr:`signal_per_radiance`, else ``exposure_s`` per channel."""
+        v = self.signal_per_radiance
+        return np.asarray(v if v is not None else (exposure_s,) * 3, np.float32)
 
     def ratio(self, direct=False):
         """(h, w, 3) float32 per-channel truth shadow ratio, or None without it (the truth
@@ -113,8 +123,19 @@ def load_truth_frames(recording, truth=None, size=None):
         radiance = {k: _image(recording.truth / c[k], (h, w), "exr")
                     for k in RADIANCE_KEYS if k in c}
         out.append(TruthFrame(i, (x, y, w, h), cover, comp, radiance, c.get("noise", {}),
-                              c.get("state"), (bx, by, bw, bh)))
+                              c.get("state"), (bx, by, bw, bh), _meter(meta, i, c)))
     return out
+
+
+def _meter(meta, i, c):
+    v = c.get("signal_per_radiance")
+    if v is None:
+        return None
+    v = np.asarray(v, np.float64)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise InputError(meta, f"frame {i}: signal_per_radiance must be 3 positive numbers, "
+                               f"got {c['signal_per_radiance']!r}")
+    return tuple(v.tolist())
 
 
 def true_response_table(recording):

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ar_relight.core.atomic import finite_json
-from ar_relight.evaluate.errors import composite_rows, summarise, truth_noise
+from ar_relight.evaluate.errors import composite_rows, pooled, summarise, truth_noise
 from ar_relight.evaluate.frames import (
     decode_frames,
     load_truth_frames,
@@ -42,6 +42,68 @@ def unseen_light(recording, truth, tframes):
     return out
 
 
+def shown_state(result, recording, truth):
+    """{frame: the lighting state (index) whose map the replay showed on it}, from its rows'
+    lighting versions and the worker's events (a version's sequence's state)."""
+    names = [s["name"] for s in truth.get("lighting_states", [])]
+    by_id = {p["id"]: p["state"] for p in truth.get("probe_sequences", [])}
+    version_state = {}
+    for ev in result.lighting:
+        state = by_id.get(ev.get("sequence"))
+        if state in names:
+            for v in ev.get("versions", []):
+                version_state[v["version"]] = names.index(state)
+    return {r["frame"]: version_state.get(r.get("lighting_version"))
+            for r in result.rows if r.get("lighting_version")}
+
+
+def within_latency(result, recording, truth, tframes):
+    """Truth frames on which the replay still showed another light than theirs (or none):
+    the measured latency of a change, which no figure of the composite's accuracy should
+    count; they are listed (``within_latency``) and left out of the scores."""
+    shown = shown_state(result, recording, truth)
+    out = set()
+    for tf in tframes:
+        state = tf.state if tf.state is not None else truth["frame_state"][tf.frame]
+        if shown.get(tf.frame) != state:
+            out.add(tf.frame)
+    return out
+
+
+def scale_follow(result, truth, fps, tolerance=0.02, hold_s=0.5):
+    """How the camera scale followed each of the AR camera's exposure steps the truth lists,
+    or None without any: per step, the estimate over the truth's scale, relative to that
+    ratio's median over the half second before the step (which the responses' own scale
+    errors fix), and the seconds until it is back within ``tolerance`` on every channel and
+    stays so for ``hold_s`` (None: never). Also the median |estimate / truth - 1| per
+    channel over all frames with an estimate."""
+    true = truth.get("camera_scale")
+    if not true:
+        return None
+    est = {r["frame"]: np.array([r.get(f"camera_scale_{c}") for c in "rgb"], float)
+           for r in result.rows if r.get("camera_scale_r") is not None}
+    rel = {i: v / np.asarray(true[i], float) for i, v in est.items() if i < len(true)}
+    out = {"median_abs_error_rgb": (np.median(np.abs(np.stack(list(rel.values())) - 1), axis=0)
+                                    .tolist() if rel else None), "steps": []}
+    n_before, n_hold = max(round(0.5 * fps), 1), max(round(hold_s * fps), 1)
+    for step in truth.get("ar_exposure_steps", []):
+        f0 = int(step["frame"])
+        before = [rel[i] for i in range(f0 - n_before, f0) if i in rel]
+        entry = {"frame": f0, "factor": step["factor"], "announced": step["announced"],
+                 "recovery_s": None}
+        if before:
+            ref = np.median(np.stack(before), axis=0)
+            frames = sorted(i for i in rel if i >= f0)
+            ok = [i for i in frames if np.all(np.abs(rel[i] / ref - 1) <= tolerance)]
+            for i in ok:
+                run = [j for j in frames if i <= j < i + n_hold]
+                if all(j in ok for j in run):
+                    entry["recovery_s"] = (i - f0) / fps
+                    break
+        out["steps"].append(entry)
+    return out
+
+
 def evaluate(replay, result):
     """Pose and composite errors of a finished replay (``pipeline.Replay`` and its result);
     None without truth. Adds ``pose_errors`` to ``result.summary`` and sets
@@ -65,13 +127,17 @@ def evaluate(replay, result):
         table = replay.compositor.radiometry.table
         ev["meter"] = "the recovered response (the truth has no response_ar.csv)"
     frames = decode_frames(rec.ar_video, set(result.kept))
-    unseen = unseen_light(rec, truth, tframes)
-    if unseen:
-        ev["light_not_seen"] = sorted(unseen)
-    rows = composite_rows([tf for tf in tframes if tf.frame not in unseen], result.kept,
+    late = within_latency(result, rec, truth, tframes)
+    if late:
+        ev["within_latency"] = sorted(late)
+    rows = composite_rows([tf for tf in tframes if tf.frame not in late], result.kept,
                           frames, rec, table)
     ev["composites"] = rows
     ev["summary"] = summarise(rows)
+    ev["pooled"] = pooled(rows)
+    follow = scale_follow(result, truth, replay.fps)
+    if follow is not None:
+        ev["camera_scale"] = follow
     ev["truth_noise"] = truth_noise(tframes)
     for key, value in ev["summary"].items():
         if key != "frames":

@@ -57,9 +57,29 @@ def summary_lines(ev):
         lines.append(f"  pose vs truth ({ev['pose_frames']} frames): rotation median "
                      f"{f('rotation_median_deg', '.3f')} deg, translation median "
                      f"{f('translation_median_m', '.2f', 1e3)} mm")
-    if ev.get("light_not_seen"):
-        lines.append(f"  truth frames {', '.join(map(str, ev['light_not_seen']))} left out: "
-                     f"taken before the probe had seen their light")
+    if ev.get("within_latency"):
+        lines.append(f"  truth frames {', '.join(map(str, ev['within_latency']))} left out: "
+                     f"shown while the light's change was still on its way (latency)")
+    p = ev.get("pooled")
+    if ev.get("composites") and p:
+        def g(key, spec):
+            v = p.get(key)
+            return "–" if v is None else format(v, spec)
+        rgb = "/".join("–" if v is None else format(v, "+.1%")
+                       for v in p.get("object_mean_rel_rgb") or [None] * 3)
+        lines.append(f"  composite vs truth (all {p['frames']} scored frames, every covered "
+                     f"pixel): object mean {g('object_mean_rel', '+.1%')} (R/G/B {rgb}), "
+                     f"{g('object_rel_rms', '.1%')} rel. RMS; interior (fully covered pixels) "
+                     f"mean {g('interior_mean_rel', '+.1%')}, {g('interior_rel_rms', '.1%')} "
+                     f"rel. RMS; shadow {g('shadow_rel_rms', '.1%')} rel. RMS; PSNR "
+                     f"{g('psnr_db', '.1f')} dB over object and shadow")
+    cs = ev.get("camera_scale")
+    if cs and cs.get("steps"):
+        for s in cs["steps"]:
+            rec_s = "never" if s["recovery_s"] is None else f"in {s['recovery_s']:.2f} s"
+            lines.append(f"  camera scale: {'announced' if s['announced'] else 'unannounced'}"
+                         f" {s['factor']:g}x exposure step at frame {s['frame']} followed "
+                         f"within 2 % {rec_s}")
     if ev.get("composites"):
         noise = ev.get("truth_noise", {}).get("object_rel")
         lines.append(f"  composite vs truth ({len(ev['composites'])} frames, median): object "
