@@ -36,9 +36,11 @@ test: install
 lint: install
 	$(BIN)/ruff check ar_relight tests scripts
 
-# Re-render the bundled recording and its calibration (Mitsuba 3; about 15 minutes).
+# Re-render both bundled recordings and every file under calibration/ (Mitsuba 3; the worlds
+# are ar_relight/world/worlds/*.toml; about an hour on 2 cores).
 recordings: install
-	$(BIN)/ar-relight -v make-recordings --out $(RECORDING) --calibration-dir calibration
+	$(BIN)/ar-relight -v make-recordings --world default --calibration-dir calibration
+	$(BIN)/ar-relight -v make-recordings --world second --calibration-dir calibration
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -44,6 +44,6 @@ def test_pooled_figures_and_the_camera_scale_lead():
                         "(fully covered pixels) mean -0.1%, 2.0% rel. RMS; shadow 2.5% rel. "
                         "RMS; PSNR 36.0 dB over object and shadow")
     assert lines[3:5] == [
-        "  camera scale: unannounced 2x exposure step at frame 30 followed within 2 % in "
-        "0.10 s",
-        "  camera scale: announced 0.5x exposure step at frame 90 followed within 2 % never"]
+        "  camera scale: unannounced 2x exposure step at frame 30 followed, within 2 % of its "
+        "settled value in 0.10 s",
+        "  camera scale: announced 0.5x exposure step at frame 90 not followed"]

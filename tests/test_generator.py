@@ -57,3 +57,39 @@ def test_small_regeneration_is_deterministic(tmp_path):
     assert not differ, differ
     rec = load_recording(tmp_path / "a" / "rec")
     assert len(rec.ar_frames) == 12 and len(rec.probe_sequences) == 2
+
+
+def test_the_probe_sees_the_table_the_path_tracer_renders():
+    """The probe's table (world.tabletop: albedo / pi x the map's E_up, the board's print) and
+    the table Mitsuba renders for the AR camera are one surface: their radiance at the
+    camera scale's points agrees to well within the composite's 1.5 % mean target, since
+    that scale is measured on them (Mitsuba's envmap is bilinear, the map's E_up a pixel sum:
+    0.4-0.5 % apart at the bundled worlds' 256 rows)."""
+    mitsuba_or_skip()
+    from dataclasses import replace
+
+    from ar_relight.pipeline.camera_scale import shared_points
+    from ar_relight.world.config_file import load_world
+    from ar_relight.world.generate import _renderers, world_setup
+    from ar_relight.world.geometry import project
+
+    cfg = load_world("default")
+    cfg = replace(cfg, spp=64, ar_camera=cfg.ar_camera.scaled(0.5), n_frames=2,
+                  change_frame=1, occluder_frames=(0, 0), away_frames=(0, 0),
+                  ar_exposure_steps=())
+    w = world_setup(cfg)
+    renderers = _renderers(cfg, w)
+    try:
+        cam, pose = cfg.ar_camera, w["poses"][0]
+        rad = renderers[0].render(pose, cam, 1)
+    finally:
+        for r in renderers:
+            r.close()
+    pts = shared_points(cfg.board)
+    px = project(pts, pose, cam.K, cam.dist)
+    ok = np.all((px > 2) & (px < [cam.width - 3, cam.height - 3]), axis=1)
+    ij = np.rint(px[ok]).astype(int)
+    seen = np.mean([rad[ij[:, 1] + dy, ij[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)],
+                   axis=0)
+    ratio = np.median(seen / w["tables"][0].radiance(pts[ok]), axis=0)
+    assert ok.sum() > 200 and np.all(np.abs(ratio - 1) < 0.015), ratio

@@ -122,3 +122,13 @@ def test_cli_refuses_a_bad_world_file_in_one_line(tmp_path):
                         str(tmp_path / "w.toml"), "--world", "second"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     one_line_error(r, "--config")
+
+
+def test_every_key_is_documented():
+    from ar_relight.world.config_file import BOARD_KEYS, CAMERA_KEYS, LAMP_KEYS
+
+    doc = (ROOT / "docs" / "WORLD_CONFIG.md").read_text()
+    keys = [k for sec in SCHEMA.values() for k in sec] + list(CAMERA_KEYS) + \
+        list(LAMP_KEYS) + list(BOARD_KEYS) + [f"[{s}]" for s in SCHEMA if s]
+    missing = [k for k in keys if f"`{k}`" not in doc]
+    assert not missing, missing

@@ -12,7 +12,9 @@ composited again from the same pieces, replacing one piece at a time with its tr
   lamps, and moved to the object by ``envmap.parallax`` when the recording says where);
 - *probe's map not moved*: where the pipeline moves the probe's maps to the object, the
   captured map as the probe saw it instead (what the parallax buys);
-- *true response*: the AR camera's true response in the compositor;
+- *true response*: the AR camera's true response in the compositor, with the true camera
+  scale (the pipeline's own scale is measured through the recovered response and takes its
+  scale error in);
 - *true camera scale*: the truth's probe → AR radiance scale of each frame (both cameras'
   gains, white balances and the AR camera's actual exposure over the one its manifest says)
   instead of the one the pipeline estimated from the table (``pipeline.camera_scale``);
@@ -153,8 +155,8 @@ def _rows_spec(has_plane, bounces, has_parallax=False):
     if has_parallax:
         rows.append(("the probe's map not moved to the object", "ours", "seen", "ours", "ours",
                      b, "full", True, "ours"))
-    rows += [("true AR camera response", "ours", "ours", "true", "ours", b, "full", True,
-              "ours")]
+    rows += [("true AR camera response (with the true scale it needs)", "ours", "ours",
+              "true", "ours", b, "full", True, "true")]
     if has_plane and b:
         rows.append(("true table albedo", "ours", "ours", "ours", "true", b, "full", True,
                      "ours"))

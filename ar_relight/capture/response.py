@@ -515,10 +515,11 @@ def calibrated_response(calibration, camera, consequence):
 AR_RESPONSE_BLUR = 5
 
 
-def probe_camera_response(recording, brackets=None, recover=False, method="debevec"):
+def probe_camera_response(recording, brackets=None, recover=False, method="debevec",
+                          store=True):
     """The probe camera's inverse response: read from beside its calibration, or recovered
     from ``brackets`` (default: the recording's first probe sequence, decoded here) and then
-    stored there.
+    stored there (unless not ``store``).
 
     Returns (InverseResponse, source description).
     """
@@ -535,14 +536,17 @@ def probe_camera_response(recording, brackets=None, recover=False, method="debev
         seq = recording.probe_sequences[0]
         brackets, label = load_sequence(seq), seq.id
     response = recover_response(brackets, method)
+    if not store:
+        return response, f"recovered from {label} ({method})"
     write_response(path, response)
     log.info("probe response recovered from %s and stored in %s", label, path)
     return response, f"recovered from {label} ({method}), stored in {path}"
 
 
-def ar_camera_response(recording, recover=False, method="debevec"):
+def ar_camera_response(recording, recover=False, method="debevec", store=True):
     """The AR camera's inverse response: read from beside its calibration, or recovered from
-    the recording's ``response_sequences`` bracket of camera ``ar`` (then stored there).
+    the recording's ``response_sequences`` bracket of camera ``ar`` (then stored there, unless
+    not ``store``).
 
     Returns (InverseResponse, source description).
     """
@@ -560,5 +564,7 @@ def ar_camera_response(recording, recover=False, method="debevec"):
     bracket = make_bracket([read_image8(f.file) for f in frames], [f.exposure_s for f in frames],
                            [f.file for f in frames])
     response = recover_response([bracket], method, blur=AR_RESPONSE_BLUR)
+    if not store:
+        return response, f"recovered from {len(frames)} exposures ({method})"
     write_response(path, response)
     return response, f"recovered from {len(frames)} exposures ({method}), stored in {path}"

@@ -70,13 +70,21 @@ def within_latency(result, recording, truth, tframes):
     return out
 
 
+# A followed step's scale, relative to the truth's, may differ from that before the step by the
+# recovered response's shape between the table's two levels: each level is held to 2 %
+# (capture.response's target), so two differ by at most 4 %.
+FOLLOWED_WITHIN = 0.04
+
+
 def scale_follow(result, truth, fps, tolerance=0.02, hold_s=0.5):
     """How the camera scale followed each of the AR camera's exposure steps the truth lists,
-    or None without any: per step, the estimate over the truth's scale, relative to that
-    ratio's median over the half second before the step (which the responses' own scale
-    errors fix), and the seconds until it is back within ``tolerance`` on every channel and
-    stays so for ``hold_s`` (None: never). Also the median |estimate / truth - 1| per
-    channel over all frames with an estimate."""
+    or None without any. Per frame the estimate over the truth's scale (``rel``); per step its
+    median over the half second before (``before``) and from 1 to 1.5 s after (``settled``):
+    the step was followed when ``settled / before`` is within ``FOLLOWED_WITHIN`` of 1 on
+    every channel, and ``recovery_s`` is the time until ``rel`` is within ``tolerance`` of
+    ``settled`` on every channel and stays so for ``hold_s`` (None: not followed). Also the
+    median |rel - 1| per channel over all frames with an estimate (which includes the
+    recovered responses' own scale errors, which the estimate is right to take in)."""
     true = truth.get("camera_scale")
     if not true:
         return None
@@ -85,21 +93,27 @@ def scale_follow(result, truth, fps, tolerance=0.02, hold_s=0.5):
     rel = {i: v / np.asarray(true[i], float) for i, v in est.items() if i < len(true)}
     out = {"median_abs_error_rgb": (np.median(np.abs(np.stack(list(rel.values())) - 1), axis=0)
                                     .tolist() if rel else None), "steps": []}
-    n_before, n_hold = max(round(0.5 * fps), 1), max(round(hold_s * fps), 1)
+
+    def median(frames):
+        got = [rel[i] for i in frames if i in rel]
+        return np.median(np.stack(got), axis=0) if got else None
+
+    n_hold = max(round(hold_s * fps), 1)
     for step in truth.get("ar_exposure_steps", []):
         f0 = int(step["frame"])
-        before = [rel[i] for i in range(f0 - n_before, f0) if i in rel]
         entry = {"frame": f0, "factor": step["factor"], "announced": step["announced"],
-                 "recovery_s": None}
-        if before:
-            ref = np.median(np.stack(before), axis=0)
-            frames = sorted(i for i in rel if i >= f0)
-            ok = [i for i in frames if np.all(np.abs(rel[i] / ref - 1) <= tolerance)]
-            for i in ok:
-                run = [j for j in frames if i <= j < i + n_hold]
-                if all(j in ok for j in run):
-                    entry["recovery_s"] = (i - f0) / fps
-                    break
+                 "recovery_s": None, "settled_over_before": None}
+        before = median(range(f0 - round(0.5 * fps), f0))
+        settled = median(range(f0 + round(fps), f0 + round(1.5 * fps)))
+        if before is not None and settled is not None:
+            entry["settled_over_before"] = (settled / before).tolist()
+            if np.all(np.abs(settled / before - 1) <= FOLLOWED_WITHIN):
+                frames = sorted(i for i in rel if i >= f0)
+                ok = {i for i in frames if np.all(np.abs(rel[i] / settled - 1) <= tolerance)}
+                for i in frames:
+                    if i in ok and all(j in ok for j in frames if i <= j < i + n_hold):
+                        entry["recovery_s"] = (i - f0) / fps
+                        break
         out["steps"].append(entry)
     return out
 

@@ -76,10 +76,14 @@ def summary_lines(ev):
     cs = ev.get("camera_scale")
     if cs and cs.get("steps"):
         for s in cs["steps"]:
-            rec_s = "never" if s["recovery_s"] is None else f"in {s['recovery_s']:.2f} s"
-            lines.append(f"  camera scale: {'announced' if s['announced'] else 'unannounced'}"
-                         f" {s['factor']:g}x exposure step at frame {s['frame']} followed "
-                         f"within 2 % {rec_s}")
+            kind = "announced" if s["announced"] else "unannounced"
+            if s["recovery_s"] is None:
+                lines.append(f"  camera scale: {kind} {s['factor']:g}x exposure step at frame "
+                             f"{s['frame']} not followed")
+            else:
+                lines.append(f"  camera scale: {kind} {s['factor']:g}x exposure step at frame "
+                             f"{s['frame']} followed, within 2 % of its settled value in "
+                             f"{s['recovery_s']:.2f} s")
     if ev.get("composites"):
         noise = ev.get("truth_noise", {}).get("object_rel")
         lines.append(f"  composite vs truth ({len(ev['composites'])} frames, median): object "

@@ -295,11 +295,17 @@ def _write_calibration_images(config, w, staging):
     return calib_seqs, calib_poses
 
 
+# The lens model each camera's calibration fits (tracking.calibrate.DIST_MODELS): the AR
+# camera's full Brown model, the probe's wide lens k1 k2 only.
+CALIBRATION_MODELS = {"ar": "k1k2p1p2k3", "probe": "k1k2"}
+
+
 def _calibrate_cameras(config, calib_seqs, staging, calibration_dir):
     """Both cameras calibrated from their images with the project's own calibration code.
     Returns (camera name -> calibration file, camera name -> fit report)."""
     calib_files, calib_report = {}, {}
-    for seq, model in zip(calib_seqs, ("k1k2p1p2k3", "k1k2"), strict=True):
+    for seq in calib_seqs:
+        model = CALIBRATION_MODELS[seq.camera]
         result = calibrate_charuco([staging / p for p in seq.images], config.calibration_board,
                                    model)
         path = calibration_dir / f"{config.name}_{seq.camera}.yml"
