@@ -154,6 +154,18 @@ def test_nothing_shared_keeps_the_last_scale_and_says_why(setup):
     assert cs.update(_frame(rm, TABLE), T_EXP, None).note == "frame not tracked"
 
 
+def test_each_kind_of_refusal_is_said_once_per_run(setup, caplog):
+    cs, rm = setup
+    with caplog.at_level(logging.WARNING, logger="ar_relight.pipeline.camera_scale"):
+        for _ in range(4):  # a clipped table: said once
+            cs.update(np.full((H, W, 3), 255, np.uint8), T_EXP, _pose())
+        cs.update(_frame(rm, TABLE), T_EXP, _pose())  # found: a later refusal is said again
+        cs.update(np.full((H, W, 3), 255, np.uint8), T_EXP, _pose())
+    said = [r.message for r in caplog.records]
+    assert len(said) == 2 and "stays 1" in said[0] and "is kept" in said[1], said
+    assert all(len(m.splitlines()) == 1 for m in said)
+
+
 def test_points_that_disagree_are_not_believed(setup):
     """A majority that agrees is believed (a hand over part of the ring is outvoted); points
     spread over a 2x range are not."""

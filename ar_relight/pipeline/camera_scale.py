@@ -40,6 +40,7 @@ of the log ratios (relative, per channel). No estimate yet: the scale is 1, said
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -224,7 +225,8 @@ class CameraScale:
         self.sigma = np.full(3, np.nan, np.float32)
         self.estimated = False
         self._window, self._map_id, self._probe = [], None, None
-        self._warned = False
+        self._warned = set()  # the kinds of refusal said since the last estimate taken
+        self.map_ms = []  # the probe side's time at each new map (ms)
         self.source = self._source()
         if self.mode.kind == "fixed":
             self.scale = np.asarray(self.mode.value, np.float32)
@@ -252,6 +254,7 @@ class CameraScale:
         ``key`` shown from now on: the probe's side of the ratio, and a new window."""
         if key == self._map_id or self.mode.kind in ("none", "fixed"):
             return
+        t0 = time.perf_counter()
         self._map_id, self._window = key, []
         if self.mode.kind == "table":
             self._probe = (probe_radiance(env, self.probe_m, self.points)
@@ -260,6 +263,7 @@ class CameraScale:
             e_up = up_irradiance(env)
             self._probe = np.repeat((self.mode.value / np.pi * e_up)[None], len(self.points),
                                     axis=0)
+        self.map_ms.append((time.perf_counter() - t0) * 1e3)
 
     def update(self, rgb, exposure_s, T_cam_world):
         """The scale to composite this frame with (a :class:`ScaleEstimate`), from the frame
@@ -270,40 +274,47 @@ class CameraScale:
             return ScaleEstimate(self.scale, self.sigma, 0, k)
         if self._probe is None or T_cam_world is None:
             return self._kept(0, "no map or no pose yet" if self._probe is None else
-                              "frame not tracked")
+                              "frame not tracked", None)
         ar = ar_radiance(rgb, exposure_s, T_cam_world, self.calibration, self.radiometry,
                          self.points)
         good = np.all(np.isfinite(ar) & np.isfinite(self._probe), axis=1)
         n = int(good.sum())
         if n < MIN_POINTS:
             return self._kept(n, f"{n} shared points read (at least {MIN_POINTS} needed: the "
-                                 f"table around the board out of view, clipped or black?)")
+                                 f"table around the board out of view, clipped or black?)",
+                              "points")
         with np.errstate(divide="ignore", invalid="ignore"):
             lr = np.log(ar[good] / self._probe[good])
         med = np.median(lr, axis=0)
         mad = np.median(np.abs(lr - med), axis=0)
         if np.any(mad > MAX_SPREAD) or not np.all(np.isfinite(med)):
             return self._kept(n, f"the {n} shared points disagree (spread "
-                                 f"{', '.join(f'{v:.0%}' for v in mad)} > {MAX_SPREAD:.0%})")
+                                 f"{', '.join(f'{v:.0%}' for v in mad)} > {MAX_SPREAD:.0%})",
+                              "disagree")
         est = np.exp(med)
         if np.any(est < SCALE_RANGE[0]) or np.any(est > SCALE_RANGE[1]) or (
                 self.estimated and self._window and
                 np.any(np.abs(np.log(est / self.scale)) > math.log(MAX_JUMP))):
             return self._kept(n, f"estimate {_rgb(est)} is implausible against "
-                                 f"{_rgb(self.scale)} (more than {MAX_JUMP:g}x off)", warn=True)
+                                 f"{_rgb(self.scale)} (more than {MAX_JUMP:g}x off)",
+                              "implausible")
         self._window = (self._window + [est])[-WINDOW:]
         self.scale = np.median(np.stack(self._window), axis=0).astype(np.float32)
         self.sigma = (1.4826 * mad / math.sqrt(n)).astype(np.float32)
         if not self.estimated:
             log.info("camera scale: first estimate %s (+-%s) from %d points", _rgb(self.scale),
                      _rgb(self.sigma * 100, "%"), n)
-        self.estimated, self._warned = True, False
+        self.estimated = True
+        self._warned.clear()
         return ScaleEstimate(self.scale, self.sigma, n, "estimated")
 
-    def _kept(self, n, why, warn=False):
-        if warn and not self._warned:  # once per run of implausible estimates
-            log.warning("camera scale: %s; the last good scale %s is kept", why, _rgb(self.scale))
-            self._warned = True
+    def _kept(self, n, why, kind):
+        """The last scale, and ``why`` said once per ``kind`` of refusal (None: not said) until
+        an estimate is taken again."""
+        if kind is not None and kind not in self._warned:
+            log.warning("camera scale: %s; %s", why, f"the last good scale {_rgb(self.scale)} "
+                        "is kept" if self.estimated else "the scale stays 1 until one is found")
+            self._warned.add(kind)
         return ScaleEstimate(self.scale, self.sigma, n, "kept" if self.estimated else "waiting",
                              why)
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import Recording, load_recording
@@ -228,7 +229,8 @@ def _scale_summary(fc, rows):
             "camera_scale_last": [last.get(f"camera_scale_{c}") for c in "rgb"] if last
             else None,
             "camera_scale_sigma_last": [last.get(f"camera_scale_sigma_{c}") for c in "rgb"]
-            if last else None}
+            if last else None,
+            "camera_scale_map_ms": float(np.median(cs.map_ms)) if cs.map_ms else None}
 
 
 def _shown(value):
@@ -249,7 +251,6 @@ def _shown(value):
 def write_outputs(result, out_dir, title, truth=None):
     """frames.csv and report.html of a replay into ``out_dir`` (the video is written live).
     ``truth``: the composite against truth for the report (``sinks.write_report``), or None."""
-    import numpy as np
 
     from ar_relight.sinks import write_frames_csv, write_report
 
@@ -266,7 +267,8 @@ def write_outputs(result, out_dir, title, truth=None):
               "camera_scale_source": "camera scale from",
               "camera_scale_frames": "frames that estimated the camera scale",
               "camera_scale_last": "camera scale on the last frame (R, G, B)",
-              "camera_scale_sigma_last": "its relative uncertainty (R, G, B)"}
+              "camera_scale_sigma_last": "its relative uncertainty (R, G, B)",
+              "camera_scale_map_ms": "camera scale: the probe's side per new map (ms)"}
     shares = {"tracked": "frames tracked (%)", "held": "frames held: last pose kept (%)",
               "lost": "frames lost: object hidden (%)"}
     summary = []
