@@ -29,18 +29,18 @@ def budget_rows(request):
 
 def test_every_row_scores_both_frames(budget_rows):
     rows, per_row, rec = budget_rows
-    # The cup's recording says where its probe stood: one row more, its map not moved.
-    moves = rec.probe_position_m is not None
-    assert moves == (rec.name == "tabletop_cup")
-    assert ("the probe's map not moved to the object" in rows) == moves
-    assert len(rows) == 10 + moves
+    # Both recordings say where their probe stood: a row with its map not moved.
+    assert rec.probe_position_m is not None
+    assert "the probe's map not moved to the object" in rows
+    assert len(rows) == 13
     for r in per_row:
         assert len(r) == 2 and all(x["object_px"] > 1000 for x in r)
 
 
 def test_the_rows_say_what_the_physics_says(budget_rows):
     rows, _, _ = budget_rows
-    ours, off = rows["ours (offline, as the pipeline runs)"], rows["ours with --bounces 0"]
+    ours = rows["ours (offline, cameras aligned as the pipeline does)"]
+    off = rows["ours with --bounces 0"]
     direct = rows["direct-light truth, ours --bounces 0"]
     # The truth's own indirect share, from its direct-light renders: ours --bounces 0 against
     # both truths gives full / direct = (1 + direct error) / (1 + full error).
@@ -56,7 +56,14 @@ def test_the_rows_say_what_the_physics_says(budget_rows):
     # (~1 %), the captured map's (~1 %) and the AR response's (up to 3 % per channel).
     assert abs(direct["object_mean_rel"]) < 0.05, direct
     # With every piece true, what is left is the method's: within the 2 % target.
-    assert abs(rows["all true (pose, map, response, albedo)"]["object_mean_rel"]) < 0.02
+    assert abs(rows["all true (pose, map, response, scale, albedo)"]["object_mean_rel"]) < 0.02
+    # The two cameras disagree by far more than any target (the worlds' AR cameras are 2.5x
+    # and 0.45x their probes): with scale 1 the object is off by more than 30 %, the aligned
+    # composite is not.
+    unaligned = rows["cameras not aligned (scale 1)"]
+    assert abs(unaligned["object_mean_rel"]) > 0.3 > abs(ours["object_mean_rel"]), unaligned
+    # The shadow is a ratio of the frame's own radiance: no scale changes it.
+    assert unaligned["shadow_rel_rms"] == pytest.approx(ours["shadow_rel_rms"], abs=1e-9)
     # Where the probe stood beside the object, its map moved to the object puts the lamps
     # where the object sees them: the shadow falls nearer the truth's than with the map as
     # the probe saw it (the figures are in BENCHMARKS.md).

@@ -138,19 +138,3 @@ def test_a_missing_render_is_refused_naming_it(tmp_path):
     Path(rec.truth / "composites/r.exr").unlink()
     with pytest.raises(InputError, match=r"r\.exr"):
         load_truth_frames(rec, size=(80, 60))
-
-
-def test_frames_before_the_probe_saw_their_light_are_left_out():
-    """A truth frame of lighting state 1 taken before state 1's probe sequence was complete
-    cannot show that light: it is listed apart; state 0's, seen before the session, counts."""
-    from ar_relight.evaluate import unseen_light
-
-    seqs = [SimpleNamespace(id="seq_000", complete_s=-1.0),
-            SimpleNamespace(id="seq_001", complete_s=5.0)]
-    rec = SimpleNamespace(probe_sequences=seqs,
-                          ar_frames=[SimpleNamespace(timestamp_s=i / 30) for i in range(200)])
-    truth = {"lighting_states": [{"name": "a"}, {"name": "b"}],
-             "probe_sequences": [{"id": "seq_000", "state": "a"}, {"id": "seq_001", "state": "b"}],
-             "frame_state": [0] * 90 + [1] * 110}
-    tfs = [SimpleNamespace(frame=i, state=None) for i in (10, 89, 120, 149, 150, 180)]
-    assert unseen_light(rec, truth, tfs) == {120, 149}

@@ -534,3 +534,23 @@ def test_an_env_probe_uses_the_map_read_at_set_up_once_and_reads_the_file_on_rec
     assert len(reads) == 1 and worker.submitted[1][0].shape == (8, 16, 3)
     probe.initial()  # the map read at set-up serves once: the file is read again
     assert len(reads) == 2
+
+
+def test_live_follows_the_ar_cameras_unannounced_exposure_step():
+    """Live on the default recording, whose AR camera doubles its exposure 1 s in without
+    saying so: the camera scale, found on the table in the frames live has time for, is back
+    within 2 % of its settled value within the issue's 1 s target, and every row says it."""
+    from types import SimpleNamespace
+
+    from ar_relight.evaluate import scale_follow
+    from ar_relight.pipeline.live import Live, LiveOptions
+
+    truth = json.loads((RECORDING / "truth" / "truth.json").read_text())
+    (step,) = truth["ar_exposure_steps"]
+    live = Live(str(RECORDING), str(RECORDING), "sphere_cluster", None,
+                LiveOptions(env_height=64, bounces=0))
+    live.run(duration_s=step["frame"] / 30 + 1.8)
+    rows = [r for r in live.frame_rows if r.get("camera_scale_r") is not None]
+    assert len(rows) == len(live.frame_rows) > 10
+    follow = scale_follow(SimpleNamespace(rows=rows), truth, 30.0)["steps"][0]
+    assert follow["recovery_s"] is not None and follow["recovery_s"] <= 1.0, follow

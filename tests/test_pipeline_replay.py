@@ -123,21 +123,24 @@ def test_object_changes_colour_with_the_light(replayed):
 
 
 def composite_targets(ev):
-    """The composite against the recording's low-noise truth (0.9 % per pixel on the object,
-    1.3 % in the shadow ratio): the issue's targets — object mean within 2 %, interior (fully
-    covered pixels) relative RMS within 5 %, shadow within 4 %, PSNR over object and shadow
-    at least 35 dB. The RMS over all covered pixels adds the rim, where the tracked pose's
-    registration (its own targets, asserted beside this) moves a steep edge: the relative RMS
-    target is claimed on the interior, and the all-pixel figure is in BENCHMARKS.md."""
-    # 8 truth frames; one (frame 120) taken before the probe had seen its light is apart
-    assert len(ev["composites"]) >= 7
-    assert len(ev["composites"]) + len(ev.get("light_not_seen", [])) == 8
-    assert abs(ev["object_mean_rel_median"]) <= 0.02, ev["summary"]  # target: |mean| <= 2 %
-    assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]  # target: rel. RMS <= 5 %
-    assert ev["shadow_rel_rms_median"] <= 0.04, ev["summary"]  # target: shadow <= 4 %
-    assert ev["psnr_db_median"] >= 35, ev["summary"]  # target: PSNR >= 35 dB
+    """The composite against the recording's low-noise truth (≤ 1 % per pixel on the object,
+    ~1.3 % in the shadow ratio), with cameras that disagree: the issue's targets over every
+    covered pixel of every truth frame at once — object mean within 1.5 % and each channel's
+    within 2 %, relative RMS within 5 %, shadow within 3 %, PSNR over object and shadow at
+    least 35 dB — every truth frame scored (none shown while its light was still on its way),
+    and the AR camera's unannounced exposure step followed within 1 s."""
+    p = ev["pooled"]
+    assert p["frames"] == 8 and not ev.get("within_latency"), ev.get("within_latency")
+    assert abs(p["object_mean_rel"]) <= 0.015, p  # target: |mean| <= 1.5 %
+    assert all(abs(v) <= 0.02 for v in p["object_mean_rel_rgb"]), p  # each channel 2 %
+    assert p["object_rel_rms"] <= 0.05, p  # target: rel. RMS <= 5 %
+    assert p["shadow_rel_rms"] <= 0.03, p  # target: shadow <= 3 %
+    assert p["psnr_db"] >= 35, p  # target: PSNR >= 35 dB
     # The shadow target means something here: the bare frame, without the shadow, misses it.
-    assert ev["shadow_bare_rel_rms_median"] > 0.04, ev["summary"]
+    assert ev["shadow_bare_rel_rms_median"] > 0.03, ev["summary"]
+    (step,) = ev["camera_scale"]["steps"]
+    assert not step["announced"] and step["recovery_s"] is not None, step
+    assert step["recovery_s"] <= 1.0, step  # target: back within 2 % in <= 1 s
 
 
 def test_pose_and_composite_against_truth(replayed):

@@ -55,27 +55,16 @@ def cup_replayed(tmp_path_factory, cup):
 
 
 def test_cup_composite_against_truth(cup_replayed):
-    """The cup's second probe sequence completes after the last frame: its four later truth
-    frames are left out (no pipeline shows that light yet). The probe stands 0.2 m beside the
-    cup; the recording says where, and the replay moves its maps to the cup
-    (``envmap.parallax``). The RMS over all covered pixels and over the interior, the shadow
-    and PSNR meet the issue's targets. The mean is the method's 2 % target plus the
-    recovered AR response's scale: the composite's every pixel goes out through that
-    response, whose recovery is held to 2 % (``capture.response``'s target, in its median
-    over the levels, which is where its scale shows); with the true response the cup meets
-    the 2 % (``bench composite``, BENCHMARKS.md)."""
+    """Both of the cup's lights are shown and scored: every truth frame. The probe stands
+    0.2 m beside the cup; the recording says where, and the replay moves its maps to the cup
+    (``envmap.parallax``). The AR camera is less than half as sensitive as the probe, with
+    other white balances, and halves its exposure unannounced: the camera scale found on the
+    table puts the object in its units. The same targets as the default recording's."""
+    from test_pipeline_replay import composite_targets
+
     out, ev, printed = cup_replayed
-    assert ev["light_not_seen"] == [80, 85, 90, 95]
-    assert len(ev["composites"]) == 4
-    # target |mean| <= 2 %, plus the recovered response's 2 % scale tolerance
-    assert abs(ev["object_mean_rel_median"]) <= 0.02 + 0.02, ev["summary"]
-    assert ev["interior_rel_rms_median"] <= 0.05, ev["summary"]  # target: rel. RMS <= 5 %
-    assert ev["object_rel_rms_median"] <= 0.05, ev["summary"]  # target: rel. RMS <= 5 %
-    assert ev["shadow_rel_rms_median"] <= 0.04, ev["summary"]  # target: shadow <= 4 %
-    assert ev["psnr_db_median"] >= 35, ev["summary"]  # target: PSNR >= 35 dB
-    # The shadow target means something here: the bare frame, without the shadow, misses it.
-    assert ev["shadow_bare_rel_rms_median"] > 0.04, ev["summary"]
-    assert "left out: taken before the probe had seen their light" in printed
+    composite_targets(ev)
+    assert "every covered pixel" in printed and "followed" in printed
     html = (out / "report.html").read_text()
     assert html.count("<img") >= 3 + 6 * 3  # plots, and 3 frames side by side
     assert "composite vs truth" in printed

@@ -154,10 +154,12 @@ def check_truth_frames(recording, truth):
         cover, rad = tf.cover[box], tf.radiance["radiance"][box]
         inside = cover > 0.99
         assert inside.sum() > 500 and cover.sum() == pytest.approx(tf.cover.sum())
-        # Levels through the true inverse response, over the frame's exposure, against the
+        # Levels through the true inverse response, over the camera's true signal per unit
+        # radiance on that frame (actual exposure, gain, white balance), against the
         # stored radiance: the sensor's shot noise (~1 % at these signals) and rounding
         # average out over the object: the means agree within 1.5 %.
-        lin = np.stack([table[:, k][comp[..., k]] for k in range(3)], -1) / exposure[tf.frame]
+        lin = np.stack([table[:, k][comp[..., k]] for k in range(3)], -1) / \
+            tf.meter(exposure[tf.frame])
         assert np.allclose(lin[inside].mean(0), rad[inside].mean(0), rtol=0.015)
         x, y, w, h = tf.crop
         assert frames[tf.frame][y:y + h, x:x + w].shape == (h, w, 3)

@@ -34,12 +34,34 @@ from ar_relight.evaluate.frames import (
     truth_frames,
 )
 from ar_relight.evaluate.pose import pose_errors, tracked_poses
-from ar_relight.evaluate.replay import evaluate, unseen_light
+from ar_relight.evaluate.replay import evaluate, scale_follow, within_latency
 from ar_relight.evaluate.report import REPORT_PANELS, report_truth, summary_lines
 from ar_relight.evaluate.vertex_truth import ground_truth, sample_vertices
 
-__all__ = ["RADIANCE_KEYS", "REPORT_PANELS", "SUMMARY_KEYS", "TruthFrame", "composite_rows",
-           "crop", "decode_frames", "error_maps", "evaluate", "frame_errors", "ground_truth",
-           "load_truth_frames", "pose_errors", "read_truth", "report_truth", "sample_vertices",
-           "summarise", "summary_lines", "tracked_poses", "true_response_table",
-           "truth_frames", "truth_levels", "truth_noise", "unseen_light"]
+__all__ = [
+    "RADIANCE_KEYS",
+    "REPORT_PANELS",
+    "SUMMARY_KEYS",
+    "TruthFrame",
+    "composite_rows",
+    "crop",
+    "decode_frames",
+    "error_maps",
+    "evaluate",
+    "frame_errors",
+    "ground_truth",
+    "load_truth_frames",
+    "pose_errors",
+    "read_truth",
+    "report_truth",
+    "sample_vertices",
+    "scale_follow",
+    "summarise",
+    "summary_lines",
+    "tracked_poses",
+    "true_response_table",
+    "truth_frames",
+    "truth_levels",
+    "truth_noise",
+    "within_latency",
+]

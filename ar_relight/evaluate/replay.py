@@ -6,7 +6,6 @@ re-rendered with the object really present, the composite over the object's and 
 pixels (``evaluate.errors``). ``ar-relight replay`` and the benchmarks call :func:`evaluate`.
 """
 
-import math
 
 import numpy as np
 
@@ -20,26 +19,6 @@ from ar_relight.evaluate.frames import (
 )
 from ar_relight.evaluate.pose import pose_errors
 from ar_relight.evaluate.report import report_truth
-
-
-def unseen_light(recording, truth, tframes):
-    """Truth frames taken before any probe sequence of their lighting state was complete: no
-    pipeline can show that light yet (the replay shows the one before). They are left out
-    of the replay's scores and listed (``light_not_seen``); the budget's offline rows, which
-    light each state from its own captured map, keep them."""
-    names = [s["name"] for s in truth.get("lighting_states", [])]
-    by_id = {p["id"]: p["state"] for p in truth.get("probe_sequences", [])}
-    ready = {}
-    for seq in recording.probe_sequences:
-        if seq.id in by_id and by_id[seq.id] in names:
-            k = names.index(by_id[seq.id])
-            ready[k] = min(ready.get(k, math.inf), seq.complete_s)
-    out = set()
-    for tf in tframes:
-        state = tf.state if tf.state is not None else truth["frame_state"][tf.frame]
-        if recording.ar_frames[tf.frame].timestamp_s < ready.get(state, math.inf):
-            out.add(tf.frame)
-    return out
 
 
 def shown_state(result, recording, truth):

@@ -20,7 +20,7 @@
     conn: $("conn"), banner: $("banner"),
     fps: $("fps"), latency: $("latency"), latencyP95: $("latency-p95"),
     frameCount: $("frame-count"),
-    tracking: $("tracking"), trackingDetail: $("tracking-detail"),
+    tracking: $("tracking"), trackingDetail: $("tracking-detail"), cameraScale: $("camera-scale"),
     lightingVersion: $("lighting-version"), lightingAge: $("lighting-age"),
     lightingReason: $("lighting-reason"), lightingRebuild: $("lighting-rebuild"),
     lightingMethod: $("lighting-method"),
@@ -103,6 +103,19 @@
     if (isNum(get(tr, "points"))) trDetail.push(`${tr.points} points`);
     if (isNum(get(tr, "reprojection_px"))) trDetail.push(`${tr.reprojection_px.toFixed(2)} px reprojection`);
     setText(el.trackingDetail, trDetail.join(" · "));
+    // The probe → AR camera scale the object is composited with, and why it was kept.
+    const cs = state.camera_scale;
+    const scale = get(cs, "scale");
+    if (Array.isArray(scale) && scale.every(isNum)) {
+      const sigma = get(cs, "sigma");
+      const pm = Array.isArray(sigma) && sigma.every(isNum)
+        ? ` ± ${(100 * Math.max(...sigma)).toFixed(1)} %` : "";
+      const note = typeof get(cs, "note") === "string" && cs.note ? ` · ${cs.note}` : "";
+      setText(el.cameraScale, `camera scale ${scale.map((v) => v.toFixed(3)).join(" / ")}${pm} ` +
+        `(${get(cs, "status")})${note}`);
+    } else {
+      setText(el.cameraScale, "");
+    }
 
     const li = state.lighting;
     setText(el.lightingVersion, isNum(get(li, "version")) ? li.version : "–");
