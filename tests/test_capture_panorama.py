@@ -11,6 +11,7 @@ from ar_relight.capture import ProbeCapture, build_operator, make_bracket
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.envmap import LightMonitor, downsample_area, read_envmap
+from ar_relight.evaluate import capture_truth
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +29,8 @@ def test_captured_maps_match_the_truth(captured, recording, truth):
     _, results = captured
     for seq in truth["probe_sequences"]:
         res = results[seq["id"]]
-        true_env = downsample_area(read_envmap(recording.truth / f"env_{seq['state']}.exr"), 128)
+        # What the probe saw from where it stood (the table below it), in its own units.
+        true_env = downsample_area(capture_truth(recording, truth, seq["state"]), 128)
         acc = accuracy_against_truth(res.env, true_env)
         # The limits; measured 0.43-0.48 %, -1.0 %, -3.8 / -0.7 % (BENCHMARKS.md).
         assert acc["median_rel_error"] <= 0.03, acc
@@ -102,7 +104,8 @@ def test_monitor_ignores_new_noise_and_sees_the_lamps_switch(captured, probe_cal
         return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
 
     cap, results = captured
-    env_true = read_envmap(recording.truth / "env_lamp_left.exr")
+    # What the probe saw, in its own units: the same sensor then gives the recorded signal.
+    env_true = capture_truth(recording, truth, "lamp_left")
     rng = np.random.default_rng(12345)
     brackets = []
     for v in recording.probe_sequences[0].views:

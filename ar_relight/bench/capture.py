@@ -29,7 +29,8 @@ from ar_relight.capture.response import RESPONSE_METHODS
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
 from ar_relight.core.recording import load_recording
-from ar_relight.envmap import downsample_area, read_envmap
+from ar_relight.envmap import downsample_area
+from ar_relight.evaluate import capture_truth
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +103,7 @@ def run(out_dir, repeats=20, quick=False, recording=RECORDING):
         warm_s = time.perf_counter() - t0
         stages.clear()
         secs, res = repeat(once, repeats, warmup=0)
-        true_env = downsample_area(read_envmap(rec.truth / f"env_{states[seq.id]}.exr"), 128)
+        true_env = downsample_area(capture_truth(rec, truth, states[seq.id]), 128)
         acc = accuracy_against_truth(res.env, true_env)
         med = {k: float(np.median([s[k] for s in stages])) for k in stages[0]}
         s = summary(secs)

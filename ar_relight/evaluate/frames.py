@@ -138,6 +138,36 @@ def _meter(meta, i, c):
     return tuple(v.tolist())
 
 
+def probe_view_truth(recording, truth, state):
+    """(H, 2H, 3) float32: what the probe saw in lighting state ``state`` (its index), in the
+    probe's own radiance units (the truth's true radiance times the probe camera's gain and
+    white balance: what a perfect capture gives), or None where the truth has no probe view
+    (an older truth, or a probe standing on the table). Read from the file; runs clockwise
+    like every map file."""
+    from ar_relight.envmap import read_envmap
+
+    entry = truth["lighting_states"][state]
+    if "probe_view_env" not in entry:
+        return None
+    sensor = truth["probe_camera"]["sensor"]
+    units = float(sensor.get("gain", 1.0)) * np.asarray(sensor.get("white_balance",
+                                                                    (1.0, 1.0, 1.0)), float)
+    return (read_envmap(recording.truth / entry["probe_view_env"]) * units).astype(np.float32)
+
+
+def capture_truth(recording, truth, state_name):
+    """What a capture of the probe's sequence of lighting state ``state_name`` is measured
+    against: :func:`probe_view_truth` where the truth has it, else the state's map (an older
+    truth, whose probe stood where the map is seen from, with the probe's gain 1)."""
+    from ar_relight.envmap import read_envmap
+
+    names = [s["name"] for s in truth["lighting_states"]]
+    view = probe_view_truth(recording, truth, names.index(state_name))
+    if view is not None:
+        return view
+    return read_envmap(recording.truth / truth["lighting_states"][names.index(state_name)]["env"])
+
+
 def true_response_table(recording):
     """(256, 3) float32 inverse response of the AR camera from the truth, or None."""
     path = recording.truth / "response_ar.csv" if recording.truth is not None else None

@@ -160,7 +160,7 @@ def make_recording(config, out_dir, calibration_dir):
 
     t0 = time.perf_counter()
     w = world_setup(config)
-    _write_room_maps(w, staging)
+    _write_room_maps(config, w, staging)
     timings["room_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -213,15 +213,32 @@ def make_recording(config, out_dir, calibration_dir):
             "timings": timings}
 
 
-def _write_room_maps(w, staging):
+def _write_room_maps(config, w, staging):
     """The truth of the room: each lighting state's map (and the probe's, where it stands
-    elsewhere), as files run clockwise."""
+    elsewhere), and what the probe sees (:func:`write_probe_views`), as files run
+    clockwise."""
     states, envs = w["states"], w["envs"]
     for s, env in zip(states, envs, strict=True):
         write_exr(staging / "truth" / f"env_{s.name}.exr", to_file(env))
     if w["probe_envs"] is not envs:
         for s, env in zip(states, w["probe_envs"], strict=True):
             write_exr(staging / "truth" / f"env_{s.name}_probe.exr", to_file(env))
+    write_probe_views(config, w, staging / "truth")
+
+
+def write_probe_views(config, w, truth_dir):
+    """``env_STATE_probe_view.exr``: the map the probe sees from where it stands, the room
+    and, below it, the table and board (``TableTop.view_map``), in true radiance: what its
+    captures are measured against (in its own units, times its gain and white balance).
+    Returns the file names by state, or {} where the probe stands on the table (z = 0: it
+    sees no table)."""
+    if config.probe_at is None or config.probe_at[2] <= 0:
+        return {}
+    names = {}
+    for s, env, table in zip(w["states"], w["probe_envs"], w["tables"], strict=True):
+        names[s.name] = f"env_{s.name}_probe_view.exr"
+        write_exr(Path(truth_dir) / names[s.name], to_file(table.view_map(env, config.probe_at)))
+    return names
 
 
 def _write_probe_sequences(config, w, staging):
@@ -322,7 +339,11 @@ def _truth_entry(config, w, probe_sequences, probe_states, calib_poses, comp_met
     return {
         "note": "Ground truth of the stand-in world. The pipeline never reads this folder.",
         "generator": f"ar-relight {__version__}", "seed": config.seed,
-        "lighting_states": [dict(s.to_dict(), env=f"env_{s.name}.exr") for s in w["states"]],
+        "lighting_states": [dict(s.to_dict(), env=f"env_{s.name}.exr",
+                                 **({"probe_view_env": f"env_{s.name}_probe_view.exr"}
+                                    if config.probe_at is not None and config.probe_at[2] > 0
+                                    else {}))
+                            for s in w["states"]],
         "change_frame": config.change_frame, "change_time_s": config.change_frame / config.fps,
         "frame_state": [0 if i < config.change_frame else 1 for i in range(config.n_frames)],
         "ar_camera": cam.to_dict(), "probe_camera": cam_p.to_dict(),

@@ -13,7 +13,7 @@ else in the scene this is what the path tracer's table converges to.
 
 import numpy as np
 
-from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
+from ar_relight.core.equirect import pixel_directions, pixel_solid_angles, uv_to_direction
 
 # The table top (x range, y range), metres, world frame.
 TABLE_EXTENT_M = ((-0.5, 0.8), (-0.6, 0.4))
@@ -78,3 +78,26 @@ class TableTop:
     def radiance(self, points):
         """(N, 3) float64 radiance of the table at world points (N, 3) on it."""
         return self.albedo(points) / np.pi * self.e_up
+
+    def view_map(self, room_env, eye, supersample=2):
+        """(H, 2H, 3) float32: the map a probe at ``eye`` (3,) metres sees, the room
+        ``room_env`` (H, 2H, 3) as seen from there and this table where a direction meets it;
+        each pixel the mean of ``supersample``^2 sub-pixel directions (the board's print is
+        finer than a pixel)."""
+        h = room_env.shape[0]
+        out = room_env.astype(np.float64).copy()
+        s = int(supersample)
+        k = (np.arange(s) + 0.5) / s
+        acc = np.zeros_like(out)
+        hit_any = np.zeros((h, 2 * h), bool)
+        for a in k:
+            for b in k:
+                i, j = np.meshgrid(np.arange(h), np.arange(2 * h), indexing="ij")
+                d = uv_to_direction((j + b) / (2 * h), (i + a) / h).reshape(-1, 3)
+                hit, p = self.hit(eye, d)
+                sub = out.reshape(-1, 3).copy()
+                sub[hit] = self.radiance(p[hit])
+                acc += sub.reshape(h, 2 * h, 3)
+                hit_any |= hit.reshape(h, 2 * h)
+        out[hit_any] = acc[hit_any] / (s * s)
+        return out.astype(np.float32)
