@@ -10,7 +10,7 @@ from ar_relight.bench.capture import accuracy_against_truth
 from ar_relight.capture import ProbeCapture, build_operator, make_bracket
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
-from ar_relight.envmap import LightMonitor, downsample_area, read_envmap
+from ar_relight.envmap import LightMonitor, downsample_area
 from ar_relight.evaluate import capture_truth
 
 

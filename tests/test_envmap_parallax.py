@@ -174,7 +174,7 @@ def test_bad_positions_and_radii_are_named(args, name, says):
 
 def test_the_recording_says_where_its_probe_stood():
     assert load_recording(CUP).probe_position_m == (0.4, -0.1, 0.05)
-    assert load_recording(KNOT).probe_position_m is None  # the knot's world has no parallax
+    assert load_recording(KNOT).probe_position_m == (0.32, 0.0, 0.09)
 
 
 def test_the_lighting_worker_lights_the_map_moved_to_the_object():
@@ -221,7 +221,7 @@ def test_the_cli_refuses_bad_probe_positions_in_one_line(tmp_path, flags, says):
 
 def test_replay_and_live_move_the_probes_maps_to_the_object():
     """The recording's probe position by default, --probe-at over it, and for a map file;
-    nothing to move for a recording that does not say where its probe stood."""
+    nothing to move for a map file whose probe position is not given."""
     from ar_relight.pipeline import Replay, ReplayOptions
     from ar_relight.pipeline.live import Live, LiveOptions
 
@@ -233,7 +233,7 @@ def test_replay_and_live_move_the_probes_maps_to_the_object():
     centre = tuple(replay.object.centre_m.tolist())
     assert Replay(CUP, "cup", ReplayOptions(placement=at, probe_at=centre)).object.parallax \
         is None
-    assert Replay(KNOT, "torus_knot").object.parallax is None
+    assert tuple(Replay(KNOT, "torus_knot").object.parallax.probe_m) == (0.32, 0.0, 0.09)
     live = Live(str(CUP), str(CUP), "cup", None, LiveOptions(placement=at))
     assert tuple(live.object.parallax.probe_m) == (0.4, -0.1, 0.05)
     assert live.worker.parallax is live.object.parallax

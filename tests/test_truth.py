@@ -11,6 +11,7 @@ from ar_relight.core.calibration import read_calibration
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.imageio import read_image8
 from ar_relight.envmap import read_envmap
+from ar_relight.evaluate import capture_truth
 from ar_relight.world.geometry import project
 from ar_relight.world.probe import view_radiance
 
@@ -64,7 +65,9 @@ def test_probe_exposures_relinearise_to_true_radiance(recording, truth):
     table = _response_table(recording, "probe")
     ss = truth["render"]["probe_supersample"]
     for s, seq in enumerate(recording.probe_sequences):
-        env = read_envmap(recording.truth / truth["lighting_states"][s]["env"])
+        # What the probe saw from where it stood, table included, in its own units (its gain
+        # and white balance times true radiance).
+        env = capture_truth(recording, truth, truth["lighting_states"][s]["name"])
         rel = []
         for view in seq.views[::3]:
             true = view_radiance(env, cam, view.yaw_deg, view.pitch_deg, ss)

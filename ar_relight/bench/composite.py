@@ -27,8 +27,8 @@ composited again from the same pieces, replacing one piece at a time with its tr
 - *all true*: pose, map, response, camera scale and albedo together: what is left is the
   method's own.
 
-Each row gives the object's mean and RMS error, the shadow's RMS and the PSNR (medians over
-the truth frames) and the change from the first offline row. Rows whose piece the recording or
+Each row gives the object's mean and RMS error, the shadow's RMS and the PSNR (over every
+pixel of every scored truth frame at once, ``evaluate.pooled``) and the change from the first offline row. Rows whose piece the recording or
 object does not have (no shadow plane: no table albedo) are left out and logged.
 """
 
@@ -47,9 +47,9 @@ from ar_relight.evaluate import (
     decode_frames,
     evaluate,
     load_truth_frames,
+    pooled,
     read_truth,
     report_truth,
-    summarise,
     tracked_poses,
     true_response_table,
     truth_frames,
@@ -175,6 +175,15 @@ def _rows_spec(has_plane, bounces, has_parallax=False):
     return rows
 
 
+def probe_units(truth):
+    """(3,) float32: the probe's radiance units per unit of true radiance (its gain times its
+    white balance; 1 for an older truth). A true map is in true radiance, the probe's maps and
+    the camera scale in the probe's units: a true map's scale is the scale times these."""
+    sensor = truth["probe_camera"]["sensor"]
+    return (float(sensor.get("gain", 1.0)) *
+            np.asarray(sensor.get("white_balance", (1.0, 1.0, 1.0)), np.float32))
+
+
 def frame_scales(result, truth):
     """{"ours": {frame: (3,)} the scale the replay composited each frame with, "true": the
     truth's (``camera_scale``; 1 where an older truth has none), "none": 1}."""
@@ -222,7 +231,7 @@ def budget(replay, result, truth=None, tframes=None):
                "true": (true_plane_albedo(truth, rec.board, obj.plane.vertices)
                         if obj.plane is not None else None)}
     bounces = obj.bounces
-    scales = frame_scales(result, truth)
+    scales, units = frame_scales(result, truth), probe_units(truth)
     off = _Offline(replay, truth, table)
     out, per_row = [], []
     try:
@@ -236,11 +245,13 @@ def budget(replay, result, truth=None, tframes=None):
                 if T is None or state not in envs[env] or tf.frame not in frames:
                     continue
                 radiance, ratio = off.light((env, state), envs[env][state], albedos[alb], b)
+                gain = scales[scale].get(tf.frame)
+                if env == "true" and gain is not None:  # the map in true radiance
+                    gain = gain * units
                 comps[tf.frame] = off.render(frames[tf.frame], exposure[tf.frame], T, pose, resp,
-                                             radiance, ratio, shadow,
-                                             scales[scale].get(tf.frame))
+                                             radiance, ratio, shadow, gain)
             rows = composite_rows(tframes, comps, frames, rec, table, kind)
-            s = summarise(rows)
+            s = pooled(rows)
             out.append({"swap": label, **s, "seconds": time.perf_counter() - t0})
             per_row.append(rows)
     finally:
@@ -350,7 +361,7 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
         for label, key in (("replay, --bounces 0", "off"),
                            ("replay, --camera-scale none", "unaligned"), ("replay", "on")):
             _, rs, e, w = runs[key]
-            s = e["summary"]
+            s = e["pooled"]
             table_rows.append({"recording": rec.name, "swap": label, **s,
                                "fps": rs.summary["fps"], "seconds": w})
         for r in rows:

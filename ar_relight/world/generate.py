@@ -214,15 +214,16 @@ def make_recording(config, out_dir, calibration_dir):
 
 
 def _write_room_maps(config, w, staging):
-    """The truth of the room: each lighting state's map (and the probe's, where it stands
-    elsewhere), and what the probe sees (:func:`write_probe_views`), as files run
-    clockwise."""
+    """The truth of the room: each lighting state's map (float32: tests re-render it bit for
+    bit), the probe's where it stands elsewhere and what the probe sees
+    (:func:`write_probe_views`; float16 where every value fits, as the recordings' budget
+    asks), as files run clockwise."""
     states, envs = w["states"], w["envs"]
     for s, env in zip(states, envs, strict=True):
         write_exr(staging / "truth" / f"env_{s.name}.exr", to_file(env))
     if w["probe_envs"] is not envs:
         for s, env in zip(states, w["probe_envs"], strict=True):
-            write_exr(staging / "truth" / f"env_{s.name}_probe.exr", to_file(env))
+            write_exr(staging / "truth" / f"env_{s.name}_probe.exr", to_file(env), half=True)
     write_probe_views(config, w, staging / "truth")
 
 
@@ -237,7 +238,8 @@ def write_probe_views(config, w, truth_dir):
     names = {}
     for s, env, table in zip(w["states"], w["probe_envs"], w["tables"], strict=True):
         names[s.name] = f"env_{s.name}_probe_view.exr"
-        write_exr(Path(truth_dir) / names[s.name], to_file(table.view_map(env, config.probe_at)))
+        write_exr(Path(truth_dir) / names[s.name], to_file(table.view_map(env, config.probe_at)),
+                  half=True)
     return names
 
 
