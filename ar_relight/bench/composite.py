@@ -28,8 +28,9 @@ composited again from the same pieces, replacing one piece at a time with its tr
   method's own.
 
 Each row gives the object's mean and RMS error, the shadow's RMS and the PSNR (over every
-pixel of every scored truth frame at once, ``evaluate.pooled``) and the change from the first offline row. Rows whose piece the recording or
-object does not have (no shadow plane: no table albedo) are left out and logged.
+pixel of every scored truth frame at once, ``evaluate.pooled``) and the change from the first
+offline row. Rows whose piece the recording or object does not have (no shadow plane: no
+table albedo) are left out and logged.
 """
 
 import logging

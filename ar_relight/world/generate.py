@@ -30,12 +30,12 @@ from ar_relight.core.recording import (
     ProbeView,
     write_manifest,
 )
-from ar_relight.objects import DemoMesh, demo_object
 from ar_relight.tracking.calibrate import calibrate_charuco
 from ar_relight.world.geometry import look_at, pixel_rays, project
 from ar_relight.world.mitsuba_render import TABLE_EXTENT_M, TabletopRenderer
 from ar_relight.world.probe import rig_angles, view_radiance
 from ar_relight.world.room import render_room
+from ar_relight.world.scene import world_object, write_probe_views
 from ar_relight.world.tabletop import TableTop, upper_irradiance
 from ar_relight.world.trajectory import ar_trajectory, occluder_boxes
 from ar_relight.world.truth import render_truth, truth_crop, truth_noise, write_truth_frame
@@ -227,22 +227,6 @@ def _write_room_maps(config, w, staging):
     write_probe_views(config, w, staging / "truth")
 
 
-def write_probe_views(config, w, truth_dir):
-    """``env_STATE_probe_view.exr``: the map the probe sees from where it stands, the room
-    and, below it, the table and board (``TableTop.view_map``), in true radiance: what its
-    captures are measured against (in its own units, times its gain and white balance).
-    Returns the file names by state, or {} where the probe stands on the table (z = 0: it
-    sees no table)."""
-    if config.probe_at is None or config.probe_at[2] <= 0:
-        return {}
-    names = {}
-    for s, env, table in zip(w["states"], w["probe_envs"], w["tables"], strict=True):
-        names[s.name] = f"env_{s.name}_probe_view.exr"
-        write_exr(Path(truth_dir) / names[s.name], to_file(table.view_map(env, config.probe_at)),
-                  half=True)
-    return names
-
-
 def _write_probe_sequences(config, w, staging):
     """Probe sequences: one per lighting state, the second right after the change. Returns
     (the manifest's ProbeSequence entries, the lighting state's name of each)."""
@@ -403,26 +387,6 @@ def world_setup(config):
             "exposures": exposures, "ar_actual_s": actual, "ar_reported_s": reported,
             "mesh": world_object(config),
             "placement": np.asarray(config.placement, float)}
-
-
-def world_object(config):
-    """The object the world places: its demo object, or ``object_mesh`` read as it is
-    (metres, Z up, its origin where it is placed), with ``object_albedo`` when given."""
-    if config.object_mesh is None:
-        mesh = demo_object(config.object_name)
-    else:
-        import trimesh
-
-        try:
-            tm = trimesh.load(config.object_mesh, force="mesh", process=False)
-        except Exception as e:  # trimesh raises many kinds on a broken file
-            raise InputError(config.object_mesh, f"not a mesh trimesh can read: {e}") from None
-        if len(tm.faces) == 0:
-            raise InputError(config.object_mesh, "has no faces")
-        mesh = DemoMesh(Path(config.object_mesh).stem, tm.vertices, tm.faces, (0.7, 0.7, 0.7))
-    if config.object_albedo is not None:
-        mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
-    return mesh
 
 
 def _renderers(config, w):
