@@ -106,20 +106,61 @@ def test_table_albedo_estimated_and_applied_again(runs):
     assert made["worker"].latest().version == table[-1]["versions"][0]["version"]
 
 
-def test_bounce_brightens_the_object_plausibly(runs):
-    """One bounce adds albedo x (what the hemisphere sees of the object and table): the
-    spheres' albedo 0.7 times ~20-40 % of their hemisphere on the board and each other, whose
-    radiance is a fraction of the lamp-lit tops'. Expected: a mean gain of a few to ~25 %
-    per channel (measured 9, 14, 18 % R, G, B), and the same vertices brightest."""
+def _sky_only(env):
+    """The map with nothing below the horizon, (H, 2H, 3) float32: the table's light then
+    comes only from the bounce, as on a probe that sees no table."""
+    from ar_relight.core.equirect import pixel_directions
+
+    env = env.copy()
+    env[pixel_directions(env.shape[0])[..., 2] < 0] = 0.0
+    return env
+
+
+def _albedo_bound(obj):
+    """The brightest albedo the object's light can bounce off: the spheres' 0.7 or the
+    table's as estimated, per channel (3,). One bounce returns at most that fraction of the
+    light that reaches the surfaces a vertex sees, and those lie under the same lamps as the
+    object's lit side and partly in its shadow, so the mean change is below it."""
+    return np.maximum(0.7, obj.interreflection.table_albedo.max(axis=0))
+
+
+def test_bounce_changes_the_object_in_the_pipeline(runs):
+    """The worker publishes what ``VirtualObject.light`` gives for its map, bounced, and the
+    direct light alone under ``bounces 0`` is the run without the bounce. The recording's
+    probe stands above the table, so without the bounce its map's lower hemisphere already
+    lights the spheres from below with the table as the probe saw it, unshadowed; the bounce
+    puts the table's light under the spheres' own shadow in its place and adds their
+    interreflection, so the change may go either way, bounded by the albedo. The spheres
+    light the table beside them: its ratio rises there, capped at 1.5. Every version was
+    bounced."""
     s0, s1 = (runs[b][2]["worker"].latest() for b in (0, 1))
-    gain = s1.radiance.mean(axis=0) / s0.radiance.mean(axis=0) - 1
-    assert np.all((gain > 0.02) & (gain < 0.25)), gain
-    assert np.corrcoef(s0.radiance[:, 1], s1.radiance[:, 1])[0, 1] > 0.95
-    # The spheres light the table beside them: its ratio rises there, capped at 1.5.
+    obj = runs[1][2]["obj"]
+    np.testing.assert_array_equal(s0.env, s1.env)
+    bounced, ratio = obj.light(s1.env)
+    np.testing.assert_allclose(s1.radiance, bounced, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(s1.shadow, ratio, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(obj.light(s1.env, bounces=0)[0], s0.radiance, rtol=1e-5,
+                               atol=1e-7)
+    change = s1.radiance.mean(axis=0) / s0.radiance.mean(axis=0) - 1
+    assert np.all(np.abs(change) < _albedo_bound(obj)), change
     assert np.all(s1.shadow >= s0.shadow - 1e-6) and s1.shadow.max() <= 1.5
     assert s1.table_irradiance.shape == (3,) and np.all(s1.table_irradiance > 0)
-    # Every version was bounced (the coarse and the full one, and the table's).
     assert all("bounce_ms" in v for e in runs[1][1].lighting for v in e["versions"])
+
+
+def test_bounce_brightens_the_object_plausibly(runs):
+    """Under a map with nothing below the horizon one bounce only adds: albedo x (what the
+    hemisphere sees of the object and table) x their radiance, a fraction of the lamp-lit
+    side's. Expected: a mean gain above a few per cent (a fifth or more of each sphere's
+    hemisphere is board and neighbours) and below the albedo, and the same vertices
+    brightest (the lamp, not the bounce, sets the shading's shape)."""
+    obj = runs[1][2]["obj"]
+    env = _sky_only(runs[1][2]["worker"].latest().env)
+    bounced, _ = obj.light(env)
+    direct, _ = obj.light(env, bounces=0)
+    gain = bounced.mean(axis=0) / direct.mean(axis=0) - 1
+    assert np.all((gain > 0.02) & (gain < _albedo_bound(obj))), gain
+    assert np.corrcoef(direct[:, 1], bounced[:, 1])[0, 1] > 0.95
 
 
 def test_light_in_one_call(runs):
@@ -139,7 +180,7 @@ def test_every_method_gets_the_bounce(runs, method):
     other are ~1-3 %, so the gain agrees within 0.01)."""
     from ar_relight.core.recording import load_recording
 
-    env = runs[1][2]["worker"].latest().env
+    env = _sky_only(runs[1][2]["worker"].latest().env)
     gains = {}
     for name in ("paper", method):
         obj = VirtualObject(MESH, load_recording(RECORDING).board, name, table_albedo=0.5)
