@@ -10,13 +10,14 @@ import sys
 from ar_relight.capture import write_response
 from ar_relight.capture.device import MAINS, calibrate_response, lock_white_balance, open_camera
 from ar_relight.cli.args import check_outputs
+from ar_relight.core.devices import DEVICE_INDEX, device_index
 
 
 def add_parser(sub):
     cr = sub.add_parser("calibrate-response", help="a live UVC camera's response curve from "
                                                    "static exposure brackets")
-    cr.add_argument("--camera", type=int, required=True, metavar="N",
-                    help="OpenCV camera index (/dev/videoN on Linux); the driver must allow "
+    cr.add_argument("--camera", required=True, metavar="N",
+                    help=f"{DEVICE_INDEX.help}, 0..{DEVICE_INDEX.hi}; the driver must allow "
                          "manual exposure")
     cr.add_argument("--out", required=True, help="response CSV to write (z,r,g,b)")
     cr.add_argument("--mains", type=int, choices=(50, 60),
@@ -25,10 +26,11 @@ def add_parser(sub):
 
 
 def run(args):
+    index = device_index(args.camera, "camera")
     check_outputs(args.out)
     mains = MAINS.check(MAINS.default if args.mains is None else args.mains)
-    where = f"camera {args.camera}"
-    cap = open_camera(args.camera, where)
+    where = f"camera {index}"
+    cap = open_camera(index, where)
     try:
         refused = lock_white_balance(cap, where)
         if refused:

@@ -35,6 +35,7 @@ from ar_relight.capture.response import (
 )
 from ar_relight.core.board import DEFAULT_BOARD, BoardSpec
 from ar_relight.core.calibration import read_calibration
+from ar_relight.core.devices import device_index
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.recording import Recording
 from ar_relight.pipeline.camera_scale import CameraScale
@@ -171,7 +172,7 @@ class Session:
             self.board = DEFAULT_BOARD if src.board is None else src.board
             self.calibration = read_calibration(src.calibration)
             device = self.camera_kind == "device"
-            self.camera_spec = int(spec) if device else Path(spec)
+            self.camera_spec = device_index(spec, "camera") if device else Path(spec)
             if not device:
                 self.size, self.fps = video_size(self.camera_spec)
                 check_video_size(self.calibration, *self.size, src.calibration)
@@ -193,7 +194,7 @@ class Session:
         probe = src.spec
         kind = "recording" if isinstance(probe, Recording) else probe_kind(probe)
         if kind == "device":
-            index = int(str(probe)[7:])
+            index = device_index(str(probe)[7:], "probe", shown=str(probe))
             made, why = self._device_probe(index, src)
             if made is not None:
                 self.probe_kind, self.probe_source = "device", made

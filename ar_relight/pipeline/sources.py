@@ -30,6 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ar_relight.core.devices import device_index
 from ar_relight.core.errors import ArRelightError, InputError, ParameterError
 from ar_relight.core.recording import MANIFEST, load_recording
 
@@ -284,8 +285,9 @@ def _recording_folder(p, what):
 def camera_kind(spec):
     """What ``camera`` names: 'device' (an index), 'recording' (a folder with a
     manifest.json) or 'video' (a file); anything else is an InputError."""
-    text = str(spec)
-    if text.isdigit():
+    text = str(spec).strip()
+    if text.lstrip("+-").isdigit():
+        device_index(text, "camera")
         return "device"
     p = Path(text)
     if _recording_folder(p, "camera"):
@@ -437,7 +439,8 @@ def probe_kind(spec):
     """What a live session's ``probe`` names: 'recording', 'env' (.exr/.hdr) or 'device'
     ('camera:N')."""
     text = str(spec)
-    if text.startswith("camera:") and text[7:].isdigit():
+    if text.startswith("camera:"):
+        device_index(text[7:], "probe", shown=text)
         return "device"
     p = Path(text)
     if _recording_folder(p, "probe"):

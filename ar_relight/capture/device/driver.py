@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from ar_relight.capture.device.schedule import MAX_EXPOSURE_S
+from ar_relight.core.devices import device_index
 from ar_relight.core.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -85,9 +86,11 @@ def backend_quirks(cap):
                                       "(Windows)")
 
 
-def open_camera(index, where=None):
-    """``cv2.VideoCapture(index)``, OpenCV's own warnings held back; a camera that does not
-    open is a :class:`DeviceError` naming it."""
+def open_camera(index, where=None, what="camera"):
+    """``cv2.VideoCapture(index)``, OpenCV's own warnings held back; an index OpenCV would
+    misread is a ParameterError naming ``what`` (:func:`ar_relight.core.devices.device_index`),
+    a camera that does not open a :class:`DeviceError` naming it."""
+    index = device_index(index, what)
     where = where or f"camera {index}"
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
