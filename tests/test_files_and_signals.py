@@ -174,6 +174,37 @@ def test_check_target_refuses_each_unwritable_path(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
 
 
+def _proc_says_writable():
+    """A folder where ``access`` says yes and creating a file fails: ``/proc`` as root."""
+    return os.path.isdir("/proc") and os.access("/proc", os.W_OK | os.X_OK)
+
+
+@pytest.mark.skipif(not _proc_says_writable(), reason="needs /proc writable by access()")
+def test_check_target_proves_a_folder_writable_by_creating_the_file():
+    for path in (Path("/proc/x.png"), Path("/proc/new/deeper/x.hdr")):
+        with pytest.raises(InputError, match="not writable") as e:
+            check_target(path, "--out")
+        assert e.value.what == str(path)
+
+
+def test_check_target_leaves_no_temporary(tmp_path):
+    (tmp_path / "sub").mkdir()
+    for target in (tmp_path / "x.png", tmp_path / "sub" / "y.npz", tmp_path / "new" / "z"):
+        check_target(target)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["sub"]
+
+
+@pytest.mark.skipif(not _proc_says_writable(), reason="needs /proc writable by access()")
+@pytest.mark.parametrize("args", [
+    ("board", "--out", "/proc/board.png"),
+    ("relight", "sphere_cluster", "ENV", "--method", "exact", "--out", "/proc/x.ply"),
+    ("capture", str(RECORDING), "--out", "/proc/sub/x.hdr"),
+], ids=["board", "relight", "capture"])
+def test_outputs_under_proc_are_one_line_before_any_work(tmp_path, env_map, args):
+    r = run(*[str(env_map) if a == "ENV" else a for a in args], cache=tmp_path / "cache")
+    _one_line_error(r, args[-1], "not writable")
+
+
 @pytest.mark.parametrize("write", [
     lambda p: write_text(p, "text"),
     lambda p: write_json(p, {"a": 1}),

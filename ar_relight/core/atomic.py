@@ -44,8 +44,11 @@ _SWEPT = set()  # folders this process swept: what is stale there was left by ea
 def check_target(path, what="the file"):
     """Refuse a file path that cannot be written atomically, before any work is done.
 
-    Cheap (a few ``stat`` and ``access`` calls) and writes nothing; every atomic writer runs
-    it first, and a command may run it on its outputs before it starts.
+    Cheap (a few ``stat`` calls, and one empty temporary created and removed at once in the
+    folder, or in the nearest one above it that exists): a folder is proved writable by
+    creating the file itself, since ``access`` can say yes where creating then fails (``/proc``
+    as root). Every atomic writer runs it first, and a command may run it on its outputs
+    before it starts.
 
     Parameters
     ----------
@@ -69,7 +72,7 @@ def check_target(path, what="the file"):
     elif os.path.exists(path) and not os.path.isfile(path):
         problem = "it exists and is not a regular file (writing would replace it)"
     else:
-        problem = _folder_problem(path.parent, writable=True)
+        problem = _folder_problem(path.parent, writable=True, probe=path.name)
     if problem is not None:
         raise InputError(path, f"cannot write {what}: {problem}")
     return path
@@ -88,8 +91,10 @@ def check_folder(folder, what="the folder", writable=True):
     return folder
 
 
-def _folder_problem(folder, writable):
-    """What stops files being created in ``folder`` (made first if missing), or None."""
+def _folder_problem(folder, writable, probe=None):
+    """What stops files being created in ``folder`` (made first if missing), or None; with
+    ``probe`` (a file name), a temporary named after it is created and removed in the
+    nearest existing folder to prove it."""
     existing = next((p for p in (folder, *folder.parents) if os.path.exists(p)), None)
     if existing is None:
         return "none of the folders above it exists"
@@ -98,6 +103,8 @@ def _folder_problem(folder, writable):
     if not os.path.isdir(existing):
         return f"{existing} is not a folder"
     why = _unwritable(existing) if writable else None
+    if why is None and probe is not None:
+        why = _cannot_create(Path(existing) / probe)
     if why is None:
         return None
     if existing == folder:
@@ -116,6 +123,21 @@ def _unwritable(folder):
         if os.statvfs(folder).f_flag & os.ST_RDONLY:
             return "read-only file system"
     return "permission denied"
+
+
+def _cannot_create(path):
+    """Why ``path``'s temporary cannot be created (a phrase), or None once one was created
+    and removed again."""
+    names = []
+    try:
+        _create_temporary(path, names)
+    except OSError as e:
+        return (e.strerror or str(e)).lower()
+    finally:
+        for name in names:
+            with contextlib.suppress(OSError):
+                name.unlink(missing_ok=True)
+    return None
 
 
 @contextlib.contextmanager
@@ -140,7 +162,10 @@ def atomic_path(path, what="the file"):
     sweep_stale(path.parent)
     names = []  # the temporary's name, known before the file exists (see _create_temporary)
     try:
-        tmp = _create_temporary(path, names)
+        try:
+            tmp = _create_temporary(path, names)
+        except OSError as e:  # the check above created one: the folder changed since
+            raise InputError(path, f"cannot write {what}: {e.strerror or e}") from e
         try:
             yield tmp
         except Exception as e:
