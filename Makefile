@@ -4,16 +4,34 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 RECORDING := recordings/tabletop_default
+# The lock: every package `make install` puts in .venv (and the editable build's setuptools
+# and wheel), pinned to the versions the tests pass with. Made by pip-tools; see `make lock`.
+LOCK := constraints.txt
+EXTRAS := dev,truth,cluster
+PIP_VERSION := 26.3.1
+PIP_TOOLS_VERSION := 7.7.0
+LOCK_VENV := .venv-lock
 
-.PHONY: install demo live test lint recordings clean
+.PHONY: install demo live test lint recordings clean lock lock-upgrade
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK) Makefile
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,truth,cluster]'
+	$(BIN)/python -m pip install --quiet pip==$(PIP_VERSION)
+	$(BIN)/python -m pip install --quiet -c $(LOCK) --build-constraint $(LOCK) -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# Refresh the lock deliberately (README, "Installs and the lock"). `make lock` resolves again
+# after pyproject.toml changed, keeping every pin that still fits; `make lock-upgrade` moves
+# every package to its newest release. Then run `make test` and commit constraints.txt.
+lock lock-upgrade:
+	$(PYTHON) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/python -m pip install --quiet pip==$(PIP_VERSION) pip-tools==$(PIP_TOOLS_VERSION)
+	CUSTOM_COMPILE_COMMAND='make lock' $(LOCK_VENV)/bin/pip-compile --quiet \
+	    $(if $(filter lock-upgrade,$@),--upgrade) --extra $(EXTRAS) \
+	    --build-deps-for editable --allow-unsafe --strip-extras --no-emit-options \
+	    --output-file $(LOCK) pyproject.toml
 
 # The main job on the bundled recording: calibrate both cameras from their ChArUco images,
 # capture the room's light, relight the demo object, then replay the whole session (track,
@@ -43,4 +61,4 @@ recordings: install
 	$(BIN)/ar-relight -v make-recordings --world second --calibration-dir calibration
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(LOCK_VENV) out .pytest_cache .ruff_cache
