@@ -14,16 +14,13 @@ and parts are left out and logged. A Radiance file is read in any of its eight o
 and with header lines before its ``#?`` line. A file whose content is the other format than
 its suffix says is read as what it is (logged). What cannot be read is refused naming the
 file, on one line: OpenEXR and OpenCV print their own reports of a bad file on the process's
-stderr, so those are caught and logged instead (see :func:`_quietly`).
+stderr, so those are caught and logged instead (:mod:`ar_relight.core.native_output`), and a
+JPEG or PNG its decoder calls corrupt is refused rather than read in part. Every reader
+checks the header's size against memory first (:mod:`ar_relight.core.image_header`).
 """
 
-import contextlib
-import io
 import logging
-import os
 import re
-import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +29,8 @@ import numpy as np
 
 from ar_relight.core.atomic import atomic_path, write_bytes
 from ar_relight.core.errors import InputError
+from ar_relight.core.image_header import HEADER_BYTES, check_image_file
+from ar_relight.core.native_output import quietly
 from ar_relight.core.validate import check_array
 
 log = logging.getLogger(__name__)
@@ -42,22 +41,66 @@ FLOAT16_MAX = 65504.0
 RGBE_MAX = 2.0 ** 127
 
 
+# What a decoder prints when it read a file whose data is damaged and gave pixels anyway
+# (libjpeg fills what is missing with grey): such a file is refused, not read in part.
+_CORRUPT = re.compile(r"Corrupt JPEG data|Premature end of JPEG file|JPEG datastream|"
+                      r"libpng error", re.I)
+
+
+def decode_image(path, noun="image"):
+    """An image file decoded by OpenCV as stored: (H, W) or (H, W, C) of its own dtype, the
+    channels in OpenCV's order (BGR, BGRA). The header's size is checked first
+    (:func:`ar_relight.core.image_header.check_image_file`), what the decoder prints is
+    caught (logged at DEBUG), and a file it calls corrupt is refused.
+
+    Raises
+    ------
+    InputError
+        Naming the file (``noun`` says what it is: ``"image"``, ``"the photo"``): missing,
+        empty, a size that cannot be decoded, truncated, not an image, or corrupt (with the
+        decoder's words).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, f"{noun.removeprefix('the ')} file not found")
+    data = np.fromfile(path, dtype=np.uint8)
+    if not data.size:
+        raise InputError(path, "empty file (0 bytes)")
+    check_image_file(path, data[:HEADER_BYTES].tobytes())
+    img, error, lines = _decoded(data)
+    if img is None:
+        said = f": {_native_reason(path, error, lines)}" if error or lines else ""
+        raise InputError(path, f"cannot decode {noun} ({data.size} bytes; truncated or not an "
+                               f"image{said})")
+    corrupt = [line for line in lines if _CORRUPT.search(line)]
+    if corrupt:
+        raise InputError(path, f"corrupt: the decoder says {corrupt[0]!r}; refused rather "
+                               "than read in part")
+    return img
+
+
+def _decoded(data):
+    """``cv2.imdecode`` of the file's bytes with what it printed: (image or None, error or
+    None, lines). Lines that would refuse the file but may be another thread's (the window
+    was shared) are checked by decoding it again alone."""
+    img, error, window = quietly(lambda: cv2.imdecode(data, cv2.IMREAD_UNCHANGED))
+    if window.shared and (img is None or any(_CORRUPT.search(x) for x in window.lines)):
+        img, error, window = quietly(lambda: cv2.imdecode(data, cv2.IMREAD_UNCHANGED),
+                                     alone=True)
+    return img, error, window.lines
+
+
 def read_image8(path):
     """Read an 8-bit image as (H, W, 3) uint8 RGB, or (H, W) for a grey file.
 
     Raises
     ------
     InputError
-        Naming the file when it is missing, truncated or not an image.
+        Naming the file when it is missing, truncated, corrupt, too large or not an image
+        (:func:`decode_image`), or not 8-bit.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "image file not found")
-    data = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        raise InputError(path, f"cannot decode image ({data.size} bytes; truncated or not an "
-                               "image)")
+    img = decode_image(path)
     if img.dtype != np.uint8:
         raise InputError(path, f"expected an 8-bit image, got {img.dtype}")
     if img.ndim == 3:
@@ -123,38 +166,11 @@ def _existing(path, kind):
 
 
 def _quietly(read):
-    """Call ``read()`` with what native libraries print caught rather than shown.
-
-    OpenEXR's core and OpenCV report a bad file on the process's stderr (OpenEXR's binding
-    also on Python's stdout) before raising: shown, those would add lines to a refusal that
-    is one line. The redirection is process-wide while ``read`` runs (a few milliseconds), so
-    a line another thread prints meanwhile goes to the log too.
-
-    Returns
-    -------
-    value : what ``read`` returned, or None when it raised.
-    error : the exception it raised, or None.
-    lines : list of str, the lines printed meanwhile (also logged at DEBUG).
-    """
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = os.dup(2)
-    value = error = None
-    with tempfile.TemporaryFile() as caught, contextlib.redirect_stdout(io.StringIO()) as out:
-        os.dup2(caught.fileno(), 2)
-        try:
-            value = read()
-        except Exception as e:  # every failure of a native reader is the file's
-            error = e
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        caught.seek(0)
-        text = caught.read().decode("utf-8", "replace") + out.getvalue()
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
-    for line in lines:
-        log.debug("native library: %s", line)
-    return value, error, lines
+    """Call ``read()`` with what native libraries print caught rather than shown
+    (:func:`ar_relight.core.native_output.quietly`): (value or None, the exception or None,
+    the lines printed meanwhile)."""
+    value, error, window = quietly(read)
+    return value, error, window.lines
 
 
 # OpenCV's error text: "OpenCV(5.1.0) FILE:LINE: error: (-2:Unspecified error) WHAT in
@@ -283,6 +299,7 @@ def read_exr(path):
         subsampled colour.
     """
     path = _existing(path, "EXR")
+    check_image_file(path)
     parts, error, lines = _quietly(lambda: _exr_parts(path))
     # A truncated file opens with no parts, or with OpenEXR's error codes printed: refused,
     # never read in part.
@@ -384,6 +401,7 @@ def read_hdr(path):
         a bad resolution line, or pixel data that is truncated or corrupt (with the sizes).
     """
     path = _existing(path, "HDR")
+    check_image_file(path)
     data = path.read_bytes()
     start, res = _rgbe_header(path, data)
     n1, n2 = int(res[3]), int(res[6])

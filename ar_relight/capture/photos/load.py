@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.imageio import decode_image
 
 log = logging.getLogger(__name__)
 
@@ -52,15 +53,9 @@ class PhotoBracket:
 
 
 def read_photo(path):
-    """(H, W, 3) uint8 or uint16 RGB from a JPEG/PNG/TIFF (grey is repeated to RGB)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "photo not found")
-    data = np.fromfile(path, np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        raise InputError(path, f"cannot decode the photo ({data.size} bytes; truncated or not "
-                               "an image)")
+    """(H, W, 3) uint8 or uint16 RGB from a JPEG/PNG/TIFF (grey is repeated to RGB); what
+    cannot be read is refused as :func:`ar_relight.core.imageio.decode_image` says."""
+    img = decode_image(path, "the photo")
     if img.dtype not in (np.uint8, np.uint16):
         raise InputError(path, f"expected 8- or 16-bit levels, got {img.dtype}")
     if img.ndim == 2:
