@@ -182,7 +182,12 @@ def test_page_refuses_what_it_cannot_draw():
         page_image(board, 20)
     with pytest.raises(ParameterError, match="margin_mm"):
         page_image(board, 300, -1.0)
-    with pytest.raises(ParameterError, match="more than"):
+    # Too many pixels: the dpi named with the most it may be, where a lower one still
+    # draws the cells; the board named where none does (the page at 72 dpi is too large).
+    with pytest.raises(ParameterError, match=r"^dpi: .* at most 680 dpi$"):
+        page_image(parse_board_spec("charuco:DICT_5X5_100:7x5:0.1:0.08"), 1200)
+    page_image(parse_board_spec("charuco:DICT_5X5_100:7x5:0.1:0.08"), 680)
+    with pytest.raises(ParameterError, match=r"^board: .* too large to draw"):
         page_image(parse_board_spec("charuco:DICT_4X4_1000:40x40:0.2:0.1"), 1200)
 
 
@@ -206,6 +211,8 @@ def test_cli_board_refusals_write_nothing(tmp_path):
     one_line_error(run("board", "--out", out, "--dpi", "10"), "--dpi", "10")
     one_line_error(run("board", "--board", "charuco:DICT_6X6_250:5x7:0.01:0.005", "--out", out,
                        "--dpi", "72"), "--dpi", "marker cell")
+    one_line_error(run("board", "--board", "charuco:DICT_4X4_1000:40x40:0.2:0.15", "--out",
+                       out, "--dpi", "72"), "--board", "too large to draw")
     (tmp_path / "dir.png").mkdir()
     one_line_error(run("board", "--out", str(tmp_path / "dir.png")), "existing folder")
     assert [p.name for p in tmp_path.iterdir()] == ["dir.png"]  # no file, no temporary

@@ -92,13 +92,27 @@ def page_image(board, dpi=DPI.default, margin_mm=MARGIN_MM.default):
     page_px = [round((v + 2 * margin_mm) * px_per_mm) for v in board_mm]
     board_px = [round(v * px_per_mm) for v in board_mm]
     if page_px[0] * page_px[1] > MAX_PIXELS:
-        raise ParameterError("dpi", f"the page would be {page_px[0]}x{page_px[1]} px at {dpi} "
-                                    f"dpi (more than {MAX_PIXELS:,} pixels): lower it")
+        _refuse_page(board, dpi, margin_mm, page_px, cell_px)
     image = np.full(page_px[::-1], 255, np.uint8)
     x0, y0 = ((p - b) // 2 for p, b in zip(page_px, board_px, strict=True))
     drawn = board.cv2_board().generateImage(tuple(board_px), marginSize=0, borderBits=1)
     image[y0:y0 + board_px[1], x0:x0 + board_px[0]] = drawn
     return image, (x0, y0, *board_px)
+
+
+def _refuse_page(board, dpi, margin_mm, page_px, cell_px):
+    """A page of more than MAX_PIXELS: name ``--dpi`` with the most it may be where a lower
+    one still draws the marker cells, else the board (no dpi draws it within the limit)."""
+    page = f"the page would be {page_px[0]}x{page_px[1]} px at {dpi} dpi (more than " \
+           f"{MAX_PIXELS:,} pixels)"
+    fits = int(dpi * np.sqrt(MAX_PIXELS / (page_px[0] * page_px[1])))
+    least = max(DPI.lo, int(np.ceil(dpi * MIN_CELL_PX / cell_px)))
+    if fits >= least:
+        raise ParameterError("dpi", f"{page}: at most {fits} dpi")
+    size = "x".join(f"{v * 1000:.0f}" for v in board.size_m)
+    raise ParameterError("board", f"{page}, and its marker cells need at least {least} dpi: a "
+                                  f"{size} mm board with {margin_mm:g} mm margins is too large "
+                                  f"to draw; use fewer or smaller squares (in {board.spec!r})")
 
 
 def write_board(path, board, dpi=DPI.default, margin_mm=MARGIN_MM.default):
