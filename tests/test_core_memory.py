@@ -9,7 +9,7 @@ import pytest
 from ar_relight.capture.probe import check_memory as check_capture_memory
 from ar_relight.core import memory
 from ar_relight.core.calibration import read_calibration
-from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.errors import ParameterError
 from ar_relight.lighting.grid import check_grid_memory
 from ar_relight.prt.mesh import check_memory as check_mesh_memory
 
@@ -76,8 +76,8 @@ STAGES = {
                       "500 would need about"),
     "probe capture": (lambda plan: check_capture_memory(*plan), ParameterError, "height",
                       "a 2048x1024 map from 12 views of 640x480 frames needs about"),
-    "mesh": (lambda plan: check_mesh_memory(10**6, 64, "m.obj"), InputError, "m.obj",
-             "1000000 vertices at 64x64 may need up to"),
+    "mesh": (lambda plan: check_mesh_memory(10**6, 64, "m.obj"), ParameterError, "res",
+             "m.obj: 1000000 vertices at 64x64 may need up to"),
 }
 
 
@@ -110,3 +110,16 @@ def test_refuse_if_too_big_at_the_share_and_not_below():
                                              r"GiB available; smaller$"):
         memory.refuse_if_too_big(801, "x", "d needs 801 B", "smaller", available=1000)
     assert memory.fits(share * 1000, 1000) and not memory.fits(share * 1000 + 1, 1000)
+
+
+def test_precompute_names_the_flag_to_lower(monkeypatch, capsys, tmp_path):
+    """The mesh's refusal names --res, the setting the user gave, and the mesh."""
+    from ar_relight.cli.main import main
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 4 * GIB)
+    assert main(["precompute", "sphere_cluster", "--res", "1024", "--out",
+                 str(tmp_path / "t.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        "ar-relight precompute: error: --res: sphere_cluster: 528 vertices at 1024x1024"), err
+    assert not list(tmp_path.iterdir())

@@ -202,7 +202,8 @@ def test_textured_glb_gives_albedo_from_the_texture(tmp_path):
 def test_memory_is_estimated_before_allocating():
     from ar_relight.prt.mesh import check_memory
 
-    with pytest.raises(InputError, match=r"huge\.obj: 1000000000 vertices at 64x64 may need"):
+    with pytest.raises(ParameterError, match=r"^res: huge\.obj: 1000000000 vertices at 64x64 "
+                                             r"may need"):
         check_memory(10**9, 64, "huge.obj")
     assert check_memory(1000, 64, "small.obj") < 2**30
 

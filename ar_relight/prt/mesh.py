@@ -174,14 +174,14 @@ def estimate_bytes(n_vertices, res):
 
 
 def check_memory(n_vertices, res, path):
-    """Refuse a mesh whose precompute (:func:`estimate_bytes`) would not fit in memory: an
-    InputError naming ``path``, with the memory needed and available
-    (:mod:`ar_relight.core.memory`). Returns the bytes needed."""
+    """Refuse a mesh whose precompute (:func:`estimate_bytes`) would not fit in memory: a
+    ParameterError naming ``res`` (the setting to lower; the CLI names its flag) and the
+    mesh ``path``, with the memory needed and available (:mod:`ar_relight.core.memory`).
+    Returns the bytes needed."""
     need = estimate_bytes(n_vertices, res)
     return memory.refuse_if_too_big(
-        need, path, f"{n_vertices} vertices at {res}x{res} may need up to {gib(need)} of memory",
-        "use a lower resolution (res), fewer coefficients per vertex (topk) or a smaller mesh",
-        error=InputError)
+        need, "res", f"{path}: {n_vertices} vertices at {res}x{res} may need up to {gib(need)} "
+                     "of memory", "use a lower resolution or a smaller mesh")
 
 
 def _one_line(e):
