@@ -296,6 +296,20 @@ def test_probe_camera_that_cannot_bracket_needs_a_fallback(capsys):
     assert "probe camera 57" in err and "--probe-fallback" in err
 
 
+@pytest.mark.parametrize("flag, value, words", [
+    ("--probe-fallback", "/nonexistent/room.exr", "does not exist"),
+    ("--probe-fallback", "camera:2", "neither a recording folder nor an environment map"),
+    ("--probe-fallback", "", "neither a recording folder"),
+    ("--rig-views", "", "expected YAW,PITCH"),
+    ("--rig-views", "/", "'/': /: not a recording"),
+])
+def test_a_probe_cameras_own_flags_are_named(capsys, flag, value, words):
+    """Each is checked before the camera is tried, and named as given (the fallback was
+    named --probe, after a warning that the camera could not be opened)."""
+    err = _live_error(capsys, "--camera", str(RECORDING), "--probe", "camera:57", flag, value)
+    assert err.startswith(f"ar-relight live: error: {flag}: ") and words in err, err
+
+
 def test_video_file_camera_needs_a_calibration_of_its_size(capsys, tmp_path, recording):
     from ar_relight.core.calibration import write_calibration
 

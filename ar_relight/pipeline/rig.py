@@ -40,11 +40,17 @@ def default_rig_views(yaw_steps=RIG_YAW_STEPS, pitch_deg=RIG_PITCH_DEG):
 def parse_rig_views(text, where="rig_views"):
     """A rig's views from ``text``: ``YAW,PITCH;YAW,PITCH;...`` in degrees, or a recording
     folder (the views of its first probe sequence). Raises ParameterError naming ``where``."""
+    if not str(text).strip():
+        raise ParameterError(where, f"expected YAW,PITCH;YAW,PITCH;... in degrees or a "
+                                    f"recording folder, got {text!r}")
     p = Path(str(text))
     if p.is_dir():
         from ar_relight.core.recording import load_recording
 
-        rec = load_recording(p)
+        try:
+            rec = load_recording(p)
+        except InputError as e:
+            raise ParameterError(where, f"{text!r}: {e}") from None
         if not rec.probe_sequences:
             raise ParameterError(where, f"{p} has no probe sequences to take views from")
         return tuple((float(v.yaw_deg), float(v.pitch_deg))

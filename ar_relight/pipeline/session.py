@@ -195,6 +195,8 @@ class Session:
         kind = "recording" if isinstance(probe, Recording) else probe_kind(probe)
         if kind == "device":
             index = device_index(str(probe)[7:], "probe", shown=str(probe))
+            if src.fallback is not None:  # checked before the camera is tried
+                probe_kind(src.fallback, "probe_fallback", device=False)
             made, why = self._device_probe(index, src)
             if made is not None:
                 self.probe_kind, self.probe_source = "device", made
@@ -205,7 +207,7 @@ class Session:
             log.warning("%s: using %s instead", why, src.fallback)
             if self._note is not None:
                 self._note("warning", f"{why}; using {src.fallback}")
-            probe, kind = src.fallback, probe_kind(src.fallback)
+            probe, kind = src.fallback, probe_kind(src.fallback, "probe_fallback", device=False)
         self.probe_kind = kind
         if kind == "recording":
             prec = probe if isinstance(probe, Recording) else self._probe_recording(probe)

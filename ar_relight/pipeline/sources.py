@@ -435,22 +435,25 @@ class EnvProbe(_Thread):
         return {"message": f"re-reading {self.path}"}
 
 
-def probe_kind(spec):
+def probe_kind(spec, what="probe", device=True):
     """What a live session's ``probe`` names: 'recording', 'env' (.exr/.hdr) or 'device'
-    ('camera:N')."""
+    ('camera:N'; refused where ``device`` is False, as for the fallback of a probe camera);
+    anything else is a ParameterError naming ``what``."""
     text = str(spec)
-    if text.startswith("camera:"):
-        device_index(text[7:], "probe", shown=text)
+    if text.startswith("camera:") and device:
+        device_index(text[7:], what, shown=text)
         return "device"
     p = Path(text)
-    if _recording_folder(p, "probe"):
+    if text.strip() and _recording_folder(p, what):
         return "recording"
     if p.suffix.lower() in (".exr", ".hdr"):
         if not p.is_file():
-            raise ParameterError("probe", f"{p} does not exist")
+            raise ParameterError(what, f"{p} does not exist")
         return "env"
-    raise ParameterError("probe", f"{text!r} is neither a recording folder, an environment "
-                                  f"map (.exr, .hdr) nor a probe camera (camera:N)")
+    camera = " nor a probe camera (camera:N)" if device else ""
+    raise ParameterError(what, f"{text!r} is neither a recording folder{',' if device else ''}"
+                               f" {'an' if device else 'nor an'} environment map (.exr, .hdr)"
+                               f"{camera}")
 
 
 def open_recording(spec, what):
