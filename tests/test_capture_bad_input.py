@@ -124,6 +124,39 @@ def test_live_with_a_good_probe_map_then_refuses_the_broken_mesh(tmp_path):
                     "refers to no vertex")
 
 
+def _nan_map(folder):
+    env = np.full((32, 64, 3), 0.5, np.float32)
+    env[3, 4, 1], env[7, 8, 0], env[9, 9, 2] = np.nan, np.inf, -1.0
+    import OpenEXR  # write_exr itself refuses what is not finite
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"RGB": env}) as f:
+        f.write(str(folder / "nan.exr"))
+    return folder / "nan.exr"
+
+
+def test_a_map_file_with_pixels_that_are_not_light_has_one_policy(tmp_path):
+    """relight and live (its probe and its fallback) refuse a map file with NaN, Inf or
+    negative pixels, naming their counts and --repair; with --repair both read it, said."""
+    bad = _nan_map(tmp_path)
+    words = ("nan.exr", "2 of 2048 pixels are NaN or Inf and 1 are negative", "--repair")
+    out = tmp_path / "r.npz"
+    _refused(run("relight", "sphere_cluster", str(bad), "--method", "exact", "--out", str(out)),
+             out, *words)
+    _one_line_error(_live(bad, "sphere_cluster"), *words)
+    (tmp_path / "broken.obj").write_text("v 0 0 0\nf 1 2 3\n")
+    r = run("live", "--camera", str(RECORDING), "--probe", str(bad), "--repair", "--mesh",
+            str(tmp_path / "broken.obj"), "--port", "0", "--duration", "5")
+    # Past the map (read, the repair said) to the mesh, the error's one line.
+    assert r.returncode == 2 and "repaired 2 of 2048 pixels" in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(f"ar-relight live: error: "
+                                                        f"{tmp_path / 'broken.obj'}")
+    r = run("relight", "sphere_cluster", str(bad), "--method", "exact", "--repair", "--out",
+            str(out))
+    assert r.returncode == 0 and "repaired 2 of 2048 pixels" in r.stderr, r.stderr
+    assert out.is_file()
+
+
 # -- calibrations -------------------------------------------------------------------------
 
 BAD_CALIBRATIONS = {

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ar_relight.core.atomic import check_folder, check_target
 from ar_relight.core.board import parse_board_spec
-from ar_relight.core.errors import InputError
+from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.relight.methods import DEFAULT_METHOD, METHODS, live_methods
 from ar_relight.relight.settings import shared_flags
 
@@ -44,12 +44,19 @@ _FLAG_OF = {"placement": "at", "hold_s": "hold", "keep": "light_coeffs", "k": "l
 def as_flag(error, parser):
     """A library's :class:`ParameterError` under the flag of ``parser`` that set it, when the
     value came from one (the library names its own parameters, the CLI its flags): the flag
-    of the same name, else the one ``_FLAG_OF`` names."""
+    of the same name, else the one ``_FLAG_OF`` names. The options any InputError names as a
+    way out (``error.options``) are written as their flags, where ``parser`` has them."""
     flags = {a.dest: a.option_strings[-1] for a in parser._actions if a.option_strings}
+    problem = error.problem
+    for name, text in error.options:  # a way out the problem names: by its flag
+        if _FLAG_OF.get(name, name) in flags:
+            problem = problem.replace(text, flags[_FLAG_OF.get(name, name)])
+    if not isinstance(error, ParameterError):
+        return InputError(error.what, problem) if problem != error.problem else error
     for dest in (error.what, _FLAG_OF.get(error.what)):
         if dest in flags:
-            return InputError(flags[dest], error.problem)
-    return error
+            return InputError(flags[dest], problem)
+    return InputError(error.what, problem) if problem != error.problem else error
 
 
 def flag_of(parser, dest):

@@ -16,6 +16,7 @@ from ar_relight.cli.args import (
 from ar_relight.cli.scene import add_scene_args, print_written, scene_options
 from ar_relight.core.board import DEFAULT_BOARD
 from ar_relight.core.errors import InputError
+from ar_relight.envmap.io import REPAIR_HELP
 from ar_relight.pipeline.probe_device import (
     PROBE_GEOMETRY,
     PROBE_REFRESH_S,
@@ -44,6 +45,8 @@ def add_parser(sub):
                          "timestamps), an environment map (.exr, .hdr) or camera:N")
     lv.add_argument("--probe-fallback", help="recording or environment map to use when the "
                                              "probe camera cannot bracket")
+    lv.add_argument("--repair", action="store_true",
+                    help=f"--probe or --probe-fallback, a map file: {REPAIR_HELP}")
     _add_probe_device_args(lv)
     add_scene_args(lv)
     lv.add_argument("--calibration", help="the AR camera's calibration (.yml), for a device "
@@ -114,6 +117,7 @@ def run(args):
     opts = scene_options(args, LiveOptions, loop=args.loop, jpeg_quality=args.jpeg_quality,
                          transfer_coeffs=transfer_coeffs, exposure_s=args.exposure,
                          calibration=args.calibration, probe_fallback=args.probe_fallback,
+                         repair_maps=args.repair,
                          keep_history=record is not None, board=board,
                          device_probe=_device_probe_options(args))
     viewer = WebViewer(args.host, args.port, title=f"ar-relight live: {args.mesh}")

@@ -9,6 +9,7 @@ from ar_relight.cli.args import add_method_args, add_param, check_outputs, parse
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.hemisphere import RES, check_resolution
 from ar_relight.envmap import read_envmap
+from ar_relight.envmap.io import REPAIR_HELP
 from ar_relight.objects import DEMO_OBJECTS
 from ar_relight.relight.methods import method
 from ar_relight.relight.result import check_result_path, write_result
@@ -26,6 +27,7 @@ def add_parser(sub):
     add_method_args(rl)
     rl.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
     add_param(rl, RES, given_only=False)
+    rl.add_argument("--repair", action="store_true", help=REPAIR_HELP)
     return rl
 
 
@@ -41,7 +43,7 @@ def run(args):
     m = method(args.method)
     settings = method_settings(m, vars(args), args.light_coeffs)
     check_fit(settings, res, "light_coeffs")  # a grid that cannot fit: now, not after precompute
-    env = read_envmap(args.env)
+    env = read_envmap(args.env, repair=args.repair)
     mesh = load_mesh(args.mesh, albedo=parse_albedo(args.albedo), res=res)
     transfer = None
     if m.needs_transfer:

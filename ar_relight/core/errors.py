@@ -15,11 +15,15 @@ class InputError(ArRelightError):
         The file path, manifest field or argument name at fault.
     problem : str
         What is wrong with it, quoting the actual value.
+    options : tuple of (name, text)
+        Other parameters the problem names as a way out, each by ``text`` in it
+        (``("repair", "repair=True")``): the CLI writes their flags there instead.
     """
 
-    def __init__(self, what, problem):
+    def __init__(self, what, problem, options=()):
         self.what = str(what)
         self.problem = problem
+        self.options = tuple(options)
         super().__init__(f"{self.what}: {problem}")
 
 

@@ -18,6 +18,11 @@ from ar_relight.core.validate import check_array
 log = logging.getLogger(__name__)
 
 ACCEPTED_SUFFIXES = (".exr", ".hdr")
+#: The one policy for a map file with pixels that are not light (NaN, Inf, negative): refused
+#: naming their counts, unless the caller asks for them replaced (``repair``; the flag of
+#: every command that reads a map file, ``--repair``, says this).
+REPAIR_HELP = ("replace a map file's NaN, Inf and negative pixels (+Inf -> the largest finite "
+               "value, the others -> 0, said with their counts) instead of refusing the file")
 
 
 def _bad_pixels(env):
@@ -99,8 +104,8 @@ def read_envmap(path, repair=False):
         if not repair:
             raise InputError(path, f"{n_bad} of {nonfinite.size} pixels are NaN or Inf and "
                                    f"{n_neg} are negative; an environment map must be finite "
-                                   "and non-negative (pass repair=True / --repair to replace "
-                                   "them)")
+                                   "and non-negative (repair=True replaces them)",
+                             options=[("repair", "repair=True")])
         env, counts = repair_envmap(env)
         log.warning("%s: repaired %d of %d pixels that were NaN or Inf and %d negative ones "
                     "(+Inf -> largest finite value, NaN/-Inf/negative -> 0)", path,

@@ -172,7 +172,8 @@ class Live:
             period = self.camera.period if what is s.rec and self.options.loop else None
             return RecordingProbe(what, self.worker, self.clock, period)
         first, s.probe_map = s.probe_map, None
-        return EnvProbe(what, self.worker, self.options.env_height, first=first)
+        return EnvProbe(what, self.worker, self.options.env_height, first=first,
+                        repair=self.options.repair_maps)
 
     def control(self, name, value):
         """Run one of the viewer's controls (:class:`~.live_controls.LiveControls`); returns

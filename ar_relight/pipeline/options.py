@@ -69,6 +69,7 @@ class SceneOptions:
     grid: int | None = None  # the paper's lighting grid (its method_settings["grid"])
     sources: int | None = None  # the paper's split-off sources
     env_height: int = MAP_HEIGHT  # rows of the captured map (not the lighting's integration)
+    repair_maps: bool = False  # a map file's NaN/Inf/negative pixels replaced, not refused
     shadow: bool = True
     hold_s: float = HOLD_S.default
     filter: bool = True

@@ -218,7 +218,7 @@ class Session:
             # Read (and so checked) now, before the object's set-up: a map that cannot be
             # read is refused in a moment, not after the transfer; kept for the first lighting.
             self.probe_source = Path(probe)
-            self.probe_map = read_env_probe(probe, o.env_height)
+            self.probe_map = read_env_probe(probe, o.env_height, o.repair_maps)
 
     def _probe_recording(self, spec):
         """The recording of probe sequences at ``spec`` (the AR camera's own, if it is that

@@ -384,9 +384,10 @@ class RecordingProbe(_Thread):
         return {"message": f"recapturing from {seq.id}"}
 
 
-def read_env_probe(path, height):
+def read_env_probe(path, height, repair=False):
     """The map of an environment map file as the probe hands it on: (h, 2h, 3) float32, h at
-    most ``height`` (taken down by area), what cannot be used repaired (``envmap.read_envmap``).
+    most ``height`` (taken down by area); NaN, Inf and negative pixels refused, or replaced
+    with ``repair`` (``envmap.read_envmap``: the one policy for map files).
 
     Raises
     ------
@@ -395,7 +396,7 @@ def read_env_probe(path, height):
     """
     from ar_relight.envmap import downsample_area, read_envmap
 
-    env = read_envmap(path, repair=True)
+    env = read_envmap(path, repair=repair)
     if env.shape[0] > height:
         env = downsample_area(env, height)
     return env
@@ -410,8 +411,8 @@ class EnvProbe(_Thread):
 
     name = "probe"
 
-    def __init__(self, path, worker, height, first=None):
-        self.path, self.worker, self.height = Path(path), worker, height
+    def __init__(self, path, worker, height, first=None, repair=False):
+        self.path, self.worker, self.height, self.repair = Path(path), worker, height, repair
         self._first = first
         super().__init__()
 
@@ -419,7 +420,7 @@ class EnvProbe(_Thread):
         return f"environment map {self.path.name}"
 
     def _read(self):
-        return read_env_probe(self.path, self.height)
+        return read_env_probe(self.path, self.height, self.repair)
 
     def initial(self):
         env, self._first = self._first, None  # the map is not kept past its first use
