@@ -2,12 +2,14 @@
 and Debevec's real Memorial bracket against his own merge."""
 
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
 from ar_relight.capture.photos import (
+    check_times,
     load_photos,
     merge_photos,
     read_list,
@@ -174,6 +176,28 @@ def test_16bit_black_stays_black(tmp_path):
     assert black.max() < 1e-3
     # Lit pixels as in the 16-bit test above (measured 0.72-0.77 %).
     assert np.median(np.abs(ratio - 1)) < 0.015
+
+
+@pytest.mark.parametrize("fmt", ["png", "png16", "tiff16"])
+def test_times_the_photos_contradict_are_refused_at_both_bit_depths(tmp_path, fmt):
+    """One rule for both bit depths (``capture.merge``'s): 8-bit photos through their
+    response, 16-bit ones on their linear levels. A photo labelled a stop off, or two photos
+    at one time, are refused naming the photo and how bright it is against its neighbour;
+    the true times pass."""
+    times = [1 / 1000, 1 / 250, 1 / 60, 1 / 15]
+    ps = write_bracket(_scene(48, 64), tmp_path, times, fmt=fmt)
+    b = load_photos(ps.files, read_photo_exposures(ps.files), align=False)
+    table = TRUE_TABLE if b.bits == 8 else None
+    check_times(b.frames, b.times, table, b.files)
+    merge_photos(b, table)  # the true times merge
+    for wrong, name, bright in (([1, 1, 2, 1], "photo_02", "0.5"), ([1, 1, 1, 4], "photo_03",
+                                                                     "0.2")):
+        with pytest.raises(InputError, match=rf"{name}\.\w+: exposure .* does not match the "
+                                             rf"frame: .* {bright}\d*x as bright as the times"):
+            check_times(b.frames, b.times * np.array(wrong), table, b.files)
+    # Two photos at one time (the last one labelled as the one before it), in the merge.
+    with pytest.raises(InputError, match=r"photo_03\.\w+: exposure .* does not match"):
+        merge_photos(replace(b, times=b.times * np.array([1, 1, 1, 0.25])), table)
 
 
 def test_memorial_against_debevecs_merge(tmp_path, shared_data):

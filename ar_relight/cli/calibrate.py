@@ -4,13 +4,11 @@ calibration sequence, or a folder of board images)."""
 from pathlib import Path
 
 from ar_relight.cli.args import check_outputs, parse_board
+from ar_relight.cli.folders import folder_images
 from ar_relight.core.calibration import check_calibration_path, write_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import MANIFEST, load_recording
 from ar_relight.tracking.calibrate import DEFAULT_DIST_MODEL, DIST_MODELS, calibrate_charuco
-
-# The image files of a folder of board images.
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif")
 
 
 def add_parser(sub):
@@ -41,9 +39,7 @@ def run(args):
         if args.board is None:
             raise InputError("--board", f"needed when {source} is a folder of images")
         board = parse_board(args.board)
-        images = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        if not images:
-            raise InputError(source, "no images (.png, .jpg, .bmp, .tif) in this folder")
+        images = folder_images(source)
     else:
         raise InputError(source, "not a recording or a folder of images")
     result = calibrate_charuco(images, board, args.dist_model)

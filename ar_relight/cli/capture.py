@@ -2,8 +2,14 @@
 
 The input is a recording's probe sequence (the rig: its views merged and reprojected), one
 probe view's bracketed photos through a geometry (``capture.GEOMETRIES``), or the rig's views
-as loose photos with a list of each photo's rig angles. Every setting is checked before a
-frame or photo is decoded."""
+as loose photos with a list of each photo's rig angles. Photos are files, or a folder of them
+(``cli.folders``: its images, sorted); a folder with ``manifest.json`` in it or above is a
+recording. Every setting is checked before a frame or photo is decoded; what needs the
+photos (the bit depth, the image size) right after they are decoded, before any merge.
+
+A response given (``--response``, ``--response-method``, ``--recover-response``) is checked
+whatever the input: the file must be readable, and 16-bit photos, read as linear, refuse
+all three rather than ignore them."""
 
 import time
 from pathlib import Path
@@ -29,6 +35,7 @@ from ar_relight.capture.probe import check_capture
 from ar_relight.capture.response import probe_camera_response
 from ar_relight.capture.rig_photos import rig_brackets
 from ar_relight.cli.args import check_outputs, flag_of, number, parse_size
+from ar_relight.cli.folders import folder_images
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import MANIFEST, load_recording
@@ -46,7 +53,8 @@ def add_parser(sub):
     cp.add_argument("probe_sequence", nargs="+", metavar="INPUT",
                     help="a recording folder, or a probe sequence's folder inside one (the "
                          "rig); or bracketed photos of one probe view (JPEG/PNG 8-bit, "
-                         "PNG/TIFF 16-bit linear) with --geometry")
+                         "PNG/TIFF 16-bit linear), or a folder of them (its images, sorted), "
+                         "with --geometry")
     views = ", ".join(n for n in GEOMETRIES if n != RIG)
     cp.add_argument("--geometry", help=f"photos: the probe's geometry ({views}; {RIG}: with "
                                        f"--list giving each photo's YAW PITCH and "
@@ -73,9 +81,13 @@ def add_parser(sub):
     cp.add_argument("--recover-response", action="store_true",
                     help="recover the response from this sequence even if one is stored")
     others = [n for n in RESPONSE_METHODS if n != RESPONSE_METHOD]
-    cp.add_argument("--response-method", default=RESPONSE_METHOD,
-                    help=f"{RESPONSE_METHOD} (default), {', '.join(others[:-1])} or "
-                         f"{others[-1]}")
+    # Default None: "not given", so that a method given where no response is recovered is
+    # refused (``_check_response_flags``, ``_check_linear_photos``); RESPONSE_METHOD where
+    # one is.
+    cp.add_argument("--response-method", choices=tuple(RESPONSE_METHODS),
+                    metavar="{" + ",".join(RESPONSE_METHODS) + "}",
+                    help=f"how a response is recovered: {RESPONSE_METHOD} (default), "
+                         f"{', '.join(others[:-1])} or {others[-1]}")
     cp.add_argument("--max-hole", type=number,
                     help=f"unseen share of the sphere above which to refuse (default "
                          f"{MAX_HOLE_FRACTION:g})")
@@ -106,9 +118,14 @@ def run(args):
     if args.preview:
         check_outputs(args.preview, flag="--preview")
     height = parse_size(args.size)
+    _check_response_flags(args)
     inputs = args.probe_sequence
-    if len(inputs) > 1 or not Path(inputs[0]).is_dir():
-        return _capture_photos(args, height)
+    if len(inputs) > 1 or _recording_root(inputs[0]) is None:
+        if args.geometry is None and Path(inputs[0]).is_dir():
+            raise InputError(inputs[0], f"not inside a recording (no {MANIFEST} here or "
+                                        f"above); as a folder of photos it needs --geometry "
+                                        f"(one of {', '.join(GEOMETRIES)})")
+        return _capture_photos(args, height, _photo_files(inputs))
     if args.geometry not in (None, RIG):
         raise InputError("--geometry", f"{inputs[0]} is a recording folder (the rig); "
                                        f"--geometry {args.geometry} needs photos")
@@ -126,7 +143,7 @@ def run(args):
         source = args.response
     else:
         response, source = probe_camera_response(rec, brackets, args.recover_response,
-                                                 args.response_method)
+                                                 args.response_method or RESPONSE_METHOD)
     cap = ProbeCapture(calib, response, height, max_hole_fraction=max_hole)
     result = cap.capture(brackets, where)
     write_envmap(args.out, result.env)
@@ -160,11 +177,69 @@ def _write_preview(args, env):
         print(f"  preview: {args.preview}")
 
 
+def _check_response_flags(args):
+    """Response flags that contradict each other, refused whatever the input: a response
+    file given (``--response``) is neither recovered (``--recover-response``) nor made by a
+    method (``--response-method``)."""
+    if args.response is None:
+        return
+    if args.recover_response:
+        raise InputError("--recover-response", f"the response is read from --response "
+                                               f"{args.response}, not recovered: give one of "
+                                               "the two")
+    if args.response_method is not None:
+        raise InputError("--response-method", f"{args.response_method} recovers a response, "
+                                              f"but --response {args.response} gives it: "
+                                              "give one of the two")
+
+
+def _check_linear_photos(args, bracket):
+    """16-bit photos are read as linear (level / 65535 is the exposure, full scale the clip
+    point: a raw developer's linear output), so no response is applied or recovered: a
+    response flag given with them is refused, naming it and its value, rather than ignored
+    (a user who gives one expects it to matter)."""
+    if bracket.bits == 8:
+        return
+    given = [("--response", args.response), ("--response-method", args.response_method),
+             ("--recover-response", "" if args.recover_response else None)]
+    for flag, value in given:
+        if value is not None:
+            raise InputError(flag, f"{value + ': ' if value else ''}the photos are "
+                                   f"{bracket.bits}-bit ({bracket.files[0]} and the rest), "
+                                   "read as linear (level / 65535 is the exposure): no "
+                                   "response is applied to them or recovered; leave the "
+                                   "flag out")
+
+
+def _recording_root(path):
+    """The recording ``path`` is or lies in (the nearest folder at or above it holding
+    ``manifest.json``), or None: ``path`` is a photo or a folder of photos."""
+    path = Path(path).resolve()
+    if not path.is_dir():
+        return None
+    return next((p for p in (path, *path.parents) if (p / MANIFEST).is_file()), None)
+
+
+def _photo_files(inputs):
+    """The photo INPUTs as files: a folder stands for its images (``cli.folders``, the rule
+    ``calibrate FOLDER`` uses); a recording's folder among photos is refused."""
+    files = []
+    for p in map(Path, inputs):
+        if not p.is_dir():
+            files.append(str(p))
+        elif _recording_root(p) is not None:
+            raise InputError(p, "is a recording folder (it or a folder above holds "
+                                f"{MANIFEST}): capture it on its own, not with photos")
+        else:
+            files.extend(str(f) for f in folder_images(p))
+    return files
+
+
 def _resolve_sequence(path, sequence_id):
     """INPUT → (recording, sequence). Accepts a recording folder (with --sequence, default
     its first) or a sequence's frame folder inside a recording."""
     path = Path(path).resolve()
-    root = next((p for p in (path, *path.parents) if (p / MANIFEST).is_file()), None)
+    root = _recording_root(path)
     if root is None:
         raise InputError(path, f"not inside a recording (no {MANIFEST} here or above)")
     rec = load_recording(root)
@@ -179,10 +254,11 @@ def _resolve_sequence(path, sequence_id):
     return rec, rec.probe_sequences[ids.index(sequence_id)]
 
 
-def _capture_photos(args, height):
-    """``capture PHOTOS... --geometry NAME``: one view's bracketed photos → exposures (EXIF
-    or a list), aligned, merged with ghosts left out → the geometry's map. Every setting is
-    checked before a photo is decoded."""
+def _capture_photos(args, height, photos):
+    """``capture PHOTOS... --geometry NAME``: one view's bracketed photos (``photos``, files)
+    → exposures (EXIF or a list), aligned, merged with ghosts left out → the geometry's map.
+    Every setting is checked before a photo is decoded; the response flags against the bit
+    depth and the image circles against the image size once decoded, before the merge."""
     known = ", ".join(GEOMETRIES)
     if args.geometry is None:
         raise InputError("--geometry", f"photos need the probe's geometry: one of {known}")
@@ -190,7 +266,7 @@ def _capture_photos(args, height):
         raise InputError("--geometry", f"unknown geometry {args.geometry!r}; known: {known}")
     geom = GEOMETRIES[args.geometry]
     if geom.name == RIG:
-        return _capture_rig_photos(args, height)
+        return _capture_rig_photos(args, height, photos)
     own = {p.name for p in geom.params}
     others = {p.name for g in GEOMETRIES.values() for p in g.params} - own
     for name in sorted(others):
@@ -199,13 +275,15 @@ def _capture_photos(args, height):
                                                          f"{geom.name} (its settings: "
                                                          f"{', '.join(sorted(own)) or 'none'})")
     settings = geom.settings({n: getattr(args, n, None) for n in own})
+    response = read_response(args.response) if args.response else None  # any bit depth
     t0 = time.perf_counter()
-    exposures = read_photo_exposures(args.probe_sequence, args.list, args.list_times)
-    bracket = load_photos(args.probe_sequence, exposures, align=not args.no_align)
+    exposures = read_photo_exposures(photos, args.list, args.list_times)
+    bracket = load_photos(photos, exposures, align=not args.no_align)
+    _check_linear_photos(args, bracket)
+    geom.check_circles(bracket.frames.shape[1:3], settings, where=bracket.files[0])
     t1 = time.perf_counter()
-    response = read_response(args.response) if args.response and bracket.bits == 8 else None
     merged = merge_photos(bracket, response, ghosts=not args.no_ghosts,
-                          response_method=args.response_method)
+                          response_method=args.response_method or RESPONSE_METHOD)
     t2 = time.perf_counter()
     result = geom.to_envmap(merged.radiance, merged.lower, height, where=bracket.files[0],
                             **settings)
@@ -217,7 +295,7 @@ def _capture_photos(args, height):
         print(f"    {Path(e.path).name}: {e.time_s:.6g} s" + (
             f" f/{e.f_number:g}" if e.f_number else "") + (f" ISO {e.iso:g}" if e.iso else "")
             + f" → relative {e.relative:.6g} s")
-    if args.response and bracket.bits == 8:
+    if args.response:
         print(f"  response: {args.response}")
     for line in [*exposures.notes, *bracket.notes, *merged.notes, *result.notes]:
         print(f"  {line}")
@@ -227,7 +305,7 @@ def _capture_photos(args, height):
     return 0
 
 
-def _capture_rig_photos(args, height):
+def _capture_rig_photos(args, height, photos):
     """``capture PHOTOS... --geometry rig --list LIST --calibration PROBE.yml``: the rig's views
     from loose photos (a list with each photo's rig angles), merged and reprojected exactly as
     a recording's probe sequence is."""
@@ -240,17 +318,18 @@ def _capture_rig_photos(args, height):
     calib = read_calibration(args.calibration)
     max_hole = MAX_HOLE_FRACTION if args.max_hole is None else args.max_hole
     response = read_response(args.response) if args.response else None
-    exposures = read_photo_exposures(args.probe_sequence, args.list, args.list_times)
+    exposures = read_photo_exposures(photos, args.list, args.list_times)
     brackets = rig_brackets(exposures)
+    method = args.response_method or RESPONSE_METHOD
     if response is None:
-        response = recover_response(brackets, args.response_method)
+        response = recover_response(brackets, method)
     result = ProbeCapture(calib, response, height, max_hole_fraction=max_hole).capture(
         brackets, f"{args.list}")
     write_envmap(args.out, result.env)
     st = result.stats
     print(f"{len(brackets)} views, {st['frames']} photos (rig) → {2 * height}x{height} map "
           f"{args.out}")
-    source = args.response or f"recovered from the photos ({args.response_method})"
+    source = args.response or f"recovered from the photos ({method})"
     print(f"  response: {source}")
     _print_coverage(st)
     _write_preview(args, result.env)

@@ -41,6 +41,50 @@ def parse_circle(value, what):
     return cx, cy, r
 
 
+def check_circle(circle, what, bounds, image, where=None):
+    """Refuse an image circle that does not describe the image it is given for.
+
+    The rule: the circle's centre lies in the image, and its radius is at least 1 px and at
+    most the distance from that centre to the image's farthest corner. So part of the
+    outline is in the photo and so is the circle's middle (a ball's reflection of the
+    camera, a fisheye's optical axis), and a circle cut by the photo's edge (a ball partly
+    out of frame, a diagonal fisheye) is taken, its missing part reported as unseen. A centre
+    outside the image leaves less than half the disc in it, so most of what the circle would
+    show is filled from its neighbours; a radius beyond the farthest corner puts the whole
+    outline outside the photo; one under a pixel holds no image.
+
+    Parameters
+    ----------
+    circle : (cx, cy, r) float pixels (``parse_circle``'s), pixel centres at integers.
+    what : str, the setting's name (``circle``, ``circle_back``): the ParameterError's.
+    bounds : (x0, x1, y0, y1) float pixels, the image's edges (-0.5 .. w - 0.5 for a whole
+        photo of width w).
+    image : str, the image in words for the message (``the 128x64 photo``, ``the left half
+        (front lens) of the 128x64 photo``).
+    where : str or None, the file named in the message (after ``image``).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``what``, the circle as CX,CY,R, the image and the allowed range.
+    """
+    cx, cy, r = (float(v) for v in circle)
+    x0, x1, y0, y1 = bounds
+    value = f"{cx:g},{cy:g},{r:g}"
+    image = f"{image} {where}" if where else image
+    if not (x0 <= cx <= x1 and y0 <= cy <= y1):
+        raise ParameterError(what, f"{value} is not on {image}: its centre must lie in it "
+                                   f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} px)")
+    reach = max(np.hypot(cx - x, cy - y) for x in (x0, x1) for y in (y0, y1))
+    if r > reach:
+        raise ParameterError(what, f"{value}: a radius of {r:g} px puts the whole outline "
+                                   f"outside {image}; from that centre it can be at most "
+                                   f"{reach:.1f} px (the farthest corner)")
+    if r < 1:
+        raise ParameterError(what, f"{value}: a radius under 1 px covers less than a pixel of "
+                                   f"{image}; it must be at least 1 px")
+
+
 @dataclass(frozen=True)
 class CircleParam(Param):
     """A circle setting (``CX,CY,R`` in pixels; None: found in the photo)."""
@@ -157,6 +201,23 @@ class Geometry(abc.ABC):
         off the ball).
         """
 
+    def circle_bounds(self, name, shape):
+        """The image circle ``name`` describes in a photo of ``shape`` (h, w[, 3]): its
+        edges (x0, x1, y0, y1) in pixels and the words for it; the whole photo unless the
+        geometry puts each circle in a part of it."""
+        h, w = int(shape[0]), int(shape[1])
+        return (-0.5, w - 0.5, -0.5, h - 0.5), f"the {w}x{h} photo"
+
+    def check_circles(self, shape, settings, where=None):
+        """Refuse each given image circle of ``settings`` that does not lie on the photo of
+        ``shape`` (h, w[, 3]) it describes (:func:`check_circle`'s rule; ParameterError
+        naming the setting): before any merge or mapping, so a circle off the photo is never
+        a map filled from nothing. Circles left None (to be found) are not checked."""
+        for name in self.circle_params:
+            if settings.get(name) is not None:
+                bounds, image = self.circle_bounds(name, shape)
+                check_circle(settings[name], name, bounds, image, where)
+
     def find_circles(self, radiance, where="radiance", **settings):
         """The settings completed with every image circle left None found in ``radiance``
         ((H, W, 3) float, scene-linear; InputError naming ``where`` when there is none): what
@@ -178,6 +239,7 @@ class Geometry(abc.ABC):
         shape = tuple(int(v) for v in tuple(shape)[:2])
         if len(shape) != 2 or min(shape) < 2:
             raise ParameterError("shape", f"must be a photo's (height, width), got {shape}")
+        self.check_circles(shape, s)
         return self._mapper(shape, check_int(height, "height", lo=8), s)
 
     @abc.abstractmethod
@@ -196,7 +258,8 @@ class Geometry(abc.ABC):
         lower : (H, W) bool or None, pixels clipped in every exposure (lower bounds).
         height : int >= 8, the map's rows (width 2 height).
         where : str, the file or source named in errors.
-        **settings : this geometry's ``params`` by name.
+        **settings : this geometry's ``params`` by name; a given image circle must lie on
+            the photo (:meth:`check_circles`).
 
         Returns
         -------
@@ -205,6 +268,7 @@ class Geometry(abc.ABC):
         """
         s = self.settings(settings)
         radiance, lower, height = self._check(radiance, lower, height)
+        self.check_circles(radiance.shape, s, where)
         found = self.find_circles(radiance, where, **s)
         res = self._mapper(radiance.shape[:2], height, found, where)._apply(
             [(radiance, lower)])

@@ -30,6 +30,15 @@ class DualFisheye(Geometry):
         return [(np.stack([right, down, fwd], axis=1), circles[0]),
                 (np.stack([-right, down, -fwd], axis=1), circles[1])]
 
+    def circle_bounds(self, name, shape):
+        """Each lens reads only its half (``fisheye_lens.lens_views``): ``circle`` the left,
+        ``circle_back`` the right."""
+        h, w = int(shape[0]), int(shape[1])
+        k = 1 if name == "circle_back" else 0
+        side = ("left half (the front lens's)", "right half (the back lens's)")[k]
+        return (k * w / 2 - 0.5, (k + 1) * w / 2 - 0.5, -0.5, h - 0.5), \
+            f"the {side} of the {w}x{h} photo"
+
     @staticmethod
     def default_circles(shape):
         """The circles inscribed in each half of the image."""
@@ -69,6 +78,7 @@ class DualFisheye(Geometry):
                             **settings):
         s = self.settings(settings)
         radiance, lower, height = self._check(radiance, lower, height)
+        self.check_circles(radiance.shape, s, where)
         src, circles = self._source(radiance.shape[:2], self.find_circles(radiance, where, **s))
         sums = inverse_map(radiance, lower, height, src.views, src.pixel_rad)
         return self._finish(sums, s, [], [], extra={"circles": circles})

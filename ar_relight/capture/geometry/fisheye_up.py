@@ -76,6 +76,7 @@ class FisheyeUp(Geometry):
                             **settings):
         s = self.settings(settings)
         radiance, lower, height = self._check(radiance, lower, height)
+        self.check_circles(radiance.shape, s, where)
         found = self.find_circles(radiance, where, **s)
         src = self._source(radiance.shape[:2], found)
         sums = inverse_map(radiance, lower, height, src.views, src.pixel_rad)

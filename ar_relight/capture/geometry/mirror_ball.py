@@ -16,6 +16,7 @@ from ar_relight.capture.geometry.base import (
     CIRCLE,
     YAW,
     Geometry,
+    check_circle,
     level_frame,
     parse_circle,
 )
@@ -126,13 +127,22 @@ class MirrorBall(Geometry):
         # Finest angular step: at the ball's centre a pixel turns the reflection 2 / R rad.
         return Source(tuple(shape), views, 2.0 / circle[2]), blind
 
-    def _sums(self, radiance, lower, height, s, circle, where):
+    def _sums(self, radiance, lower, height, s, circle, where, name="circle"):
         radiance, lower, height = self._check(radiance, lower, height)
+        self.check_circles(radiance.shape, {"circle": circle}, where, name)
         if circle is None:
             circle = ball_optics.find_ball(radiance, where)
         src, blind = self._source(radiance.shape[:2], s, circle)
         return (inverse_map(radiance, lower, height, src.views, src.pixel_rad), circle,
                 blind)
+
+    def check_circles(self, shape, settings, where=None, name="circle"):
+        """As :meth:`Geometry.check_circles`; ``name``: the setting the message names (a
+        pair's second outline is ``circle_b``)."""
+        circle = settings.get("circle")
+        if circle is not None:
+            bounds, image = self.circle_bounds("circle", shape)
+            check_circle(circle, name, bounds, image, where)
 
     def _zones(self, height, s, blinds):
         """(label, zone) of the fills: each photo's camera reflection (within its radius +
@@ -175,6 +185,8 @@ class MirrorBall(Geometry):
                                  "or find them once in the photos (find_circle)")
         cb = parse_circle(circle_b, "circle_b")
         shapes = [tuple(int(v) for v in tuple(x)[:2]) for x in (shape_a, shape_b)]
+        self.check_circles(shapes[0], s)
+        self.check_circles(shapes[1], {"circle": cb}, name="circle_b")
         return self._pair_mapper(shapes, check_int(height, "height", lo=8), s, cb,
                                  float(turn_deg))
 
@@ -203,9 +215,11 @@ class MirrorBall(Geometry):
         s = self.settings(settings)
         a = self._check(radiance_a, lower_a, height)
         b = self._check(radiance_b, lower_b, height)
+        self.check_circles(a[0].shape, s, where_a)
+        cb = None if circle_b is None else parse_circle(circle_b, "circle_b")
+        self.check_circles(b[0].shape, {"circle": cb}, where_b, "circle_b")
         found = self.find_circles(a[0], where_a, **s)
-        cb = ball_optics.find_ball(b[0], where_b) if circle_b is None else \
-            parse_circle(circle_b, "circle_b")
+        cb = ball_optics.find_ball(b[0], where_b) if cb is None else cb
         m = self._pair_mapper([a[0].shape[:2], b[0].shape[:2]], a[2], found, cb,
                               float(turn_deg))
         res = m._apply([a[:2], b[:2]])
@@ -220,7 +234,7 @@ class MirrorBall(Geometry):
         sa, ca, ta = self._sums(radiance_a, lower_a, height, s, s["circle"], where_a)
         s_b = dict(s, yaw_deg=s["yaw_deg"] + float(turn_deg))
         cb = None if circle_b is None else parse_circle(circle_b, "circle_b")
-        sb, cb, tb = self._sums(radiance_b, lower_b, height, s_b, cb, where_b)
+        sb, cb, tb = self._sums(radiance_b, lower_b, height, s_b, cb, where_b, "circle_b")
         sa += sb
         res = self._finish(sa, s, [], self._zones(sa.height, s, [ta, tb]),
                            extra={"circles": [ca, cb], "turn_deg": float(turn_deg)})

@@ -8,7 +8,8 @@ PNG/TIFF (a raw developer's *linear* output: level / 65535 is the exposure, full
 clip point). In memory they are RGB, row 0 on top, sorted by exposure (shortest first).
 
 Modules: ``exposures`` (EXIF, list files, one scale), ``load`` (decoding, alignment),
-``merge`` (ghosts, the merge); the "proved clipped" rule they share with the response
+``merge`` (exposure times checked against the photos at both bit depths, ghosts, the
+merge); the "proved clipped" rule they share with the response
 recovery is ``capture.clipping``.
 """
 
@@ -21,7 +22,7 @@ from ar_relight.capture.photos.exposures import (
     read_photo_exposures,
 )
 from ar_relight.capture.photos.load import PhotoBracket, load_photos, read_photo
-from ar_relight.capture.photos.merge import PhotoMerge, merge_photos
+from ar_relight.capture.photos.merge import PhotoMerge, check_times, merge_photos
 
 __all__ = [
     "LIST_TIMES",
@@ -29,6 +30,7 @@ __all__ = [
     "PhotoBracket",
     "PhotoExposure",
     "PhotoMerge",
+    "check_times",
     "exif_exposure",
     "load_photos",
     "merge_photos",

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.image_header import pillow_open
 
 EXIF_IFD = 0x8769
 EXPOSURE_TIME = 0x829A
@@ -79,11 +80,12 @@ def _number(value):
 
 
 def exif_exposure(path):
-    """(time_s, f_number, iso) from a photo's EXIF, each None when absent."""
-    from PIL import Image, UnidentifiedImageError
+    """(time_s, f_number, iso) from a photo's EXIF, each None when absent; the header's size
+    is checked first (:func:`ar_relight.core.image_header.pillow_open`)."""
+    from PIL import UnidentifiedImageError
 
     try:
-        with Image.open(path) as img:  # a TIFF reads its Exif IFD from the open file
+        with pillow_open(path) as img:  # a TIFF reads its Exif IFD from the open file
             exif = img.getexif()
             ifd = exif.get_ifd(EXIF_IFD)
     except (OSError, UnidentifiedImageError, ValueError) as e:

@@ -12,6 +12,12 @@ two photos; the clipped and black photos' votes can.
 *Clipping* is the ``capture.clipping`` rule: samples a shorter exposure proves clipped carry
 no weight.
 
+*Exposure times* the photos contradict are refused, at both bit depths, by one rule
+(``capture.merge``'s: neighbours in exposure order must be as much brighter than each other
+as their times say, within 1.5x, in the median over pixel-channels well exposed in both):
+8-bit photos through their response (``capture.merge.consistent_frames``), 16-bit ones on
+their linear levels directly (:func:`check_times`). It runs before any merge.
+
 *Merge*: weights ``t * window(level)`` (``capture.merge.merge_window`` for 8-bit; for 16-bit
 0 below 1e-3 of full scale (4 read-noise sigmas), ramping to 1 at 2e-3, down to 0 from 0.94
 to 0.98), as ``capture.merge``: no weight and clipped in the shortest valid exposure → lower
@@ -25,7 +31,7 @@ import numpy as np
 
 from ar_relight.capture.bracket import make_bracket
 from ar_relight.capture.clipping import GHOST_K, clipped_by_shorter, level_tables
-from ar_relight.capture.merge import consistent_frames
+from ar_relight.capture.merge import _CHECK_STRIDE, _check_times, consistent_frames
 from ar_relight.capture.response import AR_RESPONSE_BLUR, InverseResponse, recover_response
 from ar_relight.core.errors import InputError
 from ar_relight.core.validate import check_array
@@ -91,6 +97,43 @@ def _ghosts(z, valid, ln_t, tabs):
     near = well & ~far
     return has[None] & (far.sum(axis=2) > near.sum(axis=2))
 
+
+def _linear_table():
+    """(65536, 3) float64: a 16-bit photo's levels as linear exposure, 1 at full scale."""
+    return np.repeat((np.arange(65536) / 65535.0)[:, None], 3, axis=1)
+
+
+def check_times(frames, times, table, files=None):
+    """Refuse exposure times that contradict the photos' brightness, whatever their bit
+    depth (the module doc's rule).
+
+    Parameters
+    ----------
+    frames : (E, H, W, 3) uint8 or uint16 levels, RGB, sorted by exposure (shortest first).
+    times : (E,) float64 relative exposures, seconds, ascending.
+    table : (256, 3) float, the inverse response of 8-bit photos (linear exposure per
+        level), required for them; ignored for 16-bit ones (linear: level / 65535 is the
+        exposure).
+    files : sequence of str, the photos' names for the message.
+
+    Raises
+    ------
+    InputError
+        Naming the photo whose time contradicts its brightness, with both numbers.
+    """
+    times = np.asarray(times, np.float64)
+    if frames.dtype == np.uint8:
+        consistent_frames(frames, times, table, files)
+        return
+    # 16-bit: every 8th pixel (consistent_frames' stride) and its comparison, on linear
+    # levels, well exposed meaning inside the merge's full-weight window
+    # (``clipping.level_tables``: 2e-3 .. 0.94 of full scale).
+    ln, _, _, well, _, _ = level_tables(_linear_table(), 16)
+    sub = frames[:, ::_CHECK_STRIDE, ::_CHECK_STRIDE].astype(np.intp)
+    ln_r = ln[sub, np.arange(3)] - np.log(times)[:, None, None, None]
+    _check_times(ln_r, well[sub], times, files)
+
+
 def merge_photos(bracket, response=None, ghosts=True, response_method="debevec"):
     """Merge a photo bracket into radiance, ghosts left out per pixel.
 
@@ -99,7 +142,7 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
     bracket : PhotoBracket (from :func:`load_photos`).
     response : ``capture.response.InverseResponse`` or (256, 3) table for 8-bit photos;
         None: recovered from the bracket (``capture.response.recover_response``). Ignored for
-        16-bit photos (linear).
+        16-bit photos (linear; ``ar-relight capture`` refuses a response given with them).
     ghosts : leave out, per pixel, photos contradicting the consensus.
 
     Returns
@@ -110,7 +153,7 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
     ------
     InputError
         From the response recovery (a bracket that cannot fix a curve), or naming a photo
-        whose exposure contradicts its brightness (``capture.merge.consistent_frames``).
+        whose exposure contradicts its brightness, at either bit depth (:func:`check_times`).
     """
     frames, times, valid = bracket.frames, bracket.times, bracket.valid
     check_array("frames", frames, (None, None, None, 3))
@@ -134,11 +177,11 @@ def merge_photos(bracket, response=None, ghosts=True, response_method="debevec")
         table = response.table if isinstance(response, InverseResponse) else np.asarray(
             response, np.float64)
         check_array("response", table, (256, 3))
-        consistent_frames(frames, times, table, bracket.files)  # refuses contradicting times
     else:
-        table = np.repeat((np.arange(65536) / 65535.0)[:, None], 3, axis=1)
+        table = _linear_table()
         notes.append("16-bit photos: linear response (a raw developer's linear output), "
                      "clip point at full scale")
+    check_times(frames, times, table, bracket.files)  # refuses contradicting times
     tabs = level_tables(table, bracket.bits)
     ln, _, win, _, clip, _ = tabs
     lin = np.exp(ln)
