@@ -118,3 +118,17 @@ def test_replay_and_live_take_each_methods_own_settings_only(tmp_path, cmd, flag
         "--camera", rec, "--probe", rec, "--port", "0", "--record", str(out)]
     _one_line_error(run(cmd, "--mesh", "sphere_cluster", *where, *flags), *words)
     assert not out.exists()
+
+
+def test_a_refusal_is_one_line_even_when_its_text_has_line_breaks(tmp_path):
+    """A file name may hold a line break, and a library's quoted text may too: the refusal
+    still prints on one line (``core.errors.one_line``)."""
+    from ar_relight.core.errors import one_line
+
+    assert one_line(ValueError("a\n\n  b  c\n")) == "a | b c"
+    assert one_line(ValueError("")) == "ValueError"
+    assert one_line("x" * 50, limit=10) == "x" * 7 + "..."
+    r = run("relight", "sphere_cluster", str(tmp_path / "two\nlines.exr"), "--out",
+            str(tmp_path / "r.npz"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "two | lines.exr: EXR file not found" in r.stderr

@@ -24,7 +24,7 @@ from ar_relight.cli import (
     replay,
 )
 from ar_relight.cli.args import Parser, as_flag
-from ar_relight.core.errors import ArRelightError, InputError
+from ar_relight.core.errors import ArRelightError, InputError, one_line
 
 # The subcommands, in the order --help lists them: each module declares its parser
 # (``add_parser(subparsers)`` → the subcommand's parser) and runs it (``run(args)`` → exit
@@ -63,7 +63,7 @@ def _run(args):
     except ArRelightError as e:
         if isinstance(e, InputError) and getattr(args, "parser", None) is not None:
             e = as_flag(e, args.parser)
-        print(f"ar-relight {args.command}: error: {e}", file=sys.stderr)
+        print(f"ar-relight {args.command}: error: {one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ar-relight {args.command}: interrupted", file=sys.stderr)

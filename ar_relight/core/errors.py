@@ -38,3 +38,18 @@ class ParameterError(InputError):
     names a command-line flag. The CLI maps the name to its flag (``--grid``) when the value
     came from one.
     """
+
+
+def one_line(error, limit=None):
+    """An error's (or any text's) message on one line: its lines joined with " | ", runs of
+    spaces as one; its type's name when it says nothing; cut to ``limit`` characters with
+    "..." where given. A refusal quoting a library's own text stays one line.
+
+    >>> one_line(ValueError("bad file:\n  line 3 unreadable\n"))
+    'bad file: | line 3 unreadable'
+    """
+    lines = (" ".join(line.split()) for line in str(error).splitlines())
+    text = " | ".join(line for line in lines if line)
+    if not text and isinstance(error, BaseException):
+        text = type(error).__name__
+    return text if limit is None or len(text) <= limit else text[:limit - 3] + "..."

@@ -15,6 +15,7 @@ is not reentrant: glcontext saves a single previous context).
 
 import numpy as np
 
+from ar_relight.core.errors import one_line
 from ar_relight.core.validate import check_int
 
 # Compute shaders and shader storage buffers are core from OpenGL 4.3.
@@ -41,11 +42,6 @@ class GLUnavailable(Exception):
 
 def _version_text(code):
     return f"{code // 100}.{code % 100 // 10}"
-
-
-def _one_line(e):
-    text = " ".join(str(e).split()) or type(e).__name__
-    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def _check_require(require, compute):
@@ -93,11 +89,11 @@ def create_context(require=COMPUTE_VERSION, compute=True):
         import moderngl
     except ImportError as e:
         raise GLUnavailable(f"no {want} context: moderngl cannot be imported "
-                            f"({_one_line(e)})") from None
+                            f"({one_line(e, limit=200)})") from None
     try:
         ctx = moderngl.create_context(standalone=True, backend="egl", require=require)
     except Exception as e:  # glcontext and moderngl raise bare Exceptions; their text helps
-        raise GLUnavailable(f"no offscreen EGL {want} context: {_one_line(e)}") from None
+        raise GLUnavailable(f"no offscreen EGL {want} context: {one_line(e, limit=200)}") from None
     renderer = "?"
     try:
         with ctx:  # current here for the checks; released on leaving (module's Threads)
@@ -107,7 +103,7 @@ def create_context(require=COMPUTE_VERSION, compute=True):
     except Exception as e:
         ctx.release()
         raise GLUnavailable(f"the EGL {want} context ({renderer}) cannot run compute "
-                            f"shaders: {_one_line(e)}") from None
+                            f"shaders: {one_line(e, limit=200)}") from None
     return ctx
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core import memory
-from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.errors import InputError, ParameterError, one_line
 from ar_relight.core.memory import gib
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
@@ -162,7 +162,7 @@ def _vertex_albedo(mesh, albedo, notes):
             rgb = np.asarray(visual.vertex_colors)[:, :3] / 255.0
             return _srgb_to_linear(rgb).astype(np.float32), source
     except (AttributeError, ValueError, IndexError) as e:  # a texture trimesh cannot sample
-        notes.append(f"cannot read the mesh's colours ({_one_line(e)}); using a constant "
+        notes.append(f"cannot read the mesh's colours ({one_line(e)}); using a constant "
                      "albedo")
     return np.tile(np.asarray(DEFAULT_ALBEDO, np.float32), (n, 1)), "constant"
 
@@ -184,9 +184,6 @@ def check_memory(n_vertices, res, path):
                      "of memory", "use a lower resolution or a smaller mesh")
 
 
-def _one_line(e):
-    """An exception (or any message) as one line of text."""
-    return " ".join(str(e).split())
 
 
 class _NoteHandler(logging.Handler):
@@ -199,8 +196,8 @@ class _NoteHandler(logging.Handler):
     def emit(self, record):
         note = record.getMessage()
         if record.exc_info and record.exc_info[1] is not None:
-            note += f" ({type(record.exc_info[1]).__name__}: {_one_line(record.exc_info[1])})"
-        self.notes.append(_one_line(note))
+            note += f" ({type(record.exc_info[1]).__name__}: {one_line(record.exc_info[1])})"
+        self.notes.append(one_line(note))
 
 
 @contextlib.contextmanager
@@ -220,7 +217,7 @@ def _held_back():
             try:
                 yield notes
             finally:
-                notes.extend(f"{w.category.__name__}: {_one_line(w.message)}" for w in caught)
+                notes.extend(f"{w.category.__name__}: {one_line(w.message)}" for w in caught)
     except InputError as e:
         seen = list(dict.fromkeys(notes))[:3]
         raise type(e)(e.what, e.problem + (f" (while reading: {'; '.join(seen)})"
@@ -352,7 +349,7 @@ def _open(source, albedo):
             mesh = trimesh.load(str(path), force="mesh", process=False)
         except Exception as e:  # trimesh raises many kinds for a bad file
             raise InputError(path, f"cannot read mesh ({type(e).__name__}: "
-                                   f"{_one_line(e)})") from None
+                                   f"{one_line(e)})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(path, f"file holds no triangles ({_read_text(info, mesh)})")
     _check_indices(path, mesh)
