@@ -34,8 +34,9 @@ def test_live_refuses_a_probe_camera_index_opencv_would_misread(probe):
     one_line_error(r, "--probe", repr(probe))
 
 
-def test_live_refuses_an_ar_camera_index_opencv_would_misread():
+@pytest.mark.parametrize("index", ["-1", "99999999999"])
+def test_live_refuses_an_ar_camera_index_opencv_would_misread(index):
     calibration = ROOT / "calibration" / "tabletop_default_ar.yml"
-    r = run("live", "--camera", "99999999999", "--probe", str(RECORDING), "--mesh",
+    r = run("live", f"--camera={index}", "--probe", str(RECORDING), "--mesh",
             "sphere_cluster", "--calibration", str(calibration))
-    one_line_error(r, "--camera", "'99999999999'")
+    one_line_error(r, "--camera", repr(index))
