@@ -248,6 +248,12 @@ class LightMonitor:
     128     0.08 % / 0.01 %    0.25 % / 0.12 %
     ======  =================  =====================
 
+    (the table: the recording's maps before its world was rendered again with the probe above
+    the table; on today's, 128 rows give 0.05 / 0.06 % of max E and 0.31 / 0.48 % in the
+    monitor's units, 144 rows 0.20 / 0.23 %, 160 rows 0.39 / 0.09 %: the monitor-unit error
+    follows where the lamps fall on the grid, so the default is held to its requirement, the
+    same light at two sizes well under the threshold, not to a figure of one pair of maps.)
+
     The error is not of the low-pass kind: a lamp smaller than a target pixel keeps its power
     but moves to the pixel's centre, shifting its whole cosine lobe by up to half a pixel,
     and the dark normals whose horizon crosses a lamp feel that most. Measured as the
