@@ -1,12 +1,20 @@
 """`ar-relight live` fed by the bundled recording, watched in Debian's Chromium (headless,
 driven by Playwright): the stream follows the recorded light change, the controls act, two
-viewers and a reconnect work, and Ctrl-C stops it promptly leaving complete files only."""
+viewers and a reconnect work, and Ctrl-C stops it promptly leaving complete files only.
+
+Nothing here waits for a time to pass or counts what happens in one: each step waits (at most
+:data:`WAIT_S`) for a state the session says it is in — the stats' lighting (version,
+sequence, fidelity, reason), the version the last frame was shown with, the camera's status —
+or for the page to show a given frame, identified by its own index and lighting version in
+the stream (:class:`StreamWitness`)."""
 
 import base64
 import json
 import os
 import queue
+import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -23,14 +31,6 @@ from ar_relight.relight.paper import GridRelighter
 
 from conftest import RECORDING, ROOT
 
-# Versions per change of light of the paper's method (coarse, full): change k (from 1) is
-# versions (k - 1) N + 1 .. k N + T, its full one k N + T, where T = 2 versions of the first
-# light bounced again with the table's albedo found in the frames (the first tracked frame,
-# then four; relight.bounce, pipeline.table_albedo.TableAlbedoEstimate), both within the first
-# second, long before the light changes.
-N = len(GridRelighter.fidelities)
-T = 2
-
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -38,6 +38,10 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 # Set-up (transfer from the cache, lighting grid, shadow plane, first capture) takes ~10 s
 # alone; a loaded machine gets several times that.
 START_TIMEOUT_S = 120
+# How long any one awaited state may take before the test fails: the lighting rebuilt, the
+# page updated (a bound on waiting, never a claim about speed: under load each takes longer).
+WAIT_S = 120
+WAIT_MS = WAIT_S * 1000
 
 if not CHROMIUM.is_file():
     if os.environ.get("CI"):  # .ci/run installs it: its absence there is a broken CI
@@ -60,26 +64,29 @@ class StatsPoller:
     url = None
 
     def stats(self, what="stats"):
-        with urllib.request.urlopen(self.url + f"api/{what}", timeout=5) as r:
+        with urllib.request.urlopen(self.url + f"api/{what}", timeout=WAIT_S) as r:
             return json.loads(r.read())
 
-    def wait_stats(self, pred, timeout, what):
+    def wait_stats(self, pred, what, timeout=WAIT_S):
         deadline = time.monotonic() + timeout
+        s = None
         while time.monotonic() < deadline:
             s = self.stats()
             if pred(s):
                 return s
             time.sleep(0.02)
-        pytest.fail(f"timed out waiting for {what}; last stats: {json.dumps(s)[:2000]}")
+        pytest.fail(f"timed out after {timeout} s waiting for {what}; last stats: "
+                    f"{json.dumps(s)[:2000]}")
 
 
 class LiveProcess(StatsPoller):
-    """`ar-relight live` on the bundled recording, in a process of its own."""
+    """`ar-relight live` on the bundled recording (or ``camera`` and ``probe``), in a
+    process of its own."""
 
-    def __init__(self, *args, camera=RECORDING):
+    def __init__(self, *args, camera=RECORDING, probe=RECORDING):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "ar_relight", "live", "--camera", str(camera),
-             "--probe", str(RECORDING), "--mesh", "torus_knot", "--port", "0", *args],
+             "--probe", str(probe), "--mesh", "torus_knot", "--port", "0", *args],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             preexec_fn=_default_ctrl_c)
         self.lines = queue.Queue()
@@ -112,13 +119,82 @@ class LiveProcess(StatsPoller):
 
     def close(self):
         try:
-            self.proc.wait(10)
+            self.proc.wait(WAIT_S)
         finally:  # a process that did not stop must not outlive the test
             if self.proc.poll() is None:
                 self.proc.kill()
-                self.proc.wait(10)
-            self._reader.join(10)
+                self.proc.wait(WAIT_S)
+            self._reader.join(WAIT_S)
             self.proc.stdout.close()
+
+
+class StreamWitness:
+    """A script's client of ``/stream.mjpg`` beside the page, on a thread: it keeps every
+    part it is sent by the part's own ``X-Frame-Index`` and ``X-Lighting-Version`` (a script
+    gets those headers before each part; the server sends every client the same JPEG of a
+    frame), so a picture the page shows can be named by the frame and lighting it is."""
+
+    def __init__(self, url):
+        host, port = url.split("//")[1].strip("/").rsplit(":", 1)
+        # HTTP/1.0: the stream comes unchunked, parts back to back until the server closes.
+        self.sock = socket.create_connection((host, int(port)), timeout=WAIT_S)
+        self.sock.sendall(b"GET /stream.mjpg HTTP/1.0\r\nHost: test\r\n\r\n")
+        self.parts = {}  # (frame index, lighting version) -> JPEG bytes
+        self.cond = threading.Condition()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        self.sock.settimeout(0.2)  # to see stop between parts
+        buf, head_done = b"", False
+        while not self.stop.is_set():
+            try:
+                chunk = self.sock.recv(1 << 16)
+            except TimeoutError:
+                continue
+            except OSError:
+                break
+            if not chunk:
+                break
+            buf += chunk
+            if not head_done:  # the HTTP response's own headers
+                if b"\r\n\r\n" not in buf:
+                    continue
+                buf, head_done = buf.split(b"\r\n\r\n", 1)[1], True
+            while True:  # whole parts: --frame, headers, Content-Length bytes, CRLF
+                if not buf.startswith(b"--frame\r\n") or b"\r\n\r\n" not in buf:
+                    break
+                head, rest = buf[len(b"--frame\r\n"):].split(b"\r\n\r\n", 1)
+                fields = dict(line.split(": ", 1) for line in head.decode().split("\r\n"))
+                n = int(fields["Content-Length"])
+                if len(rest) < n + 2:
+                    break
+                key = (int(fields["X-Frame-Index"]), int(fields["X-Lighting-Version"]))
+                with self.cond:
+                    self.parts.setdefault(key, rest[:n])
+                    self.cond.notify_all()
+                buf = rest[n + 2:]
+
+    def picture(self, index, version):
+        """The decoded frame ``index`` under lighting ``version`` (BGR, int), once it is
+        sent."""
+        with self.cond:
+            if not self.cond.wait_for(lambda: (index, version) in self.parts, WAIT_S):
+                pytest.fail(f"the stream sent no frame {index} under lighting v{version}; "
+                            f"it sent {sorted(self.parts)[-20:]}")
+            jpeg = self.parts[(index, version)]
+        return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR).astype(int)
+
+    def versions(self, index):
+        """The lighting versions frame ``index`` was sent with."""
+        with self.cond:
+            return sorted(v for i, v in self.parts if i == index)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(WAIT_S)
+        self.sock.close()
 
 
 @pytest.fixture
@@ -132,8 +208,7 @@ def browser():
 
 
 # The pixels of the frame the stream's <img> shows now, drawn into a canvas: the decoded
-# frame itself, ~10x faster than a screenshot of the element (0.04-0.1 s against 0.3-0.6 s
-# during playback on two cores), which would span several frames of the stream.
+# frame itself (0.04-0.1 s, against 0.3-0.6 s for a screenshot of the element).
 FRAME_JS = """() => { const i = document.querySelector('#stream');
     const c = document.createElement('canvas');
     c.width = i.naturalWidth; c.height = i.naturalHeight;
@@ -141,131 +216,165 @@ FRAME_JS = """() => { const i = document.querySelector('#stream');
     return c.toDataURL('image/png'); }"""
 
 
-def _shot(page, stats):
-    """The frame the page shows (BGR, the frame's pixels) and the object's box in ``stats``."""
+def _page_frame(page):
+    """The frame the page shows (BGR, int)."""
     url = page.evaluate(FRAME_JS)
     png = base64.b64decode(url.split(",", 1)[1])
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    assert img.shape[1::-1] == tuple(stats["frame_size"]), (img.shape, stats["frame_size"])
-    return img, stats["object_bbox"]
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(int)
+
+
+def _diff(a, b):
+    """Per pixel, the largest difference over the channels, in 8-bit levels."""
+    return np.abs(a - b).max(axis=2)
+
+
+# Two decodings of one JPEG (Chromium's, OpenCV's) differ by a level or two here and there;
+# two pictures that differ nowhere by more than this are the same picture (a light rebuilt
+# from the same map: the same shading but for float rounding).
+SAME_LEVELS = 2
+
+
+def _page_shows(page, witness, index, version):
+    """Wait until the page shows frame ``index`` under lighting ``version``: on the pixels
+    where that picture and another the stream sent of the frame differ, nearer to it than
+    to the other, for every other; returns the page's picture."""
+    want = witness.picture(index, version)
+    deadline, near = time.monotonic() + WAIT_S, None
+    while time.monotonic() < deadline:
+        img = _page_frame(page)
+        near = {}
+        for v in witness.versions(index):
+            other = witness.picture(index, v)
+            where = _diff(other, want) > SAME_LEVELS
+            if v != version and where.any():
+                near[v] = (float(_diff(img, want)[where].mean()),
+                           float(_diff(img, other)[where].mean()))
+        if img.shape == want.shape and all(mine < theirs for mine, theirs in near.values()):
+            return img
+        page.wait_for_timeout(50)
+    pytest.fail(f"the page never showed frame {index} under lighting v{version}: "
+                f"(to it, to the other) per other version {near}")
 
 
 # A pixel is the object's where the stream differs from the recording's own frame by more
 # than this, in 8-bit levels: the two JPEG codings (the file's, the stream's) differ by a
 # median of 1-2 levels and ~15 at the board's edges; the object differs from the table and
-# the board under it by 40 and more.
+# the board under it by 40 and more. Two pictures of the object differ at a pixel, beyond
+# any coding difference, by as much.
 OBJECT_DIFF = 30
 
 
-def _recorded_frames(indices):
-    """The recording's own video frames at ``indices``, by index."""
+def _recorded_frame(index):
+    """The recording's own video frame ``index`` (BGR, int)."""
     cap = cv2.VideoCapture(str(load_recording(RECORDING).ar_video))
-    found = {}
     try:
-        for i in range(max(indices) + 1):
+        for i in range(index + 1):
             ok, img = cap.read()
             assert ok, f"the recording's video ends before frame {i}"
-            if i in indices:
-                found[i] = img
     finally:
         cap.release()
-    return found
+    return img.astype(int)
 
 
-def _object_chroma(looks):
-    """Mean colour of the object's pixels in each look, as shares of B+G+R.
-
-    ``looks``: (image, object box, timestamp read before, timestamp read after). The frame a
-    look shows is the recording's frame between the two reads that matches it best outside
-    the object's box; the object's pixels are those inside the box that differ from it.
-    """
-    times = np.array([f.timestamp_s for f in load_recording(RECORDING).ar_frames])
-    spans = [range(max(int(np.searchsorted(times, t0 - 1e-6)) - 1, 0),
-                   min(int(np.searchsorted(times, t1 + 1e-6)) + 1, len(times)))
-             for _, _, t0, t1 in looks]
-    frames = _recorded_frames({i for span in spans for i in span})
-    chroma = []
-    for (img, (x0, y0, x1, y1), _, _), span in zip(looks, spans, strict=True):
-        outside = np.ones(img.shape[:2], bool)
-        outside[y0:y1, x0:x1] = False
-        err = {i: np.median(np.abs(img[outside].astype(int) - frames[i][outside])) for i in span}
-        raw = frames[min(err, key=err.get)]
-        assert min(err.values()) <= 2, ("no recorded frame matches a look", err)
-        diff = np.abs(img[y0:y1, x0:x1].astype(int) - raw[y0:y1, x0:x1]).max(axis=2)
-        obj = img[y0:y1, x0:x1][diff > OBJECT_DIFF]
-        assert len(obj) > 2000, (len(obj), (x0, y0, x1, y1))
-        c = obj.mean(axis=0)
-        chroma.append(c / c.sum())
-    return chroma
+# Versions per change of light of the paper's method (coarse, then full).
+N = len(GridRelighter.fidelities)
+# The bundled recording cut after this frame (3.33 s): the room's light changed at 3.0 s,
+# the probe's sequence that sees it is complete at 5.07 s, the camera looks away from 4.07 s.
+CUT = 100
+# The first light's lamp (lamp_left, azimuth -44° from the object) and the second's main lamp
+# (lamp_right, 148°) are on opposite sides of the room; each lights the half of the object
+# that faces it, far brighter than the sky: about half of the object's pixels trade direct
+# light for none or the other way round when the light changes. A quarter at least.
+RELIT_SHARE = 0.25
 
 
-def test_stream_follows_the_light_change_and_recapture(browser):
-    """Without --loop: the recording plays once (the real light changes at 3.0 s; the probe
-    sequence that sees it is complete at 5.07 s; the video ends at 5.97 s)."""
-    live = LiveProcess()
+def _relit(a, b, raw, box):
+    """The share of the object's pixels in ``box`` (x0, y0, x1, y1) that pictures ``a`` and
+    ``b`` of one frame (its recorded picture ``raw``) show differently, and how many
+    object pixels there are."""
+    x0, y0, x1, y1 = box
+    a, b, raw = a[y0:y1, x0:x1], b[y0:y1, x0:x1], raw[y0:y1, x0:x1]
+    obj = (_diff(a, raw) > OBJECT_DIFF) | (_diff(b, raw) > OBJECT_DIFF)
+    return float((_diff(a, b)[obj] > OBJECT_DIFF).mean()), int(obj.sum())
+
+
+def _light(s, sequence, fidelity="full", reason=None):
+    """Whether the stats say the newest lighting is ``sequence``'s at ``fidelity`` (with
+    ``reason``) and the last frame shown has it."""
+    li = s.get("lighting") or {}
+    return (li.get("sequence", "").startswith(sequence) and li.get("fidelity") == fidelity
+            and (reason is None or li.get("reason") == reason)
+            and s.get("shown_version") == li.get("version"))
+
+
+def test_stream_follows_the_light_change_and_recapture(browser, recording_copy):
+    """The recording cut after frame :data:`CUT` (3.33 s), played once: its last frame — the
+    table already under the new light, the object still under the old, as the probe last saw
+    it — stays up and is shown again under each new lighting (the picture follows the light
+    when the video has stopped). The probe's second sequence (complete at 5.07 s) brings the
+    new light: the same frame, the same view, under both lights, so what differs is the
+    light alone. Then a recapture: the same light rebuilt, the same picture."""
+    manifest, write, _ = recording_copy
+    manifest["ar_camera"]["frames"] = manifest["ar_camera"]["frames"][:CUT + 1]
+    rec = write(manifest)
+    live = LiveProcess(camera=rec, probe=rec)
+    witness = StreamWitness(live.url)
     try:
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(live.url)
         page.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
-                               timeout=30_000)
-        # Between the real change (3.0 s) and the camera looking away (4.07–4.87 s): the
-        # table already shows the new light, the object the old one. Two looks at different
-        # frames under one lighting. A look shows a frame no older than the stats read
-        # before it and no newer than those read after it, so it counts when both reads are
-        # inside 3.0–4.0 s under the first light in full. Looks are taken back to back
-        # across the window, however many a loaded machine manages.
-        live.wait_stats(lambda s: s.get("timestamp_s") is not None and
-                        2.9 <= s["timestamp_s"] and s["shown_version"] == N + T,
-                        30, "a frame from 2.9 s under the first light, in full")
-        looks = []
-        while True:
-            before = live.stats()
-            if before["timestamp_s"] >= 4.0 or before["shown_version"] != N + T:
-                break
-            img, box = _shot(page, before)
-            after = live.stats()
-            if (before["timestamp_s"] >= 3.0 and after["timestamp_s"] < 4.0
-                    and after["shown_version"] == N + T
-                    and (not looks or before["timestamp_s"] > looks[-1][3])):
-                looks.append((img, box, before["timestamp_s"], after["timestamp_s"]))
-        assert len(looks) >= 2, f"{len(looks)} look(s) in 3.0–4.0 s; last stats {before}"
-        # ...and one after the video ended, its last frame under the new lighting.
-        # (Should the new lighting come after the last frame, that frame is shown again
-        # under it: the picture follows the light even when the video has stopped.)
+                               timeout=WAIT_MS)
+        # The camera ended, the second light (seq_001) built in full and the last frame shown
+        # with it.
         st = live.wait_stats(lambda s: s["camera"]["status"] == "ended" and
-                             s["shown_version"] == 2 * N + T, 30,
-                             "the recording to end, its last frame under the second light, "
-                             "in full")
+                             _light(s, "seq_001"), "the recording to end, its last frame "
+                             "under the second light, in full")
+        new = st["shown_version"]
+        # The version the last frame was first sent with: the one it was composited with, at
+        # the camera's end (3.33 s), long before the second sequence (5.07 s) — the first
+        # light's in full (its coarse version 1 was replaced before the first frame: the
+        # first lighting is built whole before the video starts), not one of the second's.
+        sent = witness.versions(CUT)
+        assert sent and N <= sent[0] <= new - N, (sent, new)
+        old = sent[0]
+        box = st["object_bbox"]
+        raw = _recorded_frame(CUT)
+        before, after = witness.picture(CUT, old), witness.picture(CUT, new)
+        share, n_object = _relit(before, after, raw, box)
+        assert n_object > 2000, (n_object, box)  # the object is in view, not its edge
+        assert share >= RELIT_SHARE, (share, n_object, old, new)
+        # The page shows it: the second light's picture, not the first's (nor a coarse one).
+        _page_shows(page, witness, CUT, new)
         page.wait_for_function("document.querySelector('#banner').textContent"
-                               ".includes('ended')", timeout=5_000)
-        img, box = _shot(page, st)
-        first = _object_chroma(looks)
-        second, = _object_chroma([(img, box, st["timestamp_s"], st["timestamp_s"])])
-        # The view moves between the looks (measured: the object's shares by 0.002 at most
-        # across 3.0-4.0 s); the lighting switch moves them far more (the lamps' colours
-        # differ by ~20 % in R/B; measured 0.02).
-        same = np.ptp(first, axis=0).max()
-        switch = np.abs(second - first[-1]).max()
-        assert switch > 3 * same and switch > 0.01, (switch, same)
-        assert page.text_content("#lighting-version").strip() == str(2 * N + T)
+                               ".includes('ended')", timeout=WAIT_MS)
+        page.wait_for_function("document.querySelector('#lighting-version').textContent"
+                               f".trim() === '{new}'", timeout=WAIT_MS)
         assert page.text_content("#tracking").strip() == "tracked"
         # The method, which of its versions and its budget.
         page.wait_for_function("document.querySelector('#lighting-method').textContent === "
                                "'paper · full · transfer coefficients per vertex: all'",
-                               timeout=5_000)
-        ev = live.stats()["lighting"]
+                               timeout=WAIT_MS)
+        ev = st["lighting"]
         assert (ev["method"], ev["fidelity"], ev["budget"]) == ("paper", "full", None)
+        assert ev["reason"] == "light changed"
 
         # Recapture: the same light again, rebuilt anyway (coarse, then full), and the stats
-        # say so.
+        # say so; the last frame shown again under it looks as it did under that light.
         page.click("#control-recapture")
+        st = live.wait_stats(lambda s: _light(s, "seq_001", reason="recapture"),
+                             "the recaptured light, in full, on the last frame")
+        again = st["shown_version"]
+        assert again > new
         page.wait_for_function("document.querySelector('#lighting-version').textContent"
-                               f".trim() === '{3 * N + T}'", timeout=30_000)
+                               f".trim() === '{again}'", timeout=WAIT_MS)
         assert "recapture" in page.text_content("#lighting-reason")
-        assert live.stats()["lighting"]["reason"] == "recapture"
+        share_again, _ = _relit(after, witness.picture(CUT, again), raw, box)
+        assert share_again == 0.0, share_again
+        _page_shows(page, witness, CUT, again)
     finally:
         live.proc.send_signal(signal.SIGINT)
         live.close()
+        witness.close()
 
 
 CONTROLS_JS = """() => [...document.querySelectorAll("#controls [data-control]")].map((n) => ({
@@ -279,7 +388,7 @@ def check_page_controls(page, live):
     table = live.stats("controls")
     assert [c["name"] for c in table] == ["recapture", "shadows", "transfer_coeffs",
                                           "show_envmap"]
-    page.wait_for_selector("#controls [data-control]", timeout=10_000)
+    page.wait_for_selector("#controls [data-control]", timeout=WAIT_MS)
     assert page.evaluate(CONTROLS_JS) == [
         {"name": c["name"], "kind": c["kind"], "label": c["label"],
          "options": [o["label"] for o in c["choices"]]} for c in table]
@@ -288,7 +397,7 @@ def check_page_controls(page, live):
     # The environment map is the page's own: shown without asking the session.
     page.check("#control-show_envmap")
     page.wait_for_function("document.getElementById('envmap').naturalWidth > 0",
-                           timeout=10_000)
+                           timeout=WAIT_MS)
 
 
 def _children(pid):
@@ -308,22 +417,22 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
             p.goto(live.url)
         for p in pages:
             p.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
-                                timeout=30_000)
-        live.wait_stats(lambda s: s["clients"] == 2, 10, "two stream clients")
+                                timeout=WAIT_MS)
+        live.wait_stats(lambda s: s["clients"] == 2, "two stream clients")
         # One viewer goes away and comes back: the server notices both.
         pages[0].close()
-        live.wait_stats(lambda s: s["clients"] == 1, 10, "the closed viewer's stream to end")
+        live.wait_stats(lambda s: s["clients"] == 1, "the closed viewer's stream to end")
         again = browser.new_page()
         again.goto(live.url)
         again.wait_for_function("document.querySelector('#stream').naturalWidth === 640",
-                                timeout=30_000)
-        live.wait_stats(lambda s: s["clients"] == 2, 10, "the reconnected viewer")
+                                timeout=WAIT_MS)
+        live.wait_stats(lambda s: s["clients"] == 2, "the reconnected viewer")
 
         check_page_controls(again, live)
         # Shadows off, then fewer transfer coefficients per vertex: a new lighting version,
         # re-shaded.
         again.uncheck("#control-shadows")
-        live.wait_stats(lambda s: s.get("controls", {}).get("shadows") is False, 10,
+        live.wait_stats(lambda s: s.get("controls", {}).get("shadows") is False,
                         "shadows off")
         v = live.stats()["lighting"]["version"]
         again.select_option("#control-transfer_coeffs", label="32")
@@ -331,7 +440,7 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
         # next change of light, which supersedes it and keeps the budget (seen on a loaded
         # machine: the re-shade's version never shown, the light change's at 32).
         st = live.wait_stats(lambda s: s["lighting"]["version"] > v
-                             and s["lighting"]["budget"] == 32, 30,
+                             and s["lighting"]["budget"] == 32,
                              "the lighting shaded again with 32 coefficients")
         assert any(e["text"] == "transfer coefficients per vertex: 32" for e in st["events"])
         assert st["controls"]["transfer_coeffs"] == 32
@@ -339,22 +448,27 @@ def test_two_viewers_controls_reconnect_and_ctrl_c(browser, tmp_path):
             ("transfer_coeffs", 32)
         again.wait_for_function("document.querySelector('#lighting-method').textContent"
                                 ".endsWith('transfer coefficients per vertex: 32')",
-                                timeout=5_000)
-        assert pages[1].text_content("#fps").strip() not in ("", "–", "-")
+                                timeout=WAIT_MS)
+        # The other page shows a frame rate (a number, once two frames were shown).
+        pages[1].wait_for_function("/^[0-9]/.test(document.querySelector('#fps')"
+                                   ".textContent.trim())", timeout=WAIT_MS)
+        # More than ten frames composited, so the recording below has something to hold.
+        live.wait_stats(lambda s: s["frame"] > 10, "more than ten frames")
         children = _children(live.proc.pid)
     except BaseException:
         live.kill()
         raise
-    # Ctrl-C: everything stops within a second, the recording is finished, nothing is left.
-    t0 = time.monotonic()
+    # Ctrl-C: every loop stops within a second, by the session's own clock (from the stop
+    # request to the last thread joined: "stopped in S s"), the recording is finished,
+    # nothing is left.
     live.proc.send_signal(signal.SIGINT)
-    code = live.proc.wait(10)
-    stop_s = time.monotonic() - t0
+    code = live.proc.wait(WAIT_S)
     live.close()
     out = "".join(live.output)
     assert code == 0, out
-    assert stop_s < 1.0, (stop_s, out)
-    assert "stopped in" in out
+    stopped = re.search(r"^stopped in ([0-9.]+) s", out, re.MULTILINE)
+    assert stopped is not None, out
+    assert float(stopped.group(1)) < 1.0, out
     for pid in children:
         assert not Path(f"/proc/{pid}").exists() or \
             "zombie" in Path(f"/proc/{pid}/status").read_text(), pid
@@ -383,11 +497,11 @@ def test_video_file_without_the_board(browser, tmp_path, recording):
         page = browser.new_page()
         page.goto(live.url)
         page.wait_for_function("document.querySelector('#tracking').textContent.trim() "
-                               "=== 'lost'", timeout=30_000)
+                               "=== 'lost'", timeout=WAIT_MS)
         st = live.stats()
         assert st["object_bbox"] is None and st["tracking"]["points"] == 0
         page.wait_for_function("document.querySelector('#banner').textContent"
-                               ".includes('ended')", timeout=30_000)
+                               ".includes('ended')", timeout=WAIT_MS)
         assert live.stats()["camera"]["status"] == "ended"
         # The picture is the file's own: nothing was drawn over it.
         img = cv2.imdecode(np.frombuffer(page.locator("#stream").screenshot(), np.uint8),

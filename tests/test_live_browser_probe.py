@@ -6,7 +6,8 @@ each confirmed with the page's button, and the views make a map.
 
 The session (``Live`` with its ``WebViewer`` on port 0) runs on a thread of its own; the
 page is driven from the test's thread (Playwright's sync API stays on the thread that made
-it). The probe camera is ``world.device.SimulatedCamera``, 160x120 and noise-free (see
+it). Each step waits (at most ``WAIT_S``) for a state: the stats', the page's, the rig's.
+The probe camera is ``world.device.SimulatedCamera``, 160x120 and noise-free (see
 test_live_device_probe for why), and the object is lit by spherical harmonics: the page's
 part is what is tested here, not the lighting's cost.
 """
@@ -17,7 +18,7 @@ import os
 import threading
 
 import pytest
-from test_live_browser import CHROMIUM, CHROMIUM_ARGS, StatsPoller
+from test_live_browser import CHROMIUM, CHROMIUM_ARGS, WAIT_MS, WAIT_S, StatsPoller
 from test_live_device_probe import TurnedRoom, small_probe_calibration
 
 from ar_relight.bench.probe_live import lamp_room
@@ -38,7 +39,8 @@ if not CHROMIUM.is_file():
 
 FRAME = (120, 160)  # the probe camera's frames, rows x columns
 H = 32  # map rows
-START_TIMEOUT_S = 60  # set-up of the object and the first bracket: a few s, more when loaded
+START_TIMEOUT_S = 120  # set-up of the object and the first bracket: a few s, more when loaded
+HOUR_S = 3600.0  # a rig timeout no step of a test reaches
 CONFIRM = "Probe turned: take this view"
 AMBER = "rgb(210, 153, 34)"  # viewer.css --amber
 ACCENT = "rgb(88, 166, 255)"  # viewer.css --accent
@@ -105,7 +107,7 @@ class Session(StatsPoller):
 
     def close(self):
         self.live.stop_event.set()
-        self.thread.join(15)
+        self.thread.join(WAIT_S)
         assert not self.thread.is_alive(), "the session did not stop"
         if "error" in self.box:
             raise self.box["error"]
@@ -157,7 +159,7 @@ def test_the_probe_card_shows_the_bracket_its_picture_and_an_unplugged_camera(br
         page, errors = _page(browser)
         page.goto(s.url)
         page.wait_for_function("document.getElementById('probe-image').naturalWidth > 0",
-                               timeout=20_000)
+                               timeout=WAIT_MS)
         st = s.stats()
         d = st["probe_device"]
         b = d["last_bracket"]
@@ -167,7 +169,7 @@ def test_the_probe_card_shows_the_bracket_its_picture_and_an_unplugged_camera(br
         # stats say, the map's age; the pill and message say the lighting's state and source.
         assert page.is_visible("#probe-device") and page.is_hidden("#probe-prompt")
         page.wait_for_function("document.getElementById('probe-bracket').textContent"
-                               ".includes('last map')", timeout=5_000)
+                               ".includes('last map')", timeout=WAIT_MS)
         card = _text(page, "#probe-bracket")
         assert card.startswith(_exposures_text(b["times_s"])), (card, b)
         assert f"settle {','.join(map(str, b['settle_frames']))} frames" in card, (card, b)
@@ -175,7 +177,7 @@ def test_the_probe_card_shows_the_bracket_its_picture_and_an_unplugged_camera(br
         assert ("a source clipped: lower bound" in card) == b["clipped"]
         assert "s ago" in card and "a map every" in card
         page.wait_for_function("document.getElementById('probe-status').textContent.trim()"
-                               " === 'ok'", timeout=20_000)
+                               " === 'ok'", timeout=WAIT_MS)
         assert "probe camera 0 (fisheye-up)" in _text(page, "#probe-message")
         assert _text(page, "#probe-status") == st["probe"]["status"] == "ok"
         before = page.evaluate(LAMP_JS)
@@ -185,13 +187,13 @@ def test_the_probe_card_shows_the_bracket_its_picture_and_an_unplugged_camera(br
         assert 0 < before["n"] < 500 and math.hypot(before["x"], before["y"]) > 0.1, before
 
         cam.switch(lamp_room(180.0))  # the lamp moved to the other side of the room
-        s.wait_stats(lambda t: (t["probe_device"] or {}).get("maps", 0) >= 2, 10,
+        s.wait_stats(lambda t: (t["probe_device"] or {}).get("maps", 0) >= 2,
                      "the switch to be bracketed")
         page.wait_for_function("document.getElementById('probe-image').getAttribute('src')"
                                " !== '/probe.jpg?n=1' && document.getElementById("
-                               "'probe-image').complete", timeout=10_000)
+                               "'probe-image').complete", timeout=WAIT_MS)
         page.wait_for_function("document.getElementById('probe-image').naturalWidth > 0",
-                               timeout=5_000)
+                               timeout=WAIT_MS)
         after = page.evaluate(LAMP_JS)
         # The lamp is now across the centre from where it was: the offsets point opposite
         # ways (the same elevation, azimuth turned 180 degrees; a few pixels' blur).
@@ -204,7 +206,7 @@ def test_the_probe_card_shows_the_bracket_its_picture_and_an_unplugged_camera(br
         # map still lights the object.
         cam.release()
         _wait_page(page, s, "document.getElementById('probe-state').textContent"
-                   ".startsWith('reconnecting: ')", 10_000, "the card to say it reconnects")
+                   ".startsWith('reconnecting: ')", WAIT_MS, "the card to say it reconnects")
         state = _text(page, "#probe-state")
         assert "probe camera 0" in state and "reopening (attempt" in state, state
         assert page.evaluate("getComputedStyle(document.getElementById('probe-state'))"
@@ -218,9 +220,10 @@ def test_a_manual_rig_is_turned_and_confirmed_on_the_page(browser, tmp_path, rec
     path, cal = small_probe_calibration(tmp_path, recording)
     views = parse_rig_views(str(RECORDING))  # the recording's own: 4 yaw steps x 3 rows
     room = TurnedRoom(cal, lamp_room(0.0, h=128))
-    # 3 s before the page says the rig waits: a view asked for while the page is open is
-    # seen plain first (stats reach the page every 0.1-0.2 s).
-    rig = ManualRig(timeout_s=3.0)
+    # The user is slow for view 1 (the rig's timeout made short then: the page says it
+    # waits) and quick for the others (an hour's timeout: each stays asked for plainly until
+    # confirmed), whatever time each step takes.
+    rig = ManualRig(timeout_s=HOUR_S)
     s = Session(lambda index: room.cam,
                 DeviceProbeOptions(geometry="rig", calibration=str(path), rig=rig,
                                    rig_views=views, refresh_s=60.0))
@@ -228,48 +231,51 @@ def test_a_manual_rig_is_turned_and_confirmed_on_the_page(browser, tmp_path, rec
         page, errors = _page(browser)
         page.goto(s.url)
         button = page.get_by_role("button", name=CONFIRM)
-        button.wait_for(timeout=10_000)
+        button.wait_for(timeout=WAIT_MS)
         assert button.get_attribute("id") == "control-confirm_view"
         prompt = "document.getElementById('probe-prompt')"
         colour = f"getComputedStyle({prompt}).color"
         for k, (yaw, pitch) in enumerate(views, 1):
             where = f"view {k}: yaw {yaw:g}°, pitch {pitch:g}°"
             if k == 1:
-                # Asked for as the session started (the page may load later than the rig's
-                # timeout): waited for, in amber.
-                _wait_page(page, s, f"{prompt}.dataset.waiting === '1'", 20_000,
+                # Asked for as the session started; the user is slow (past the rig's timeout,
+                # made short now): the page says the rig waits, in amber.
+                rig.timeout_s = 0.1
+                _wait_page(page, s, f"{prompt}.dataset.waiting === '1'", WAIT_MS,
                            "the rig to wait for view 1")
                 assert page.evaluate(colour) == AMBER
                 waiting = _text(page, "#probe-prompt")
                 assert waiting.startswith("waiting ") and waiting.endswith(
                     f"for view 1 (yaw {yaw:g}°, pitch {pitch:g}°) to be confirmed"), waiting
             else:
-                # Asked for while the page looks on: the plain prompt, not (yet) amber.
+                # Asked for while the page looks on: the plain prompt, not amber (the rig's
+                # timeout is an hour now).
                 asked = f"turn the probe to {where}, then confirm"
-                _wait_page(page, s, f"{prompt}.textContent === {json.dumps(asked)}", 20_000,
+                _wait_page(page, s, f"{prompt}.textContent === {json.dumps(asked)}", WAIT_MS,
                            f"view {k} to be asked for")
                 assert page.get_attribute("#probe-prompt", "data-waiting") == "0"
                 assert page.evaluate(f"getComputedStyle({prompt}).borderLeftColor") == ACCENT
                 assert page.evaluate(colour) != AMBER
             assert page.is_visible("#probe-prompt")
             assert f"view {k} of {len(views)}" in _text(page, "#probe-bracket")
+            rig.timeout_s = HOUR_S  # the next views are confirmed at once
             room.turn(yaw, pitch)
             button.click()
             # Confirmed: the rig moves on (or, after the last view, makes the map).
             page.wait_for_function(f"!{prompt}.textContent.startsWith('turn the probe to "
                                    f"view {k}:') && !{prompt}.textContent.startsWith("
-                                   f"'waiting ')", timeout=10_000)
+                                   f"'waiting ')", timeout=WAIT_MS)
         st = s.wait_stats(lambda t: (t["lighting"] or {}).get("sequence") ==
-                          "probe camera 0 map 1", 30, "the rig's map to light the object")
+                          "probe camera 0 map 1", "the rig's map to light the object")
         assert st["probe_device"]["maps"] == 1
         assert st["probe_device"]["rig"]["message"] == f"view {len(views)} confirmed"
         page.wait_for_function("document.getElementById('lighting-reason').textContent"
-                               ".includes('probe camera 0 map 1')", timeout=5_000)
+                               ".includes('probe camera 0 map 1')", timeout=WAIT_MS)
         page.wait_for_function("document.getElementById('probe-bracket').textContent"
-                               ".includes('last map')", timeout=5_000)
+                               ".includes('last map')", timeout=WAIT_MS)
         assert page.evaluate(colour) != AMBER  # nothing awaited: no call to act
         page.wait_for_function("document.getElementById('probe-image').naturalWidth > 0",
-                               timeout=5_000)
+                               timeout=WAIT_MS)
         assert errors == [], errors
     finally:
         s.close()

@@ -6,6 +6,10 @@ The probe is ``world.device.SimulatedCamera`` (paced at 30 fps in real time, exp
 effect 2-4 frames late, driver units), 160x120 and noise-free: its own frame synthesis
 (about 1.5 ms a frame here) is the stand-in for the camera's hardware, not work of the
 pipeline, and is kept small so that it does not load the 2 cores the video loop shares.
+
+Each test waits (at most :data:`WAIT_S`) for the states it checks — frames composited, maps
+made, the rig's prompt, the probe's reads — never for a time to pass; the one latency target
+(a switched light composited within 2 s) is read off the session's own timestamps.
 """
 
 import os
@@ -23,6 +27,7 @@ from ar_relight.cli import main
 from ar_relight.core.equirect import pixel_directions
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.pipeline.probe_device import DeviceProbe, DeviceProbeOptions, open_probe_device
+from ar_relight.pipeline.probe_watch import WATCH_AGREE_FRAMES
 from ar_relight.pipeline.rig import CommandRig, ManualRig, SerialRig, parse_rig_views
 from ar_relight.world.device import SimulatedCamera, calibration_rays
 
@@ -30,6 +35,10 @@ from conftest import RECORDING
 
 FRAME = (120, 160)  # the probe camera's frames, rows x columns
 H = 32  # map rows: the lighting follows a change at its cost, not the capture's
+# How long any one awaited state may take before the test fails (a bound on waiting, never a
+# claim about speed).
+WAIT_S = 120
+HOUR_S = 3600.0  # a rig timeout no step of a test reaches
 
 
 def _camera(env, **kw):
@@ -37,7 +46,7 @@ def _camera(env, **kw):
                            noise=False, **kw)
 
 
-def _wait(pred, timeout, stop=None):
+def _wait(pred, timeout=WAIT_S, stop=None):
     deadline = time.perf_counter() + timeout
     while time.perf_counter() < deadline and not (stop is not None and stop.is_set()):
         if pred():
@@ -63,20 +72,19 @@ def test_a_light_switched_in_the_room_reaches_the_composite_within_2_s():
 
     def switch_once_running():
         try:
-            if not _wait(lambda: len(live.frame_rows) >= 20, 20, live.stop_event):
+            if not _wait(lambda: len(live.frame_rows) >= 20, stop=live.stop_event):
                 return
             box["maps_before"] = live.probe.n
-            box["t"] = time.perf_counter()
+            box["t"] = time.perf_counter()  # the switch itself: what the latency counts from
             cam.switch(lamp_room(180.0))
             _wait(lambda: any(side.get(r["lighting_version"]) == "-X"
-                              for r in list(live.frame_rows)), 5, live.stop_event)
-            time.sleep(0.2)
+                              for r in list(live.frame_rows)), stop=live.stop_event)
         finally:
             live.stop_event.set()
 
     user = threading.Thread(target=switch_once_running)
     user.start()
-    live.run(duration_s=40)
+    live.run(duration_s=2 * WAIT_S)
     user.join()
     assert "t" in box, "the session never composited 20 frames"
     first = live.frame_rows[0]["lighting_version"]
@@ -86,6 +94,8 @@ def test_a_light_switched_in_the_room_reaches_the_composite_within_2_s():
     new = [r for r in live.frame_rows if side.get(r["lighting_version"]) == "-X"]
     assert new, f"no frame showed the switched light: {live.probe.device_state()}"
     r = new[0]
+    # When the first frame showing it was composited: its capture on the session clock plus
+    # the video loop's own latency for it.
     shown = live.clock.wall(r["timestamp_s"]) + r["latency_ms"] / 1e3
     latency = shown - box["t"]
     built = [e for e in live.worker.events if e.get("version")]
@@ -115,32 +125,26 @@ class _Maps:
         self.forced.append(force)
 
 
-def _quiet(maps, quiet_s, timeout):
-    """Wait until ``quiet_s`` pass without a map (at most ``timeout``)."""
-    deadline = time.perf_counter() + timeout
-    while time.perf_counter() < deadline:
-        n = maps.n
-        time.sleep(quiet_s)
-        if maps.n == n:
-            return
-
-
-# The drop test's windows: long enough for two brackets and 30 AR frames each.
-WINDOW_S = 1.0
-
-
 def _thread_cpu_s(thread):
     return time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
 
 
+# The drop test: each bracketing window takes this many maps, one bracket after another.
+WINDOW_MAPS = 2
+# Frames composited of each kind of window, at least (pairs of windows are added until then).
+MIN_FRAMES = 20
+
+
 def test_bracketing_drops_no_ar_frame(tmp_path):
     """A live session (the recording's 30 fps video) with a probe camera beside it, in
-    alternating 1 s windows: the probe bracketing back to back (a recapture asked for all
-    the time; a lamp moved instead would have its brackets taken again, as they should be,
-    when it moves while they are taken) or watching its picture. The AR mailbox drops frames
-    only when the video loop is late (the two cores are shared with the lighting, the decoder
-    and other programs), so both kinds of window drop some; bracketing must not drop more
-    than chance gives."""
+    alternating windows: the probe bracketing back to back (a recapture asked for as each
+    map is made, :data:`WINDOW_MAPS` maps; a lamp moved instead would have its brackets taken
+    again, as they should be, when it moves while they are taken) or watching its picture
+    for as many camera frames as the bracketing window before it took. The AR mailbox drops
+    frames only when the video loop is late (the two cores are shared with the lighting, the
+    decoder and other programs), so both kinds of window drop some; bracketing must not drop
+    more than chance gives. Windows are counted in the camera's own frames (composited plus
+    dropped), not in seconds."""
     from ar_relight.envmap import write_envmap
     from ar_relight.pipeline.live import Live, LiveOptions
 
@@ -153,44 +157,65 @@ def test_bracketing_drops_no_ar_frame(tmp_path):
     probe.initial()
     probe.start()
     counts = {True: [0, 0, 0], False: [0, 0, 0]}  # bracketing: [dropped, frames, maps]
-    cpu = {True: 0.0, False: 0.0}
+    cpu, wall = {True: 0.0, False: 0.0}, {True: 0.0, False: 0.0}
+    box = {"pairs": 0}
+
+    def delivered():  # camera frames so far: composited or dropped as stale
+        return live.frames_done + live.slot.dropped
+
+    def window(on, length=None):
+        """One window; returns its length in camera frames."""
+        d0, f0, m0, n0 = live.slot.dropped, live.frames_done, maps.n, delivered()
+        c0, t0 = _thread_cpu_s(probe._thread), time.perf_counter()
+        if on:
+            for k in range(1, WINDOW_MAPS + 1):
+                probe.recapture()  # the watch ends at once: a bracket
+                if not _wait(lambda k=k: maps.n >= m0 + k, stop=live.stop_event):
+                    box["stuck"] = f"no map {k} of a bracketing window: {probe.device_state()}"
+                    return None
+        else:
+            _wait(lambda: delivered() >= n0 + length, stop=live.stop_event)
+        c = counts[on]
+        c[0] += live.slot.dropped - d0
+        c[1] += live.frames_done - f0
+        c[2] += maps.n - m0
+        cpu[on] += _thread_cpu_s(probe._thread) - c0
+        wall[on] += time.perf_counter() - t0
+        return delivered() - n0
 
     def windows():
         try:
-            if not _wait(lambda: live.frames_done >= 30, 20, live.stop_event):
+            if not _wait(lambda: live.frames_done >= 30, stop=live.stop_event):
                 return
-            for k in range(8):
-                on = k % 2 == 1
-                if not on:  # from when the last bracket begun is done (0.62-0.70 s here)
-                    _quiet(maps, 1.0, 5.0)
-                d0, f0, m0 = live.slot.dropped, live.frames_done, maps.n
-                c0, t_end = _thread_cpu_s(probe._thread), time.perf_counter() + WINDOW_S
-                while time.perf_counter() < t_end:
-                    if on:
-                        probe.recapture()
-                    time.sleep(0.02)
-                c = counts[on]
-                c[0] += live.slot.dropped - d0
-                c[1] += live.frames_done - f0
-                c[2] += maps.n - m0
-                cpu[on] += _thread_cpu_s(probe._thread) - c0
+            while box["pairs"] < 4 or min(counts[True][1], counts[False][1]) < MIN_FRAMES:
+                if box["pairs"] >= 40:
+                    return  # said by the asserts below
+                # The watching window starts once the bracketing one's last map is made:
+                # nothing is asked for then, and the picture stays as it was.
+                length = window(True)
+                if length is None:
+                    return
+                window(False, length)
+                box["pairs"] += 1
         finally:
             live.stop_event.set()
 
     user = threading.Thread(target=windows)
     user.start()
     try:
-        live.run(duration_s=60)
+        live.run(duration_s=5 * WAIT_S)
     finally:
         user.join()
         probe.stop(2.0)
     (d_on, f_on, m_on), (d_off, f_off, m_off) = counts[True], counts[False]
     print(f"\nbracketing: {d_on} dropped of {d_on + f_on}, {m_on} maps, probe thread "
-          f"{cpu[True] / 4 / WINDOW_S:.0%} of a core; watching: {d_off} dropped of "
-          f"{d_off + f_off}, {m_off} maps, {cpu[False] / 4 / WINDOW_S:.0%}")
-    assert f_on > 20 and f_off > 20
-    assert m_on >= 3  # it did bracket (a bracket and its watch's settling: ~0.8 s) ...
-    assert m_off <= 1  # ... and between, it watched (one begun as a window began, at most)
+          f"{cpu[True] / max(wall[True], 1e-9):.0%} of a core; watching: {d_off} dropped of "
+          f"{d_off + f_off}, {m_off} maps, {cpu[False] / max(wall[False], 1e-9):.0%}; "
+          f"{box['pairs']} pairs of windows")
+    assert "stuck" not in box, box["stuck"]
+    assert f_on >= MIN_FRAMES and f_off >= MIN_FRAMES, (f_on, f_off, box)
+    assert m_on == WINDOW_MAPS * box["pairs"]  # it did bracket ...
+    assert m_off == 0  # ... and between, it watched (nothing asked, the picture unchanged)
     # Drops in windows interleaved under the same load differ by chance: as counts, by
     # about sqrt(their sum) (more, in bursts); 3 of that is what chance does not reach.
     # With 320x240 frames and the probe at the video loop's priority the bracketing windows
@@ -198,23 +223,31 @@ def test_bracketing_drops_no_ar_frame(tmp_path):
     assert d_on <= d_off + 3 * np.sqrt(d_on + d_off) + 2
 
 
+# Frames the probe reads from the camera after its first bracket while nothing changes: the
+# watch's reference (the exposure set, up to the camera's 4 frames of settling and one that
+# shows it, then frames until two agree) and at least 15 compared with it, one every WATCH_S.
+WATCHED = 4 + 1 + WATCH_AGREE_FRAMES + 15
+
+
 def test_the_watch_sees_a_switch_and_not_the_noise():
     """Between brackets the probe compares frames with the picture after the last bracket:
-    sensor noise and 20 % lamp flicker are no change (a noisy camera watched 1.5 s brackets
-    nothing more); a lamp moved is one (bracketed at once); so is a recapture."""
+    sensor noise and 20 % lamp flicker are no change (a noisy camera watched for
+    :data:`WATCHED` frames brackets nothing more); a lamp moved is one (bracketed at once);
+    so is a recapture."""
     cam = SimulatedCamera(lamp_room(0.0), GEOMETRIES["fisheye-up"].rays(FRAME), fps=30, seed=5,
                           noise=True, flicker=0.2)
     maps = _Maps()
     probe = DeviceProbe(cam, 0, maps, DeviceProbeOptions(refresh_s=60.0), height=H)
     probe.initial()
+    read = len(cam.records)  # the frames the first bracket took (the camera's own count)
     probe.start()
     try:
-        time.sleep(1.5)
+        assert _wait(lambda: len(cam.records) >= read + WATCHED)
         assert maps.n == 1  # noise and flicker alone: nothing bracketed
         cam.switch(lamp_room(180.0))
-        assert _wait(lambda: maps.n == 2, 3.0)
+        assert _wait(lambda: maps.n == 2)
         probe.recapture()  # the viewer's button: a map now, rebuilt even if unchanged
-        assert _wait(lambda: maps.n == 3, 3.0) and maps.forced == [False, False, True]
+        assert _wait(lambda: maps.n == 3) and maps.forced == [False, False, True]
     finally:
         probe.stop(2.0)
 
@@ -311,7 +344,9 @@ def test_a_manual_rig_confirmed_from_the_page_makes_a_map(tmp_path, recording):
     views = parse_rig_views(str(RECORDING))  # the recording's own: 4 yaw steps x 3 rows
     assert len(views) == 12
     room = TurnedRoom(cal, lamp_room(0.0, h=128))
-    rig = ManualRig(timeout_s=0.3)
+    # An hour's timeout: a view asked for stays asked for plainly until confirmed, however
+    # long the test takes to look; made short for view 1 (the user is slow there).
+    rig = ManualRig(timeout_s=HOUR_S)
     live = Live(str(RECORDING), "camera:0", "sphere_cluster", None,
                 LiveOptions(env_height=H, samples=0, keep_history=True, loop=True, method="sh",
                             device_probe=DeviceProbeOptions(geometry="rig", calibration=str(path),
@@ -327,22 +362,25 @@ def test_a_manual_rig_confirmed_from_the_page_makes_a_map(tmp_path, recording):
         try:
             for k, v in enumerate(views, 1):
                 if not _wait(lambda k=k: (live.probe.device_state()["rig"] or {}).get("view")
-                             == k and rig._asked is not None, 30, live.stop_event):
+                             == k and rig._asked is not None, stop=live.stop_event):
                     return
                 st = live.probe.device_state()
                 seen.setdefault("prompt", st["rig"]["message"])
-                if k == 1:  # the user is slow: the page says the rig waits
-                    _wait(lambda: live.probe.device_state()["rig"]["waiting"], 2)
+                if k == 1:  # the user is slow: past the rig's timeout, the page says it waits
+                    rig.timeout_s = 0.1
+                    _wait(lambda: live.probe.device_state()["rig"]["waiting"],
+                          stop=live.stop_event)
                     seen["waiting"] = live.probe.device_state()["rig"]["message"]
+                    rig.timeout_s = HOUR_S
                 room.turn(*v)
                 seen.setdefault("answers", []).append(live.control("confirm_view", None))
-            _wait(lambda: live.worker.latest() is not None, 20, live.stop_event)
+            _wait(lambda: live.worker.latest() is not None, stop=live.stop_event)
         finally:
             live.stop_event.set()
 
     user = threading.Thread(target=turn_and_confirm)
     user.start()
-    live.run(duration_s=90)
+    live.run(duration_s=2 * WAIT_S)
     user.join()
     assert seen["prompt"] == (f"turn the probe to view 1: yaw {views[0][0]:g}°, pitch "
                               f"{views[0][1]:g}°, then confirm")
@@ -394,11 +432,14 @@ def test_a_serial_rig_writes_a_line_and_waits_for_ok():
 
     t = threading.Thread(target=device)
     t.start()
-    rig = SerialRig(port, "MOVE {yaw} {pitch}", timeout_s=0.5)
+    # Answered moves wait as long as the controller takes (its thread may be late on a
+    # loaded machine); the unanswered one waits out a short timeout.
+    rig = SerialRig(port, "MOVE {yaw} {pitch}", timeout_s=WAIT_S)
     try:
         assert rig.move_to(90, -52) is True and rig.move_to(0, 52) is True
         with pytest.raises(InputError, match=r"refused 'MOVE 999 0': err end stop"):
             rig.move_to(999, 0)
+        rig.timeout_s = 0.5
         with pytest.raises(InputError, match=r"no 'ok' from the rig within 0.5 s"):
             rig.move_to(7, 0)
     finally:
@@ -453,19 +494,19 @@ def test_the_viewer_serves_the_last_bracket_and_the_probe_state():
     v = WebViewer(port=0).start()
     try:
         with pytest.raises(urllib.error.HTTPError) as e:
-            urllib.request.urlopen(v.url + "probe.jpg", timeout=5)
+            urllib.request.urlopen(v.url + "probe.jpg", timeout=WAIT_S)
         with e.value:  # its response holds the socket: closed here, not when collected
             assert e.value.code == 404
         probe = DeviceProbe(cam, 0, _Maps(), DeviceProbeOptions(), height=H,
                             on_image=v.publish_probe_image)
         probe.initial()
-        with urllib.request.urlopen(v.url + "probe.jpg", timeout=5) as r:
+        with urllib.request.urlopen(v.url + "probe.jpg", timeout=WAIT_S) as r:
             jpeg, number = r.read(), r.headers["X-Probe-Image"]
         assert jpeg == probe.image and number == "1"
         img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         assert img.shape == (180, 240, 3)  # 240 wide, the frame's 4:3
         v.publish_stats({"probe_device": probe.device_state()})
-        with urllib.request.urlopen(v.url + "api/stats", timeout=5) as r:
+        with urllib.request.urlopen(v.url + "api/stats", timeout=WAIT_S) as r:
             stats = json.loads(r.read())
         assert stats["probe_image"] == 1
         d = stats["probe_device"]

@@ -1,6 +1,7 @@
 """Faults while live runs: a viewer's client vanishing in the middle of a frame, the probe
 recording's files deleted under the session. Each: the session goes on, the reason is shown,
-nothing is left behind."""
+nothing is left behind. Each waits (at most :data:`WAIT_S`) for the state it checks, never
+for a time to pass."""
 
 import logging
 import os
@@ -18,6 +19,10 @@ from ar_relight.sinks.web import WebViewer
 
 from conftest import RECORDING, ROOT
 
+# How long any one awaited state may take before the test fails (a bound on waiting, never a
+# claim about speed).
+WAIT_S = 120
+
 
 def _noise_jpeg(w=640, h=480, seed=0):
     """An incompressible JPEG (~0.5 MB): one frame spans many socket writes."""
@@ -27,7 +32,7 @@ def _noise_jpeg(w=640, h=480, seed=0):
     return buf.tobytes()
 
 
-def _wait(pred, timeout=10.0, what="it"):
+def _wait(pred, timeout=WAIT_S, what="it"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():
@@ -37,7 +42,7 @@ def _wait(pred, timeout=10.0, what="it"):
 
 
 def _stream_client(port):
-    s = socket.create_connection(("127.0.0.1", port), timeout=5)
+    s = socket.create_connection(("127.0.0.1", port), timeout=WAIT_S)
     s.sendall(b"GET /stream.mjpg HTTP/1.1\r\nHost: test\r\n\r\n")
     return s
 
@@ -117,17 +122,27 @@ def test_probe_files_deleted_while_live_runs_keep_the_last_lighting(tmp_path):
     doomed = [f.file for view in second.views for f in view.frames]
     frames_before = []
 
-    def delete_once_running():
-        while len(live.frame_rows) < 3 and not live.stop_event.is_set():
+    def until(pred):
+        deadline = time.monotonic() + WAIT_S
+        while not pred() and not live.stop_event.is_set() and time.monotonic() < deadline:
             live.stop_event.wait(0.02)
-        frames_before.append(len(live.frame_rows))
-        for p in doomed:
-            os.unlink(p)
+
+    def delete_once_running():
+        try:
+            until(lambda: len(live.frame_rows) >= 3)
+            frames_before.append(len(live.frame_rows))
+            for p in doomed:
+                os.unlink(p)
+            # Until the second sequence's job has failed and ten more frames are composited.
+            until(lambda: live.frames_done > frames_before[0] + 10 and any(
+                e.get("failed") for e in list(live.worker.events)
+                if e["sequence"] == second.id))
+        finally:
+            live.stop_event.set()
 
     deleter = threading.Thread(target=delete_once_running)
     deleter.start()
-    t0 = live.rec.ar_frames[0].timestamp_s
-    summary = live.run(duration_s=second.complete_s - t0 + 1.5)
+    summary = live.run(duration_s=WAIT_S)
     deleter.join()
     # The session went on composited frames after the files were gone...
     assert summary["frames"] > frames_before[0] + 10

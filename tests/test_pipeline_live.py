@@ -1,6 +1,10 @@
 """The live session's parts without a browser: mailbox, probe schedule, incremental capture,
 the lighting worker's failure, recapture, superseded-sequence and budget paths, the control
 table of every method, and bad input to `ar-relight live`.
+
+A live session here runs until what it is there for has happened — a version shown, a
+budget's lighting sent, frames up to a given one composited — and is then stopped; its
+duration is only a bound (:data:`WAIT_S`) on how long that may take.
 """
 
 import contextlib
@@ -8,6 +12,7 @@ import dataclasses
 import json
 import shutil
 import threading
+import time
 import urllib.request
 
 import numpy as np
@@ -31,6 +36,20 @@ from ar_relight.pipeline.sources import (
 
 from conftest import RECORDING
 
+# How long a session may take to reach what a test waits for before it fails (a bound on
+# waiting, never a claim about speed).
+WAIT_S = 120
+
+
+def _until(pred, stop, timeout=WAIT_S):
+    """Wait until ``pred()`` (True) or ``stop`` is set or ``timeout`` passes (False)."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if stop.is_set() or time.monotonic() > deadline:
+            return False
+        stop.wait(0.02)
+    return True
+
 
 def _frame(i):
     return CameraFrame(i, np.zeros((2, 2, 3), np.uint8), 0.0, i / 30, 0.01)
@@ -44,10 +63,10 @@ def test_latest_frame_drops_stale_frames():
     assert slot.take(0.0).index == 2 and slot.dropped == 2
     assert slot.take(0.0) is None  # taken frames are gone, never shown twice
     got = []
-    t = threading.Thread(target=lambda: got.append(slot.take(5.0)))
+    t = threading.Thread(target=lambda: got.append(slot.take(WAIT_S)))
     t.start()
     slot.put(_frame(7))  # wakes a waiting taker
-    t.join(5.0)
+    t.join(WAIT_S)
     assert got[0].index == 7
 
 
@@ -246,7 +265,7 @@ def test_source_kinds(tmp_path):
     with pytest.raises(ParameterError, match="does not exist") as e:
         probe_kind(tmp_path / "env.exr")
     assert e.value.what == "probe"
-    with pytest.raises(ParameterError, match="neither") as e:
+    with pytest.raises(ParameterError, match="a camera index is an integer") as e:
         probe_kind("camera:x")
     assert e.value.what == "probe"
 
@@ -372,17 +391,25 @@ def test_live_with_an_environment_map_probe_and_its_controls(tmp_path):
     assert live.control("shadows", False) == {"shadows": False}
     assert control_values(live.controls)["shadows"] is False
     assert live.control("shadows", True) == {"shadows": True}
+    n = len(live.object.relighter.fidelities)  # versions per change of light
+
     def recapture_once_frames_flow():
-        while len(live.frame_rows) < 5 and not live.stop_event.is_set():
-            live.stop_event.wait(0.02)
-        live.control("recapture", None)
+        try:
+            if _until(lambda: len(live.frame_rows) >= 5, live.stop_event):
+                live.control("recapture", None)
+            # Until the recapture's full version (the second light's last) is shown, and
+            # more than ten frames are composited.
+            _until(lambda: live.frames_done > 10 and any(
+                r["lighting_version"] == 2 * n for r in list(live.frame_rows)),
+                live.stop_event)
+        finally:
+            live.stop_event.set()
 
     asker = threading.Thread(target=recapture_once_frames_flow)
     asker.start()
-    summary = live.run(duration_s=2.0)
+    summary = live.run(duration_s=WAIT_S)
     asker.join()
     built = [e for e in live.worker.events if e.get("version")]
-    n = len(live.object.relighter.fidelities)  # versions per change of light
     assert [(e["version"], e["full_version"]) for e in built] == [(1, n), (n + 1, 2 * n)]
     assert built[0]["sequence"] == "room.exr" and built[1]["reason"] == "recapture"
     # The control came before the first lighting: every lighting is shaded with 32.
@@ -414,7 +441,7 @@ def _http(url, body=None):
     req = urllib.request.Request(url, data=data, method="GET" if data is None else "POST",
                                  headers={"Content-Type": "application/json"})
     try:
-        with urllib.request.urlopen(req, timeout=10) as r:
+        with urllib.request.urlopen(req, timeout=WAIT_S) as r:
             return r.status, json.loads(r.read())
     except urllib.error.HTTPError as e:
         with e:
@@ -441,32 +468,29 @@ def test_live_with_a_peer_method_and_its_budget_control_from_the_page(tmp_path, 
 
     def watch():  # a stream client: what is sent to it is what latencies count
         with contextlib.suppress(OSError), \
-                urllib.request.urlopen(viewer.url + "stream.mjpg", timeout=10) as stream:
+                urllib.request.urlopen(viewer.url + "stream.mjpg", timeout=WAIT_S) as stream:
             while not live.stop_event.is_set() and stream.read(65536):
                 pass
 
     def use_the_page():
         try:
-            while len(live.frame_rows) < 5 and not live.stop_event.is_set():
-                live.stop_event.wait(0.02)
+            _until(lambda: len(live.frame_rows) >= 5, live.stop_event)
             page["watcher"] = threading.Thread(target=watch)
             page["watcher"].start()
             page["table"] = _http(viewer.url + "api/controls")
             page["bad"] = _http(viewer.url + "api/control", {"name": b.name, "value": bad})
             page["ok"] = _http(viewer.url + "api/control", {"name": b.name, "value": budget})
-            for _ in range(500):  # until a frame sent shows the new budget's version
-                light = live.worker.latest()
-                if light.budget == budget and light.version in live.lighting_latency:
-                    break
-                live.stop_event.wait(0.02)
+            # Until a frame sent shows the new budget's version.
+            _until(lambda: (light := live.worker.latest()).budget == budget
+                   and light.version in live.lighting_latency, live.stop_event)
         finally:
             live.stop_event.set()
 
     user = threading.Thread(target=use_the_page)
     user.start()
-    summary = live.run(duration_s=30.0)
+    summary = live.run(duration_s=WAIT_S)
     user.join()
-    page["watcher"].join(10)
+    page["watcher"].join(WAIT_S)
     status, table = page["table"]
     control = next(c for c in table if c["kind"] == "select")
     r = live.object.relighter
@@ -553,7 +577,10 @@ def test_an_env_probe_uses_the_map_read_at_set_up_once_and_reads_the_file_on_rec
 def test_live_follows_the_ar_cameras_unannounced_exposure_step():
     """Live on the default recording, whose AR camera doubles its exposure 1 s in without
     saying so: the camera scale, found on the table in the frames live has time for, is back
-    within 2 % of its settled value within the issue's 1 s target, and every row says it."""
+    within 2 % of its settled value within the issue's 1 s target (on the recording's own
+    timestamps), and every row says it. The session runs until it has composited a frame
+    1.8 s past the step (the settled value is read 1-1.5 s after it; the room's light
+    changes 2 s after it)."""
     from types import SimpleNamespace
 
     from ar_relight.evaluate import scale_follow
@@ -563,7 +590,20 @@ def test_live_follows_the_ar_cameras_unannounced_exposure_step():
     (step,) = truth["ar_exposure_steps"]
     live = Live(str(RECORDING), str(RECORDING), "sphere_cluster", None,
                 LiveOptions(env_height=64, bounces=0))
-    live.run(duration_s=step["frame"] / 30 + 1.8)
+    last = step["frame"] + round(1.8 * 30)
+
+    def stop_past_the_step():
+        try:
+            _until(lambda: live.frame_rows and live.frame_rows[-1]["frame"] >= last,
+                   live.stop_event)
+        finally:
+            live.stop_event.set()
+
+    user = threading.Thread(target=stop_past_the_step)
+    user.start()
+    live.run(duration_s=WAIT_S)
+    user.join()
+    assert live.frame_rows[-1]["frame"] >= last
     rows = [r for r in live.frame_rows if r.get("camera_scale_r") is not None]
     assert len(rows) == len(live.frame_rows) > 10
     follow = scale_follow(SimpleNamespace(rows=rows), truth, 30.0)["steps"][0]

@@ -1,10 +1,16 @@
-"""The live browser viewer, against the real server on 127.0.0.1 with real HTTP clients."""
+"""The live browser viewer, against the real server on 127.0.0.1 with real HTTP clients.
+
+Each step waits (at most :data:`WAIT_S`) for what it needs — a part, a message, a client
+counted, the page showing a picture — never for a time to pass; where time is the subject (the
+page's hold of a control, the shutdown's budget) it is read off the clock of the part that
+keeps it."""
 
 import asyncio
 import functools
 import json
 import logging
 import os
+import re
 import socket
 import threading
 import time
@@ -33,6 +39,10 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run",
                  "--disable-quic"]
 W, H = 320, 240
+# How long any one awaited event may take before the test fails (a bound on waiting, never a
+# claim about speed).
+WAIT_S = 60
+WAIT_MS = WAIT_S * 1000
 
 STATS = {
     "fps": 29.7, "frame": 120, "dropped": 3,
@@ -138,7 +148,7 @@ async def read_part(content):
     return headers, body
 
 
-def wait_until(predicate, timeout=3.0, what="condition"):
+def wait_until(predicate, timeout=WAIT_S, what="condition"):
     deadline = time.perf_counter() + timeout
     while not predicate():
         if time.perf_counter() > deadline:
@@ -147,7 +157,7 @@ def wait_until(predicate, timeout=3.0, what="condition"):
 
 
 def get_json(url):
-    with urllib.request.urlopen(url, timeout=5) as r:
+    with urllib.request.urlopen(url, timeout=WAIT_S) as r:
         return json.loads(r.read())
 
 
@@ -156,7 +166,7 @@ def post(url, body):
     req = urllib.request.Request(url, data=data, method="POST",
                                  headers={"Content-Type": "application/json"})
     try:
-        with urllib.request.urlopen(req, timeout=5) as r:
+        with urllib.request.urlopen(req, timeout=WAIT_S) as r:
             return r.status, json.loads(r.read())
     except urllib.error.HTTPError as e:
         with e:
@@ -164,13 +174,13 @@ def post(url, body):
 
 
 def test_page_is_served(viewer):
-    with urllib.request.urlopen(viewer.url, timeout=5) as r:
+    with urllib.request.urlopen(viewer.url, timeout=WAIT_S) as r:
         assert r.status == 200
         assert r.headers["Content-Type"].startswith("text/html")
         page = r.read().decode()
     assert 'id="stream"' in page
     assert "<title>ar-relight live</title>" in page
-    with urllib.request.urlopen(viewer.url + "static/viewer.js", timeout=5) as r:
+    with urllib.request.urlopen(viewer.url + "static/viewer.js", timeout=WAIT_S) as r:
         assert b"/stream.mjpg" in r.read()
 
 
@@ -190,9 +200,9 @@ def test_stream_delivers_published_jpegs(viewer):
             async with session.get(viewer.url + "stream.mjpg") as resp:
                 assert resp.status == 200
                 assert resp.headers["Content-Type"] == "multipart/x-mixed-replace; boundary=frame"
-                first = await asyncio.wait_for(read_part(resp.content), 5)
+                first = await asyncio.wait_for(read_part(resp.content), WAIT_S)
                 viewer.publish_frame(jpegs[2], meta(2, version=5))
-                second = await asyncio.wait_for(read_part(resp.content), 5)
+                second = await asyncio.wait_for(read_part(resp.content), WAIT_S)
         return first, second
 
     for (headers, body), index, version in zip(asyncio.run(main()), (1, 2), (4, 5), strict=True):
@@ -223,37 +233,32 @@ def test_stream_for_browsers_completes_each_part_at_once(viewer):
         async with aiohttp.ClientSession() as session:
             accept = {"Accept": "image/avif,image/webp,image/apng,image/*,*/*;q=0.8"}
             async with session.get(viewer.url + "stream.mjpg", headers=accept) as resp:
-                return await asyncio.wait_for(resp.content.readexactly(len(expected)), 5)
+                return await asyncio.wait_for(resp.content.readexactly(len(expected)),
+                                              WAIT_S)
 
     assert asyncio.run(main()) == expected
     assert [r["index"] for r in viewer.sent()] == [1]
 
 
 def test_stream_is_latest_only(viewer):
-    # Incompressible frames fill the socket buffers, so a slow reader must skip some.
+    # A client that reads nothing while n incompressible frames (0.6 MB each, 60 MB in all)
+    # are published: the socket buffers (a few MB on loopback) hold a handful, the server
+    # holds one more, and the newest is what it sends once the client reads again.
     jpeg = noise_jpeg()
-    n = 50
-
-    def produce():
-        for i in range(n):
-            viewer.publish_frame(jpeg, meta(i))
-            time.sleep(0.002)
+    n = 100
 
     async def main():
-        seen = []
         async with aiohttp.ClientSession() as session:
             async with session.get(viewer.url + "stream.mjpg") as resp:
                 await asyncio.to_thread(wait_until, lambda: viewer.clients == 1)
-                producer = threading.Thread(target=produce)
-                producer.start()
-                try:
-                    while not seen or seen[-1] != n - 1:
-                        headers, body = await asyncio.wait_for(read_part(resp.content), 5)
-                        assert body == jpeg
-                        seen.append(int(headers["x-frame-index"]))
-                        await asyncio.sleep(0.03)
-                finally:
-                    producer.join()
+                # This loop does not read (nor run) until every frame is published.
+                for i in range(n):
+                    viewer.publish_frame(jpeg, meta(i))
+                seen = []
+                while not seen or seen[-1] != n - 1:
+                    headers, body = await asyncio.wait_for(read_part(resp.content), WAIT_S)
+                    assert body == jpeg
+                    seen.append(int(headers["x-frame-index"]))
         return seen
 
     seen = asyncio.run(main())
@@ -276,8 +281,8 @@ def test_two_clients_and_sent_records(viewer):
             time.sleep(0.02)
 
     async def read_some(resp, k=3):
-        return [int((await asyncio.wait_for(read_part(resp.content), 5))[0]["x-frame-index"])
-                for _ in range(k)]
+        return [int((await asyncio.wait_for(read_part(resp.content), WAIT_S))[0]
+                    ["x-frame-index"]) for _ in range(k)]
 
     async def main():
         async with aiohttp.ClientSession() as session:
@@ -296,7 +301,7 @@ def test_two_clients_and_sent_records(viewer):
     producer.start()
     try:
         got_a, got_b = asyncio.run(main())
-        wait_until(lambda: viewer.clients == 0, timeout=2.0, what="clients to drop to 0")
+        wait_until(lambda: viewer.clients == 0, what="clients to drop to 0")
     finally:
         stop.set()
         producer.join()
@@ -332,37 +337,45 @@ def test_api_stats_merges_server_fields(viewer):
     assert get_json(viewer.url + "api/stats")["status"] == {"probe": "probe capture failing"}
 
 
-def test_websocket_pushes_stats(viewer):
+def test_websocket_pushes_stats(viewer, monkeypatch):
+    from ar_relight.sinks import web_handlers
+
     async def main():
         async with aiohttp.ClientSession() as session:
             async with session.ws_connect(viewer.url + "ws") as ws:
-                first = await asyncio.wait_for(ws.receive_json(), 2)
+                first = await asyncio.wait_for(ws.receive_json(), WAIT_S)
                 assert first["clients"] == 0 and first["status"] == {}
+                # Unchanged stats are still repeated (every WS_MAX_INTERVAL_S).
+                again = await asyncio.wait_for(ws.receive_json(), WAIT_S)
+                assert again == first
+                # With the repeat an hour apart from now on, a message that says the new
+                # stats was pushed because they changed (a repeat already on its way says
+                # the old ones).
+                monkeypatch.setattr(web_handlers, "WS_MAX_INTERVAL_S", 3600.0)
                 viewer.publish_stats(STATS)
                 viewer.set_status("camera", "reconnecting to the camera")
-                t0 = time.perf_counter()
                 while True:
-                    msg = await asyncio.wait_for(ws.receive_json(), 2)
+                    msg = await asyncio.wait_for(ws.receive_json(), WAIT_S)
                     if msg.get("fps") == STATS["fps"] and msg["status"]:
                         break
-                assert time.perf_counter() - t0 < 1.0
+                    assert msg == first or msg.get("fps") == STATS["fps"], msg
                 assert msg["lighting"] == STATS["lighting"]
                 assert msg["status"] == {"camera": "reconnecting to the camera"}
-                # Unchanged stats are still repeated about once a second.
-                t0 = time.perf_counter()
-                again = await asyncio.wait_for(ws.receive_json(), 2)
-                assert again == msg and time.perf_counter() - t0 < 1.5
-                # A burst of changes is pushed at most about ten times a second.
+                # A burst of changes is pushed at most once per WS_MIN_INTERVAL_S (the pusher
+                # sleeps that long after each push), the newest last: counted until it
+                # comes, on this side's clock, which a push cannot precede.
                 t0 = time.perf_counter()
                 for i in range(60):
                     viewer.publish_stats({**STATS, "frame": i})
                     await asyncio.sleep(0.01)
                 count = 0
-                with pytest.raises(TimeoutError):
-                    while True:
-                        await asyncio.wait_for(ws.receive_json(), 0.3)
-                        count += 1
-                assert count <= 2 + (time.perf_counter() - t0) * 10
+                while True:
+                    msg = await asyncio.wait_for(ws.receive_json(), WAIT_S)
+                    count += 1
+                    if msg.get("frame") == 59:
+                        break
+                # (one may have been on its way at t0)
+                assert count <= 2 + (time.perf_counter() - t0) / web_handlers.WS_MIN_INTERVAL_S
                 await ws.send_str("ignored")
                 await ws.close()
 
@@ -480,13 +493,13 @@ def test_control_bad_request_is_400(viewer, controls, body, word):
 
 def test_envmap(viewer):
     with pytest.raises(urllib.error.HTTPError) as e:
-        urllib.request.urlopen(viewer.url + "envmap.png", timeout=5)
+        urllib.request.urlopen(viewer.url + "envmap.png", timeout=WAIT_S)
     with e.value:
         assert e.value.code == 404
     ok, png = cv2.imencode(".png", quadrants(5))
     assert ok
     viewer.publish_envmap(png.tobytes(), 3)
-    with urllib.request.urlopen(viewer.url + "envmap.png", timeout=5) as r:
+    with urllib.request.urlopen(viewer.url + "envmap.png", timeout=WAIT_S) as r:
         assert r.headers["Content-Type"] == "image/png"
         assert r.headers["Cache-Control"] == "no-store"
         assert r.read() == png.tobytes()
@@ -559,18 +572,20 @@ def test_stop_with_clients_connected_is_prompt():
             async with aiohttp.ClientSession() as session:
                 async with session.get(v.url + "stream.mjpg") as resp, \
                         session.ws_connect(v.url + "ws") as ws:
-                    await asyncio.wait_for(read_part(resp.content), 5)
-                    await asyncio.wait_for(ws.receive_json(), 2)
+                    await asyncio.wait_for(read_part(resp.content), WAIT_S)
+                    await asyncio.wait_for(ws.receive_json(), WAIT_S)
                     assert v.clients == 2
                     # Called from this loop, these clients cannot even answer the close.
+                    # The call's own duration is the subject: stop() returns within its
+                    # budget (0.5 s + 0.2 s) whatever its clients do.
                     t0 = time.perf_counter()
                     v.stop()
                     elapsed = time.perf_counter() - t0
                     with pytest.raises((EOFError, aiohttp.ClientError,
                                         asyncio.IncompleteReadError)):
                         while True:  # what was in flight, then the end
-                            await asyncio.wait_for(read_part(resp.content), 2)
-                    assert (await asyncio.wait_for(ws.receive(), 2)).type in (
+                            await asyncio.wait_for(read_part(resp.content), WAIT_S)
+                    assert (await asyncio.wait_for(ws.receive(), WAIT_S)).type in (
                         aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
                         aiohttp.WSMsgType.CLOSING, aiohttp.WSMsgType.ERROR)
             return elapsed
@@ -617,7 +632,7 @@ PIXEL_JS = """([x, y, rgb]) => {
 }"""
 
 
-def shows(page, img, timeout=5_000):
+def shows(page, img, timeout=WAIT_MS):
     """Wait until the page's stream shows ``img`` (BGR), judged by two of its quadrants."""
     for x, y in ((40, 40), (W - 40, H - 40)):
         rgb = [int(v) for v in img[y, x, ::-1]]
@@ -639,7 +654,7 @@ SELECTED_JS = "s => s.selectedOptions[0].textContent"
 def check_page_controls(page, controls, viewer):
     """The page shows exactly the table's controls, in order, as the table says; the
     page-only one shows the environment map without asking the server."""
-    page.wait_for_selector("#controls [data-control]", timeout=5_000)
+    page.wait_for_selector("#controls [data-control]", timeout=WAIT_MS)
     built = page.evaluate(CONTROLS_JS)
     expected = [{"name": c.name, "kind": c.kind, "label": c.label,
                  "disabled": not c.enabled, "title": "" if c.enabled else c.note,
@@ -654,25 +669,41 @@ def check_page_controls(page, controls, viewer):
     assert page.is_hidden("#envmap-panel")
     page.check("#control-show_envmap")
     page.wait_for_function("document.getElementById('envmap').naturalWidth === "
-                           f"{W}", timeout=5_000)
+                           f"{W}", timeout=WAIT_MS)
     assert "lighting v7" in page.text_content("#envmap-caption")
     page.uncheck("#control-show_envmap")
     assert page.is_hidden("#envmap-panel")
     assert controls.calls == []
 
 
+# The page's own clock: when the level control was changed, and when it shows the stats'
+# value ("all") again.
+HOLD_JS = """() => {
+    const s = document.getElementById("control-level");
+    const w = window.heldLevel = {};
+    s.addEventListener("change", () => { w.changed = performance.now(); });
+    const id = setInterval(() => {
+        if (w.changed !== undefined && s.selectedOptions[0].textContent === "all") {
+            w.reverted = performance.now();
+            clearInterval(id);
+        }
+    }, 10);
+}"""
+
+
 def check_select_is_held_then_follows_the_stats(page, controls):
     """A choice is sent as the table's value and stays shown while the stats still say the
-    old one, for CONTROL_HOLD_MS; then the stats win again."""
+    old one (they are pushed all along, saying level null) for CONTROL_HOLD_MS after the
+    control's answer, by the page's clock; then the stats win again."""
+    hold_ms = int(re.search(r"CONTROL_HOLD_MS = (\d+)", (
+        Path(__file__).parents[1] / "ar_relight/sinks/static/viewer.js").read_text()).group(1))
+    page.evaluate(HOLD_JS)
     page.select_option("#control-level", label="32")
     wait_until(lambda: ("level", 32) in [c[:2] for c in controls.calls],
                what="the level control")
-    t0 = time.perf_counter()
-    page.wait_for_timeout(500)  # several stats pushes that say level null
-    assert page.eval_on_selector("#control-level", SELECTED_JS) == "32"
-    page.wait_for_function("document.getElementById('control-level').selectedOptions[0]"
-                           ".textContent === 'all'", timeout=5_000)
-    assert time.perf_counter() - t0 > 1.0  # held about 1.5 s, not dropped at the next push
+    page.wait_for_function("window.heldLevel.reverted !== undefined", timeout=WAIT_MS)
+    held_ms = page.evaluate("window.heldLevel.reverted - window.heldLevel.changed")
+    assert held_ms >= hold_ms, (held_ms, hold_ms)  # not dropped at the next push
 
 
 def test_page_in_chromium(controls):
@@ -712,13 +743,13 @@ def test_page_in_chromium(controls):
                 page.goto(first.url)
                 page.wait_for_function(
                     "document.getElementById('lighting-version').textContent === '7'",
-                    timeout=10_000)
+                    timeout=WAIT_MS)
                 assert page.text_content("#tracking") == "held"
                 assert page.get_attribute("#tracking", "data-status") == "held"
                 # Which method lit the object, which of its versions, with which budget.
                 assert page.text_content("#lighting-method") == "sh · full · SH bands: 4"
                 page.wait_for_function(
-                    f"document.getElementById('stream').naturalWidth === {W}", timeout=10_000)
+                    f"document.getElementById('stream').naturalWidth === {W}", timeout=WAIT_MS)
                 shows(page, images[0])
                 # A single newer frame replaces it, with no frame after it to push it out.
                 first.publish_frame(jpegs[1], meta(2, version=7))
@@ -730,7 +761,7 @@ def test_page_in_chromium(controls):
                 check_page_controls(page, controls, first)
                 assert page.is_hidden("#banner")
                 page.wait_for_function("document.getElementById('clients').textContent === '1'",
-                                       timeout=5_000)
+                                       timeout=WAIT_MS)
 
                 producer.start()
                 shows(page, images[2])
@@ -740,30 +771,29 @@ def test_page_in_chromium(controls):
                 check_select_is_held_then_follows_the_stats(page, controls)
                 controls.fail["shadows"] = InputError("shadows", "no shadow transfer")
                 page.click("#control-shadows")
-                page.wait_for_selector("#control-error:not([hidden])", timeout=5_000)
+                page.wait_for_selector("#control-error:not([hidden])", timeout=WAIT_MS)
                 assert "no shadow transfer" in page.text_content("#control-error")
                 # A failed change goes back to what the session says (shadows on).
                 page.wait_for_function(
-                    "document.getElementById('control-shadows').checked", timeout=5_000)
+                    "document.getElementById('control-shadows').checked", timeout=WAIT_MS)
 
                 first.stop()
                 page.wait_for_function(
                     "!document.getElementById('banner').hidden && document.getElementById("
-                    "'banner').textContent.includes('connection lost')", timeout=5_000)
+                    "'banner').textContent.includes('connection lost')", timeout=WAIT_MS)
 
                 second = WebViewer(port=port, controls=controls.table).start()
                 current["viewer"] = second
                 page.wait_for_function("document.getElementById('banner').hidden",
-                                       timeout=10_000)
-                wait_until(lambda: second.clients == 1, timeout=5.0,
-                           what="the page to reopen the stream")
+                                       timeout=WAIT_MS)
+                wait_until(lambda: second.clients == 1, what="the page to reopen the stream")
                 records = []
-                wait_until(lambda: records.extend(second.sent()) or records, timeout=5.0,
+                wait_until(lambda: records.extend(second.sent()) or records,
                            what="frames on the reopened stream")
                 shows(page, images[2])
                 page.wait_for_function(
                     "document.getElementById('lighting-version').textContent === '7'",
-                    timeout=5_000)
+                    timeout=WAIT_MS)
                 assert js_errors == []
             finally:
                 browser.close()
