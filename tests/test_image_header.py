@@ -144,3 +144,21 @@ def test_damaged_and_clean_files_decoded_together_are_each_named_rightly(tmp_pat
             assert isinstance(result, float), (path, result)
     after = os.fstat(2)  # descriptor 2 is the process's stderr again
     assert (after.st_dev, after.st_ino) == (before.st_dev, before.st_ino)
+
+
+def test_a_log_line_of_another_thread_during_a_read_reaches_stderr_once(capfd):
+    """Descriptor 2 is caught while a read runs; this package's own log lines written
+    meanwhile (another thread's warning) are passed on to the real stderr, once, and are not
+    the read's; what the native library printed is the read's only."""
+    from ar_relight.core.native_output import caught
+
+    with caught() as outer:
+        with caught() as inner:
+            os.write(2, b"WARNING ar_relight.pipeline.x: the scale was kept\n")
+            os.write(2, b"libfoo: broken data\n")
+        os.write(2, b"libfoo: outer only\n")
+    assert inner.lines == ["libfoo: broken data"] and inner.shared
+    assert outer.lines == ["libfoo: broken data", "libfoo: outer only"]
+    err = capfd.readouterr().err
+    assert err.count("WARNING ar_relight.pipeline.x: the scale was kept") == 1
+    assert "libfoo" not in err

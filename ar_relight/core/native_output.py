@@ -12,19 +12,25 @@ back, and each read gets the bytes written during its own window. A window that 
 another read is marked ``shared``: its lines may be the other read's, so a caller that would
 refuse its file on them reads it again alone (``caught(alone=True)`` waits until no other read
 runs and holds new ones back meanwhile). Python's own ``sys.stderr`` writes to descriptor 2
-too: a line another thread prints during a window is caught with it, and logged at DEBUG.
+too: a line of this package's log (``LEVEL ar_relight...``, the CLI's format) that another
+thread writes during a window is passed on to the real stderr, once; any other line is the
+read's, and logged at DEBUG.
 """
 
 import contextlib
 import io
 import logging
 import os
+import re
 import sys
 import tempfile
 import threading
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
+
+# A line of this package's own log as the CLI formats it: never a native library's.
+_OURS = re.compile(r"^(?:DEBUG|INFO|WARNING|ERROR|CRITICAL) ar_relight[.:]")
 
 
 @dataclass
@@ -45,12 +51,14 @@ class _Redirection:
         self._entered = 0      # windows begun, ever: a change during a window means overlap
         self._alone = False    # a read that must run alone holds the others back
         self._file = self._saved = None
+        self._passed = 0       # bytes of the file already looked at for lines to pass on
 
     def _start(self):
         sys.stdout.flush()
         sys.stderr.flush()
         self._saved = os.dup(2)
         self._file = tempfile.TemporaryFile()
+        self._passed = 0
         os.dup2(self._file.fileno(), 2)
 
     def _stop(self):
@@ -59,6 +67,13 @@ class _Redirection:
         os.close(self._saved)
         self._file.close()
         self._file = self._saved = None
+
+    def _pass_on(self, data):
+        """Write this package's own log lines among ``data`` to the real stderr."""
+        ours = [line for line in data.decode("utf-8", "replace").splitlines(keepends=True)
+                if _OURS.match(line)]
+        if ours:
+            os.write(self._saved, "".join(ours).encode())
 
     @contextlib.contextmanager
     def window(self, alone=False):
@@ -80,6 +95,8 @@ class _Redirection:
                 fd = self._file.fileno()
                 end = os.fstat(fd).st_size
                 data = os.pread(fd, end - start, start) if end > start else b""
+                self._pass_on(data[max(self._passed - start, 0):])
+                self._passed = max(self._passed, end)
                 w.shared = w.shared or self._entered != entered
                 self._active -= 1
                 if alone:
@@ -88,7 +105,8 @@ class _Redirection:
                     self._stop()
                 self._cond.notify_all()
             text = data.decode("utf-8", "replace")
-            w.lines = [line.strip() for line in text.splitlines() if line.strip()]
+            w.lines = [line.strip() for line in text.splitlines()
+                       if line.strip() and not _OURS.match(line)]
             for line in w.lines:
                 log.debug("native library: %s", line)
 
