@@ -126,6 +126,7 @@ def run(args):
           f"{live.probe.describe()}; {live.object.mesh.name} {len(live.object.vertices):,} "
           f"vertices; shadow {'on' if live.object.plane is not None else 'skipped'}; set up "
           f"in {live.setup_s:.1f} s", flush=True)
+    print(f"  {live.session.describe_probe_position()}", flush=True)
 
     def started():
         print(f"viewer at {viewer.url} (Ctrl-C stops)", flush=True)

@@ -47,6 +47,7 @@ def run(args):
           f"{len(replay.vertices):,} vertices; shadow "
           f"{'on' if replay.plane is not None else 'skipped'}; set up in "
           f"{replay.setup_s:.1f} s")
+    print(f"  {replay.session.describe_probe_position()}")
     bar = None
     if sys.stderr.isatty():
         bar = progress(total=opts.max_frames or len(rec.ar_frames), desc="replay",

@@ -253,6 +253,7 @@ class Live:
     def _video_loop(self, record, ready):
         o = self.options
         fc = self.session.frame_compositor()
+        probe_fields = self.session.probe_fields()  # the same on every row
         self._warm_up(fc)
         ready.set()
         last = {"res": None}
@@ -291,6 +292,7 @@ class Live:
                 if res.track.T_cam_world is not None:
                     row.update(pose_fields(res.track.T_cam_world))
                 row.update(scale_fields(res.scale))
+                row.update(probe_fields)
                 with self._out_lock:  # the record and its rows end together, at stop
                     if self._closed:
                         break

@@ -127,6 +127,7 @@ class Replay:
                         for s in pending for i, v in enumerate(s.views)),
                        key=lambda e: (e[0], e[1]))
         fc = self.session.frame_compositor()
+        probe_fields = self.session.probe_fields()  # the same on every row
         cap = cv2.VideoCapture(str(rec.ar_video))
         rows, kept = [], {}
         counts = {"decode_failed": 0, "behind_camera": 0, "no_lighting": 0}
@@ -193,6 +194,7 @@ class Replay:
                 if st.T_cam_world is not None:
                     row.update(pose_fields(st.T_cam_world))
                 row.update(scale_fields(res.scale))
+                row.update(probe_fields)
                 rows.append(row)
                 if on_frame is not None:
                     on_frame(fr.index, len(frames))
@@ -210,10 +212,24 @@ class Replay:
                    "tracked": sum(r["status"] == "tracked" for r in rows),
                    "held": sum(r["status"] == "held" for r in rows),
                    "lost": sum(r["status"] == "lost" for r in rows),
-                   "shadow": self.plane is not None, **_scale_summary(fc, rows)}
+                   "shadow": self.plane is not None, **_probe_summary(self.session),
+                   **_scale_summary(fc, rows)}
         events = [{k: v for k, v in ev.items() if k != "available_wall"}
                   for ev in worker.events]
         return ReplayResult(rows, events, summary, kept)
+
+
+def _probe_summary(session):
+    """Where the probe stood, in a replay's summary: the position used for the parallax, what
+    said so, and a located position's uncertainty and views."""
+    loc, p = session.probe_location, session.probe_position
+    return {"probe_position_m": None if p is None else ", ".join(f"{v:.4f}" for v in p),
+            "probe_position_from": session.probe_position_from or "none (maps used as seen)",
+            "probe_position_sigma_mm": None if loc is None else
+            ", ".join(f"{v:.2f}" for v in loc.sigma_m * 1e3),
+            "probe_views_located": None if loc is None else
+            f"{len(loc.views)} of {loc.n_views}",
+            "probe_rig_turned_deg": None if loc is None else loc.rotation_offset_deg}
 
 
 def _scale_summary(fc, rows):
@@ -263,7 +279,13 @@ def write_outputs(result, out_dir, title, truth=None):
               "decode_failed": "frames not decodable",
               "behind_camera": "frames with the object behind the camera",
               "no_lighting": "frames before the first lighting",
-              "shadow": "shadow on the table", "camera_scale": "camera scale (probe → AR)",
+              "shadow": "shadow on the table",
+              "probe_position_m": "probe position: x, y, z (m, world frame)",
+              "probe_position_from": "probe position from",
+              "probe_position_sigma_mm": "located probe position: one sigma in x, y, z (mm)",
+              "probe_views_located": "probe views that show the board",
+              "probe_rig_turned_deg": "probe rig turned from the board's frame (deg)",
+              "camera_scale": "camera scale (probe → AR)",
               "camera_scale_source": "camera scale from",
               "camera_scale_frames": "frames that estimated the camera scale",
               "camera_scale_last": "camera scale on the last frame (R, G, B)",

@@ -52,9 +52,15 @@ from ar_relight.pipeline.sources import (
 from ar_relight.pipeline.virtual_object import VirtualObject
 from ar_relight.render.composite import Compositor
 from ar_relight.render.radiometry import CameraRadiometry
+from ar_relight.tracking.probe_pose import locate_in_sequence
 from ar_relight.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
+
+# A located probe whose views are turned more than this (degrees) from the rig's angles is
+# said: the maps are placed by the rig's angles, and a degree is what the located pose is
+# meant to be good to.
+ROTATION_WARN_DEG = 1.0
 
 
 def video_size(path):
@@ -124,7 +130,12 @@ class Session:
         sequences, the map's Path, or the DeviceProbe (its worker set by the caller);
         probe_map : an environment map probe's map, read at set-up ((h, 2h, 3) float32);
         probe_capture : the recording's probe capture (None for the others, whose maps come
-        whole); probe_position : the recording's probe position (metres, world frame) or None.
+        whole).
+    probe_position : where the probe stands ((x, y, z) metres, world frame) or None (its maps
+        are taken as seen from the object); probe_position_from : what said so ('--probe-at',
+        'manifest', 'located' from the board in its first sequence) or None;
+        probe_location : the :class:`~ar_relight.tracking.probe_pose.ProbeLocation` when
+        located, else None.
     object : the VirtualObject; method : its relighting method's declaration.
 
     ``note``: callable(level, text) or None, told what a viewer's events should say of the
@@ -140,8 +151,7 @@ class Session:
         self.object = VirtualObject(
             mesh, self.board, o.method, o.method_settings, o.shadow, o.placement,
             bounces=o.bounces, table_albedo=o.table_albedo,
-            probe_at=o.probe_at if o.probe_at is not None else self.probe_position,
-            room_radius=o.room_radius)
+            probe_at=self.probe_position, room_radius=o.room_radius)
         self.method = self.object.method
 
     # -- the AR camera ----------------------------------------------------------------------
@@ -190,7 +200,9 @@ class Session:
 
     def _setup_probe(self, src):
         o = self.options
-        self.probe_capture = self.probe_position = self.probe_map = None
+        self.probe_capture = self.probe_map = self.probe_location = None
+        self.probe_position, self.probe_position_from = o.probe_at, (
+            None if o.probe_at is None else "--probe-at")
         probe = src.spec
         kind = "recording" if isinstance(probe, Recording) else probe_kind(probe)
         if kind == "device":
@@ -211,14 +223,65 @@ class Session:
         self.probe_kind = kind
         if kind == "recording":
             prec = probe if isinstance(probe, Recording) else self._probe_recording(probe)
-            self.probe_source, self.probe_position = prec, prec.probe_position_m
-            self.probe_capture = ProbeCapture(read_calibration(prec.probe_calibration),
-                                              probe_camera_response(prec)[0], o.env_height)
+            self.probe_source = prec
+            calibration = read_calibration(prec.probe_calibration)
+            self._place_probe(prec, calibration)
+            self.probe_capture = ProbeCapture(calibration, probe_camera_response(prec)[0],
+                                              o.env_height)
         else:
             # Read (and so checked) now, before the object's set-up: a map that cannot be
             # read is refused in a moment, not after the transfer; kept for the first lighting.
             self.probe_source = Path(probe)
             self.probe_map = read_env_probe(probe, o.env_height, o.repair_maps)
+
+    def _place_probe(self, prec, calibration):
+        """Where a recording's probe stood, when ``--probe-at`` does not say: the manifest's
+        position, else located from the board in its first sequence's views
+        (``tracking.probe_pose``; those frames exist when its first map does, and nothing
+        uses the position before). A probe that sees no board is said, its maps taken as
+        seen."""
+        if self.probe_position is not None:
+            return
+        if prec.probe_position_m is not None:
+            self.probe_position, self.probe_position_from = prec.probe_position_m, "manifest"
+            return
+        first = min(prec.probe_sequences, key=lambda q: q.complete_s)
+        loc, why = locate_in_sequence(first, prec.board, calibration)
+        if loc is None:
+            text = (f"probe position: not in the manifest, and {why} of {first.id}: its maps "
+                    f"are used as seen from the object (--probe-at X,Y,Z places it)")
+            log.warning("%s", text)
+            if self._note is not None:
+                self._note("warning", text)
+            return
+        self.probe_location = loc
+        self.probe_position = tuple(float(v) for v in loc.position_m)
+        self.probe_position_from = "located"
+        log.info("probe located: %s", loc.describe())
+        if loc.rotation_offset_deg > ROTATION_WARN_DEG:
+            log.warning("the probe's rig is turned %.1f° from the board's frame: its maps are "
+                        "placed by the rig's angles", loc.rotation_offset_deg)
+
+    def describe_probe_position(self):
+        """One line: where the probe stands and what said so."""
+        p = self.probe_position
+        if p is None:
+            return "probe position unknown: its maps are used as seen from the object"
+        if self.probe_location is not None:
+            return f"probe located at {self.probe_location.describe()}"
+        return f"probe at ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m, from {self.probe_position_from}"
+
+    def probe_fields(self):
+        """Where the probe stands as a frame row's fields (``frames.csv``): ``probe_x_m``,
+        ``probe_y_m``, ``probe_z_m`` (None when unknown), ``probe_sigma_m`` (the located
+        position's largest one-sigma, None otherwise) and ``probe_position_from``."""
+        p = self.probe_position
+        loc = self.probe_location
+        return {"probe_x_m": None if p is None else p[0],
+                "probe_y_m": None if p is None else p[1],
+                "probe_z_m": None if p is None else p[2],
+                "probe_sigma_m": None if loc is None else float(loc.sigma_m.max()),
+                "probe_position_from": self.probe_position_from or "none"}
 
     def _probe_recording(self, spec):
         """The recording of probe sequences at ``spec`` (the AR camera's own, if it is that
@@ -275,5 +338,4 @@ class Session:
         for this AR camera, board and probe position (one per frame compositor)."""
         o = self.options
         return CameraScale(o.camera_scale, self.board, self.calibration,
-                           self.compositor.radiometry,
-                           o.probe_at if o.probe_at is not None else self.probe_position)
+                           self.compositor.radiometry, self.probe_position)

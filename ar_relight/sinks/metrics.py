@@ -20,12 +20,16 @@ from ar_relight.core.atomic import write_text
 # with no lighting), ``lighting_method`` the relighting method. ``camera_scale_*`` is the
 # probe → AR radiance scale the object was composited with (``pipeline.camera_scale``): per
 # channel, its relative uncertainty, the shared points read on the frame and its status.
+# ``probe_*`` is where the probe stood for the parallax (metres, world frame; empty when its
+# maps are used as seen), a located position's largest one-sigma, and what said so
+# (``--probe-at``, ``manifest``, ``located``, ``none``).
 BASE_COLUMNS = ("frame", "timestamp_s", "status", "lighting_version", "lighting_fidelity",
                 "lighting_method", "rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m",
                 "tvec_z_m", "n_points", "reprojection_px", "composited_px", "camera_scale_r",
                 "camera_scale_g", "camera_scale_b", "camera_scale_sigma_r",
                 "camera_scale_sigma_g", "camera_scale_sigma_b", "camera_scale_points",
-                "camera_scale_status")
+                "camera_scale_status", "probe_x_m", "probe_y_m", "probe_z_m", "probe_sigma_m",
+                "probe_position_from")
 
 
 def cell(value, spec=".6g"):

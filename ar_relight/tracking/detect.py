@@ -141,6 +141,20 @@ class BoardDetector:
             self._detector = cv2.aruco.ArucoDetector(self._cv_board.getDictionary(), dparams,
                                                      refine)
 
+    def repeated_markers(self, image):
+        """How many of the board's markers ``image`` ((H, W, 3) or (H, W) uint8) shows more
+        than once: more than 0 means two copies of the board are in view, which
+        :meth:`detect` cannot tell apart (it finds none)."""
+        grey = _grey(image)
+        if self.board.kind == "charuco":
+            ids = self._detector.detectBoard(grey)[3]
+        else:
+            ids = self._detector.detectMarkers(grey)[1]
+        if ids is None:
+            return 0
+        _, counts = np.unique(np.asarray(ids).reshape(-1), return_counts=True)
+        return int(np.sum(counts > 1))
+
     def detect(self, image):
         """Detect the board in one image.
 

@@ -40,3 +40,18 @@ def view_radiance(env, camera, yaw_deg, pitch_deg, supersample=2, rays=None, tab
             rad = rad.reshape(d.shape)
     s = supersample
     return rad.reshape(camera.height, s, camera.width, s, 3).mean(axis=(1, 3))
+
+
+def bracketed_views(config, table, env, eye, rng, turn_deg=0.0, rays=None):
+    """The probe's rig views from ``eye`` (3,) metres, each bracketed through its sensor:
+    yields (yaw_deg, pitch_deg, [(H, W, 3) uint8 per exposure]) for every view of
+    ``config``'s rig (``probe_yaw_steps`` x ``probe_pitch_deg``, ``probe_exposures_s``), the
+    room ``env`` (H, 2H, 3) float32 and ``table`` (TableTop) as :func:`view_radiance` sees
+    them, the noise drawn from ``rng``. ``turn_deg`` turns the rig about +Z against the board
+    while its angles are reported as they were (a rig not square to the board)."""
+    cam = config.probe_camera
+    if rays is None:
+        rays = pixel_rays(cam.K, cam.dist, cam.width, cam.height, 1)
+    for yaw, pitch in rig_angles(config.probe_yaw_steps, config.probe_pitch_deg):
+        rad = view_radiance(env, cam, yaw + turn_deg, pitch, 1, rays, table, eye)
+        yield yaw, pitch, [cam.sensor.expose(rad, t, rng) for t in config.probe_exposures_s]
