@@ -73,6 +73,7 @@ def test_an_empty_file_is_the_defaults_and_keys_land_where_they_say(tmp_path):
      "lights[0].lamps[0].radiance"),
     ({"lights": [{}]}, "lights"),
     ({"probe": {"position_m": [0.0, 0.0, 9.0]}}, "probe.position_m"),
+    ({"probe": {"in_manifest": "no"}}, "probe.in_manifest"),
     ({"object": {"mesh": "no_such_mesh.ply"}}, "object.mesh"),
     ({"ar_exposure": {"steps": [{"frame": 3, "factor": 0}]}}, "ar_exposure.steps"),
     ({"camera_path": {"radius_m": -1}}, "camera_path.radius_m"),
@@ -132,3 +133,10 @@ def test_every_key_is_documented():
         list(LAMP_KEYS) + list(BOARD_KEYS) + [f"[{s}]" for s in SCHEMA if s]
     missing = [k for k in keys if f"`{k}`" not in doc]
     assert not missing, missing
+
+
+def test_a_world_may_keep_its_probe_position_out_of_the_manifest():
+    c = config_from_dict({"probe": {"position_m": [0.3, 0.1, 0.1], "in_manifest": False}},
+                         "w.toml")
+    assert c.probe_at == (0.3, 0.1, 0.1) and c.probe_in_manifest is False
+    assert config_from_dict({}, "w.toml").probe_in_manifest is True

@@ -134,6 +134,8 @@ class WorldConfig:
     object_albedo: tuple | None = None
     object_at: tuple | None = None
     probe_at: tuple | None = None
+    # Whether the manifest says where the probe stood (False: the pipeline has to find it).
+    probe_in_manifest: bool = True
     truth_eye: tuple | None = None
     trajectory: dict = field(default_factory=dict)
 

@@ -200,7 +200,7 @@ def make_recording(config, out_dir, calibration_dir):
         ar_calibration=rel_calib["ar"], ar_video="ar/frames.avi", ar_frames=frame_meta,
         probe_calibration=rel_calib["probe"], probe_sequences=probe_sequences,
         calibration_sequences=calib_seqs, response_sequences={"ar": response_frames},
-        truth="truth", probe_position_m=config.probe_at)
+        truth="truth", probe_position_m=config.probe_at if config.probe_in_manifest else None)
     if out.exists():
         shutil.rmtree(out)
     staging.rename(out)
