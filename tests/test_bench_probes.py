@@ -28,3 +28,16 @@ def test_bench_probe_live_quick_follows_every_switch(tmp_path):
     assert row["switches"] == 2 and row["shown"] == 2 and row["missed"] == 0
     assert len(report["latencies_s"]) == 2 and all(t > 0 for t in report["latencies_s"])
     assert row["maps"] >= 3 and row["exposures"] >= 2 and row["frames"] > 0
+
+
+def test_bench_probe_pose_quick_reports_error_next_to_time(tmp_path):
+    r = run("bench", "probe-pose", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "probe-pose.json").read_text())["rows"]
+    # one sequence of each bundled recording, two probes of the benchmark's own (the last
+    # with its rig turned)
+    assert len(rows) == 4 and "rig turned 3°" in rows[-1]["case"]
+    for row in rows:  # the targets: 1 cm, 1°
+        assert row["error_mm"] <= 10 and row["rig_turn_error_deg"] <= 1, row
+        assert row["median_ms"] > 0 and row["sigma_mm"] > 0
+    assert "| tabletop_cup seq_000 | 1 of 12 |" in (tmp_path / "probe-pose.md").read_text()

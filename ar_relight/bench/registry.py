@@ -60,6 +60,12 @@ def _probe_live(out_dir, args):
     return probe_live.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _probe_pose(out_dir, args):
+    from ar_relight.bench import probe_pose
+
+    return probe_pose.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 def _composite(out_dir, args):
     from ar_relight.bench import composite
 
@@ -69,7 +75,8 @@ def _composite(out_dir, args):
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
               "live": _live, "follow": _follow, "probes": _probes,
-              "probe-live": _probe_live, "composite": _composite}
+              "probe-live": _probe_live, "probe-pose": _probe_pose,
+              "composite": _composite}
 
 
 def run_benchmark(name, out_dir, args):

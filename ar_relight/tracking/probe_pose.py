@@ -8,9 +8,9 @@ reprojection residuals, carried to ``C``); the views' centres are combined by th
 covariances, and when they disagree by more than their covariances allow, the combined
 covariance is widened by the excess (the Birge ratio). The covariance is the corners' noise
 alone: the calibration's own error is not in it, and where few corners show, the residuals
-understate it (``bench probe-pose`` measures the error against it). The views' orientations are compared
-with the rig's angles (``core.camera.rig_rotation``) and reported: the maps are placed by the
-rig's angles, so an offset says the rig is turned against the board.
+understate it (``bench probe-pose`` measures the error against it). The views' orientations
+are compared with the rig's angles (``core.camera.rig_rotation``) and reported: the maps are
+placed by the rig's angles, so an offset says the rig is turned against the board.
 
 Convention
 ----------
