@@ -1,5 +1,7 @@
 """The lines ``ar-relight replay`` prints for an evaluation (``evaluate.report.summary_lines``)."""
 
+import pytest
+
 from ar_relight.evaluate import summary_lines
 
 EV = {"pose_frames": 120, "rotation_median_deg": 0.1234, "translation_median_m": 0.00123,
@@ -47,3 +49,24 @@ def test_pooled_figures_and_the_camera_scale_lead():
         "  camera scale: unannounced 2x exposure step at frame 30 followed, within 2 % of its "
         "settled value in 0.10 s",
         "  camera scale: announced 0.5x exposure step at frame 90 not followed"]
+
+
+def test_the_reports_truth_summary_is_over_every_pixel_at_once_and_per_channel():
+    """report.html's headline pools the frames' pixels (a small frame weighs by its pixels, not
+    as one of the frames' median), and says the mean per channel."""
+    from types import SimpleNamespace
+
+    from ar_relight.evaluate.report import report_truth
+
+    def row(frame, n, ours, truth, rgb):
+        sums = {"n": n, "ours": ours, "truth": truth, "sq_diff": 0.0, "sq_truth": 1.0,
+                "ours_rgb": rgb, "truth_rgb": [truth / 3] * 3}
+        return {"frame": frame, "object_mean_rel": ours / truth - 1, "sums": {"object": sums}}
+
+    rows = [row(0, 100, 110.0, 100.0, [40.0, 35.0, 35.0]),
+            row(1, 10, 9.0, 10.0, [3.0, 3.0, 3.0]), row(2, 10, 9.0, 10.0, [3.0, 3.0, 3.0])]
+    rec = SimpleNamespace(ar_frames=())
+    s = report_truth([], rows, {}, {}, rec, None, {"object_rel": 0.01, "shadow_rel": 0.02})[
+        "summary"]
+    assert s["object_mean_rel"] == pytest.approx((110 + 9 + 9) / 120 - 1)  # median: -10 %
+    assert s["object_mean_rel_rgb"] == pytest.approx([46 / 40 - 1, 41 / 40 - 1, 41 / 40 - 1])

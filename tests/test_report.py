@@ -94,7 +94,8 @@ def _panel(frame, rng):
 def _truth(frames=(3, 9)):
     rng = np.random.default_rng(0)
     return {
-        "summary": {"frames": 12, "object_mean_rel": 0.0231, "object_rel_rms": 0.045,
+        "summary": {"frames": 12, "object_mean_rel": 0.0231,
+                    "object_mean_rel_rgb": [0.012, -0.004, None], "object_rel_rms": 0.045,
                     "shadow_rel_rms": 0.12, "psnr_db": 31.24, "truth_noise_object": 0.03,
                     "truth_noise_shadow": None},
         "frames": [{"frame": i, "timestamp_s": i / 30, "object_mean_rel": 0.02 + 0.001 * i,
@@ -178,6 +179,8 @@ def test_budget_and_truth_summary_formatted(with_truth):
     assert summary["object rel. RMS error (%)"] == ["4.50"]
     assert summary["PSNR (dB)"] == ["31.2"]
     assert summary["truth noise, shadow (%, rel. per pixel)"] == ["–"]
+    # per channel, signed, a channel without a figure a dash
+    assert summary["object mean error per channel, R / G / B (%)"] == ["+1.20 / -0.40 / –"]
 
 
 def test_summary_cells_hold_one_value(with_truth):

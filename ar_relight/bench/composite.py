@@ -398,8 +398,13 @@ def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
         write_outputs(result, folder, f"ar-relight bench composite: {rec.name}",
                       truth=truth_sections)
         meta["recordings"][rec.name]["report"] = str(folder / "report.html")
+    for r in table_rows:  # the mean per channel, its own columns (a colour shift hides in Y)
+        rgb = r.get("object_mean_rel_rgb") or (None, None, None)
+        r.update({f"object_mean_{c}": v for c, v in zip("rgb", rgb, strict=True)})
     columns = [("recording", "recording", "{}"), ("swap", "swap", "{}"),
                ("object mean %", "object_mean_rel", "{:+.2%}"),
+               ("R", "object_mean_r", "{:+.2%}"), ("G", "object_mean_g", "{:+.2%}"),
+               ("B", "object_mean_b", "{:+.2%}"),
                ("object rel. RMS", "object_rel_rms", "{:.2%}"),
                ("interior mean %", "interior_mean_rel", "{:+.2%}"),
                ("interior rel. RMS", "interior_rel_rms", "{:.2%}"),

@@ -3,7 +3,7 @@ the lines ``ar-relight replay`` prints."""
 
 import numpy as np
 
-from ar_relight.evaluate.errors import error_maps, summarise, truth_levels
+from ar_relight.evaluate.errors import error_maps, pooled, truth_levels
 from ar_relight.evaluate.frames import crop
 
 # Truth frames shown side by side in the report (the first, middle and last).
@@ -11,8 +11,9 @@ REPORT_PANELS = 3
 
 
 def report_truth(tframes, rows, composites, frames_rgb, recording, table, noise, budget=None):
-    """The report's truth sections (``sinks.report``): summary, error over time, a few
-    frames side by side, and the budget when one was measured.
+    """The report's truth sections (``sinks.report``): summary (over every pixel of every
+    scored frame at once, :func:`~ar_relight.evaluate.errors.pooled`, per channel too),
+    error over time, a few frames side by side, and the budget when one was measured.
 
     ``tframes``: the truth frames; ``rows``: their :func:`~ar_relight.evaluate.errors.
     composite_rows`; ``composites``, ``frames_rgb``: {frame: (H, W, 3) uint8} full AR frames,
@@ -32,10 +33,11 @@ def report_truth(tframes, rows, composites, frames_rgb, recording, table, noise,
             panels.append({"frame": tf.frame, "ours": ours,
                            "truth": truth_levels(tf, bare, exposure[tf.frame], table),
                            **error_maps(tf, ours, bare, exposure[tf.frame], table)})
-    return {"summary": {**summarise(rows), "truth_noise_object": noise["object_rel"],
+    return {"summary": {**pooled(rows), "truth_noise_object": noise["object_rel"],
                         "truth_noise_shadow": noise["shadow_rel"]},
             "frames": [{k: r.get(k) for k in ("frame", "timestamp_s", "object_mean_rel",
-                                              "object_rel_rms", "shadow_rel_rms", "psnr_db")}
+                                              "object_mean_rel_rgb", "object_rel_rms",
+                                              "shadow_rel_rms", "psnr_db")}
                        for r in rows],
             "panels": panels, "budget": budget}
 

@@ -117,6 +117,16 @@ def _error_cell(key, value, where):
     return _pct(value, where, signed=key == "object_mean_rel")
 
 
+def _rgb_cell(values, where):
+    """A per-channel relative error (three numbers or None) as "+1.20 / -0.40 / +2.10"."""
+    if values is None:
+        return DASH
+    if not isinstance(values, (list, tuple, np.ndarray)) or len(values) != 3:
+        raise ParameterError(where, f"expected three numbers (R, G, B) or None, got "
+                                    f"{str(values)[:60]}")
+    return " / ".join(_pct(v, f"{where}[{k}]", signed=True) for k, v in enumerate(values))
+
+
 def _cell(value, where):
     """A summary value as text: numbers (4 significant digits), text, yes/no; a dash for
     None, NaN and Inf. A list, dict or array is refused: a cell holds one value."""
@@ -346,12 +356,16 @@ def _truth_section(truth, lighting):
     rows = [("truth frames compared", _cell(s.get("frames"), "truth['summary']['frames']"))]
     rows += [(label, _error_cell(k, s.get(k), f"truth['summary']['{k}']"))
              for k, label in ERRORS]
+    rows.insert(2, ("object mean error per channel, R / G / B (%)",
+                    _rgb_cell(s.get("object_mean_rel_rgb"),
+                              "truth['summary']['object_mean_rel_rgb']")))
     rows += [(f"truth noise, {n} (%, rel. per pixel)",
               _pct(s.get(f"truth_noise_{n}"), f"truth['summary']['truth_noise_{n}']"))
              for n in ("object", "shadow")]
     parts = ["<h2>Composite against truth</h2>",
              f'<table class="truth">{_summary_html(rows)}</table>',
-             "<p>The truth is path traced: its own per-pixel noise (last rows) is the floor "
+             "<p>Errors over every covered pixel of every scored truth frame at once. "
+             "The truth is path traced: its own per-pixel noise (last rows) is the floor "
              "of a per-pixel RMS error; the mean error is what the relighting gets right or "
              "wrong.</p>"]
     frames = truth.get("frames") or []
@@ -399,9 +413,10 @@ def write_report(path, title, summary, rows, stages, lighting, pose_errors=None,
         full_latency_ms, skipped / superseded / failed), shown as a table and plotted.
     pose_errors : dict of arrays frame, rotation_deg, translation_m, or None.
     truth : the composite against truth, or None (the report says there is none). A dict:
-        ``summary`` {frames, object_mean_rel, object_rel_rms, shadow_rel_rms, psnr_db,
-        truth_noise_object, truth_noise_shadow}; ``frames`` [{frame, timestamp_s,
-        object_mean_rel, object_rel_rms, shadow_rel_rms, psnr_db}] (the error over time);
+        ``summary`` {frames, object_mean_rel, object_mean_rel_rgb (R, G, B or None),
+        object_rel_rms, shadow_rel_rms, psnr_db, truth_noise_object, truth_noise_shadow}
+        over every scored pixel at once; ``frames`` [{frame, timestamp_s, object_mean_rel,
+        object_rel_rms, shadow_rel_rms, psnr_db}] (the error over time);
         ``panels`` [{frame, ours, truth: (h, w, 3) uint8 RGB crops, object_error: (h, w)
         float signed relative error, NaN off the object, shadow_ours, shadow_truth: (h', w')
         float shadow ratios, shadow_error: (h', w') float, NaN off the shadow (the three
