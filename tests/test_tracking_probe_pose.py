@@ -223,3 +223,24 @@ def test_replay_reports_the_located_probe_in_its_output_csv_and_report(recording
     assert np.linalg.norm(np.subtract(got, truth_at)) <= TARGET_M
     html = (out / "report.html").read_text()
     assert "probe position from</th><td>located" in html
+
+
+def test_a_world_that_keeps_its_probe_out_of_the_manifest_is_located(tmp_path):
+    """End to end: a small world rendered with ``[probe] in_manifest = false``, its probe found
+    by the session from the recording's own frames."""
+    from conftest import mitsuba_or_skip
+
+    mitsuba_or_skip()
+    from ar_relight.pipeline import ReplayOptions
+    from ar_relight.pipeline.session import CameraSource, ProbeSource, Session
+    from ar_relight.world.config import WorldConfig
+    from ar_relight.world.generate import make_recording
+
+    config = dataclasses.replace(WorldConfig.small(seed=3), probe_in_manifest=False)
+    make_recording(config, tmp_path / "rec", tmp_path / "calibration")
+    rec = load_recording(tmp_path / "rec")
+    assert rec.probe_position_m is None
+    s = Session(ReplayOptions(), CameraSource(rec), ProbeSource(rec), "sphere_cluster")
+    assert s.probe_position_from == "located"
+    assert np.linalg.norm(np.subtract(s.probe_position, config.probe_at)) <= TARGET_M
+    assert s.probe_location.rotation_offset_deg <= TARGET_DEG
