@@ -141,20 +141,6 @@ class BoardDetector:
             self._detector = cv2.aruco.ArucoDetector(self._cv_board.getDictionary(), dparams,
                                                      refine)
 
-    def repeated_markers(self, image):
-        """How many of the board's markers ``image`` ((H, W, 3) or (H, W) uint8) shows more
-        than once: more than 0 means two copies of the board are in view, which
-        :meth:`detect` cannot tell apart (it finds none)."""
-        grey = _grey(image)
-        if self.board.kind == "charuco":
-            ids = self._detector.detectBoard(grey)[3]
-        else:
-            ids = self._detector.detectMarkers(grey)[1]
-        if ids is None:
-            return 0
-        _, counts = np.unique(np.asarray(ids).reshape(-1), return_counts=True)
-        return int(np.sum(counts > 1))
-
     def detect(self, image):
         """Detect the board in one image.
 
@@ -176,6 +162,13 @@ class BoardDetector:
         InputError
             When its size differs from the calibration's.
         """
+        return self.find(image)[0]
+
+    def find(self, image):
+        """:meth:`detect` and, from the same pass, how many of the board's markers ``image``
+        shows more than once: (Detection or None, repeated). More than 0 means two copies of
+        the board are in view, which the detection cannot tell apart (with a ChArUco board
+        it then finds no corners at all). Raises as :meth:`detect`."""
         grey = _grey(image)
         cal = self.calibration
         if cal.width is not None and cal.height is not None and (
@@ -184,15 +177,23 @@ class BoardDetector:
                                       f"is for {cal.width}x{cal.height}")
         if self.board.kind == "charuco":
             corners, ids, _, marker_ids = self._detector.detectBoard(grey)
-            if ids is None or len(ids) < MIN_POINTS:
-                return None
+            found = ids is not None and len(ids) >= MIN_POINTS
         else:
             corners, marker_ids, rejected = self._detector.detectMarkers(grey)
-            if marker_ids is None or len(marker_ids) == 0:
-                return None
-            corners, marker_ids, _, _ = self._detector.refineDetectedMarkers(
-                grey, self._cv_board, corners, marker_ids, rejected, self._K, self._dist)
+            found = marker_ids is not None and len(marker_ids) > 0
+            if found:
+                corners, marker_ids, _, _ = self._detector.refineDetectedMarkers(
+                    grey, self._cv_board, corners, marker_ids, rejected, self._K, self._dist)
             ids = marker_ids
+        marker_ids = (np.zeros(0, np.int64) if marker_ids is None
+                      else np.asarray(marker_ids, dtype=np.int64).reshape(-1))
+        _, counts = np.unique(marker_ids, return_counts=True)
+        repeated = int(np.sum(counts > 1))
+        return (self._detection(corners, ids, marker_ids) if found else None), repeated
+
+    def _detection(self, corners, ids, marker_ids):
+        """The Detection of OpenCV's corners (or marker corners) and their ids, or None when
+        they cannot fix a pose."""
         obj, img = self._cv_board.matchImagePoints(corners, ids)
         if obj is None or len(obj) < MIN_POINTS:
             return None
@@ -200,8 +201,6 @@ class BoardDetector:
         # A grid board's points come four per marker, each marker a square: never degenerate.
         if self.board.kind == "charuco" and is_degenerate(obj, self._tol):
             return None
-        marker_ids = (np.zeros(0, np.int64) if marker_ids is None
-                      else np.asarray(marker_ids, dtype=np.int64).reshape(-1))
         return Detection(image_points=np.asarray(img, dtype=np.float64).reshape(-1, 2),
                          object_points=board_to_world(obj), marker_ids=marker_ids,
                          n_markers=len(marker_ids))

@@ -150,9 +150,7 @@ def view_fix(yaw_deg, pitch_deg, images, detector):
     twice (two boards)."""
     best = None
     for image in images:
-        d = detector.detect(image)
-        twice = detector.repeated_markers(image) if d is None else \
-            len(d.marker_ids) - len(np.unique(d.marker_ids))
+        d, twice = detector.find(image)
         if twice:
             return None, (f"its view at yaw {yaw_deg:g}°, pitch {pitch_deg:g}° shows {twice} "
                           f"of the board's markers twice (two boards)")
