@@ -40,13 +40,10 @@ def world():
     from ar_relight.world.tabletop import TableTop
 
     c = WorldConfig()
-    cam = c.probe_camera
     env = np.full((32, 64, 3), 30.0, np.float32)  # a uniform sky: the table at albedo x 30
     return {"config": c, "env": env, "table": TableTop(c.board, c, env),
             "n_views": c.probe_yaw_steps * len(c.probe_pitch_deg),
-            "calibration": CameraCalibration(np.asarray(cam.K, float),
-                                              np.asarray(cam.dist, float), cam.width,
-                                              cam.height)}
+            "calibration": c.probe_camera.calibration()}
 
 
 def _views(world, eye, seed, turn_deg=0.0):

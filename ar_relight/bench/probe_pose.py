@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, repeat, summary, write_report
-from ar_relight.core.calibration import CameraCalibration, read_calibration
+from ar_relight.core.calibration import read_calibration
 from ar_relight.core.recording import load_recording
 from ar_relight.tracking.probe_pose import locate_in_sequence, locate_probe
 
@@ -59,9 +59,7 @@ def _own_rows(repeats, quick):
     from ar_relight.world.tabletop import TableTop
 
     c = WorldConfig()
-    cam = c.probe_camera
-    cal = CameraCalibration(np.asarray(cam.K, float), np.asarray(cam.dist, float), cam.width,
-                            cam.height)
+    cal = c.probe_camera.calibration()
     env = np.full((32, 64, 3), 30.0, np.float32)
     table = TableTop(c.board, c, env)
     rng = np.random.default_rng(SEED)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core.board import BoardSpec
+from ar_relight.core.calibration import CameraCalibration
 from ar_relight.core.errors import ParameterError
 from ar_relight.world.room import check_eye, check_lamp, default_states
 from ar_relight.world.sensor import ResponseCurve, Sensor
@@ -42,6 +43,12 @@ class CameraSpec:
         return replace(self, width=round(self.width * s), height=round(self.height * s),
                        fx=self.fx * s, fy=self.fy * s, cx=(self.cx + 0.5) * s - 0.5,
                        cy=(self.cy + 0.5) * s - 0.5)
+
+    def calibration(self):
+        """The camera's true intrinsics as a :class:`~ar_relight.core.calibration.
+        CameraCalibration` (what a perfect calibration would find)."""
+        return CameraCalibration(self.K, np.asarray(self.dist, np.float64), self.width,
+                                 self.height)
 
     def to_dict(self):
         return {"width": self.width, "height": self.height, "camera_matrix": self.K.tolist(),
