@@ -50,7 +50,7 @@ _MOVED_FRACTION = 0.10
 _CHECK_LEVELS = (24, 230)
 _EDGE_LEVELS = 24
 _EDGE_STEP = 2
-_CHECK_STRIDE = 8
+CHECK_STRIDE = 8
 _CHECK_MIN_PIXELS = 30
 # Exposure check: neighbouring frames' radiance (f^-1(Z) / t) over pixel-channels at levels
 # 24..230 in both must agree in the median within a factor 1.5. Measured on the 24 stand-in
@@ -193,9 +193,12 @@ def _exposure_offsets(ln_r, good):
     return offsets, steps
 
 
-def _check_times(ln_r, good, times, files):
-    """Refuse exposure times that contradict the frames' brightness (see
-    :func:`consistent_frames`)."""
+def check_log_times(ln_r, good, times, files):
+    """Refuse exposure times that contradict the frames' brightness (the rule of
+    :func:`consistent_frames`), at any bit depth: ``ln_r`` (E, h, w, 3) the log of each
+    sampled pixel-channel's linear level over its frame's time, ``good`` (E, h, w, 3) bool
+    where it is well exposed, ``times`` (E,) seconds ascending, ``files`` the frames' names
+    (None: "frame k")."""
     offsets, steps = _exposure_offsets(ln_r, good)
     bad = [(i, step, n) for i, step, n in steps if abs(step) > _TIME_TOLERANCE_LN]
     if not bad:
@@ -249,13 +252,13 @@ def consistent_frames(frames, times, table, files=None):
     """
     g = _EDGE_STEP
     h, w = frames.shape[1:3]
-    y = np.arange(g, h - g, _CHECK_STRIDE)[:, None]
-    x = np.arange(g, w - g, _CHECK_STRIDE)[None, :]
+    y = np.arange(g, h - g, CHECK_STRIDE)[:, None]
+    x = np.arange(g, w - g, CHECK_STRIDE)[None, :]
     sub = frames[:, y, x]
     good = (sub >= _CHECK_LEVELS[0]) & (sub <= _CHECK_LEVELS[1])
     ln_table = np.log(np.maximum(table, 1e-12))
     ln_r = ln_table[sub, np.arange(3)] - np.log(times)[:, None, None, None]
-    _check_times(ln_r, good, np.asarray(times, np.float64), files)
+    check_log_times(ln_r, good, np.asarray(times, np.float64), files)
     edge = np.stack([_edge(f, y, x) for f in frames])
     anchor = int(np.argmax(((sub >= 16) & (sub <= 240)).sum(axis=(1, 2, 3))))
     active = np.zeros(len(frames), bool)

@@ -31,7 +31,7 @@ import numpy as np
 
 from ar_relight.capture.bracket import make_bracket
 from ar_relight.capture.clipping import GHOST_K, clipped_by_shorter, level_tables
-from ar_relight.capture.merge import _CHECK_STRIDE, _check_times, consistent_frames
+from ar_relight.capture.merge import CHECK_STRIDE, check_log_times, consistent_frames
 from ar_relight.capture.response import AR_RESPONSE_BLUR, InverseResponse, recover_response
 from ar_relight.core.errors import InputError
 from ar_relight.core.validate import check_array
@@ -129,9 +129,9 @@ def check_times(frames, times, table, files=None):
     # levels, well exposed meaning inside the merge's full-weight window
     # (``clipping.level_tables``: 2e-3 .. 0.94 of full scale).
     ln, _, _, well, _, _ = level_tables(_linear_table(), 16)
-    sub = frames[:, ::_CHECK_STRIDE, ::_CHECK_STRIDE].astype(np.intp)
+    sub = frames[:, ::CHECK_STRIDE, ::CHECK_STRIDE].astype(np.intp)
     ln_r = ln[sub, np.arange(3)] - np.log(times)[:, None, None, None]
-    _check_times(ln_r, well[sub], times, files)
+    check_log_times(ln_r, well[sub], times, files)
 
 
 def merge_photos(bracket, response=None, ghosts=True, response_method="debevec"):
