@@ -49,14 +49,14 @@ def as_flag(error, parser):
     flags = {a.dest: a.option_strings[-1] for a in parser._actions if a.option_strings}
     problem = error.problem
     for name, text in error.options:  # a way out the problem names: by its flag
-        if _FLAG_OF.get(name, name) in flags:
-            problem = problem.replace(text, flags[_FLAG_OF.get(name, name)])
-    if not isinstance(error, ParameterError):
-        return InputError(error.what, problem) if problem != error.problem else error
-    for dest in (error.what, _FLAG_OF.get(error.what)):
-        if dest in flags:
-            return InputError(flags[dest], problem)
-    return InputError(error.what, problem) if problem != error.problem else error
+        flag = flags.get(_FLAG_OF.get(name, name))
+        if flag is not None:
+            problem = problem.replace(text, flag)
+    what = error.what
+    if isinstance(error, ParameterError):
+        what = next((flags[d] for d in (error.what, _FLAG_OF.get(error.what)) if d in flags),
+                    what)
+    return error if (what, problem) == (error.what, error.problem) else InputError(what, problem)
 
 
 def flag_of(parser, dest):

@@ -401,8 +401,8 @@ def read_hdr(path):
         a bad resolution line, or pixel data that is truncated or corrupt (with the sizes).
     """
     path = _existing(path, "HDR")
-    check_image_file(path)
     data = path.read_bytes()
+    check_image_file(path, data[:HEADER_BYTES])
     start, res = _rgbe_header(path, data)
     n1, n2 = int(res[3]), int(res[6])
     pixels = len(data) - start

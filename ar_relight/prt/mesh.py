@@ -184,8 +184,6 @@ def check_memory(n_vertices, res, path):
                      "of memory", "use a lower resolution or a smaller mesh")
 
 
-
-
 class _NoteHandler(logging.Handler):
     """Keeps the log records it is given as one-line notes."""
 
