@@ -13,6 +13,7 @@ import pytest
 import trimesh
 
 from ar_relight.core.errors import InputError
+from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.objects import DEMO_OBJECTS, demo_object
 from ar_relight.prt.mesh import SIZE_RANGE_M, load_mesh
 from ar_relight.prt.meshfile import strip_triangles
@@ -83,14 +84,19 @@ def test_a_mesh_far_from_the_origin_is_recentred_and_gives_the_same_transfer(tmp
     if fmt == "obj":  # text: trimesh writes 8 decimals
         trimesh.Trimesh(v, f, process=False).export(tmp_path / "near.obj")
         trimesh.Trimesh(v + FAR, f, process=False).export(tmp_path / "far.obj")
-        near, far = load_mesh(tmp_path / "near.obj"), load_mesh(tmp_path / "far.obj")
+        paths = tmp_path / "near.obj", tmp_path / "far.obj"
         written = 1e-8
     else:
-        near = load_mesh(_ply(tmp_path / "near.ply", v, f, "binary_little_endian",
-                              vtype="double"))
-        far = load_mesh(_ply(tmp_path / "far.ply", v + FAR, f, "binary_little_endian",
-                             vtype="double"))
+        paths = (_ply(tmp_path / "near.ply", v, f, "binary_little_endian", vtype="double"),
+                 _ply(tmp_path / "far.ply", v + FAR, f, "binary_little_endian", vtype="double"))
         written = 0.0
+    # Kept where the file has it, the far mesh is recentred; rested and centred (the default
+    # import), both come to the same place, the far one without a recentring of its own.
+    near, far = (load_mesh(p, importing=MeshImport(keep_origin=True)) for p in paths)
+    near_c, far_c = (load_mesh(p) for p in paths)
+    ulp32 = float(np.spacing(np.float32(np.abs(near_c.vertices).max())))
+    np.testing.assert_allclose(far_c.vertices, near_c.vertices, rtol=0, atol=written + ulp32)
+    assert "recentred_by_m" not in far_c.report
     # Recentred in float64: what is left is the file's rounding and float32's of the result.
     ulp32 = float(np.spacing(np.float32(np.abs(near.vertices).max())))
     np.testing.assert_allclose(far.vertices, near.vertices, rtol=0, atol=written + ulp32)
@@ -338,7 +344,9 @@ def _heightfield(n=6):
 @pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
 def test_ply_triangle_strips_load_as_the_same_mesh_as_faces(tmp_path, fmt):
     v, faces, strips = _heightfield()
-    as_faces = load_mesh(_ply(tmp_path / "faces.ply", v, faces, fmt))
+    # Where the file has it: the two readers' rounding of ASCII is not the subject here.
+    kept = MeshImport(keep_origin=True)
+    as_faces = load_mesh(_ply(tmp_path / "faces.ply", v, faces, fmt), importing=kept)
     # One element row per strip; -1 restarting inside a row; one list of every row joined
     # by repeating a row's last and the next one's first index (degenerates that keep an
     # even row's alternation).
@@ -347,7 +355,8 @@ def test_ply_triangle_strips_load_as_the_same_mesh_as_faces(tmp_path, fmt):
     for s in strips[1:]:
         joined += [joined[-1], s[0], *s]
     for name, rows in (("rows", strips), ("restarted", restarted), ("joined", [joined])):
-        m = load_mesh(_ply(tmp_path / f"{name}.ply", v, rows, fmt, element="tristrips"))
+        m = load_mesh(_ply(tmp_path / f"{name}.ply", v, rows, fmt, element="tristrips"),
+                      importing=kept)
         np.testing.assert_array_equal(m.vertices, as_faces.vertices)
         assert _faces_set(m.faces) == _faces_set(as_faces.faces) == _faces_set(faces)
         assert m.report["winding_consistent_before"] and m.report["faces"] == len(faces)

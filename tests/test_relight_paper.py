@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
+from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
 from ar_relight.relight.exact import ExactRelighter
@@ -16,7 +17,7 @@ LUM = np.array([0.2126, 0.7152, 0.0722])
 def _prepared(mesh, tmp_path, name, albedo=(1.0, 1.0, 1.0), res=32):
     path = tmp_path / f"{name}.ply"
     mesh.export(path)
-    m = load_mesh(path, albedo=albedo, res=res)
+    m = load_mesh(path, albedo=albedo, res=res, importing=MeshImport(keep_origin=True))
     return m, precompute(m, res=res, out=tmp_path / f"{name}.npz", workers=1).transfer
 
 

@@ -8,9 +8,12 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ar_relight.core.atomic import check_folder, check_target
 from ar_relight.core.board import parse_board_spec
 from ar_relight.core.errors import InputError, ParameterError
+from ar_relight.core.mesh_frame import FIT, SCALE, UNITS, UP, MeshImport, describe_text
 from ar_relight.relight.methods import DEFAULT_METHOD, METHODS, live_methods
 from ar_relight.relight.settings import shared_flags
 
@@ -36,8 +39,9 @@ def number(text):
 # ``--method``'s default (``SceneOptions.method``'s too).
 
 # Library parameters whose flag has another name (the rest are their own flag, dashed).
-_FLAG_OF = {"placement": "at", "hold_s": "hold", "keep": "light_coeffs", "k": "light_coeffs",
-            "order": "light_coeffs", "height": "size", "max_hole_fraction": "max_hole",
+_FLAG_OF = {"placement": "at", "hold_s": "hold", "fit_m": "fit", "keep": "light_coeffs",
+            "k": "light_coeffs", "order": "light_coeffs", "height": "size",
+            "max_hole_fraction": "max_hole",
             "exposure_s": "exposure", "method": "response_method"}
 
 
@@ -85,6 +89,31 @@ def add_param(parser, param, owner=None, flag=None, given_only=True):
     parser.add_argument(flag or param.flag, type=kind, choices=param.choices or None,
                         default=None if given_only else param.default,
                         metavar=param.metavar, help=f"{owner}: {text}" if owner else text)
+
+
+def add_import_args(parser):
+    """How a mesh file is read (``core.mesh_frame``): ``--up``, ``--units``, ``--scale``,
+    ``--fit``, ``--keep-origin``."""
+    add_param(parser, UP)
+    add_param(parser, UNITS)
+    add_param(parser, SCALE)
+    add_param(parser, FIT, flag="--fit")
+    parser.add_argument("--keep-origin", action="store_true",
+                        help="the file's origin is where the mesh rests and stands (default: "
+                             "its lowest point on the table, its footprint centred)")
+
+
+def mesh_import(args):
+    """The :class:`~ar_relight.core.mesh_frame.MeshImport` of ``add_import_args``' flags."""
+    return MeshImport(up=args.up, units=args.units, scale=args.scale, fit_m=args.fit,
+                      keep_origin=args.keep_origin)
+
+
+def print_import(mesh):
+    """Say how a mesh file was brought into the table's frame, when it was moved at all."""
+    d = mesh.report.get("import")
+    if d is not None and d["matrix"] != np.eye(4).tolist():
+        print(f"{mesh.name}: imported {describe_text(d)}")
 
 
 def add_method_args(parser, live=False):

@@ -3,7 +3,14 @@ sparse coefficients), cached."""
 
 from pathlib import Path
 
-from ar_relight.cli.args import add_param, check_outputs, parse_albedo
+from ar_relight.cli.args import (
+    add_import_args,
+    add_param,
+    check_outputs,
+    mesh_import,
+    parse_albedo,
+    print_import,
+)
 from ar_relight.core.hemisphere import RES, check_resolution
 from ar_relight.objects import DEMO_OBJECTS
 
@@ -18,6 +25,7 @@ def add_parser(sub):
     pc.add_argument("--out", help="transfer file to write (default: the cache folder, "
                                   "$AR_RELIGHT_CACHE or ~/.cache/ar-relight)")
     pc.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
+    add_import_args(pc)
     pc.add_argument("--workers", type=int, help="local processes (default: all cores)")
     pc.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786")
     pc.add_argument("--no-cache", action="store_true", help="recompute even if a valid file "
@@ -34,7 +42,8 @@ def run(args):
         check_outputs(args.out)
     albedo = parse_albedo(args.albedo)
     check_resolution(args.res)
-    mesh = load_mesh(args.mesh, albedo=albedo, res=args.res)
+    mesh = load_mesh(args.mesh, albedo=albedo, res=args.res, importing=mesh_import(args))
+    print_import(mesh)
     rep = mesh.report
     print(f"{mesh.name}: {rep['vertices']:,} vertices, {rep['faces']:,} faces "
           f"(merged {rep['merged_vertices']} duplicate vertices, dropped {rep['dropped_faces']} "

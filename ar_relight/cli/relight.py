@@ -5,7 +5,15 @@ import time
 
 import numpy as np
 
-from ar_relight.cli.args import add_method_args, add_param, check_outputs, parse_albedo
+from ar_relight.cli.args import (
+    add_import_args,
+    add_method_args,
+    add_param,
+    check_outputs,
+    mesh_import,
+    parse_albedo,
+    print_import,
+)
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.hemisphere import RES, check_resolution
 from ar_relight.envmap import read_envmap
@@ -26,6 +34,7 @@ def add_parser(sub):
                     "attributes and display colours for viewers)")
     add_method_args(rl)
     rl.add_argument("--albedo", help="constant diffuse albedo R,G,B (default: from the mesh)")
+    add_import_args(rl)
     add_param(rl, RES, given_only=False)
     rl.add_argument("--repair", action="store_true", help=REPAIR_HELP)
     return rl
@@ -44,7 +53,9 @@ def run(args):
     settings = method_settings(m, vars(args), args.light_coeffs)
     check_fit(settings, res, "light_coeffs")  # a grid that cannot fit: now, not after precompute
     env = read_envmap(args.env, repair=args.repair)
-    mesh = load_mesh(args.mesh, albedo=parse_albedo(args.albedo), res=res)
+    importing = mesh_import(args)
+    mesh = load_mesh(args.mesh, albedo=parse_albedo(args.albedo), res=res, importing=importing)
+    print_import(mesh)
     transfer = None
     if m.needs_transfer:
         result = precompute(mesh, res=res)

@@ -3,7 +3,14 @@ options built from them (``ReplayOptions``, ``LiveOptions``: checked there, once
 
 from pathlib import Path
 
-from ar_relight.cli.args import add_method_args, add_param, parse_xy, parse_xyz
+from ar_relight.cli.args import (
+    add_import_args,
+    add_method_args,
+    add_param,
+    mesh_import,
+    parse_xy,
+    parse_xyz,
+)
 from ar_relight.envmap.parallax import ROOM_RADIUS
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, MODES, parse_mode
 from ar_relight.relight.bounce import BOUNCES, parse_table_albedo
@@ -16,10 +23,13 @@ from ar_relight.tracking.tracker import HOLD_S
 def add_scene_args(p):
     """The object, lighting and rendering flags that replay and live share (the relighting
     method's from the registry, as for relight)."""
-    p.add_argument("--mesh", required=True, help="mesh file (metres, Z up, resting on z = 0) "
+    p.add_argument("--mesh", required=True, help="mesh file (read as its format means it: "
+                                                 "glTF Y up in metres, others Z up in --units) "
                                                  "or a demo object name")
-    p.add_argument("--at", help="where the mesh's origin goes on the board, X,Y metres in the "
-                                "world frame (default: the board's centre)")
+    p.add_argument("--at", help="where the mesh's footprint centre (with --keep-origin: its "
+                                "origin) goes on the board, X,Y metres in the world frame "
+                                "(default: the board's centre)")
+    add_import_args(p)
     add_method_args(p, live=True)
     add_param(p, SAMPLES, given_only=False)
     add_param(p, HOLD_S, flag="--hold", given_only=False)
@@ -55,7 +65,8 @@ def scene_options(args, cls, **more):
                bounces=args.bounces, table_albedo=parse_table_albedo(args.table_albedo),
                probe_at=parse_xyz(args.probe_at, "--probe-at") if args.probe_at else None,
                room_radius=args.room_radius,
-               camera_scale=parse_mode(args.camera_scale, "--camera-scale"), **more)
+               camera_scale=parse_mode(args.camera_scale, "--camera-scale"),
+               mesh_import=mesh_import(args), **more)
 
 
 def print_written(paths):

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.hemisphere import RES
+from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.envmap.parallax import ROOM_RADIUS, check_position
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, parse_mode
@@ -78,6 +79,7 @@ class SceneOptions:
     method: str = DEFAULT_METHOD
     method_settings: dict = field(default_factory=dict)
     bounces: int = BOUNCES.default  # interreflected light (relight.bounce); 0: direct only
+    mesh_import: MeshImport = field(default_factory=MeshImport)  # how a mesh file is read
     # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]
     table_albedo: object = None
     # Where the probe stands, (x, y, z) metres, world frame: its map is moved from there to
@@ -102,6 +104,9 @@ class SceneOptions:
         if self.placement is not None:
             x, y = (check_number(v, "placement") for v in self.placement)
             self.placement = (x, y)
+        if not isinstance(self.mesh_import, MeshImport):
+            raise ParameterError("mesh_import", f"must be a MeshImport, got "
+                                                f"{self.mesh_import!r}")
 
     def _check_method(self):
         m = live_method(self.method)

@@ -151,7 +151,8 @@ class Session:
         self.object = VirtualObject(
             mesh, self.board, o.method, o.method_settings, o.shadow, o.placement,
             bounces=o.bounces, table_albedo=o.table_albedo,
-            probe_at=self.probe_position, room_radius=o.room_radius)
+            probe_at=self.probe_position, room_radius=o.room_radius,
+            importing=o.mesh_import)
         self.method = self.object.method
 
     # -- the AR camera ----------------------------------------------------------------------

@@ -3,8 +3,9 @@ and parallax.
 
 Convention
 ----------
-The object's mesh is in its own frame, metres, Z up, z = 0 its resting plane; it is placed
-with its origin at ``placement`` on the board (world frame, default the board's centre;
+The object's mesh is in the table's frame (``core.mesh_frame``: metres, Z up, z = 0 its
+resting plane, a file's footprint centred on its origin); it is placed with its origin at
+``placement`` on the board (world frame, default the board's centre;
 checked by :func:`~ar_relight.pipeline.options.check_placement`), translated only, so its
 normals (and transfer) hold in the world frame unchanged.
 """
@@ -55,7 +56,9 @@ class VirtualObject:
 
     Parameters
     ----------
-    mesh : str or path, a bundled object's name or a mesh file (metres).
+    mesh : str or path, a bundled object's name or a mesh file, read by ``importing``
+        (:class:`~ar_relight.core.mesh_frame.MeshImport`, None: its defaults: the format's
+        up axis, metres, resting on the table with its footprint centred).
     board : core.board.BoardSpec, where the object is placed.
     method : a name of :data:`ar_relight.relight.methods.METHODS`; settings : its settings
         (checked by :func:`~ar_relight.relight.methods.make_relighter`). The paper's method
@@ -79,10 +82,10 @@ class VirtualObject:
     def __init__(self, mesh, board, method=DEFAULT_METHOD, settings=None, shadow=True,
                  placement=None, bounces=BOUNCES.default, table_albedo=None,
                  bounce_rays=BOUNCE_RAYS.default, probe_at=None,
-                 room_radius=ROOM_RADIUS.default):
+                 room_radius=ROOM_RADIUS.default, importing=None):
         bounces = BOUNCES.check(bounces)
         self.table_albedo = check_table_albedo(table_albedo)
-        self.mesh = load_mesh(mesh)
+        self.mesh = load_mesh(mesh, importing=importing)
         self.vertices = place_mesh(self.mesh, board, placement)
         self.centre_m = (self.vertices.min(axis=0) + self.vertices.max(axis=0)) / 2.0
         self.parallax = parallax_for(probe_at, self.centre_m, room_radius,

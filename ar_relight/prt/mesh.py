@@ -34,6 +34,7 @@ import numpy as np
 from ar_relight.core import memory
 from ar_relight.core.errors import InputError, ParameterError, one_line
 from ar_relight.core.memory import gib
+from ar_relight.core.mesh_frame import MeshImport, apply, describe_text
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
 
@@ -385,11 +386,22 @@ def _report_text(report):
             f"{report['watertight']}; albedo: {report['albedo_source']})")
 
 
-def _place(mesh, name, what, info, report):
-    """Check a trimesh.Trimesh's coordinates (float64, as read) and move it to the origin
-    when far from it (``recentred_by_m`` in ``report``); returns its diagonal (metres)."""
+def _place(mesh, name, what, info, report, importing):
+    """Check a trimesh.Trimesh's coordinates (float64, as read), bring them into the table's
+    frame (``importing``, :class:`~ar_relight.core.mesh_frame.MeshImport`; ``report["import"]``)
+    and move it to the origin when still far from it (``recentred_by_m``, with
+    ``keep_origin``); returns its diagonal (metres)."""
     v = np.asarray(mesh.vertices, np.float64)
-    diag = _check_coordinates(what, v, info.stored)
+    _check_coordinates(what, v, info.stored)
+    authored = info.format == "demo object"
+    importing.check_format(info.format, what)
+    matrix = importing.matrix(v, info.format, authored)
+    report["import"] = importing.describe(matrix, info.format, authored)
+    if not importing.is_identity(matrix):
+        v = apply(matrix, v)
+        mesh.vertices = v
+        log.info("%s: imported: %s", name, describe_text(report["import"]))
+    diag = float(np.linalg.norm(np.ptp(v, axis=0)))
     offset = _recentre_offset(v, diag)
     if offset is not None:
         mesh.vertices = v - offset
@@ -414,7 +426,7 @@ def _carry_albedo(mesh, albedo, notes):
     return source
 
 
-def _prepare(mesh, name, what, info, albedo, res, notes):
+def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     """The PreparedMesh of a trimesh.Trimesh as read: coordinates checked and recentred,
     memory checked, albedo carried through the repairs, normals computed."""
     report = {"format": info.format, "file_vertices": info.vertices,
@@ -424,7 +436,7 @@ def _prepare(mesh, name, what, info, albedo, res, notes):
     v0 = len(mesh.vertices)
     mesh.remove_unreferenced_vertices()  # what no face uses is neither checked nor kept
     isolated = v0 - len(mesh.vertices)
-    diag = _place(mesh, name, what, info, report)
+    diag = _place(mesh, name, what, info, report, importing)
     check_memory(len(mesh.vertices), res, what)
     report["albedo_source"] = _carry_albedo(mesh, albedo, notes)
     report.update(_repair(mesh, what, diag))
@@ -438,16 +450,19 @@ def _prepare(mesh, name, what, info, albedo, res, notes):
     return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report)
 
 
-def load_mesh(source, albedo=None, res=64):
+def load_mesh(source, albedo=None, res=64, importing=None):
     """Load a mesh file (OBJ, PLY, STL, OFF, GLB/glTF, ...) or a demo object by name, check
     it and repair it.
 
     Parameters
     ----------
-    source : str or path, a demo object's name or a mesh file (metres).
+    source : str or path, a demo object's name or a mesh file (read by ``importing``).
     albedo : None, or R, G, B linear reflectance in [0, 1] for every vertex (default: the
         file's vertex colours or texture, else ``DEFAULT_ALBEDO``).
     res : int, the hemisphere resolution precompute will use (for the memory estimate).
+    importing : :class:`~ar_relight.core.mesh_frame.MeshImport` or None (its defaults): how
+        the file's coordinates become the table's frame (up axis, units, scale or fit, rested
+        and centred), applied in float64 and reported in ``report["import"]``.
 
     Refused (:class:`InputError` naming the file, one line): a file cut short or indexing
     missing vertices (see the module's "Files"), NaN/Inf coordinates, coordinates stored too
@@ -462,9 +477,10 @@ def load_mesh(source, albedo=None, res=64):
     """
     res = check_int(res, "res", 1)
     albedo = _check_albedo(albedo)
+    importing = MeshImport() if importing is None else importing
     with _held_back() as notes:
         mesh, name, what, info, albedo = _open(source, albedo)
-        prepared = _prepare(mesh, name, what, info, albedo, res, notes)
+        prepared = _prepare(mesh, name, what, info, albedo, res, notes, importing)
     for note in dict.fromkeys(notes):
         log.warning("%s: %s", name, note)
     return prepared

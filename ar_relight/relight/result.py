@@ -47,6 +47,7 @@ import numpy as np
 
 from ar_relight.core.atomic import npz_bytes, write_bytes
 from ar_relight.core.errors import InputError, ParameterError, ShapeError
+from ar_relight.core.mesh_frame import Y_UP_TO_Z_UP
 from ar_relight.core.validate import check_array
 
 FORMAT = "ar-relight.relight"
@@ -58,8 +59,10 @@ LUMINANCE = (0.2126, 0.7152, 0.0722)  # Rec.709 / sRGB primaries
 DISPLAY_RULE = ("max(radiance, 0) * exposure_scale, each channel clipped to [0, 1]; "
                 "exposure_scale = 1 / (99th percentile over vertices of luminance "
                 "0.2126 R + 0.7152 G + 0.0722 B), 1 if that is 0")
-# World frame (Z up) to glTF's frame (Y up): (x, y, z) -> (x, z, -y), a rotation.
-Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], np.float64)
+# World frame (Z up) to glTF's frame (Y up): (x, y, z) -> (x, z, -y), the inverse of the
+# rotation a glTF file is read with (``core.mesh_frame``), so our files come back as written.
+Z_UP_TO_Y_UP = np.eye(4)
+Z_UP_TO_Y_UP[:3, :3] = Y_UP_TO_Z_UP.T
 PLY_META_PREFIX = "comment ar-relight "
 CHANNELS = "rgb"
 ARRAY_NAMES = ("vertices", "normals", "radiance", "albedo")

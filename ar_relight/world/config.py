@@ -11,6 +11,7 @@ import numpy as np
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.calibration import CameraCalibration
 from ar_relight.core.errors import ParameterError
+from ar_relight.core.mesh_frame import MeshImport, format_of
 from ar_relight.world.room import check_eye, check_lamp, default_states
 from ar_relight.world.sensor import ResponseCurve, Sensor
 from ar_relight.world.trajectory import path_settings
@@ -134,10 +135,16 @@ class WorldConfig:
     # unannounced one is not in the manifest (a webcam that will not lock its exposure).
     ar_exposure_s: float | None = None
     ar_exposure_steps: tuple = ()
-    # A mesh file (metres, Z up, its origin placed at ``placement``) instead of the demo
-    # object, and the object's diffuse albedo (linear RGB; None: the demo's own, 0.7 for a
-    # file).
+    # A mesh file instead of the demo object, read as the pipeline reads it by default
+    # (``core.mesh_frame``: its format's up axis, resting on the table, its footprint centred
+    # at ``placement``), with the import settings below; and the object's diffuse albedo
+    # (linear RGB; None: the demo's own, 0.7 for a file).
     object_mesh: str | None = None
+    object_up: str | None = None
+    object_units: str | None = None
+    object_scale: float | None = None
+    object_fit_m: float | None = None
+    object_keep_origin: bool = False
     object_albedo: tuple | None = None
     object_at: tuple | None = None
     probe_at: tuple | None = None
@@ -174,6 +181,7 @@ class WorldConfig:
                                      f"session and a positive factor, got {tuple(step)}")
         if self.object_mesh is not None and not Path(self.object_mesh).is_file():
             raise ParameterError("object_mesh", f"no such file: {self.object_mesh}")
+        _ = self.mesh_import  # the import settings checked now
         path_settings(self.trajectory)
 
     def ar_exposures(self, base):
@@ -188,6 +196,19 @@ class WorldConfig:
             if announced:
                 reported[frame:] *= factor
         return actual, reported
+
+    @property
+    def mesh_import(self):
+        """How ``object_mesh`` is read (:class:`~ar_relight.core.mesh_frame.MeshImport`);
+        a bad setting is refused naming its field (``object_fit_m``)."""
+        try:
+            importing = MeshImport(self.object_up, self.object_units, self.object_scale,
+                                   self.object_fit_m, self.object_keep_origin)
+            if self.object_mesh is not None:
+                importing.check_format(format_of(self.object_mesh), self.object_mesh)
+            return importing
+        except ParameterError as e:
+            raise ParameterError(f"object_{e.what}", e.problem) from None
 
     @property
     def placement(self):

@@ -400,9 +400,14 @@ def _object_entry(config, w):
     mesh = w["mesh"]
     how = (f"ar_relight.objects.demo_object({mesh.name!r})" if config.object_mesh is None
            else f"the mesh file {config.object_mesh}")
-    return {"name": mesh.name, "vertices": len(mesh.vertices), "albedo": list(mesh.albedo),
-            "translation_world_m": w["placement"].tolist(),
-            "placement_xy_m": w["placement"][:2].tolist(), "how_to_make": how}
+    entry = {"name": mesh.name, "vertices": len(mesh.vertices), "albedo": list(mesh.albedo),
+             "translation_world_m": w["placement"].tolist(),
+             "placement_xy_m": w["placement"][:2].tolist(), "how_to_make": how}
+    if config.object_mesh is not None:  # how the file was read: replay it with these flags
+        imp = config.mesh_import
+        entry["import"] = {"up": imp.up, "units": imp.units, "scale": imp.scale,
+                           "fit_m": imp.fit_m, "keep_origin": imp.keep_origin}
+    return entry
 
 
 def _camera_scales(config, w):

@@ -3,15 +3,19 @@ and the probe's own view of the room and the table, written as truth."""
 
 from pathlib import Path
 
+import numpy as np
+
 from ar_relight.core.equirect import to_file
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_exr
+from ar_relight.core.mesh_frame import apply, format_of
 from ar_relight.objects import DemoMesh, demo_object
 
 
 def world_object(config):
-    """The object the world places: its demo object, or ``object_mesh`` read as it is
-    (metres, Z up, its origin where it is placed), with ``object_albedo`` when given."""
+    """The object the world places: its demo object, or ``object_mesh`` brought into the
+    table's frame as the pipeline brings it (``config.mesh_import``, ``core.mesh_frame``:
+    its origin is where it is placed), with ``object_albedo`` when given."""
     if config.object_mesh is None:
         mesh = demo_object(config.object_name)
     else:
@@ -23,7 +27,9 @@ def world_object(config):
             raise InputError(config.object_mesh, f"not a mesh trimesh can read: {e}") from None
         if len(tm.faces) == 0:
             raise InputError(config.object_mesh, "has no faces")
-        mesh = DemoMesh(Path(config.object_mesh).stem, tm.vertices, tm.faces, (0.7, 0.7, 0.7))
+        v = np.asarray(tm.vertices, np.float64)
+        v = apply(config.mesh_import.matrix(v, format_of(config.object_mesh)), v)
+        mesh = DemoMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7))
     if config.object_albedo is not None:
         mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
     return mesh
