@@ -433,6 +433,9 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
               "file_faces": info.faces, "input_vertices": len(mesh.vertices),
               "input_faces": len(mesh.faces)}
     log.info("%s: %s", name, _read_text(info, mesh))
+    if info.left_out:
+        report["left_out"] = list(info.left_out)
+        notes.extend(info.left_out)
     v0 = len(mesh.vertices)
     mesh.remove_unreferenced_vertices()  # what no face uses is neither checked nor kept
     isolated = v0 - len(mesh.vertices)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ar_relight.core.errors import InputError
+from ar_relight.prt.gltf import inspect_gltf
 
 
 @dataclass
@@ -27,6 +28,8 @@ class FileInfo:
     vertices, faces : the records it holds or declares, None where the format does not say.
     mesh : a ``trimesh.Trimesh`` built here from what trimesh does not read (PLY triangle
         strips, binary PLY polygons of mixed sizes), else None.
+    left_out : lines saying what the file holds that is not read (a glTF's gloss, normal
+        map, extensions, other primitives: :mod:`ar_relight.prt.gltf`).
     """
 
     format: str
@@ -34,6 +37,7 @@ class FileInfo:
     vertices: int | None = None
     faces: int | None = None
     mesh: object = None
+    left_out: tuple = ()
 
 
 def _line_text(line, limit=60):
@@ -488,28 +492,31 @@ def _check_off(path, data):
 
 
 def _check_glb(path, data):
-    """Refuse a GLB whose size is not the one its header declares."""
+    """Refuse a GLB whose size is not the one its header declares; what it holds beyond what
+    is read (:func:`~ar_relight.prt.gltf.inspect_gltf`) in ``left_out``."""
     if len(data) < 12 or data[:4] != b"glTF":
         raise InputError(path, f"not a GLB file (no 'glTF' header in its {len(data)} bytes)")
     length = int.from_bytes(data[8:12], "little")
     if len(data) != length:
         raise InputError(path, f"the GLB header declares {length} bytes, the file has "
                                f"{len(data)}: it was cut short or is damaged")
-    return FileInfo("GLB", np.float32)
+    return FileInfo("GLB", np.float32, left_out=tuple(inspect_gltf(path, data)))
+
+
+def _check_gltf(path, data):
+    """A glTF's JSON checked as a GLB's is (positions are float32 by its specification)."""
+    return FileInfo("GLTF", np.float32, left_out=tuple(inspect_gltf(path, data)))
 
 
 _CHECKS = {".obj": _check_obj, ".ply": _check_ply, ".stl": _check_stl, ".off": _check_off,
-           ".glb": _check_glb}
-# Formats whose positions are float32 by definition (glTF's POSITION accessor).
-_FLOAT32_FORMATS = {".gltf"}
+           ".glb": _check_glb, ".gltf": _check_gltf}
 
 
 def inspect_file(path):
     """FileInfo of a mesh file: checked in full for the formats of ``_CHECKS``."""
     check = _CHECKS.get(path.suffix.lower())
     if check is None:
-        stored = np.float32 if path.suffix.lower() in _FLOAT32_FORMATS else np.float64
-        return FileInfo(path.suffix.lstrip(".").upper() or "mesh", stored)
+        return FileInfo(path.suffix.lstrip(".").upper() or "mesh", np.float64)
     try:
         data = path.read_bytes()
     except OSError as e:
