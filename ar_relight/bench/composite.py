@@ -125,7 +125,7 @@ class _Offline:
             r = self.renderers[camera] = self.obj.renderer(self.replay.size,
                                                           self.calibrations[camera],
                                                           self.replay.options.samples)
-        r.set_radiance(radiance)
+        r.set_radiance(self.obj.render_radiance(radiance))
         if ratio is not None and self.obj.plane is not None:
             r.update_shadow_ratio(ratio)
         out = r.render(T)

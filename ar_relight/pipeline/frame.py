@@ -93,7 +93,7 @@ class FrameCompositor:
         tm["detect"], tm["pose"] = (st.detect_ms, st.pose_ms) if track is None else (0.0, 0.0)
         a = time.perf_counter()
         if light is not None and light.version != self._version:
-            self.renderer.set_radiance(light.radiance)
+            self.renderer.set_radiance(self.obj.render_radiance(light.radiance))
             if light.shadow is not None:
                 self._shadow_ratio = light.shadow
                 if self.shadows:

@@ -243,7 +243,7 @@ class Live:
         T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down at the table, image x = +X
         T[:3, 3] = -T[:3, :3] @ (c + np.array([0.0, 0.0, 0.5]))
         rgb = np.zeros((self.size[1], self.size[0], 3), np.uint8)
-        fc.renderer.set_radiance(np.zeros((len(self.object.vertices), 3), np.float32))
+        fc.renderer.set_radiance(np.zeros((self.object.render_vertices, 3), np.float32))
         r = fc.renderer.render(T)
         if r.bbox is not None:
             self.compositor.composite(rgb, 1 / 30, r.radiance, r.alpha, r.shadow, r.bbox)

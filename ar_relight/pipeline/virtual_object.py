@@ -116,6 +116,20 @@ class VirtualObject:
             self.interreflection = Interreflection(maps, self.mesh.albedo, bounces, grid,
                                                    self.table_albedo)
 
+    def render_radiance(self, radiance):
+        """What the renderer's per-vertex attribute is for vertex radiance (V, 3): the
+        radiance itself, or for a textured mesh the light each render vertex receives over
+        π (the renderer multiplies it by the pixel's texel; ``prt.texture``)."""
+        s = self.mesh.surface
+        return radiance if s is None else s.shading(radiance, self.mesh.albedo)
+
+    @property
+    def render_vertices(self):
+        """How many vertices the renderer draws (more than the mesh's where a texture splits
+        it at its UV seams)."""
+        s = self.mesh.surface
+        return len(self.vertices) if s is None else len(s.vertex)
+
     @property
     def bounces(self):
         return 0 if self.interreflection is None else self.interreflection.bounces
@@ -152,8 +166,12 @@ class VirtualObject:
 
         w, h = size
         r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples)
-        r.set_mesh(self.vertices, self.mesh.faces,
-                   closed=bool(self.mesh.report.get("watertight", False)))
+        closed = bool(self.mesh.report.get("watertight", False))
+        s = self.mesh.surface
+        if s is None:
+            r.set_mesh(self.vertices, self.mesh.faces, closed=closed)
+        else:  # albedo per pixel: the mesh split at its UV seams (prt.texture)
+            r.set_mesh(self.vertices[s.vertex], s.faces, closed, s.uv, s.texture.image)
         if self.plane is not None:
             r.set_shadow_plane(self.plane.vertices, self.plane.faces,
                                np.ones(len(self.plane.vertices), np.float32))

@@ -37,6 +37,8 @@ from ar_relight.core.memory import gib
 from ar_relight.core.mesh_frame import MeshImport, apply, describe_text
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
+from ar_relight.prt.seams import textured_surface
+from ar_relight.prt.texture import ALBEDO_FLOOR, BaseColour, srgb_to_linear
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +83,9 @@ class PreparedMesh:
         counts, ``recentred_by_m`` when the mesh was moved to the origin, merged vertices,
         dropped faces, non-manifold edges, ``watertight``, the albedo's source), for logs
         and files.
+    surface : :class:`~ar_relight.prt.texture.TexturedSurface` or None: for a textured mesh,
+        what the renderer draws (split at the UV seams, albedo per pixel); ``albedo`` is then
+        the texel at each vertex.
     """
 
     name: str
@@ -89,6 +94,7 @@ class PreparedMesh:
     normals: np.ndarray
     albedo: np.ndarray
     report: dict = field(default_factory=dict)
+    surface: object = None
 
     @property
     def diagonal(self):
@@ -100,11 +106,6 @@ class PreparedMesh:
         for a in (self.vertices, self.faces, self.normals, self.albedo):
             h.update(np.ascontiguousarray(a).tobytes())
         return h.hexdigest()
-
-
-def _srgb_to_linear(c):
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def area_weighted_normals(vertices, faces):
@@ -143,29 +144,41 @@ def _placeholder_texture(visual):
                                                 np.asarray(empty_material().image))
 
 
+def _texture(visual):
+    """(BaseColour, uv (V, 2) float64) of a texture visual, or None without an image."""
+    uv = getattr(visual, "uv", None)
+    texture = BaseColour.from_material(getattr(visual, "material", None))
+    if texture is None or uv is None or len(uv) == 0:
+        return None
+    return texture, np.asarray(uv, np.float64)
+
+
 def _vertex_albedo(mesh, albedo, notes):
-    """(albedo (V, 3) float32 linear, its source): the given one, the vertex colours, the
-    texture sampled at the vertices, or the constant ``DEFAULT_ALBEDO``; why a file's
-    colours were not used is added to ``notes``."""
+    """(albedo (V, 3) float32 linear, its source, (texture, uv) or None): the given one, the
+    vertex colours, the texture's texels at the vertices (drawn per pixel), or the constant
+    ``DEFAULT_ALBEDO``; why a file's colours were not used is added to ``notes``."""
     n = len(mesh.vertices)
     if albedo is not None:
-        return np.broadcast_to(np.asarray(albedo, np.float32), (n, 3)).copy(), "given"
+        return np.broadcast_to(np.asarray(albedo, np.float32), (n, 3)).copy(), "given", None
     visual = getattr(mesh, "visual", None)
-    source = "vertex colours"
     try:
         if visual is not None and visual.kind == "texture":
             if _placeholder_texture(visual):
                 notes.append("its texture image could not be read; using a constant albedo")
                 visual = None
+            elif (textured := _texture(visual)) is not None:
+                texture, uv = textured
+                return (np.maximum(texture.sample(uv), ALBEDO_FLOOR),
+                        "texture, per pixel", textured)
             else:
-                visual, source = visual.to_color(), "texture, sampled at the vertices"
+                visual = visual.to_color()
         if visual is not None and visual.kind == "vertex":
             rgb = np.asarray(visual.vertex_colors)[:, :3] / 255.0
-            return _srgb_to_linear(rgb).astype(np.float32), source
+            return srgb_to_linear(rgb).astype(np.float32), "vertex colours", None
     except (AttributeError, ValueError, IndexError) as e:  # a texture trimesh cannot sample
         notes.append(f"cannot read the mesh's colours ({one_line(e)}); using a constant "
                      "albedo")
-    return np.tile(np.asarray(DEFAULT_ALBEDO, np.float32), (n, 1)), "constant"
+    return np.tile(np.asarray(DEFAULT_ALBEDO, np.float32), (n, 1)), "constant", None
 
 
 def estimate_bytes(n_vertices, res):
@@ -416,14 +429,15 @@ def _place(mesh, name, what, info, report, importing):
 
 def _carry_albedo(mesh, albedo, notes):
     """Set the mesh's linear albedo (V, 3) float32 as a vertex attribute, which the repairs
-    carry exactly (and as 8-bit vertex colours); returns its source."""
+    carry exactly (and as 8-bit vertex colours); returns its source and, for a texture drawn
+    per pixel, (BaseColour, uv (V, 2)) of the vertices as they are now."""
     import trimesh
 
-    colours, source = _vertex_albedo(mesh, albedo, notes)
+    colours, source, textured = _vertex_albedo(mesh, albedo, notes)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.c_[
         np.clip(colours * 255, 0, 255).astype(np.uint8), np.full(len(colours), 255, np.uint8)])
     mesh.vertex_attributes["albedo"] = colours
-    return source
+    return source, textured
 
 
 def _prepare(mesh, name, what, info, albedo, res, notes, importing):
@@ -441,7 +455,8 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     isolated = v0 - len(mesh.vertices)
     diag = _place(mesh, name, what, info, report, importing)
     check_memory(len(mesh.vertices), res, what)
-    report["albedo_source"] = _carry_albedo(mesh, albedo, notes)
+    report["albedo_source"], textured = _carry_albedo(mesh, albedo, notes)
+    before = (np.asarray(mesh.vertices, np.float64).copy(), np.asarray(mesh.faces).copy())
     report.update(_repair(mesh, what, diag))
     report["dropped_isolated_vertices"] += isolated
     vertices = np.asarray(mesh.vertices, np.float32)
@@ -449,8 +464,12 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     normals = area_weighted_normals(vertices, faces).astype(np.float32)
     alb = np.asarray(mesh.vertex_attributes["albedo"], np.float32)
     report["vertices"], report["faces"] = len(vertices), len(faces)
+    surface = None
+    if textured is not None:
+        surface = textured_surface(textured, before, mesh, MERGE_REL * diag, notes)
+        report["render_vertices"] = None if surface is None else len(surface.vertex)
     log.info("%s: %s", name, _report_text(report))
-    return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report)
+    return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report, surface)
 
 
 def load_mesh(source, albedo=None, res=64, importing=None):

@@ -7,10 +7,13 @@ RESOLVE_CACHE = 6
 
 
 class Geometry:
-    """One indexed mesh in GL buffers: positions, one per-vertex attribute, faces."""
+    """One indexed mesh in GL buffers: positions, one per-vertex attribute that changes
+    (:meth:`write_attr`), faces; optionally UVs and a float RGB texture (mipmapped, repeating)
+    bound to the program's ``u_albedo``."""
 
-    def __init__(self, ctx, prog, vertices, faces, attr, attr_name, cull):
-        self.n = len(vertices)
+    def __init__(self, ctx, prog, vertices, faces, attr, attr_name, cull, uv=None,
+                 texture=None):
+        self.n, self.prog = len(vertices), prog
         self.width = attr.shape[1]
         self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
         self.empty = False  # nothing to draw: the bound of renderer._dark_box is empty
@@ -18,16 +21,31 @@ class Geometry:
         self.vbo_pos = ctx.buffer(vertices.tobytes())
         self.vbo_attr = ctx.buffer(attr.tobytes())
         self.ibo = ctx.buffer(faces.tobytes())
-        fmt = f"{self.width}f"
-        self.vao = ctx.vertex_array(prog, [(self.vbo_pos, "3f", "in_pos"),
-                                           (self.vbo_attr, fmt, attr_name)],
-                                    index_buffer=self.ibo, index_element_size=4)
+        self._objects = [self.vbo_pos, self.vbo_attr, self.ibo]
+        layout = [(self.vbo_pos, "3f", "in_pos"), (self.vbo_attr, f"{self.width}f", attr_name)]
+        self.texture = None
+        if uv is not None:
+            vbo_uv = ctx.buffer(uv.tobytes())
+            layout.append((vbo_uv, "2f", "in_uv"))
+            h, w = texture.shape[:2]
+            self.texture = ctx.texture((w, h), 3, texture.tobytes(), dtype="f4")
+            self.texture.build_mipmaps()
+            self.texture.filter = (ctx.LINEAR_MIPMAP_LINEAR, ctx.LINEAR)
+            self.texture.repeat_x = self.texture.repeat_y = True
+            prog["u_albedo"].value = 0
+            self._objects += [vbo_uv, self.texture]
+        self.vao = ctx.vertex_array(prog, layout, index_buffer=self.ibo, index_element_size=4)
 
     def write_attr(self, attr):
         self.vbo_attr.write(attr.tobytes())
 
+    def bind(self):
+        """Bind the texture (if any) to unit 0 before drawing."""
+        if self.texture is not None:
+            self.texture.use(0)
+
     def release(self):
-        for o in (self.vao, self.vbo_pos, self.vbo_attr, self.ibo):
+        for o in (self.vao, *self._objects):
             o.release()
 
 

@@ -285,7 +285,7 @@ class Renderer:
     # -- scene ------------------------------------------------------------------------------
 
     @_gl
-    def set_mesh(self, vertices, faces, closed):
+    def set_mesh(self, vertices, faces, closed, uv=None, texture=None):
         """Set the object's mesh (its radiance is reset to zero until :meth:`set_radiance`).
 
         Parameters
@@ -297,10 +297,20 @@ class Renderer:
         closed : bool
             True: a closed surface, back faces culled. False: an open surface, both sides
             drawn.
+        uv, texture : (N, 2) array_like and (H, W, 3) float32, or None: a texture each pixel's
+            interpolated per-vertex value is multiplied by (linear reflectance; UVs as
+            :mod:`ar_relight.prt.texture` has them, v up the image, repeating; sampled with
+            trilinear mipmaps).
         """
         vertices, faces = _mesh_arrays(vertices, faces)
+        if (uv is None) != (texture is None):
+            raise ParameterError("texture", "uv and texture go together, got one of them")
+        if uv is not None:
+            uv = _float_array("uv", uv, (len(vertices), 2))
+            texture = np.ascontiguousarray(check_array("texture", texture, (None, None, 3),
+                                                       finite=True), np.float32)
         self._set_geometry("mesh", vertices, faces, np.zeros((len(vertices), 3), np.float32),
-                           "in_rad", bool(closed))
+                           "in_rad", bool(closed), uv, texture)
 
     @_gl
     def set_radiance(self, radiance):
@@ -361,12 +371,19 @@ class Renderer:
         if g is not None:
             g.release()
 
-    def _set_geometry(self, name, vertices, faces, attr, attr_name, cull):
+    def _set_geometry(self, name, vertices, faces, attr, attr_name, cull, uv=None,
+                      texture=None):
         old = self._geoms.pop(name, None)
         if old is not None:
             old.release()
-        self._geoms[name] = Geometry(self._ctx, self._progs[name], vertices, faces, attr,
-                                      attr_name, cull)
+        prog = self._progs[name]
+        if uv is not None:
+            if "mesh_tex" not in self._progs:
+                self._progs["mesh_tex"] = self._ctx.program(
+                    vertex_shader=shaders.MESH_TEX_VS, fragment_shader=shaders.MESH_TEX_FS)
+            prog = self._progs["mesh_tex"]
+        self._geoms[name] = Geometry(self._ctx, prog, vertices, faces, attr, attr_name, cull,
+                                      uv, texture)
 
     # -- rendering --------------------------------------------------------------------------
 
@@ -385,7 +402,8 @@ class Renderer:
         K[1, 2] -= y0
         mvp = _projection64(K, w, h, self.near, self.far) @ V
         t0 = time.perf_counter()
-        self._progs[name]["u_mvp"].write(np.ascontiguousarray(mvp.T, np.float32).tobytes())
+        g.prog["u_mvp"].write(np.ascontiguousarray(mvp.T, np.float32).tobytes())
+        g.bind()
         ctx = self._ctx
         target.fbo.use()
         target.fbo.viewport = (0, 0, w, h)

@@ -1,0 +1,192 @@
+"""Albedo per pixel (``prt.texture``, ``prt.seams``, the renderer's textured program): the
+texture's lookup against its definition, the mesh split at its UV seams after repair with
+every corner's UV kept, and a textured surface drawn with the detail a per-vertex albedo
+loses, against the exact image of an open plane in uniform light."""
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from ar_relight.core.mesh_frame import MeshImport
+from ar_relight.prt.mesh import load_mesh
+from ar_relight.prt.texture import ALBEDO_FLOOR, BaseColour, split_at_seams, srgb_to_linear
+
+# Sub-texel precision of texture filtering: 8 bits on current GPUs (llvmpipe filters in
+# float). A lookup may be off by this fraction of the neighbouring texels' range.
+FILTER_STEP = 2.0**-8
+
+
+def _texture(h, w, seed=0):
+    return np.random.default_rng(seed).uniform(0, 1, (h, w, 3)).astype(np.float32)
+
+
+def test_lookups_hit_texel_centres_and_repeat():
+    img = _texture(4, 8)
+    t = BaseColour(img)
+    i, j = np.meshgrid(np.arange(4), np.arange(8), indexing="ij")
+    uv = np.c_[((j + 0.5) / 8).ravel(), (1 - (i + 0.5) / 4).ravel()]  # v up the image
+    np.testing.assert_allclose(t.sample(uv), img.reshape(-1, 3), atol=1e-6)
+    rng = np.random.default_rng(1)
+    uv = rng.uniform(-1, 2, (100, 2))
+    np.testing.assert_allclose(t.sample(uv + [1, -2]), t.sample(uv), atol=1e-5)
+    # Halfway between two texel centres: their mean.
+    mid = t.sample([[1 / 8, 1 - 0.5 / 4]])
+    np.testing.assert_allclose(mid[0], (img[0, 0] + img[0, 1]) / 2, atol=1e-6)
+
+
+def test_a_material_is_decoded_from_srgb_and_times_its_factor():
+    class Material:  # trimesh's PBRMaterial's two fields read here
+        baseColorTexture = Image.fromarray(np.full((2, 2, 3), 128, np.uint8))
+        baseColorFactor = np.array([255, 128, 0, 255], np.uint8)
+
+    t = BaseColour.from_material(Material)
+    want = srgb_to_linear(128 / 255) * np.array([1, 128 / 255, 0])
+    np.testing.assert_allclose(t.image[0, 0], want, rtol=1e-6)
+
+
+def test_split_at_seams_keeps_each_corner_and_its_vertex():
+    rng = np.random.default_rng(2)
+    faces = rng.integers(0, 30, (200, 3))
+    uv = rng.integers(0, 3, (200, 3, 2)) / 2.0  # few distinct UVs: many shared corners
+    vertex, ruv, rfaces = split_at_seams(faces, uv, 30)
+    np.testing.assert_array_equal(vertex[rfaces], faces)
+    np.testing.assert_array_equal(ruv[rfaces], uv.astype(np.float32))
+    pairs = {(int(v), tuple(u)) for v, u in zip(faces.ravel(), uv.reshape(-1, 2).tolist(),
+                                                strict=True)}
+    assert len(vertex) == len(pairs)
+
+
+def _cube_glb(tmp_path, flip=()):
+    """A unit cube as an exporter writes it: 24 vertices (four per side, each side its own
+    patch of a 4x4 texture), some faces' winding flipped (repair turns them back)."""
+    box = trimesh.creation.box((0.1, 0.1, 0.1))
+    verts, faces, uvs = [], [], []
+    for k, f in enumerate(box.faces):  # every triangle its own three corners
+        verts += list(box.vertices[f])
+        corners = [3 * k, 3 * k + 1, 3 * k + 2]
+        faces.append(corners[::-1] if k in flip else corners)
+        cell = np.array([k % 4, k // 4 % 3]) / 4.0
+        uvs += [cell + [0.05, 0.05], cell + [0.2, 0.05], cell + [0.05, 0.2]]
+    img = Image.fromarray((_texture(4, 4, 3) * 255).astype(np.uint8))
+    mesh = trimesh.Trimesh(np.array(verts), np.array(faces), process=False,
+                           visual=trimesh.visual.TextureVisuals(uv=np.array(uvs), image=img))
+    path = tmp_path / "cube.glb"
+    mesh.export(path)
+    return path, np.array(verts), np.array(faces), np.array(uvs)
+
+
+@pytest.mark.parametrize("flip", [(), (0, 5, 7)])
+def test_the_repaired_mesh_keeps_every_corners_uv(tmp_path, flip):
+    path, verts, faces, _ = _cube_glb(tmp_path, flip)
+    m = load_mesh(path, importing=MeshImport(up="z", keep_origin=True))
+    s = m.surface
+    assert len(m.vertices) == 8 and len(m.faces) == 12
+    np.testing.assert_array_equal(s.vertex[s.faces], m.faces)
+    # Each repaired corner has the UV its position had in that triangle as written.
+    read = trimesh.load(path, force="mesh", process=False)  # trimesh's UVs (v up)
+    by_corner = {}
+    for f in range(len(faces)):
+        key = frozenset(map(tuple, np.round(verts[faces[f]], 6)))
+        for c in range(3):
+            by_corner[key, tuple(np.round(verts[faces[f, c]], 6))] = read.visual.uv[
+                faces[f, c]]
+    for f in range(len(m.faces)):
+        pos = np.round(m.vertices[m.faces[f]].astype(np.float64), 6)
+        key = frozenset(map(tuple, pos))
+        for c in range(3):
+            np.testing.assert_allclose(s.uv[s.faces[f, c]], by_corner[key, tuple(pos[c])],
+                                       atol=1e-6)
+    # The transfer's albedo at each vertex is one of its texels, floored.
+    texels = np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR)
+    assert all(np.any(np.all(np.isclose(texels[s.vertex == v], m.albedo[v], atol=1e-6),
+                             axis=1)) for v in range(8))
+
+
+def _quad_glb(tmp_path, tex):
+    """A 0.2 m square lying on the table (two triangles, four vertices), UVs over it once."""
+    v = np.array([[-0.1, -0.1, 0], [0.1, -0.1, 0], [0.1, 0.1, 0], [-0.1, 0.1, 0]])
+    img = Image.fromarray(tex)
+    mesh = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False, visual=trimesh.visual.
+                           TextureVisuals(uv=[[0, 0], [1, 0], [1, 1], [0, 1]], image=img))
+    path = tmp_path / "quad.glb"
+    mesh.export(path)
+    return path
+
+
+def _gradient_energy(img):
+    return float(sum(np.sum(np.diff(img, axis=a) ** 2) for a in (0, 1)))
+
+
+def test_a_texture_is_drawn_per_pixel_with_its_detail(tmp_path):
+    """An open plane facing up under uniform radiance L from the upper hemisphere leaves
+    each point at exactly albedo · L: the truth is the texture itself. Drawn per pixel, the
+    image is that truth to the filtering's precision; drawn per vertex (the four corners'
+    texels interpolated), the 16x16 texture's detail is gone."""
+    from ar_relight.render.renderer import Renderer
+
+    tex8 = (np.random.default_rng(4).uniform(0, 1, (16, 16, 3)) * 255).astype(np.uint8)
+    m = load_mesh(_quad_glb(tmp_path, tex8), importing=MeshImport(up="z", keep_origin=True))
+    s = m.surface
+    L = 0.8
+    radiance = m.albedo * L  # the exact radiance of the open plane at its vertices
+    K = np.array([[600.0, 0, 160], [0, 600, 120], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down from 0.6 m
+    T[2, 3] = 0.6
+    with Renderer(320, 240, K, None, samples=0) as r:
+        r.set_mesh(m.vertices[s.vertex], s.faces, False, s.uv, s.texture.image)
+        r.set_radiance(s.shading(radiance, m.albedo))
+        per_pixel = r.render(T)
+        r.set_mesh(m.vertices, m.faces, False)
+        r.set_radiance(radiance)
+        per_vertex = r.render(T)
+    inside = per_pixel.alpha > 0.999
+    ys, xs = np.nonzero(inside)
+
+    def texel(dx):  # the texture under the point dx pixels right of each pixel's centre
+        X, Y = (xs + dx - 160) / 1000.0, -(ys - 120) / 1000.0  # its point on the table
+        return s.texture.sample(np.c_[(X + 0.1) / 0.2, (Y + 0.1) / 0.2])
+
+    truth = np.zeros_like(per_pixel.radiance)
+    truth[ys, xs] = L * texel(0.0)
+    # The drawing's lookup as its shader defines it: two bilinear lookups a quarter pixel
+    # either side along the footprint's longer axis (x: the view is square-on, the texture
+    # magnified, so level 0 is read).
+    drawn = np.zeros_like(truth)
+    drawn[ys, xs] = L * (texel(-0.25) + texel(0.25)) / 2
+    err = np.abs(per_pixel.radiance - drawn)[inside]
+    assert err.max() <= FILTER_STEP * L + 1e-5
+    # The figures the issue sets for a textured object (rel RMS <= 6 %, gradient energy
+    # >= 0.9 of the truth's): met per pixel, missed per vertex.
+    box = np.s_[ys.min() + 1:ys.max(), xs.min() + 1:xs.max()]
+
+    def figures(out):
+        rel = np.sqrt(np.mean((out.radiance - truth)[inside] ** 2) / np.mean(truth[inside] ** 2))
+        return rel, _gradient_energy(out.radiance[box]) / _gradient_energy(truth[box])
+
+    rel, energy = figures(per_pixel)
+    assert rel <= 0.06 and energy >= 0.9, (rel, energy)
+    rel_v, energy_v = figures(per_vertex)
+    assert rel_v > 0.06 and energy_v < 0.9, (rel_v, energy_v)
+
+
+def test_a_placed_textured_object_draws_its_split_surface(shared_data):
+    """The Duck placed on the board: its renderer draws the split surface, and at each drawn
+    vertex the attribute times the vertex's own texel is the welded vertex's radiance."""
+    from ar_relight.core.board import DEFAULT_BOARD
+    from ar_relight.pipeline.virtual_object import VirtualObject
+
+    board = DEFAULT_BOARD
+    obj = VirtualObject(shared_data / "meshes" / "Duck.glb", board, bounces=0, shadow=False,
+                        importing=MeshImport(fit_m=0.12))
+    s = obj.mesh.surface
+    assert obj.render_vertices == len(s.vertex) > len(obj.vertices)
+    radiance = np.random.default_rng(5).uniform(0, 1, (len(obj.vertices), 3)).astype(
+        np.float32)
+    attr = obj.render_radiance(radiance)
+    own = np.all(np.isclose(np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR),
+                            obj.mesh.albedo[s.vertex], atol=1e-6), axis=1)
+    assert own.mean() > 0.5  # most drawn vertices are their welded vertex's first UV
+    np.testing.assert_allclose((attr * np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR))[own],
+                               radiance[s.vertex][own], rtol=1e-5, atol=1e-7)
