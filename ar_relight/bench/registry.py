@@ -72,11 +72,18 @@ def _composite(out_dir, args):
     return composite.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _texture(out_dir, args):
+    from ar_relight.bench import texture
+
+    return texture.run(out_dir, repeats=args.repeat, quick=args.quick,
+                       shared_data=args.shared_data)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
               "live": _live, "follow": _follow, "probes": _probes,
               "probe-live": _probe_live, "probe-pose": _probe_pose,
-              "composite": _composite}
+              "composite": _composite, "texture": _texture}
 
 
 def run_benchmark(name, out_dir, args):
