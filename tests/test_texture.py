@@ -190,3 +190,57 @@ def test_a_placed_textured_object_draws_its_split_surface(shared_data):
     assert own.mean() > 0.5  # most drawn vertices are their welded vertex's first UV
     np.testing.assert_allclose((attr * np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR))[own],
                                radiance[s.vertex][own], rtol=1e-5, atol=1e-7)
+
+
+def test_a_relit_textured_glb_keeps_its_texture_and_folds_back(tmp_path):
+    """``relight --out x.glb`` of a textured mesh: written as drawn, with its texture, and
+    the light as vertex colours (a viewer's texture × vertex colour is the relit asset); read
+    back, the same N vertices as every other format; loaded again, the same mesh and
+    albedo."""
+    import json
+    import struct
+
+    from ar_relight.relight.result import display_colors, read_result, write_result
+
+    path, *_ = _cube_glb(tmp_path)
+    m = load_mesh(path)
+    rng = np.random.default_rng(6)
+    radiance = (m.albedo * rng.uniform(0.2, 1.0, (len(m.vertices), 1))).astype(np.float32)
+    out = tmp_path / "relit.glb"
+    write_result(out, m.vertices, m.normals, radiance, m.albedo, {"method": "test"}, m.faces,
+                 surface=m.surface)
+    arrays, meta = read_result(out)
+    for k, want in (("vertices", m.vertices), ("radiance", radiance), ("albedo", m.albedo)):
+        np.testing.assert_array_equal(arrays[k], want)
+    np.testing.assert_array_equal(arrays["faces"], m.faces)
+    back = load_mesh(out)
+    np.testing.assert_array_equal(back.vertices, m.vertices)
+    np.testing.assert_allclose(back.albedo, m.albedo, atol=1e-6)  # 8-bit sRGB both ways
+    data = out.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20:20 + n])
+    prim = tree["meshes"][0]["primitives"][0]
+    assert {"TEXCOORD_0", "COLOR_0", "_VERTEX"} <= set(prim["attributes"])
+    mat = tree["materials"][prim["material"]]
+    assert "baseColorTexture" in mat["pbrMetallicRoughness"] and \
+        "KHR_materials_unlit" in mat["extensions"] and len(tree["materials"]) == 1
+    # What a viewer shows at a vertex whose texel is its own: texel × COLOR_0 = the radiance
+    # by the display rule's scale.
+    s = m.surface
+    colour = _accessor_of(tree, data[20 + n + 8:], prim["attributes"]["COLOR_0"])
+    own = np.all(np.isclose(np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR),
+                            m.albedo[s.vertex], atol=1e-6), axis=1)
+    scale = meta["display"]["exposure_scale"]
+    shown = colour * s.texture.sample(s.uv)
+    free = own & (colour < 1).all(axis=1)  # not clipped by the display rule
+    assert free.any()
+    np.testing.assert_allclose(shown[free], radiance[s.vertex][free] * scale, rtol=1e-4,
+                               atol=1e-6)
+    assert display_colors(radiance)[0].shape == (len(m.vertices), 3)
+
+
+def _accessor_of(tree, binary, index):
+    acc = tree["accessors"][index]
+    view = tree["bufferViews"][acc["bufferView"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    return np.frombuffer(binary, "<f4", acc["count"] * 3, start).reshape(-1, 3)

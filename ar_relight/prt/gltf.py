@@ -133,7 +133,9 @@ def _left_out_primitives(doc):
 def _left_out_materials(doc):
     """What the materials ask for that the diffuse transfer does not shade."""
     found = {}
-    for mat in _list(doc, "materials"):
+    materials = _list(doc, "materials")
+    used = {p["material"] for p in _primitives(doc) if isinstance(p.get("material"), int)}
+    for mat in (m for k, m in enumerate(materials) if k in used):
         pbr = mat.get("pbrMetallicRoughness", {}) if isinstance(
             mat.get("pbrMetallicRoughness"), dict) else {}
         metal, rough = pbr.get("metallicFactor", 1.0), pbr.get("roughnessFactor", 1.0)

@@ -39,10 +39,16 @@ def srgb_to_linear(c):
 class BaseColour:
     """A base-colour texture.
 
-    image : (H, W, 3) float32, linear RGB reflectance in [0, 1], row 0 the image's top.
+    image : (H, W, 3) float32, linear RGB reflectance in [0, 1], row 0 the image's top: what
+        is drawn (``source`` decoded, times ``factor``).
+    source : the file's image (PIL, RGB) or None; factor : (3,) float, its linear factor.
+        Kept so that a written asset holds the texture as it came (8 bits of a texture
+        multiplied by a dark factor would lose its darks).
     """
 
     image: np.ndarray
+    source: object = None
+    factor: tuple = (1.0, 1.0, 1.0)
 
     def __post_init__(self):
         self.image = np.ascontiguousarray(check_array("image", self.image, (None, None, 3)),
@@ -60,11 +66,13 @@ class BaseColour:
             factor = getattr(material, "diffuse", None)
         if image is None:
             return None
-        rgb = srgb_to_linear(np.asarray(image.convert("RGB"), np.float64) / 255.0)
+        image = image.convert("RGB")
+        rgb = srgb_to_linear(np.asarray(image, np.float64) / 255.0)
+        f = np.ones(3)
         if factor is not None:
             f = np.asarray(factor, np.float64)[:3]
-            rgb *= f / 255.0 if np.asarray(factor).dtype.kind in "ui" else f
-        return cls(np.clip(rgb, 0, 1).astype(np.float32))
+            f = f / 255.0 if np.asarray(factor).dtype.kind in "ui" else f
+        return cls(np.clip(rgb * f, 0, 1).astype(np.float32), image, tuple(float(c) for c in f))
 
     def sample(self, uv):
         """Bilinear lookups (N, 3) float32 at ``uv`` (N, 2), repeating (the renderer's

@@ -32,6 +32,14 @@ such attributes with a leading underscore). ``COLOR_0`` (VEC3 float) is the disp
 material is ``KHR_materials_unlit`` (white), so viewers show the baked light instead of
 shading the mesh again. The meta JSON is the mesh's ``extras``.
 
+Textured meshes (``.glb``): the mesh is written as drawn, split at its UV seams, with
+``TEXCOORD_0`` and the base colour texture (8-bit sRGB, what the file's texture was times its
+factor); ``COLOR_0`` is then the display colour of the light each vertex receives (radiance /
+albedo), so a viewer's base colour × vertex colour shows the relit asset, and ``_VERTEX``
+(SCALAR float) names each written vertex's welded vertex: the reader folds them back, so every
+format still holds the same N vertices. Gloss, normal maps and other material features are
+not written (the baked light is diffuse; the loader names them).
+
 Display colour rule (``.ply`` and ``.glb``): negative radiance is clipped to 0; the radiance is
 scaled so that the 99th percentile of the vertices' luminance (0.2126 R + 0.7152 G + 0.0722 B,
 ``numpy.percentile``, one sample per vertex) maps to 1 (scale 1 when that percentile is 0);
@@ -122,7 +130,7 @@ def _check_arrays(vertices, normals, radiance, albedo, faces):
     return arrays
 
 
-def write_result(path, vertices, normals, radiance, albedo, meta, faces=None):
+def write_result(path, vertices, normals, radiance, albedo, meta, faces=None, surface=None):
     """Write the result atomically in the format of ``path``'s suffix (see the module).
 
     Parameters
@@ -131,6 +139,8 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None):
     vertices, normals, radiance, albedo : (N, 3) float arrays, as the module describes.
     meta : dict, JSON-serialisable; ``format`` and ``version`` are added.
     faces : (M, 3) integer array of vertex indices, or None (only for ``.npz``).
+    surface : a textured mesh's :class:`~ar_relight.prt.texture.TexturedSurface`, or None:
+        a ``.glb`` then keeps the texture (see the module's "Textured meshes").
 
     Raises
     ------
@@ -155,8 +165,10 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None):
                            "encoding": ("sRGB, 8 bits (red, green, blue, alpha)"
                                         if suffix == ".ply" else
                                         "linear float (COLOR_0); the viewer encodes it")}
+        if suffix == ".glb" and surface is not None:
+            arrays, linear = _textured_arrays(arrays, surface, meta)
         data = (_ply_bytes(arrays, rgba8, meta) if suffix == ".ply"
-                else _glb_bytes(arrays, linear, meta))
+                else _glb_bytes(arrays, linear, meta, surface))
     write_bytes(path, data)
 
 
@@ -180,15 +192,49 @@ def _ply_bytes(arrays, rgba8, meta):
     return data[:cut] + comment + data[cut:]
 
 
-def _glb_bytes(arrays, linear, meta):
+def _textured_arrays(arrays, surface, meta):
+    """The arrays on the surface's render vertices (``_VERTEX``: each one's welded vertex)
+    and the display colour of the light each receives (radiance over albedo), which the
+    viewer multiplies by the texture; ``meta["display"]`` says so."""
+    v = surface.vertex
+    out = {k: np.ascontiguousarray(arrays[k][v]) for k in ARRAY_NAMES}
+    out["faces"] = np.ascontiguousarray(surface.faces, np.int32)
+    out["_VERTEX"] = v.astype(np.float32)
+    light, _, scale = display_colors(arrays["radiance"] / np.maximum(arrays["albedo"], 1e-6))
+    meta["display"].update(exposure_scale=scale, textured=(
+        "COLOR_0 is the light each vertex receives (radiance / albedo) by the display rule; "
+        "the viewer multiplies it by the base colour texture"))
+    return out, np.ascontiguousarray(light[v])
+
+
+def _texture_image(surface):
+    """(8-bit sRGB image, linear factor (3,)) of the surface's texture, as a glTF's base colour
+    holds them: the file's own image and factor where it came from a file."""
+    from PIL import Image
+
+    t = surface.texture
+    if t.source is not None:
+        return t.source, list(t.factor)
+    lin = np.clip(t.image, 0, 1)
+    srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    return Image.fromarray(np.round(srgb * 255).astype(np.uint8)), [1.0, 1.0, 1.0]
+
+
+def _glb_bytes(arrays, linear, meta, surface=None):
     import trimesh
     from trimesh.exchange.gltf import export_glb
 
     attributes = {"_RADIANCE": arrays["radiance"], "_ALBEDO": arrays["albedo"],
                   "_DISPLAY": linear}
+    visual = None
+    if surface is not None:
+        attributes["_VERTEX"] = arrays["_VERTEX"]
+        image, factor = _texture_image(surface)
+        visual = trimesh.visual.TextureVisuals(uv=surface.uv, image=image)
+        meta = {**meta, "base_colour_factor": factor}
     mesh = trimesh.Trimesh(arrays["vertices"], arrays["faces"], vertex_normals=arrays["normals"],
                            vertex_attributes=attributes, metadata=json.loads(json.dumps(meta)),
-                           process=False, validate=False)
+                           visual=visual, process=False, validate=False)
     scene = trimesh.Scene()
     scene.add_geometry(mesh, geom_name="relit", node_name="relit", transform=Z_UP_TO_Y_UP)
     return export_glb(scene, include_normals=True, unitize_normals=False,
@@ -203,11 +249,22 @@ def _gltf_colour_and_material(tree):
     primitive = tree["meshes"][0]["primitives"][0]
     primitive["attributes"]["COLOR_0"] = primitive["attributes"].pop("_DISPLAY")
     materials = tree.setdefault("materials", [])
-    materials.append({"name": "baked light",
-                      "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0],
-                                               "metallicFactor": 0.0, "roughnessFactor": 1.0},
-                      "extensions": {"KHR_materials_unlit": {}}})
-    primitive["material"] = len(materials) - 1
+    pbr = {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0,
+           "roughnessFactor": 1.0}
+    if "material" in primitive:  # the texture trimesh wrote: kept as the base colour
+        texture = materials[primitive["material"]].get("pbrMetallicRoughness", {}).get(
+            "baseColorTexture")
+        if texture is not None:
+            pbr["baseColorTexture"] = texture
+            factor = tree["meshes"][0].get("extras", {}).pop("base_colour_factor", None)
+            pbr["baseColorFactor"] = [*(factor or (1.0, 1.0, 1.0)), 1.0]
+    baked = {"name": "baked light", "pbrMetallicRoughness": pbr,
+             "extensions": {"KHR_materials_unlit": {}}}
+    if "material" in primitive:
+        materials[primitive["material"]] = baked
+    else:
+        materials.append(baked)
+        primitive["material"] = len(materials) - 1
     used = tree.setdefault("extensionsUsed", [])
     if "KHR_materials_unlit" not in used:
         used.append("KHR_materials_unlit")
@@ -351,4 +408,10 @@ def _read_glb(data):
               for k, a in names.items()}
     arrays["faces"] = _accessor(tree, binary, primitive["indices"]).reshape(-1, 3).astype(
         np.int32)
+    if "_VERTEX" in primitive["attributes"]:  # a textured mesh's render vertices: folded
+        welded = _accessor(tree, binary, primitive["attributes"]["_VERTEX"]).astype(np.int64)
+        first = np.full(int(welded.max()) + 1, -1, np.int64)
+        first[welded[::-1]] = np.arange(len(welded))[::-1]
+        arrays = {k: (a[first] if k != "faces" else welded[a].astype(np.int32))
+                  for k, a in arrays.items()}
     return arrays, mesh.get("extras")
