@@ -9,8 +9,9 @@ drawing's alone (rel RMS over the covered pixels, the gradient energy against th
 data): the render time only (its truth, a path-traced textured scene, is not built here).
 Both are drawn at 640×480 with MSAA 4 through the bundled recording's AR lens, from eight
 poses around the object at 0.45 m, 35° up; the time is one ``Renderer.render`` (draw,
-resolve, read, warp), median and p95 over the poses and repeats after a warm-up, and the
-per-change cost of the textured path (``TexturedSurface.shading``).
+resolve, read, warp), per vertex and per pixel in turn from each pose (interleaved, so the
+machine's load falls on both alike), median and p95 over the poses and repeats after a
+warm-up, and the per-change cost of the textured path (``TexturedSurface.shading``).
 """
 
 import tempfile
@@ -99,52 +100,68 @@ def _gradient_energy(img):
     return float(sum(np.sum(np.diff(img, axis=a) ** 2) for a in (0, 1)))
 
 
-def _time_draws(r, poses, repeats):
-    r.render(poses[0])  # warm-up
-    secs = []
-    for _ in range(repeats):
-        for T in poses:
-            t0 = time.perf_counter()
-            r.render(T)
-            secs.append(time.perf_counter() - t0)
-    return secs
-
-
-def _case(name, mesh, radiance, K, dist, size, repeats, truth=False):
+def _renderers(mesh, radiance, K, dist, size):
+    """Two renderers of ``mesh``: per vertex and per pixel, with their radiance set; and the
+    per-change cost of the textured one (ms)."""
     from ar_relight.render.renderer import Renderer
 
     s = mesh.surface
+    flat = Renderer(*size, K, dist, samples=4)
+    flat.set_mesh(mesh.vertices, mesh.faces, False)
+    flat.set_radiance(radiance)
+    tex = Renderer(*size, K, dist, samples=4)
+    tex.set_mesh(mesh.vertices[s.vertex], s.faces, False, s.uv, s.texture.image)
+    t0 = time.perf_counter()
+    shading = s.shading(radiance, mesh.albedo)
+    change_ms = 1e3 * (time.perf_counter() - t0)
+    tex.set_radiance(shading)
+    return {"per vertex": flat, "per pixel": tex}, change_ms
+
+
+def _errors(r, poses, K, dist, texture):
+    """Worst rel RMS and least gradient energy ratio over ``poses`` against the plane's
+    truth."""
+    rel, energy = [], []
+    for T in poses:
+        out = r.render(T)
+        want, inside = _plane_truth(out, T, K, dist, texture)
+        rel.append(np.sqrt(np.mean((out.radiance - want)[inside] ** 2)
+                           / np.mean(want[inside] ** 2)))
+        ys, xs = np.nonzero(inside)
+        box = np.s_[ys.min() + 2:ys.max() - 1, xs.min() + 2:xs.max() - 1]
+        energy.append(_gradient_energy(out.radiance[box]) / _gradient_energy(want[box]))
+    return 100 * float(np.max(rel)), float(np.min(energy))
+
+
+def _case(name, mesh, radiance, K, dist, size, repeats, truth=False):
+    """Rows per vertex and per pixel: both drawn from every pose in turn (interleaved, so
+    that the machine's load falls on both alike), after a warm-up."""
     centre = (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0)) / 2
     poses = _poses(centre)
-    rows = []
-    for how in ("per vertex", "per pixel"):
-        with Renderer(*size, K, dist, samples=4) as r:
-            if how == "per pixel":
-                r.set_mesh(mesh.vertices[s.vertex], s.faces, False, s.uv, s.texture.image)
-                t0 = time.perf_counter()
-                shading = s.shading(radiance, mesh.albedo)
-                change_ms = 1e3 * (time.perf_counter() - t0)
-                r.set_radiance(shading)
-            else:
-                r.set_mesh(mesh.vertices, mesh.faces, False)
-                r.set_radiance(radiance)
-                change_ms = None
-            st = summary(_time_draws(r, poses, repeats))
-            row = {"case": name, "drawn": how, "median_ms": 1e3 * st["median_s"],
-                   "p95_ms": 1e3 * st["p95_s"], "change_ms": change_ms, "runs": st["runs"]}
+    renderers, change_ms = _renderers(mesh, radiance, K, dist, size)
+    try:
+        secs = {k: [] for k in renderers}
+        for r in renderers.values():
+            r.render(poses[0])  # warm-up
+        for _ in range(repeats):
+            for T in poses:
+                for k, r in renderers.items():
+                    t0 = time.perf_counter()
+                    r.render(T)
+                    secs[k].append(time.perf_counter() - t0)
+        rows = []
+        for k, r in renderers.items():
+            st = summary(secs[k])
+            row = {"case": name, "drawn": k, "median_ms": 1e3 * st["median_s"],
+                   "p95_ms": 1e3 * st["p95_s"], "runs": st["runs"],
+                   "change_ms": change_ms if k == "per pixel" else None}
             if truth:
-                rel, energy = [], []
-                for T in poses:
-                    out = r.render(T)
-                    want, inside = _plane_truth(out, T, K, dist, s.texture)
-                    rel.append(np.sqrt(np.mean((out.radiance - want)[inside] ** 2)
-                                       / np.mean(want[inside] ** 2)))
-                    ys, xs = np.nonzero(inside)
-                    box = np.s_[ys.min() + 2:ys.max() - 1, xs.min() + 2:xs.max() - 1]
-                    energy.append(_gradient_energy(out.radiance[box]) /
-                                  _gradient_energy(want[box]))
-                row.update(rel_rms_pct=100 * float(np.max(rel)), energy=float(np.min(energy)))
+                row["rel_rms_pct"], row["energy"] = _errors(r, poses, K, dist,
+                                                            mesh.surface.texture)
             rows.append(row)
+    finally:
+        for r in renderers.values():
+            r.release()
     rows[1]["ratio"] = rows[1]["median_ms"] / rows[0]["median_ms"]
     return rows
 
