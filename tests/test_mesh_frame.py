@@ -186,3 +186,24 @@ def test_replay_and_live_carry_the_import():
                                       "--keep-origin", "--out", "o"])
     opts = scene_options(args, ReplayOptions)
     assert opts.mesh_import == MeshImport(fit_m=0.15, keep_origin=True)
+
+
+def test_the_world_places_a_mesh_file_as_the_pipeline_reads_it(tmp_path):
+    from pathlib import Path
+
+    from ar_relight.world.config_file import config_from_dict
+    from ar_relight.world.scene import world_object
+
+    path = _box(tmp_path / "box.glb")
+    where = Path(tmp_path / "w.toml")
+    config = config_from_dict({"object": {"mesh": str(path), "fit_m": 0.12}}, where)
+    placed = np.asarray(world_object(config).vertices)
+    read = load_mesh(path, importing=MeshImport(fit_m=0.12))
+    np.testing.assert_allclose(np.sort(placed, axis=0), np.sort(read.vertices, axis=0),
+                               atol=1e-7)
+    for obj, key in (({"mesh": str(path), "units": "cm"}, "object.units"),
+                     ({"mesh": str(path), "up": "x"}, "object.up"),
+                     ({"demo": "cup", "fit_m": 0.1, "scale": 2.0}, "object.fit_m"),
+                     ({"demo": "cup", "scale": -1.0}, "object.scale")):
+        with pytest.raises(InputError, match=f"key '{key}'"):
+            config_from_dict({"object": obj}, where)

@@ -8,9 +8,10 @@ import pytest
 import trimesh
 from PIL import Image
 
+from ar_relight.core.base_colour import BaseColour, srgb_to_linear
 from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.prt.mesh import load_mesh
-from ar_relight.prt.texture import ALBEDO_FLOOR, BaseColour, split_at_seams, srgb_to_linear
+from ar_relight.prt.texture import ALBEDO_FLOOR, split_at_seams
 
 # Sub-texel precision of texture filtering: 8 bits on current GPUs (llvmpipe filters in
 # float). A lookup may be off by this fraction of the neighbouring texels' range.
@@ -244,3 +245,55 @@ def _accessor_of(tree, binary, index):
     view = tree["bufferViews"][acc["bufferView"]]
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
     return np.frombuffer(binary, "<f4", acc["count"] * 3, start).reshape(-1, 3)
+
+
+def test_the_world_draws_a_textured_file_as_the_pipeline_does(tmp_path):
+    """An independent renderer (Mitsuba, the stand-in world's) and ours draw the same
+    textured plane under a uniform sky alike: both read the file's texture and UVs the same
+    way round (a v turned over, or a texture read as sRGB twice, would be tens of per cent
+    off). The bound: three times Mitsuba's noise, measured here from two seeds, plus 0.5 %
+    for the two filters' difference at the bilinear texture's kinks (12 pixels per texel:
+    about (1/12)²/8 of the contrast)."""
+    from conftest import mitsuba_or_skip
+
+    mitsuba_or_skip()
+    from dataclasses import replace
+
+    from ar_relight.render.renderer import Renderer
+    from ar_relight.world.config import AR_CAMERA, WorldConfig
+    from ar_relight.world.mitsuba_render import TabletopRenderer
+    from ar_relight.world.scene import world_object
+
+    tex8 = (np.random.default_rng(7).uniform(0, 1, (16, 16, 3)) * 255).astype(np.uint8)
+    path = _quad_glb(tmp_path, tex8)
+    config = replace(WorldConfig(), object_mesh=str(path), object_up="z", render_scale=1,
+                     max_depth=2)
+    mesh = world_object(config)
+    assert mesh.texture is not None
+    cam = replace(AR_CAMERA, width=320, height=240, fx=600.0, fy=600.0, cx=159.5, cy=119.5,
+                  dist=(0.0, 0.0, 0.0, 0.0, 0.0))
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # straight down from 0.6 m onto the origin
+    T[2, 3] = 0.6
+    L = 0.8
+    env = np.full((32, 64, 3), L, np.float32)
+    env[16:] = 0.0  # the lower hemisphere dark: the plane sees only the sky
+    r = TabletopRenderer(env, config.board, config)
+    try:
+        r.set_object(mesh, np.zeros(3))
+        a, b = (r.render(T, cam, seed, with_object=True, table=False, spp=64, max_depth=2)
+                for seed in (1, 2))
+    finally:
+        r.close()
+    m = load_mesh(path, importing=MeshImport(up="z"))
+    s = m.surface
+    with Renderer(cam.width, cam.height, cam.K, None, samples=4) as ours:
+        ours.set_mesh(m.vertices[s.vertex], s.faces, False, s.uv, s.texture.image)
+        ours.set_radiance(s.shading(m.albedo * L, m.albedo))
+        out = ours.render(T)
+    inside = out.alpha > 0.999
+    inside[[0, -1]] = inside[:, [0, -1]] = False
+    truth = (a + b) / 2
+    noise = np.sqrt(np.mean((a - b)[inside] ** 2) / 2 / np.mean(truth[inside] ** 2)) / np.sqrt(2)
+    err = np.sqrt(np.mean((out.radiance - truth)[inside] ** 2) / np.mean(truth[inside] ** 2))
+    assert err <= 3 * noise + 0.005, (err, noise)

@@ -32,13 +32,14 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core import memory
+from ar_relight.core.base_colour import BaseColour, srgb_to_linear
 from ar_relight.core.errors import InputError, ParameterError, one_line
 from ar_relight.core.memory import gib
 from ar_relight.core.mesh_frame import MeshImport, apply, describe_text
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
 from ar_relight.prt.seams import textured_surface
-from ar_relight.prt.texture import ALBEDO_FLOOR, BaseColour, srgb_to_linear
+from ar_relight.prt.texture import ALBEDO_FLOOR
 
 log = logging.getLogger(__name__)
 

@@ -79,13 +79,20 @@ class TabletopRenderer:
         self._board_ply = tmp / "board.ply"
         _write_ply(self._board_ply, verts, [[0, 2, 1], [0, 3, 2]], uv)
         self._env_bitmap = self.mi.Bitmap(np.ascontiguousarray(env, np.float32))
-        self._object_ply = None
+        self._object_ply = self._object_bitmap = None
 
     def set_object(self, mesh, translation):
-        """Place a demo mesh (its own frame) at ``translation`` (3,) metres, world frame."""
+        """Place a mesh (its own frame) at ``translation`` (3,) metres, world frame: a demo
+        mesh of one albedo, or one with ``uv`` and a ``texture`` (``core.base_colour``: v up
+        the image; Mitsuba's bitmap reads v down it, so v is turned over here)."""
         self._object_ply = Path(self._tmp.name) / f"{mesh.name}.ply"
-        _write_ply(self._object_ply, np.asarray(mesh.vertices, float) + translation, mesh.faces)
+        texture = getattr(mesh, "texture", None)
+        uv = None if texture is None else np.c_[mesh.uv[:, 0], 1.0 - mesh.uv[:, 1]]
+        _write_ply(self._object_ply, np.asarray(mesh.vertices, float) + translation, mesh.faces,
+                   uv)
         self._object_albedo = mesh.albedo
+        self._object_bitmap = None if texture is None else self.mi.Bitmap(
+            np.ascontiguousarray(texture.image, np.float32))
 
     def _scene(self, with_object, occluder, table=True, emitter=True, max_depth=None):
         mi, c = self.mi, self.config
@@ -115,10 +122,12 @@ class TabletopRenderer:
                              "bsdf": {"type": "diffuse",
                                       "reflectance": {"type": "rgb", "value": list(SKIN)}}}
         if with_object:
+            reflectance = ({"type": "rgb", "value": list(self._object_albedo)}
+                           if self._object_bitmap is None else
+                           {"type": "bitmap", "bitmap": self._object_bitmap, "raw": True,
+                            "filter_type": "bilinear", "wrap_mode": "repeat"})
             d["object"] = {"type": "ply", "filename": str(self._object_ply),
-                           "bsdf": {"type": "diffuse",
-                                    "reflectance": {"type": "rgb",
-                                                    "value": list(self._object_albedo)}}}
+                           "bsdf": {"type": "diffuse", "reflectance": reflectance}}
         return mi.load_dict(d)
 
     def render(self, T_cam_world, camera, seed, with_object=False, occluder=None,

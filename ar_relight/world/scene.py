@@ -1,10 +1,12 @@
 """What the world places and what its probe sees: the object (a demo object or a mesh file)
 and the probe's own view of the room and the table, written as truth."""
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ar_relight.core.base_colour import BaseColour
 from ar_relight.core.equirect import to_file
 from ar_relight.core.errors import InputError
 from ar_relight.core.imageio import write_exr
@@ -29,10 +31,31 @@ def world_object(config):
             raise InputError(config.object_mesh, "has no faces")
         v = np.asarray(tm.vertices, np.float64)
         v = apply(config.mesh_import.matrix(v, format_of(config.object_mesh)), v)
-        mesh = DemoMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7))
+        mesh = WorldMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7))
+        visual = getattr(tm, "visual", None)
+        if config.object_albedo is None and getattr(visual, "kind", None) == "texture" and \
+                getattr(visual, "uv", None) is not None:
+            texture = BaseColour.from_material(getattr(visual, "material", None))
+            if texture is not None:  # the base colour texture, as the pipeline reads it
+                mesh = WorldMesh(mesh.name, v, tm.faces, (0.7, 0.7, 0.7),
+                                 np.asarray(visual.uv, np.float64), texture)
     if config.object_albedo is not None:
         mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
     return mesh
+
+
+@dataclass(frozen=True)
+class WorldMesh:
+    """A mesh file as the world places it: ``DemoMesh``'s fields, and for a textured file its
+    UVs (V, 2) (``core.base_colour``'s convention) and :class:`BaseColour` (None: the
+    constant ``albedo``)."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    albedo: tuple = (0.7, 0.7, 0.7)
+    uv: np.ndarray | None = None
+    texture: BaseColour | None = None
 
 
 def write_probe_views(config, w, truth_dir):
