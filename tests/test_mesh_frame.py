@@ -207,3 +207,16 @@ def test_the_world_places_a_mesh_file_as_the_pipeline_reads_it(tmp_path):
                      ({"demo": "cup", "scale": -1.0}, "object.scale")):
         with pytest.raises(InputError, match=f"key '{key}'"):
             config_from_dict({"object": obj}, where)
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".ply"])
+def test_a_result_file_loads_as_the_mesh_and_albedo_it_was_written_from(tmp_path, suffix):
+    m = load_mesh("sphere_cluster")
+    albedo = np.random.default_rng(3).uniform(0.05, 0.95, (len(m.vertices), 3)).astype(
+        np.float32)
+    out = tmp_path / f"r{suffix}"
+    write_result(out, m.vertices, m.normals, albedo * 0.5, albedo, {"method": "test"}, m.faces)
+    back = load_mesh(out, importing=MeshImport(keep_origin=True))
+    np.testing.assert_array_equal(back.vertices, m.vertices)
+    np.testing.assert_array_equal(back.albedo, albedo)
+    assert back.report["albedo_source"] == "the result file's albedo"

@@ -154,6 +154,23 @@ def _texture(visual):
     return texture, np.asarray(uv, np.float64)
 
 
+def _result_albedo(mesh):
+    """(V, 3) float32 linear albedo a relight result file holds (``.glb``'s ``_ALBEDO``,
+    ``.ply``'s ``albedo_r``, ``albedo_g``, ``albedo_b``: exact floats), or None."""
+    attrs = dict(getattr(mesh, "vertex_attributes", {}) or {})
+    raw = (getattr(mesh, "metadata", {}) or {}).get("_ply_raw", {}).get("vertex", {})
+    data = raw.get("data") if isinstance(raw, dict) else None
+    if getattr(data, "dtype", None) is not None and data.dtype.names:  # trimesh's PLY rows
+        attrs.update({k: data[k] for k in data.dtype.names if k.startswith("albedo_")})
+    n = len(mesh.vertices)
+    a = attrs.get("_ALBEDO")
+    if a is None and all(f"albedo_{c}" in attrs for c in "rgb"):
+        a = np.stack([np.asarray(attrs[f"albedo_{c}"]).ravel() for c in "rgb"], axis=1)
+    if a is None or np.shape(a) != (n, 3) or not np.all(np.isfinite(a)):
+        return None
+    return np.clip(np.asarray(a, np.float32), 0, 1)
+
+
 def _vertex_albedo(mesh, albedo, notes):
     """(albedo (V, 3) float32 linear, its source, (texture, uv) or None): the given one, the
     vertex colours, the texture's texels at the vertices (drawn per pixel), or the constant
@@ -171,8 +188,12 @@ def _vertex_albedo(mesh, albedo, notes):
                 texture, uv = textured
                 return (np.maximum(texture.sample(uv), ALBEDO_FLOOR),
                         "texture, per pixel", textured)
+            elif (kept := _result_albedo(mesh)) is not None:
+                return kept, "the result file's albedo", None
             else:
                 visual = visual.to_color()
+        if (kept := _result_albedo(mesh)) is not None:
+            return kept, "the result file's albedo", None
         if visual is not None and visual.kind == "vertex":
             rgb = np.asarray(visual.vertex_colors)[:, :3] / 255.0
             return srgb_to_linear(rgb).astype(np.float32), "vertex colours", None
