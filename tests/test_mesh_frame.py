@@ -183,9 +183,12 @@ def test_the_cli_says_what_the_import_did(tmp_path):
 
 def test_replay_and_live_carry_the_import():
     args = build_parser().parse_args(["replay", "rec", "--mesh", "x.glb", "--fit", "0.15",
-                                      "--keep-origin", "--out", "o"])
+                                      "--keep-origin", "--texture", "vertex", "--out", "o"])
     opts = scene_options(args, ReplayOptions)
     assert opts.mesh_import == MeshImport(fit_m=0.15, keep_origin=True)
+    assert opts.texture == "vertex" and ReplayOptions().texture == "pixel"
+    with pytest.raises(ParameterError, match="texture"):
+        ReplayOptions(texture="fragment")
 
 
 def test_the_world_places_a_mesh_file_as_the_pipeline_reads_it(tmp_path):

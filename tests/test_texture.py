@@ -191,6 +191,11 @@ def test_a_placed_textured_object_draws_its_split_surface(shared_data):
     assert own.mean() > 0.5  # most drawn vertices are their welded vertex's first UV
     np.testing.assert_allclose((attr * np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR))[own],
                                radiance[s.vertex][own], rtol=1e-5, atol=1e-7)
+    # Drawn per vertex (--texture vertex): the welded mesh and its radiance as they are.
+    flat = VirtualObject(shared_data / "meshes" / "Duck.glb", board, bounces=0, shadow=False,
+                         importing=MeshImport(fit_m=0.12), texture="vertex")
+    assert flat.surface is None and flat.render_vertices == len(flat.vertices)
+    assert flat.render_radiance(radiance) is radiance
 
 
 def test_a_relit_textured_glb_keeps_its_texture_and_folds_back(tmp_path):

@@ -13,6 +13,7 @@ from ar_relight.cli.args import (
 )
 from ar_relight.envmap.parallax import ROOM_RADIUS
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, MODES, parse_mode
+from ar_relight.prt.texture import TEXTURE
 from ar_relight.relight.bounce import BOUNCES, parse_table_albedo
 from ar_relight.relight.methods import live_method
 from ar_relight.relight.settings import method_settings
@@ -30,6 +31,7 @@ def add_scene_args(p):
                                 "origin) goes on the board, X,Y metres in the world frame "
                                 "(default: the board's centre)")
     add_import_args(p)
+    add_param(p, TEXTURE, given_only=False)
     add_method_args(p, live=True)
     add_param(p, SAMPLES, given_only=False)
     add_param(p, HOLD_S, flag="--hold", given_only=False)
@@ -66,7 +68,7 @@ def scene_options(args, cls, **more):
                probe_at=parse_xyz(args.probe_at, "--probe-at") if args.probe_at else None,
                room_radius=args.room_radius,
                camera_scale=parse_mode(args.camera_scale, "--camera-scale"),
-               mesh_import=mesh_import(args), **more)
+               mesh_import=mesh_import(args), texture=args.texture, **more)
 
 
 def print_written(paths):

@@ -20,6 +20,7 @@ from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.envmap.parallax import ROOM_RADIUS, check_position
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, parse_mode
+from ar_relight.prt.texture import TEXTURE
 from ar_relight.relight.bounce import BOUNCES, check_table_albedo
 from ar_relight.relight.methods import DEFAULT_METHOD, live_method
 from ar_relight.relight.settings import check_fit
@@ -80,6 +81,7 @@ class SceneOptions:
     method_settings: dict = field(default_factory=dict)
     bounces: int = BOUNCES.default  # interreflected light (relight.bounce); 0: direct only
     mesh_import: MeshImport = field(default_factory=MeshImport)  # how a mesh file is read
+    texture: str = TEXTURE.default  # how a textured mesh's base colour is drawn
     # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]
     table_albedo: object = None
     # Where the probe stands, (x, y, z) metres, world frame: its map is moved from there to
@@ -104,6 +106,7 @@ class SceneOptions:
         if self.placement is not None:
             x, y = (check_number(v, "placement") for v in self.placement)
             self.placement = (x, y)
+        self.texture = TEXTURE.check(self.texture)
         if not isinstance(self.mesh_import, MeshImport):
             raise ParameterError("mesh_import", f"must be a MeshImport, got "
                                                 f"{self.mesh_import!r}")

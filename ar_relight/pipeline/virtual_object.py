@@ -24,6 +24,7 @@ from ar_relight.prt.bounce import BOUNCE_RAYS, bounce_maps
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.plane import plane_grid, rests_on_table, support_plane
 from ar_relight.prt.precompute import precompute
+from ar_relight.prt.texture import TEXTURE
 from ar_relight.relight.bounce import BOUNCES, Interreflection, check_table_albedo
 from ar_relight.relight.methods import DEFAULT_METHOD, budget_prt, live_method, make_relighter
 from ar_relight.relight.shadow import ShadowRatio
@@ -59,6 +60,7 @@ class VirtualObject:
     mesh : str or path, a bundled object's name or a mesh file, read by ``importing``
         (:class:`~ar_relight.core.mesh_frame.MeshImport`, None: its defaults: the format's
         up axis, metres, resting on the table with its footprint centred).
+    texture : :data:`~ar_relight.prt.texture.TEXTURE`, how a textured mesh is drawn.
     board : core.board.BoardSpec, where the object is placed.
     method : a name of :data:`ar_relight.relight.methods.METHODS`; settings : its settings
         (checked by :func:`~ar_relight.relight.methods.make_relighter`). The paper's method
@@ -82,10 +84,15 @@ class VirtualObject:
     def __init__(self, mesh, board, method=DEFAULT_METHOD, settings=None, shadow=True,
                  placement=None, bounces=BOUNCES.default, table_albedo=None,
                  bounce_rays=BOUNCE_RAYS.default, probe_at=None,
-                 room_radius=ROOM_RADIUS.default, importing=None):
+                 room_radius=ROOM_RADIUS.default, importing=None, texture=TEXTURE.default):
         bounces = BOUNCES.check(bounces)
         self.table_albedo = check_table_albedo(table_albedo)
         self.mesh = load_mesh(mesh, importing=importing)
+        self.texture = TEXTURE.check(texture)
+        # What the renderer draws: the split surface per pixel, or the welded mesh.
+        self.surface = self.mesh.surface if self.texture == "pixel" else None
+        if self.mesh.surface is not None and self.surface is None:
+            log.info("%s: texture drawn per vertex (--texture vertex)", self.mesh.name)
         self.vertices = place_mesh(self.mesh, board, placement)
         self.centre_m = (self.vertices.min(axis=0) + self.vertices.max(axis=0)) / 2.0
         self.parallax = parallax_for(probe_at, self.centre_m, room_radius,
@@ -120,14 +127,14 @@ class VirtualObject:
         """What the renderer's per-vertex attribute is for vertex radiance (V, 3): the
         radiance itself, or for a textured mesh the light each render vertex receives over
         π (the renderer multiplies it by the pixel's texel; ``prt.texture``)."""
-        s = self.mesh.surface
+        s = self.surface
         return radiance if s is None else s.shading(radiance, self.mesh.albedo)
 
     @property
     def render_vertices(self):
         """How many vertices the renderer draws (more than the mesh's where a texture splits
         it at its UV seams)."""
-        s = self.mesh.surface
+        s = self.surface
         return len(self.vertices) if s is None else len(s.vertex)
 
     @property
@@ -167,7 +174,7 @@ class VirtualObject:
         w, h = size
         r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples)
         closed = bool(self.mesh.report.get("watertight", False))
-        s = self.mesh.surface
+        s = self.surface
         if s is None:
             r.set_mesh(self.vertices, self.mesh.faces, closed=closed)
         else:  # albedo per pixel: the mesh split at its UV seams (prt.texture)

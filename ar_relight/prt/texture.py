@@ -18,8 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ar_relight.core.base_colour import BaseColour
+from ar_relight.core.params import Param
 
-__all__ = ["ALBEDO_FLOOR", "BaseColour", "TexturedSurface", "split_at_seams"]
+__all__ = ["ALBEDO_FLOOR", "TEXTURE", "BaseColour", "TexturedSurface", "split_at_seams"]
+
+TEXTURE = Param("texture", "pixel", "how a textured mesh's base colour is drawn: pixel (per "
+                "fragment, on the mesh split at its UV seams) or vertex (the texel at each "
+                "vertex, interpolated: cheaper, and the detail finer than the vertices is "
+                "lost)", kind=str, choices=("pixel", "vertex"), metavar="pixel|vertex")
 
 # The least vertex albedo of a textured mesh: far below an 8-bit level's 1/255 in sRGB
 # (5e-6 linear at level 0.5 would be 1e-3·level), so no bounce or division changes a pixel.
