@@ -23,6 +23,8 @@ so a wrong recovered response shows as error instead of cancelling.
 - **PSNR** over object + shadow pixels, all three channels, in 8-bit levels: the truth
   radiance encoded by the true response without noise or rounding, against our levels;
   ``10 log10(255² / MSE)``.
+- **Detail** over the interior pixels (:mod:`ar_relight.evaluate.detail`): SSIM of the
+  luminance and the gradient energy against the truth's; pooled by pixel.
 - **Pooled** (:func:`pooled`, the headline): the same figures over every pixel of every
   scored frame at once (sums carried in each row's ``sums``), so no frame or pixel is
   outvoted; :func:`summarise` gives the medians over frames beside them.
@@ -34,6 +36,7 @@ import numpy as np
 
 from ar_relight.core.equirect import REC709_LUMINANCE
 from ar_relight.core.truth import SHADOW_PIXEL_RATIO
+from ar_relight.evaluate.detail import gradient_energy, ssim
 from ar_relight.evaluate.frames import crop
 from ar_relight.render.radiometry import CameraRadiometry
 
@@ -112,6 +115,12 @@ def frame_errors(tf, ours8, frame8, exposure_s, table, truth="full"):
                                         rms_t)
         mr = _ratio(yo.mean(dtype=np.float64), yt.mean(dtype=np.float64))
         row[f"{name}_mean_rel"] = None if mr is None else mr - 1.0
+        if name == "interior":  # the detail kept (evaluate.detail)
+            lo, lt = ours @ _Y, target @ _Y
+            row["interior_ssim"], s_sum, s_n = ssim(lo, lt, m)
+            row["interior_gradient_energy"], e_o, e_t = gradient_energy(lo, lt, m)
+            row["sums"]["detail"] = {"ssim_sum": s_sum, "ssim_n": s_n, "energy_ours": e_o,
+                                     "energy_truth": e_t}
         if name == "object":
             mt = target[m].mean(axis=0, dtype=np.float64)
             row["object_mean_rel_rgb"] = [None if v <= 0 else float(o / v - 1.0)
@@ -172,7 +181,8 @@ def error_maps(tf, ours8, frame8, exposure_s, table):
 
 
 SUMMARY_KEYS = ("object_mean_rel", "object_rel_rms", "interior_mean_rel", "interior_rel_rms",
-                "shadow_mean_rel", "shadow_rel_rms", "shadow_bare_rel_rms", "psnr_db")
+                "shadow_mean_rel", "shadow_rel_rms", "shadow_bare_rel_rms", "psnr_db",
+                "interior_ssim", "interior_gradient_energy")
 
 
 def summarise(rows):
@@ -209,6 +219,12 @@ def pooled(rows):
     n = sum(p["n"] for p in parts)
     sq = sum(p["sq_diff"] for p in parts)
     out["psnr_db"] = 10 * math.log10(255.0 ** 2 * n / sq) if n and sq > 0 else None
+    parts = [r["sums"]["detail"] for r in rows if "detail" in r.get("sums", {})]
+    n = sum(p["ssim_n"] for p in parts)
+    out["interior_ssim"] = sum(p["ssim_sum"] for p in parts) / n if n else None
+    et = sum(p["energy_truth"] for p in parts)
+    out["interior_gradient_energy"] = (sum(p["energy_ours"] for p in parts) / et
+                                       if et > 0 else None)
     return out
 
 
