@@ -116,14 +116,23 @@ def check_image_file(path, head=None):
     return header
 
 
+def pillow_limit_off():
+    """Turn Pillow's own pixel limit off, for images :func:`check_image_file` has passed
+    (this module's check is the guard; see the module's doc): a library decoding them (a
+    glTF's textures through trimesh) must not refuse by another rule."""
+    from PIL import Image
+
+    Image.MAX_IMAGE_PIXELS = None
+
+
 @contextlib.contextmanager
 def pillow_open(path):
     """``PIL.Image.open(path)`` after :func:`check_image_file`, with Pillow's own pixel limit
-    off (this module's check is the guard; see the module's doc)."""
+    off (:func:`pillow_limit_off`)."""
     from PIL import Image
 
     check_image_file(path)
-    Image.MAX_IMAGE_PIXELS = None
+    pillow_limit_off()
     with Image.open(path) as img:
         yield img
 

@@ -22,7 +22,7 @@ from collections import Counter
 from pathlib import Path
 
 from ar_relight.core.errors import InputError
-from ar_relight.core.image_header import HEADER_BYTES, check_image_file
+from ar_relight.core.image_header import HEADER_BYTES, check_image_file, pillow_limit_off
 
 # Extensions whose effect reaches what is read here, decoded by trimesh: the specular-
 # glossiness model's diffuse is its base colour, WebP images decode, Draco geometry decodes
@@ -101,13 +101,15 @@ def _image_head(path, doc, image, binary):
 
 def _check_images(path, doc, binary):
     """Refuse an image whose header claims more than can be decoded (before trimesh
-    decodes it), naming the file and the image."""
+    decodes it), naming the file and the image; the rest are decoded by this check's rule
+    alone (Pillow's own limit off)."""
     for k, image in enumerate(_list(doc, "images")):
         head = _image_head(path, doc, image, binary)
         if head:
             check_image_file(Path(f"{path} (image {k}"
                                   f"{' ' + repr(image['name']) if 'name' in image else ''})"),
                              head)
+    pillow_limit_off()
 
 
 def _primitives(doc):
