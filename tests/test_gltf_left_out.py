@@ -136,3 +136,19 @@ def test_a_gltf_with_its_files_beside_it_is_read_the_same(tmp_path, caplog):
     assert "KHR_materials_sheen" in said
     glb = load_mesh(_glb(tmp_path, lambda doc, b: None))
     np.testing.assert_array_equal(np.sort(m.vertices, axis=0), np.sort(glb.vertices, axis=0))
+
+
+def test_textures_are_decoded_by_the_header_checks_rule_alone(tmp_path, monkeypatch):
+    """Pillow's own pixel limit (lowered here to 1,000 pixels, so that a 64x64 texture is a
+    'bomb' to it) does not refuse a texture the header check has passed."""
+    from PIL import Image
+
+    img = Image.fromarray(np.full((64, 64, 3), 200, np.uint8))
+    mesh = trimesh.creation.box((0.1, 0.1, 0.1))
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False, visual=trimesh.visual.
+                           TextureVisuals(uv=np.full((8, 2), 0.5), image=img))
+    path = tmp_path / "tex.glb"
+    mesh.export(path)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)
+    m = load_mesh(path)
+    assert m.surface is not None and m.report["albedo_source"] == "texture, per pixel"
