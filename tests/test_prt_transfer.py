@@ -193,10 +193,16 @@ def test_textured_glb_gives_albedo_from_the_texture(tmp_path):
     path = tmp_path / "textured.glb"
     s.export(path)
     m = load_mesh(path)
-    assert m.report["albedo_source"] == "texture, sampled at the vertices"
+    assert m.report["albedo_source"] == "texture, per pixel"
+    # glTF's base colour is the texture times the material's factor (trimesh writes its
+    # default diffuse, 102/255, there).
+    factor = np.asarray(trimesh.load(path, force="mesh").visual.material.baseColorFactor)
+    f = factor[:3] / 255.0 if factor.dtype.kind in "ui" else factor[:3]
     left = m.vertices[:, 0] < 0
-    assert np.all(m.albedo[left, 0] > 0.9) and np.all(m.albedo[left, 2] < 0.1)
-    assert np.all(m.albedo[~left, 2] > 0.9) and np.all(m.albedo[~left, 0] < 0.1)
+    np.testing.assert_allclose(m.albedo[left], np.tile([f[0], 0, 0], (left.sum(), 1)),
+                               atol=1e-6)
+    np.testing.assert_allclose(m.albedo[~left], np.tile([0, 0, f[2]], ((~left).sum(), 1)),
+                               atol=1e-6)
 
 
 def test_memory_is_estimated_before_allocating():
