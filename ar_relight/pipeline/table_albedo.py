@@ -70,8 +70,12 @@ class TableAlbedoEstimate:
         z = self.points @ T[2, :3] + T[2, 3]
         px, _ = cv2.projectPoints(self.points, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3],
                                   cal.camera_matrix, cal.dist_coeffs)
-        px = np.rint(px.reshape(-1, 2)).astype(np.int64)
-        ok = (z > 0) & (px[:, 0] >= 1) & (px[:, 0] < w - 1) & (px[:, 1] >= 1) & \
+        px = px.reshape(-1, 2)
+        # A point far outside the view (or behind it) may project to NaN or Inf through the
+        # lens's polynomial: it is not read, and never cast.
+        finite = np.isfinite(px).all(axis=1)
+        px = np.rint(np.where(finite[:, None], px, -1.0)).astype(np.int64)
+        ok = finite & (z > 0) & (px[:, 0] >= 1) & (px[:, 0] < w - 1) & (px[:, 1] >= 1) & \
             (px[:, 1] < h - 1)
         out = np.full((len(self.points), 3), np.nan)
         if not ok.any():
