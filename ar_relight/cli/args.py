@@ -109,11 +109,11 @@ def mesh_import(args):
                       keep_origin=args.keep_origin)
 
 
-def print_import(mesh):
+def print_import(mesh, indent="", flush=False):
     """Say how a mesh file was brought into the table's frame, when it was moved at all."""
     d = mesh.report.get("import")
     if d is not None and d["matrix"] != np.eye(4).tolist():
-        print(f"{mesh.name}: imported {describe_text(d)}")
+        print(f"{indent}{mesh.name}: imported {describe_text(d)}", flush=flush)
 
 
 def add_method_args(parser, live=False):

@@ -12,6 +12,7 @@ from ar_relight.cli.args import (
     number,
     parse_board,
     parse_count,
+    print_import,
 )
 from ar_relight.cli.scene import add_scene_args, print_written, scene_options
 from ar_relight.core.board import DEFAULT_BOARD
@@ -127,6 +128,7 @@ def run(args):
           f"vertices; shadow {'on' if live.object.plane is not None else 'skipped'}; set up "
           f"in {live.setup_s:.1f} s", flush=True)
     print(f"  {live.session.describe_probe_position()}", flush=True)
+    print_import(live.object.mesh, "  ", flush=True)
 
     def started():
         print(f"viewer at {viewer.url} (Ctrl-C stops)", flush=True)

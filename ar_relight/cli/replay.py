@@ -4,7 +4,7 @@ composite.mp4, frames.csv, report.html, and the errors against the recording's t
 import sys
 from pathlib import Path
 
-from ar_relight.cli.args import check_outputs
+from ar_relight.cli.args import check_outputs, print_import
 from ar_relight.cli.scene import add_scene_args, print_written, scene_options
 from ar_relight.core.atomic import write_json
 from ar_relight.core.errors import InputError
@@ -48,6 +48,7 @@ def run(args):
           f"{'on' if replay.plane is not None else 'skipped'}; set up in "
           f"{replay.setup_s:.1f} s")
     print(f"  {replay.session.describe_probe_position()}")
+    print_import(replay.mesh, "  ")
     bar = None
     if sys.stderr.isatty():
         bar = progress(total=opts.max_frames or len(rec.ar_frames), desc="replay",
