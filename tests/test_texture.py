@@ -302,3 +302,29 @@ def test_the_world_draws_a_textured_file_as_the_pipeline_does(tmp_path):
     noise = np.sqrt(np.mean((a - b)[inside] ** 2) / 2 / np.mean(truth[inside] ** 2)) / np.sqrt(2)
     err = np.sqrt(np.mean((out.radiance - truth)[inside] ** 2) / np.mean(truth[inside] ** 2))
     assert err <= 3 * noise + 0.005, (err, noise)
+
+
+def test_relight_writes_a_textured_asset_with_its_texture(tmp_path):
+    import json
+    import os
+    import struct
+    import subprocess
+    import sys
+
+    from conftest import RECORDING, ROOT
+
+    path, *_ = _cube_glb(tmp_path)
+    out = tmp_path / "relit.glb"
+    env = {**os.environ, "AR_RELIGHT_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "ar_relight", "relight", str(path),
+                        str(RECORDING / "truth" / "env_lamp_left.exr"), "--out", str(out),
+                        "--res", "16"], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env=env)
+    assert r.returncode == 0, r.stderr
+    assert "imported Y up turned to Z up" in r.stdout
+    data = out.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20:20 + n])
+    prim = tree["meshes"][0]["primitives"][0]
+    assert "TEXCOORD_0" in prim["attributes"] and tree["images"]
+    assert tree["meshes"][0]["extras"]["import"]["up"] == "y"
