@@ -45,6 +45,9 @@ def test_pooled_figures_and_the_camera_scale_lead():
                         "object mean +0.4% (R/G/B +1.0%/–/-2.0%), 3.1% rel. RMS; interior "
                         "(fully covered pixels) mean -0.1%, 2.0% rel. RMS; shadow 2.5% rel. "
                         "RMS; PSNR 36.0 dB over object and shadow")
+    ev["pooled"].update(interior_ssim=0.9589, interior_gradient_energy=0.9113)
+    assert summary_lines(ev)[3] == ("  detail kept (interior): SSIM 0.959, gradient energy "
+                                    "0.911 of the truth's")
     assert lines[3:5] == [
         "  camera scale: unannounced 2x exposure step at frame 30 followed, within 2 % of its "
         "settled value in 0.10 s",

@@ -75,6 +75,10 @@ def summary_lines(ev):
                      f"mean {g('interior_mean_rel', '+.1%')}, {g('interior_rel_rms', '.1%')} "
                      f"rel. RMS; shadow {g('shadow_rel_rms', '.1%')} rel. RMS; PSNR "
                      f"{g('psnr_db', '.1f')} dB over object and shadow")
+        if p.get("interior_ssim") is not None:
+            lines.append(f"  detail kept (interior): SSIM {g('interior_ssim', '.3f')}, "
+                         f"gradient energy {g('interior_gradient_energy', '.3f')} of the "
+                         "truth's")
     cs = ev.get("camera_scale")
     if cs and cs.get("steps"):
         for s in cs["steps"]:
