@@ -56,12 +56,19 @@ class BaseColour:
         if image is None:
             return None
         image = image.convert("RGB")
-        rgb = srgb_to_linear(np.asarray(image, np.float64) / 255.0)
         f = np.ones(3)
         if factor is not None:
             f = np.asarray(factor, np.float64)[:3]
             f = f / 255.0 if np.asarray(factor).dtype.kind in "ui" else f
-        return cls(np.clip(rgb * f, 0, 1).astype(np.float32), image, tuple(float(c) for c in f))
+        # One table per channel (level → linear × factor), looked up in float32: the image's
+        # 12 bytes a pixel and no float64 copy of it (a 4k texture's would be 400 MB).
+        lut = np.clip(srgb_to_linear(np.arange(256) / 255.0)[:, None] * f, 0, 1).astype(
+            np.float32)
+        levels = np.asarray(image)
+        rgb = np.empty(levels.shape, np.float32)
+        for c in range(3):
+            rgb[..., c] = lut[levels[..., c], c]
+        return cls(rgb, image, tuple(float(c) for c in f))
 
     def sample(self, uv):
         """Bilinear lookups (N, 3) float32 at ``uv`` (N, 2), repeating (the renderer's
