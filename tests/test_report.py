@@ -97,7 +97,7 @@ def _truth(frames=(3, 9)):
         "summary": {"frames": 12, "object_mean_rel": 0.0231,
                     "object_mean_rel_rgb": [0.012, -0.004, None], "object_rel_rms": 0.045,
                     "shadow_rel_rms": 0.12, "psnr_db": 31.24, "truth_noise_object": 0.03,
-                    "truth_noise_shadow": None},
+                    "truth_noise_shadow": None, "interior_ssim": 0.95891},
         "frames": [{"frame": i, "timestamp_s": i / 30, "object_mean_rel": 0.02 + 0.001 * i,
                     "object_rel_rms": 0.04, "shadow_rel_rms": None if i == 5 else 0.1,
                     "psnr_db": 30.0 + 0.1 * i} for i in range(0, 12, 2)],
@@ -179,6 +179,9 @@ def test_budget_and_truth_summary_formatted(with_truth):
     assert summary["object rel. RMS error (%)"] == ["4.50"]
     assert summary["PSNR (dB)"] == ["31.2"]
     assert summary["truth noise, shadow (%, rel. per pixel)"] == ["–"]
+    # the detail kept, a ratio as itself; a figure the evaluation did not give is left out
+    assert summary["detail kept: SSIM over the interior"] == ["0.959"]
+    assert "detail kept: gradient energy / the truth's, interior" not in summary
     # per channel, signed, a channel without a figure a dash
     assert summary["object mean error per channel, R / G / B (%)"] == ["+1.20 / -0.40 / –"]
 

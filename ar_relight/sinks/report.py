@@ -109,6 +109,12 @@ def _pct(value, where, signed=False):
     return DASH if v is None else format(100.0 * v, "+.2f" if signed else ".2f")
 
 
+def _fraction(value, where):
+    """A ratio shown as itself (SSIM, an energy ratio), three decimals."""
+    v = _real(value, where)
+    return DASH if v is None else f"{v:.3f}"
+
+
 def _error_cell(key, value, where):
     """One composite error as shown: relative errors in percent, PSNR in dB."""
     if key == "psnr_db":
@@ -359,6 +365,11 @@ def _truth_section(truth, lighting):
     rows.insert(2, ("object mean error per channel, R / G / B (%)",
                     _rgb_cell(s.get("object_mean_rel_rgb"),
                               "truth['summary']['object_mean_rel_rgb']")))
+    rows += [(label, _fraction(s.get(k), f"truth['summary']['{k}']"))
+             for k, label in (("interior_ssim", "detail kept: SSIM over the interior"),
+                              ("interior_gradient_energy",
+                               "detail kept: gradient energy / the truth's, interior"))
+             if s.get(k) is not None]
     rows += [(f"truth noise, {n} (%, rel. per pixel)",
               _pct(s.get(f"truth_noise_{n}"), f"truth['summary']['truth_noise_{n}']"))
              for n in ("object", "shadow")]
