@@ -13,7 +13,7 @@ import trimesh
 from ar_relight.cli.main import build_parser
 from ar_relight.cli.scene import scene_options
 from ar_relight.core.errors import InputError, ParameterError
-from ar_relight.core.mesh_frame import UNITS_M, Y_UP_TO_Z_UP, MeshImport, apply
+from ar_relight.core.mesh_frame import UNITS_M, Y_UP_TO_Z_UP, MeshImport, apply, is_identity
 from ar_relight.objects import demo_object
 from ar_relight.pipeline import ReplayOptions
 from ar_relight.prt.cache import cache_key
@@ -75,8 +75,8 @@ def test_kept_origin_and_demo_objects_are_not_moved():
     np.testing.assert_array_equal(m[:3, 3], 0)
     np.testing.assert_array_equal(m[:3, :3], 2 * np.eye(3))
     cup = demo_object("cup")
-    assert MeshImport().is_identity(MeshImport().matrix(cup.vertices, "demo object",
-                                                        authored=True))
+    assert is_identity(MeshImport().matrix(cup.vertices, "demo object",
+                                           authored=True))
     np.testing.assert_array_equal(load_mesh("cup").vertices, np.float32(cup.vertices))
 
 

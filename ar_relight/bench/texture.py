@@ -24,6 +24,7 @@ from ar_relight.bench.timing import machine, summary, write_report
 from ar_relight.core.calibration import read_calibration
 from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.core.recording import load_recording
+from ar_relight.evaluate.detail import gradient_energy
 
 RECORDING = Path(__file__).resolve().parents[2] / "recordings" / "tabletop_default"
 SEED = 2037  # the filter was chosen on seed 2031 (DECISIONS.md): not this texture
@@ -55,20 +56,12 @@ def _plane_glb(folder, n=16, size=256):
 
 def _poses(centre, n=8, distance=0.45, elevation_deg=35.0):
     """World → camera (4, 4) of ``n`` cameras around ``centre`` looking at it."""
-    out = []
+    from ar_relight.world.geometry import look_at
+
     e = np.radians(elevation_deg)
-    for a in np.linspace(0, 2 * np.pi, n, endpoint=False):
-        eye = centre + distance * np.array([np.cos(a) * np.cos(e), np.sin(a) * np.cos(e),
-                                            np.sin(e)])
-        z = (centre - eye) / np.linalg.norm(centre - eye)
-        x = np.cross(z, [0.0, 0.0, 1.0])
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        T = np.eye(4)
-        T[:3, :3] = np.stack([x, y, z])
-        T[:3, 3] = -T[:3, :3] @ eye
-        out.append(T)
-    return out
+    return [look_at(centre + distance * np.array([np.cos(a) * np.cos(e),
+                                                  np.sin(a) * np.cos(e), np.sin(e)]), centre)
+            for a in np.linspace(0, 2 * np.pi, n, endpoint=False)]
 
 
 def _plane_truth(out, T, K, dist, texture, sub=4):
@@ -94,10 +87,6 @@ def _plane_truth(out, T, K, dist, texture, sub=4):
     truth = np.zeros_like(out.radiance)
     truth[ys, xs] = values.reshape(len(xs), sub * sub, 3).mean(axis=1)
     return truth, inside
-
-
-def _gradient_energy(img):
-    return float(sum(np.sum(np.diff(img, axis=a) ** 2) for a in (0, 1)))
 
 
 def _renderers(mesh, radiance, K, dist, size):
@@ -128,8 +117,11 @@ def _errors(r, poses, K, dist, texture):
         rel.append(np.sqrt(np.mean((out.radiance - want)[inside] ** 2)
                            / np.mean(want[inside] ** 2)))
         ys, xs = np.nonzero(inside)
-        box = np.s_[ys.min() + 2:ys.max() - 1, xs.min() + 2:xs.max() - 1]
-        energy.append(_gradient_energy(out.radiance[box]) / _gradient_energy(want[box]))
+        box = np.zeros(inside.shape, bool)
+        box[ys.min() + 2:ys.max() - 1, xs.min() + 2:xs.max() - 1] = True
+        per_channel = [gradient_energy(out.radiance[..., c], want[..., c], box)
+                       for c in range(3)]
+        energy.append(sum(e[1] for e in per_channel) / sum(e[2] for e in per_channel))
     return 100 * float(np.max(rel)), float(np.min(energy))
 
 

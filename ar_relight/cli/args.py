@@ -8,12 +8,18 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from ar_relight.core.atomic import check_folder, check_target
 from ar_relight.core.board import parse_board_spec
 from ar_relight.core.errors import InputError, ParameterError
-from ar_relight.core.mesh_frame import FIT, SCALE, UNITS, UP, MeshImport, describe_text
+from ar_relight.core.mesh_frame import (
+    FIT,
+    SCALE,
+    UNITS,
+    UP,
+    MeshImport,
+    describe_text,
+    is_identity,
+)
 from ar_relight.relight.methods import DEFAULT_METHOD, METHODS, live_methods
 from ar_relight.relight.settings import shared_flags
 
@@ -112,7 +118,7 @@ def mesh_import(args):
 def print_import(mesh, indent="", flush=False):
     """Say how a mesh file was brought into the table's frame, when it was moved at all."""
     d = mesh.report.get("import")
-    if d is not None and d["matrix"] != np.eye(4).tolist():
+    if d is not None and not is_identity(d["matrix"]):
         print(f"{indent}{mesh.name}: imported {describe_text(d)}", flush=flush)
 
 

@@ -18,6 +18,11 @@ import numpy as np
 from ar_relight.core.validate import check_array
 
 
+def linear_to_srgb(c):
+    """Linear values in [0, 1] to sRGB-encoded ones, the IEC 61966-2-1 curve (c's dtype)."""
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
 def srgb_to_linear(c):
     """sRGB-encoded values in [0, 1] to linear (float64), the IEC 61966-2-1 curve."""
     c = np.asarray(c, np.float64)

@@ -34,6 +34,7 @@ and so of the transfer's cache key.
 """
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -65,8 +66,6 @@ IMPORT_PARAMS = (UP, UNITS, SCALE, FIT)
 
 def format_of(path):
     """A mesh file's format as :data:`FORMAT_UP` keys it, from its name (``GLB``)."""
-    from pathlib import Path
-
     return Path(path).suffix.lstrip(".").upper()
 
 
@@ -141,8 +140,12 @@ class MeshImport:
                 "translation_m": [float(c) for c in matrix[:3, 3]],
                 "matrix": [[float(c) for c in row] for row in matrix]}
 
-    def is_identity(self, matrix):
-        return bool(np.array_equal(matrix, np.eye(4)))
+
+
+def is_identity(matrix):
+    """Whether an import's 4×4 matrix (array or :meth:`MeshImport.describe`'s list) moved
+    nothing."""
+    return bool(np.array_equal(np.asarray(matrix, np.float64), np.eye(4)))
 
 
 def describe_text(d):

@@ -35,7 +35,7 @@ from ar_relight.core import memory
 from ar_relight.core.base_colour import BaseColour, srgb_to_linear
 from ar_relight.core.errors import InputError, ParameterError, one_line
 from ar_relight.core.memory import gib
-from ar_relight.core.mesh_frame import MeshImport, apply, describe_text
+from ar_relight.core.mesh_frame import MeshImport, apply, describe_text, is_identity
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
 from ar_relight.prt.seams import textured_surface
@@ -179,6 +179,7 @@ def _vertex_albedo(mesh, albedo, notes):
     if albedo is not None:
         return np.broadcast_to(np.asarray(albedo, np.float32), (n, 3)).copy(), "given", None
     visual = getattr(mesh, "visual", None)
+    kept = _result_albedo(mesh)
     try:
         if visual is not None and visual.kind == "texture":
             if _placeholder_texture(visual):
@@ -188,11 +189,9 @@ def _vertex_albedo(mesh, albedo, notes):
                 texture, uv = textured
                 return (np.maximum(texture.sample(uv), ALBEDO_FLOOR),
                         "texture, per pixel", textured)
-            elif (kept := _result_albedo(mesh)) is not None:
-                return kept, "the result file's albedo", None
-            else:
+            elif kept is None:
                 visual = visual.to_color()
-        if (kept := _result_albedo(mesh)) is not None:
+        if kept is not None:
             return kept, "the result file's albedo", None
         if visual is not None and visual.kind == "vertex":
             rgb = np.asarray(visual.vertex_colors)[:, :3] / 255.0
@@ -432,7 +431,7 @@ def _place(mesh, name, what, info, report, importing):
     importing.check_format(info.format, what)
     matrix = importing.matrix(v, info.format, authored)
     report["import"] = importing.describe(matrix, info.format, authored)
-    if not importing.is_identity(matrix):
+    if not is_identity(matrix):
         v = apply(matrix, v)
         mesh.vertices = v
         log.info("%s: imported: %s", name, describe_text(report["import"]))

@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core.atomic import npz_bytes, write_bytes
+from ar_relight.core.base_colour import linear_to_srgb
 from ar_relight.core.errors import InputError, ParameterError, ShapeError
 from ar_relight.core.mesh_frame import Y_UP_TO_Z_UP
 from ar_relight.core.validate import check_array
@@ -107,8 +108,7 @@ def display_colors(radiance):
     top = float(np.percentile(lum, DISPLAY_PERCENTILE)) if lum.size else 0.0
     scale = 1.0 / top if top > 0 else 1.0
     linear = np.clip(rad * np.float32(scale), 0, 1)
-    srgb = np.where(linear <= 0.0031308, 12.92 * linear,
-                    1.055 * linear ** np.float32(1 / 2.4) - 0.055)
+    srgb = linear_to_srgb(linear)
     rgba8 = np.full((len(rad), 4), 255, np.uint8)
     rgba8[:, :3] = np.round(np.clip(srgb, 0, 1) * 255)
     return linear.astype(np.float32), rgba8, scale
@@ -215,8 +215,7 @@ def _texture_image(surface):
     t = surface.texture
     if t.source is not None:
         return t.source, list(t.factor)
-    lin = np.clip(t.image, 0, 1)
-    srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    srgb = linear_to_srgb(np.clip(t.image, 0, 1))
     return Image.fromarray(np.round(srgb * 255).astype(np.uint8)), [1.0, 1.0, 1.0]
 
 

@@ -299,8 +299,8 @@ class Renderer:
             drawn.
         uv, texture : (N, 2) array_like and (H, W, 3) float32, or None: a texture each pixel's
             interpolated per-vertex value is multiplied by (linear reflectance; UVs as
-            :mod:`ar_relight.prt.texture` has them, v up the image, repeating; sampled with
-            trilinear mipmaps).
+            :mod:`ar_relight.core.base_colour` has them, v up the image, repeating; the
+            lookup: ``shaders.MESH_TEX_FS``).
         """
         vertices, faces = _mesh_arrays(vertices, faces)
         if (uv is None) != (texture is None):

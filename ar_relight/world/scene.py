@@ -31,29 +31,25 @@ def world_object(config):
             raise InputError(config.object_mesh, "has no faces")
         v = np.asarray(tm.vertices, np.float64)
         v = apply(config.mesh_import.matrix(v, format_of(config.object_mesh)), v)
-        mesh = WorldMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7))
         visual = getattr(tm, "visual", None)
+        uv = getattr(visual, "uv", None)
+        texture = None  # the base colour texture, as the pipeline reads it
         if config.object_albedo is None and getattr(visual, "kind", None) == "texture" and \
-                getattr(visual, "uv", None) is not None:
+                uv is not None:
             texture = BaseColour.from_material(getattr(visual, "material", None))
-            if texture is not None:  # the base colour texture, as the pipeline reads it
-                mesh = WorldMesh(mesh.name, v, tm.faces, (0.7, 0.7, 0.7),
-                                 np.asarray(visual.uv, np.float64), texture)
+        mesh = WorldMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7),
+                         None if texture is None else np.asarray(uv, np.float64), texture)
     if config.object_albedo is not None:
         mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
     return mesh
 
 
 @dataclass(frozen=True)
-class WorldMesh:
-    """A mesh file as the world places it: ``DemoMesh``'s fields, and for a textured file its
+class WorldMesh(DemoMesh):
+    """A mesh file as the world places it: a :class:`DemoMesh` with, for a textured file, its
     UVs (V, 2) (``core.base_colour``'s convention) and :class:`BaseColour` (None: the
     constant ``albedo``)."""
 
-    name: str
-    vertices: np.ndarray
-    faces: np.ndarray
-    albedo: tuple = (0.7, 0.7, 0.7)
     uv: np.ndarray | None = None
     texture: BaseColour | None = None
 
