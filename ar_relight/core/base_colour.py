@@ -18,6 +18,15 @@ import numpy as np
 from ar_relight.core.validate import check_array
 
 
+def material_factor(factor):
+    """A material's colour factor as linear RGB (3,) float64: trimesh keeps glTF's floats as
+    8-bit levels (ints over 255), a simple material's as floats; None is white."""
+    if factor is None:
+        return np.ones(3)
+    f = np.asarray(factor, np.float64)[:3]
+    return f / 255.0 if np.asarray(factor).dtype.kind in "ui" else f
+
+
 def linear_to_srgb(c):
     """Linear values in [0, 1] to sRGB-encoded ones, the IEC 61966-2-1 curve (c's dtype)."""
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
@@ -61,10 +70,7 @@ class BaseColour:
         if image is None:
             return None
         image = image.convert("RGB")
-        f = np.ones(3)
-        if factor is not None:
-            f = np.asarray(factor, np.float64)[:3]
-            f = f / 255.0 if np.asarray(factor).dtype.kind in "ui" else f
+        f = material_factor(factor)
         # One table per channel (level → linear × factor), looked up in float32: the image's
         # 12 bytes a pixel and no float64 copy of it (a 4k texture's would be 400 MB).
         lut = np.clip(srgb_to_linear(np.arange(256) / 255.0)[:, None] * f, 0, 1).astype(
@@ -78,18 +84,24 @@ class BaseColour:
     def sample(self, uv):
         """Bilinear lookups (N, 3) float32 at ``uv`` (N, 2), repeating (the renderer's
         lookup at full resolution; the NumPy reference of its fragment shader)."""
-        uv = np.asarray(uv, np.float64)
-        h, w = self.image.shape[:2]
-        x = uv[:, 0] * w - 0.5
-        y = (1.0 - uv[:, 1]) * h - 0.5
-        x0, y0 = np.floor(x), np.floor(y)
-        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-        x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
-        img = self.image.astype(np.float64)
+        return bilinear_repeat(self.image, uv)
 
-        def at(yy, xx):
-            return img[yy % h, xx % w]
 
-        top = at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx
-        bottom = at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx
-        return (top * (1 - fy) + bottom * fy).astype(np.float32)
+def bilinear_repeat(image, uv):
+    """Bilinear lookups (N, C) float32 of ``image`` (H, W, C) at ``uv`` (N, 2) in the module's
+    convention, repeating: OpenGL's lookup at full resolution."""
+    uv = np.asarray(uv, np.float64)
+    h, w = image.shape[:2]
+    x = uv[:, 0] * w - 0.5
+    y = (1.0 - uv[:, 1]) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    img = np.asarray(image).astype(np.float64)
+
+    def at(yy, xx):
+        return img[yy % h, xx % w]
+
+    top = at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx
+    bottom = at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx
+    return (top * (1 - fy) + bottom * fy).astype(np.float32)

@@ -15,6 +15,18 @@ from ar_relight.core.validate import check_array
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
+def camera_centre(T_cam_world):
+    """Where a camera stands, (3,) float64 world frame, from its pose ``T_cam_world`` (4, 4),
+    world → camera: ``-R^T t``.
+
+    >>> T = np.eye(4); T[:3, 3] = [0.0, 0.0, 2.0]
+    >>> camera_centre(T).tolist()
+    [0.0, 0.0, -2.0]
+    """
+    T = np.asarray(T_cam_world, np.float64)
+    return -T[:3, :3].T @ T[:3, 3]
+
+
 def rig_rotation(yaw_deg, pitch_deg):
     """R_world_cam (3, 3) float64 of the probe on its bracket: optical axis at azimuth ``yaw``
     (about world +Z, from +X towards +Y) and elevation ``pitch`` above the horizon, image

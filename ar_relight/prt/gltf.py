@@ -133,16 +133,18 @@ def _left_out_primitives(doc):
 
 
 def _left_out_materials(doc):
-    """What the materials ask for that the diffuse transfer does not shade."""
+    """What the materials ask for that is not drawn (the metallic-roughness gloss is:
+    ``core.gloss``, through TEXCOORD_0)."""
     found = {}
     materials = _list(doc, "materials")
     used = {p["material"] for p in _primitives(doc) if isinstance(p.get("material"), int)}
     for mat in (m for k, m in enumerate(materials) if k in used):
         pbr = mat.get("pbrMetallicRoughness", {}) if isinstance(
             mat.get("pbrMetallicRoughness"), dict) else {}
-        metal, rough = pbr.get("metallicFactor", 1.0), pbr.get("roughnessFactor", 1.0)
-        if "metallicRoughnessTexture" in pbr or metal != 0 or rough != 1:
-            found.setdefault("gloss (metallic-roughness)", []).append(mat.get("name", "?"))
+        mr = pbr.get("metallicRoughnessTexture", {})
+        if isinstance(mr, dict) and mr.get("texCoord", 0) != 0:
+            found.setdefault("a metallic-roughness texture through another UV set (sampled "
+                             "through TEXCOORD_0)", []).append(mat.get("name", "?"))
         for key, what in (("normalTexture", "normal map"), ("occlusionTexture",
                                                             "occlusion texture"),
                           ("emissiveTexture", "emission")):
@@ -161,7 +163,7 @@ def _left_out_materials(doc):
         return []
     parts = [f"{what} of {', '.join(repr(n) for n in dict.fromkeys(names))}"
              for what, names in found.items()]
-    return ["shaded as diffuse; left out: " + "; ".join(parts)]
+    return ["left out: " + "; ".join(parts)]
 
 
 def inspect_gltf(path, data):

@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.core import memory
-from ar_relight.core.base_colour import BaseColour, srgb_to_linear
+from ar_relight.core.base_colour import BaseColour, material_factor, srgb_to_linear
 from ar_relight.core.errors import InputError, ParameterError, one_line
+from ar_relight.core.gloss import Gloss
 from ar_relight.core.memory import gib
 from ar_relight.core.mesh_frame import MeshImport, apply, describe_text, is_identity
 from ar_relight.core.validate import check_int
@@ -87,6 +88,8 @@ class PreparedMesh:
     surface : :class:`~ar_relight.prt.texture.TexturedSurface` or None: for a textured mesh,
         what the renderer draws (split at the UV seams, albedo per pixel); ``albedo`` is then
         the texel at each vertex.
+    gloss : :class:`~ar_relight.core.gloss.Gloss` or None: a glTF metallic-roughness
+        material's (None: diffuse); its texture only where ``surface`` carries the UVs.
     """
 
     name: str
@@ -96,6 +99,7 @@ class PreparedMesh:
     albedo: np.ndarray
     report: dict = field(default_factory=dict)
     surface: object = None
+    gloss: object = None
 
     @property
     def diagonal(self):
@@ -154,6 +158,17 @@ def _texture(visual):
     return texture, np.asarray(uv, np.float64)
 
 
+def _base_factor(visual):
+    """(3,) float32 linear: a PBR material's ``baseColorFactor`` (linear in glTF; trimesh
+    keeps it in 8 bits), for a material with no base-colour texture; None for another."""
+    from trimesh.visual.material import PBRMaterial
+
+    material = getattr(visual, "material", None)
+    if not isinstance(material, PBRMaterial) or material.baseColorTexture is not None:
+        return None
+    return np.clip(material_factor(material.baseColorFactor), 0, 1).astype(np.float32)
+
+
 def _result_albedo(mesh):
     """(V, 3) float32 linear albedo a relight result file holds (``.glb``'s ``_ALBEDO``,
     ``.ply``'s ``albedo_r``, ``albedo_g``, ``albedo_b``: exact floats), or None."""
@@ -189,6 +204,8 @@ def _vertex_albedo(mesh, albedo, notes):
                 texture, uv = textured
                 return (np.maximum(texture.sample(uv), ALBEDO_FLOOR),
                         "texture, per pixel", textured)
+            elif kept is None and (factor := _base_factor(visual)) is not None:
+                return np.tile(factor, (n, 1)), "base colour factor", None
             elif kept is None:
                 visual = visual.to_color()
         if kept is not None:
@@ -417,7 +434,15 @@ def _report_text(report):
     winding = "" if report["winding_consistent_before"] else ", winding made consistent"
     return (f"{report['vertices']} vertices, {report['faces']} faces after repair ({done}"
             f"{winding}{', inverted' if report.get('inverted') else ''}; watertight "
-            f"{report['watertight']}; albedo: {report['albedo_source']})")
+            f"{report['watertight']}; albedo: {report['albedo_source']}{_gloss_text(report)})")
+
+
+def _gloss_text(report):
+    g = report.get("gloss")
+    if g is None:
+        return ""
+    tex = " times its texture" if g["texture"] else ""
+    return f"; gloss: metallic {g['metallic']:.3g}, roughness {g['roughness']:.3g}{tex}"
 
 
 def _place(mesh, name, what, info, report, importing):
@@ -476,6 +501,7 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     isolated = v0 - len(mesh.vertices)
     diag = _place(mesh, name, what, info, report, importing)
     check_memory(len(mesh.vertices), res, what)
+    gloss = _gloss(mesh)
     report["albedo_source"], textured = _carry_albedo(mesh, albedo, notes)
     before = (np.asarray(mesh.vertices, np.float64).copy(), np.asarray(mesh.faces).copy())
     report.update(_repair(mesh, what, diag))
@@ -489,8 +515,24 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     if textured is not None:
         surface = textured_surface(textured, before, mesh, MERGE_REL * diag, notes)
         report["render_vertices"] = None if surface is None else len(surface.vertex)
+    if gloss is not None and gloss.texture is not None and surface is None:
+        notes.append("its metallic-roughness texture is left out (no base-colour texture "
+                     "drawn per pixel to share its UVs): its factors are used")
+        gloss.texture = gloss.source = None
+    report["gloss"] = None if gloss is None else {
+        "metallic": gloss.metallic, "roughness": gloss.roughness,
+        "texture": gloss.texture is not None}
     log.info("%s: %s", name, _report_text(report))
-    return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report, surface)
+    return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report, surface,
+                        gloss)
+
+
+def _gloss(mesh):
+    """The file's metallic-roughness material (:class:`Gloss`), or None: none, or a relight
+    result (its albedo is the relit asset's, written diffuse)."""
+    if _result_albedo(mesh) is not None:
+        return None
+    return Gloss.from_material(getattr(getattr(mesh, "visual", None), "material", None))
 
 
 def load_mesh(source, albedo=None, res=64, importing=None):
