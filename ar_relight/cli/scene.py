@@ -11,6 +11,7 @@ from ar_relight.cli.args import (
     parse_xy,
     parse_xyz,
 )
+from ar_relight.core.gloss import SPECULAR
 from ar_relight.envmap.parallax import ROOM_RADIUS
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, MODES, parse_mode
 from ar_relight.prt.texture import TEXTURE
@@ -32,6 +33,7 @@ def add_scene_args(p):
                                 "(default: the board's centre)")
     add_import_args(p)
     add_param(p, TEXTURE, given_only=False)
+    add_param(p, SPECULAR, given_only=False)
     add_method_args(p, live=True)
     add_param(p, SAMPLES, given_only=False)
     add_param(p, HOLD_S, flag="--hold", given_only=False)
@@ -68,7 +70,8 @@ def scene_options(args, cls, **more):
                probe_at=parse_xyz(args.probe_at, "--probe-at") if args.probe_at else None,
                room_radius=args.room_radius,
                camera_scale=parse_mode(args.camera_scale, "--camera-scale"),
-               mesh_import=mesh_import(args), texture=args.texture, **more)
+               mesh_import=mesh_import(args), texture=args.texture,
+               specular=args.specular, **more)
 
 
 def print_written(paths):

@@ -61,6 +61,8 @@ class FrameCompositor:
         self.camera_scale = camera_scale  # pipeline.camera_scale.CameraScale or None (1)
         self.shadows = obj.plane is not None
         self._version = 0
+        self._specular_env = None  # the map the glossy object's reflections were made of
+        self.prefilter_ms = []
         self._shadow_ratio = None
         ir = getattr(obj, "interreflection", None)
         self.table = None
@@ -94,6 +96,11 @@ class FrameCompositor:
         a = time.perf_counter()
         if light is not None and light.version != self._version:
             self.renderer.set_radiance(self.obj.render_radiance(light.radiance))
+            if light.env is not None and light.env is not self._specular_env and \
+                    getattr(self.obj, "gloss", None) is not None:
+                # part of the upload; each also kept in prefilter_ms
+                self.prefilter_ms.append(self.obj.set_reflections(self.renderer, light.env))
+                self._specular_env = light.env
             if light.shadow is not None:
                 self._shadow_ratio = light.shadow
                 if self.shadows:
@@ -120,6 +127,9 @@ class FrameCompositor:
             if behind_camera(self.obj.vertices, st.T_cam_world):
                 status = "behind_camera"
             else:
+                view_ms = self.obj.set_view(self.renderer, st.T_cam_world)
+                if view_ms is not None:  # a glossy object's occlusion for this view
+                    tm["upload"] += view_ms
                 r = self.renderer.render(st.T_cam_world)
                 tm.update(r.timings_ms)
                 a = time.perf_counter()

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.core.errors import ParameterError
+from ar_relight.core.gloss import SPECULAR
 from ar_relight.core.hemisphere import RES
 from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.core.validate import check_int, check_number
@@ -82,6 +83,7 @@ class SceneOptions:
     bounces: int = BOUNCES.default  # interreflected light (relight.bounce); 0: direct only
     mesh_import: MeshImport = field(default_factory=MeshImport)  # how a mesh file is read
     texture: str = TEXTURE.default  # how a textured mesh's base colour is drawn
+    specular: str = SPECULAR.default  # a glossy material's specular term drawn or not
     # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]
     table_albedo: object = None
     # Where the probe stands, (x, y, z) metres, world frame: its map is moved from there to
@@ -107,6 +109,7 @@ class SceneOptions:
             x, y = (check_number(v, "placement") for v in self.placement)
             self.placement = (x, y)
         self.texture = TEXTURE.check(self.texture)
+        self.specular = SPECULAR.check(self.specular)
         if not isinstance(self.mesh_import, MeshImport):
             raise ParameterError("mesh_import", f"must be a MeshImport, got "
                                                 f"{self.mesh_import!r}")

@@ -10,13 +10,17 @@ checked by :func:`~ar_relight.pipeline.options.check_placement`), translated onl
 normals (and transfer) hold in the world frame unchanged.
 """
 
+import functools
 import logging
 import math
+import time
 
 import numpy as np
 
+from ar_relight.core.camera import camera_centre
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS
+from ar_relight.core.gloss import SPECULAR
 from ar_relight.core.hemisphere import RES
 from ar_relight.envmap.parallax import ROOM_RADIUS, parallax_for
 from ar_relight.pipeline.options import check_placement
@@ -24,7 +28,7 @@ from ar_relight.prt.bounce import BOUNCE_RAYS, bounce_maps
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.plane import plane_grid, rests_on_table, support_plane
 from ar_relight.prt.precompute import precompute
-from ar_relight.prt.texture import TEXTURE
+from ar_relight.prt.texture import ALBEDO_FLOOR, TEXTURE
 from ar_relight.relight.bounce import BOUNCES, Interreflection, check_table_albedo
 from ar_relight.relight.methods import DEFAULT_METHOD, budget_prt, live_method, make_relighter
 from ar_relight.relight.shadow import ShadowRatio
@@ -49,6 +53,18 @@ def place_mesh(mesh, board, placement=None):
                                    f"metres")
     offset = np.array([xy[0], xy[1], 0.0], np.float32)
     return np.asarray(mesh.vertices, np.float32) + offset
+
+
+# GGX samples of a vertex's reflection lobe for its occlusion: the share of 16 is a 1/16 step,
+# interpolated across triangles.
+LOBE_SAMPLES = 16
+
+
+@functools.lru_cache(maxsize=1)
+def _lobe_points():
+    from ar_relight.render.brdf import hammersley
+
+    return hammersley(LOBE_SAMPLES).astype(np.float32)
 
 
 class VirtualObject:
@@ -84,7 +100,8 @@ class VirtualObject:
     def __init__(self, mesh, board, method=DEFAULT_METHOD, settings=None, shadow=True,
                  placement=None, bounces=BOUNCES.default, table_albedo=None,
                  bounce_rays=BOUNCE_RAYS.default, probe_at=None,
-                 room_radius=ROOM_RADIUS.default, importing=None, texture=TEXTURE.default):
+                 room_radius=ROOM_RADIUS.default, importing=None, texture=TEXTURE.default,
+                 specular=SPECULAR.default):
         bounces = BOUNCES.check(bounces)
         self.table_albedo = check_table_albedo(table_albedo)
         self.mesh = load_mesh(mesh, importing=importing)
@@ -101,6 +118,16 @@ class VirtualObject:
         transfer = precompute(self.mesh).transfer if self.method.needs_transfer else None
         self.relighter = make_relighter(method, self.mesh, transfer,
                                         budget_prt(method, self.mesh), **(settings or {}))
+        self.gloss = self.mesh.gloss if SPECULAR.check(specular) == "on" else None
+        if self.mesh.gloss is not None and self.gloss is None:
+            log.info("%s: specular term skipped: turned off", self.mesh.name)
+        self._visibility = None
+        if self.gloss is not None:
+            if transfer is None:
+                log.info("%s: reflections unshadowed by the object itself: the %s method "
+                         "has no visibility transfer", self.mesh.name, self.method.name)
+            else:
+                self._visibility = self._visibility_images(transfer)
         res, charts = (transfer.res, transfer.charts) if transfer is not None else \
             (RES.default, CHARTS)
         self.plane = None
@@ -125,10 +152,97 @@ class VirtualObject:
 
     def render_radiance(self, radiance):
         """What the renderer's per-vertex attribute is for vertex radiance (V, 3): the
-        radiance itself, or for a textured mesh the light each render vertex receives over
-        π (the renderer multiplies it by the pixel's texel; ``prt.texture``)."""
+        radiance itself, or for a textured or glossy mesh the light each render vertex
+        receives over π (the renderer multiplies it by the pixel's base colour;
+        ``prt.texture``)."""
         s = self.surface
-        return radiance if s is None else s.shading(radiance, self.mesh.albedo)
+        if s is not None:
+            return s.shading(radiance, self.mesh.albedo)
+        if self.gloss is not None:
+            return np.asarray(radiance, np.float32) / np.maximum(self.mesh.albedo,
+                                                                 ALBEDO_FLOOR)
+        return radiance
+
+    def _visibility_images(self, transfer):
+        """(frames (V, 3, 3) float32, bits (V, N²/8) uint8, N): each vertex's frame and
+        bit-packed visibility image, the relighter's where it keeps them."""
+        from ar_relight.core.frame import frame
+        from ar_relight.relight.paper import visibility_bits
+
+        r = self.relighter
+        frames = getattr(r, "frames", None)
+        bits = getattr(r, "bits", None)
+        if frames is None or bits is None:
+            frames = frame(self.mesh.normals, transfer.charts).astype(np.float32)
+            bits = visibility_bits(transfer)
+        return np.ascontiguousarray(frames, np.float32), bits, transfer.res
+
+    def source_visibility(self, directions):
+        """(R, k) float32 per render vertex: 1 where the vertex sees each direction (k, 3)
+        (above its horizon and open in its visibility image), else 0; ones without a
+        transfer."""
+        from ar_relight.relight.kernels import visibility_kernel
+
+        d = np.ascontiguousarray(directions, np.float32).reshape(-1, 3)
+        n = len(self.vertices)
+        if self._visibility is None:
+            vis = np.ones((n, len(d)), np.float32)
+        else:
+            frames, bits, res = self._visibility
+            vis = np.empty((n, len(d)), np.float32)
+            visibility_kernel()(frames, bits, d, res, vis)
+        return vis if self.surface is None else vis[self.surface.vertex]
+
+    def reflection_occlusion(self, eye):
+        """(R,) float32 per render vertex: the share of its reflection lobe (the material's
+        roughness factor; ``LOBE_SAMPLES`` GGX samples) seen from ``eye`` (3,) metres, world
+        frame, that the object itself leaves open (``relight.kernels.lobe_kernel``); ones
+        without a transfer."""
+        from ar_relight.relight.kernels import lobe_kernel
+
+        n = len(self.vertices)
+        if self._visibility is None:
+            so = np.ones(n, np.float32)
+        else:
+            frames, bits, res = self._visibility
+            so = np.empty(n, np.float32)
+            lobe_kernel()(frames, bits, self.vertices, np.asarray(eye, np.float32),
+                          _lobe_points(), np.float32(self.gloss.roughness ** 2), res, so)
+        return so if self.surface is None else so[self.surface.vertex]
+
+    def set_view(self, renderer, T_cam_world):
+        """Before a glossy object is drawn from ``T_cam_world`` (4, 4): its reflections'
+        occlusion for that view (:meth:`reflection_occlusion`); nothing when drawn diffuse.
+        Returns the milliseconds (None: nothing done)."""
+        if self.gloss is None:
+            return None
+        t0 = time.perf_counter()
+        renderer.set_specular_occlusion(self.reflection_occlusion(camera_centre(T_cam_world)))
+        return (time.perf_counter() - t0) * 1e3
+
+    def set_reflections(self, renderer, env):
+        """Give a glossy object's renderer the map it reflects, ``env`` (H, 2H, 3) float32,
+        world frame (prefiltered there, its sources split off), and each render vertex's
+        visibility of those sources; returns the milliseconds, None when drawn diffuse."""
+        if self.gloss is None:
+            return None
+        t0 = time.perf_counter()
+        renderer.set_specular_env(env)
+        renderer.set_source_visibility(self.source_visibility(renderer.specular_sources))
+        return (time.perf_counter() - t0) * 1e3
+
+    def gloss_inputs(self):
+        """The renderer's :class:`~ar_relight.render.specular.GlossInputs` of this object
+        per render vertex, or None when it is drawn diffuse."""
+        from ar_relight.render.specular import GlossInputs
+
+        g, s = self.gloss, self.surface
+        if g is None:
+            return None
+        idx = np.arange(len(self.vertices)) if s is None else s.vertex
+        base = self.mesh.albedo[idx] if s is None else np.ones((len(idx), 3), np.float32)
+        return GlossInputs(self.mesh.normals[idx], base, g.metallic, g.roughness,
+                           g.texture if s is not None else None)
 
     @property
     def render_vertices(self):
@@ -175,10 +289,12 @@ class VirtualObject:
         r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples)
         closed = bool(self.mesh.report.get("watertight", False))
         s = self.surface
+        gloss = self.gloss_inputs()
         if s is None:
-            r.set_mesh(self.vertices, self.mesh.faces, closed=closed)
+            r.set_mesh(self.vertices, self.mesh.faces, closed=closed, gloss=gloss)
         else:  # albedo per pixel: the mesh split at its UV seams (prt.texture)
-            r.set_mesh(self.vertices[s.vertex], s.faces, closed, s.uv, s.texture.image)
+            r.set_mesh(self.vertices[s.vertex], s.faces, closed, s.uv, s.texture.image,
+                       gloss=gloss)
         if self.plane is not None:
             r.set_shadow_plane(self.plane.vertices, self.plane.faces,
                                np.ones(len(self.plane.vertices), np.float32))

@@ -184,6 +184,17 @@ def coarse_first_kernel():
     return coarse_first
 
 
+@nb.njit(inline="always")
+def _texel_open(bits, v, x, y, z, res):
+    """1 where the local direction (x, y, z), z > 0, falls on an open texel of vertex v's
+    bit-packed octahedral visibility image (``core.hemisphere``'s texels), else 0."""
+    q = abs(x) + abs(y) + z
+    col = min(max(int(((x + y) / q + 1.0) * 0.5 * res), 0), res - 1)
+    row = min(max(int(((x - y) / q + 1.0) * 0.5 * res), 0), res - 1)
+    t = row * res + col
+    return (bits[v, t >> 3] >> (t & 7)) & 1
+
+
 @nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
 def shade_sources(frames, bits, dirs, power, res, out):
     for v in nb.prange(out.shape[0]):
@@ -198,17 +209,79 @@ def shade_sources(frames, bits, dirs, power, res, out):
                 continue
             x = r[0, 0] * d0 + r[0, 1] * d1 + r[0, 2] * d2
             y = r[1, 0] * d0 + r[1, 1] * d1 + r[1, 2] * d2
-            q = abs(x) + abs(y) + z
-            col = min(max(int(((x + y) / q + 1.0) * 0.5 * res), 0), res - 1)
-            row = min(max(int(((x - y) / q + 1.0) * 0.5 * res), 0), res - 1)
-            t = row * res + col
-            if (bits[v, t >> 3] >> (t & 7)) & 1:
+            if _texel_open(bits, v, x, y, z, res):
                 a0 += power[s, 0] * z
                 a1 += power[s, 1] * z
                 a2 += power[s, 2] * z
         out[v, 0] += a0
         out[v, 1] += a1
         out[v, 2] += a2
+
+
+@nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
+def source_visibility(frames, bits, dirs, res, out):
+    for v in nb.prange(out.shape[0]):
+        r = frames[v]
+        for s in range(dirs.shape[0]):
+            d0, d1, d2 = dirs[s, 0], dirs[s, 1], dirs[s, 2]
+            z = r[2, 0] * d0 + r[2, 1] * d1 + r[2, 2] * d2
+            if z <= 0.0:
+                out[v, s] = 0.0
+                continue
+            x = r[0, 0] * d0 + r[0, 1] * d1 + r[0, 2] * d2
+            y = r[1, 0] * d0 + r[1, 1] * d1 + r[1, 2] * d2
+            out[v, s] = np.float32(_texel_open(bits, v, x, y, z, res))
+
+
+@nb.njit(parallel=True, fastmath=True, nogil=True, cache=True)
+def lobe_visibility(frames, bits, positions, eye, xi, alpha, res, out):
+    a2 = alpha * alpha
+    for v in nb.prange(out.shape[0]):
+        r = frames[v]
+        w0 = eye[0] - positions[v, 0]
+        w1 = eye[1] - positions[v, 1]
+        w2 = eye[2] - positions[v, 2]
+        norm = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if norm <= 0.0:
+            out[v] = 1.0
+            continue
+        vx = (r[0, 0] * w0 + r[0, 1] * w1 + r[0, 2] * w2) / norm
+        vy = (r[1, 0] * w0 + r[1, 1] * w1 + r[1, 2] * w2) / norm
+        vz = (r[2, 0] * w0 + r[2, 1] * w1 + r[2, 2] * w2) / norm
+        if vz <= 0.0:  # seen from behind: not drawn from here
+            out[v] = 1.0
+            continue
+        seen = 0
+        total = 0
+        for k in range(xi.shape[0]):
+            c = np.sqrt((1.0 - xi[k, 0]) / (1.0 + (a2 - 1.0) * xi[k, 0]))
+            s = np.sqrt(max(0.0, 1.0 - c * c))
+            phi = 2.0 * np.pi * xi[k, 1]
+            hx, hy, hz = s * np.cos(phi), s * np.sin(phi), c
+            vh = vx * hx + vy * hy + vz * hz
+            x, y, z = 2.0 * vh * hx - vx, 2.0 * vh * hy - vy, 2.0 * vh * hz - vz
+            if z <= 0.0:
+                continue
+            total += 1
+            seen += _texel_open(bits, v, x, y, z, res)
+        out[v] = seen / total if total > 0 else 1.0
+
+
+def lobe_kernel():
+    """lobe_visibility(frames, bits, positions, eye, xi, alpha, res, out): out[v] = the share
+    of vertex v's reflection lobe, seen from ``eye``, that its visibility image leaves open:
+    half vectors drawn by GGX of width ``alpha`` about its normal at the points ``xi`` (S, 2),
+    each reflecting the view into a direction l; of those above the horizon, the share whose
+    texel is open (1 where none is, or the vertex faces away). positions (V, 3), eye (3,)
+    float32 world frame; the rest as :func:`source_kernel`. out (V,) float32."""
+    return lobe_visibility
+
+
+def visibility_kernel():
+    """source_visibility(frames, bits, dirs, res, out): out[v, s] = 1 where vertex v sees
+    direction s (above its horizon, its visibility image's texel open; the lookup of
+    :func:`source_kernel`), else 0. out (V, S) float32."""
+    return source_visibility
 
 
 def source_kernel():

@@ -2,6 +2,8 @@
 with the resolve targets that the sub-window rendering of
 :mod:`~ar_relight.render.renderer` reuses."""
 
+import numpy as np
+
 RESOLVE_STEP = 64  # resolve targets come in multiples of 64 px, so a handful get reused
 RESOLVE_CACHE = 6
 
@@ -9,14 +11,17 @@ RESOLVE_CACHE = 6
 class Geometry:
     """One indexed mesh in GL buffers: positions, one per-vertex attribute that changes
     (:meth:`write_attr`), faces; optionally UVs and a float RGB texture (mipmapped, repeating)
-    bound to the program's ``u_albedo``."""
+    bound to the program's ``u_albedo``; ``statics`` more per-vertex attributes that do not
+    change ((array (N, C) float32, attribute name) pairs); ``textures`` more float textures
+    ((image (H, W, C) float32, uniform name, unit) triples, mipmapped, repeating)."""
 
     def __init__(self, ctx, prog, vertices, faces, attr, attr_name, cull, uv=None,
-                 texture=None):
+                 texture=None, statics=(), textures=()):
         self.n, self.prog = len(vertices), prog
         self.width = attr.shape[1]
         self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
         self.empty = False  # nothing to draw: the bound of renderer._dark_box is empty
+        self.gloss = False  # drawn by the glossy program (render.specular)
         self.cull = cull
         self.vbo_pos = ctx.buffer(vertices.tobytes())
         self.vbo_attr = ctx.buffer(attr.tobytes())
@@ -34,15 +39,39 @@ class Geometry:
             self.texture.repeat_x = self.texture.repeat_y = True
             prog["u_albedo"].value = 0
             self._objects += [vbo_uv, self.texture]
+        self.buffers = {}
+        for a, name in statics:  # a name, or several vec4 names over one buffer's rows
+            vbo = ctx.buffer(a.tobytes())
+            names = (name,) if isinstance(name, str) else tuple(name)
+            fmt = f"{a.shape[1]}f" if len(names) == 1 else " ".join(["4f"] * len(names))
+            layout.append((vbo, fmt, *names))
+            self.buffers[names[0]] = vbo
+            self._objects.append(vbo)
+        self.textures = []
+        for image, name, unit in textures:
+            h, w, c = image.shape
+            tex = ctx.texture((w, h), c, np.ascontiguousarray(image, np.float32).tobytes(),
+                              dtype="f4")
+            tex.build_mipmaps()
+            tex.filter = (ctx.LINEAR_MIPMAP_LINEAR, ctx.LINEAR)
+            tex.repeat_x = tex.repeat_y = True
+            prog[name].value = unit
+            self.textures.append((tex, unit))
+            self._objects.append(tex)
         self.vao = ctx.vertex_array(prog, layout, index_buffer=self.ibo, index_element_size=4)
 
     def write_attr(self, attr):
         self.vbo_attr.write(attr.tobytes())
 
+    def write_static(self, name, a):
+        self.buffers[name].write(a.tobytes())
+
     def bind(self):
         """Bind the texture (if any) to unit 0 before drawing."""
         if self.texture is not None:
             self.texture.use(0)
+        for tex, unit in self.textures:
+            tex.use(unit)
 
     def release(self):
         for o in (self.vao, *self._objects):

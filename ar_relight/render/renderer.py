@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ar_relight.core.camera import camera_centre
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array
@@ -42,6 +43,7 @@ from ar_relight.render.context import ImageDrawer, close_window, open_context
 from ar_relight.render.distortion import OverlayDistorter
 from ar_relight.render.gl_objects import Geometry, Target
 from ar_relight.render.projection import _projection64, _view64
+from ar_relight.render.specular import MAX_SOURCES, SpecularLight
 
 
 def _msaa_count(n, what):
@@ -225,6 +227,7 @@ class Renderer:
         self._ctx = None
         self._window = None
         self._geoms, self._targets, self._progs = {}, {}, {}
+        self._specular = None
         import moderngl
 
         self._mgl = moderngl
@@ -269,9 +272,12 @@ class Renderer:
                     t.release()
                 for p in self._progs.values():
                     p.release()
+                if self._specular is not None:
+                    self._specular.release()
                 self._images.release()
             self._ctx.release()
         self._ctx, self._geoms, self._targets, self._progs = None, {}, {}, {}
+        self._specular = None
         if self._window is not None:
             close_window(self._window)
             self._window = None
@@ -285,7 +291,7 @@ class Renderer:
     # -- scene ------------------------------------------------------------------------------
 
     @_gl
-    def set_mesh(self, vertices, faces, closed, uv=None, texture=None):
+    def set_mesh(self, vertices, faces, closed, uv=None, texture=None, gloss=None):
         """Set the object's mesh (its radiance is reset to zero until :meth:`set_radiance`).
 
         Parameters
@@ -301,6 +307,10 @@ class Renderer:
             interpolated per-vertex value is multiplied by (linear reflectance; UVs as
             :mod:`ar_relight.core.base_colour` has them, v up the image, repeating; the
             lookup: ``shaders.MESH_TEX_FS``).
+        gloss : :class:`~ar_relight.render.specular.GlossInputs` or None: a glossy object,
+            drawn with the specular term (``shaders.MESH_GLOSS_FS``): its per-vertex value is
+            then the light it receives over π, times the base colour per pixel; the
+            reflections are of the map last given to :meth:`set_specular_env` (black before).
         """
         vertices, faces = _mesh_arrays(vertices, faces)
         if (uv is None) != (texture is None):
@@ -309,8 +319,56 @@ class Renderer:
             uv = _float_array("uv", uv, (len(vertices), 2))
             texture = np.ascontiguousarray(check_array("texture", texture, (None, None, 3),
                                                        finite=True), np.float32)
+        if gloss is not None:
+            gloss = gloss.checked(len(vertices))
+            if uv is None:  # no texture: the base colour is per vertex, times a white texel
+                uv = np.zeros((len(vertices), 2), np.float32)
+                texture = np.ones((1, 1, 3), np.float32)
         self._set_geometry("mesh", vertices, faces, np.zeros((len(vertices), 3), np.float32),
-                           "in_rad", bool(closed), uv, texture)
+                           "in_rad", bool(closed), uv, texture, gloss)
+
+    @property
+    def specular_sources(self):
+        """The directions (k, 3) float32 of the sources split off the last map given to
+        :meth:`set_specular_env` (none before, or without a glossy mesh)."""
+        if self._specular is None:
+            return np.zeros((0, 3), np.float32)
+        return self._specular.sources[0]
+
+    def _glossy_mesh(self, what):
+        g = self._geoms.get("mesh")
+        if g is None or not g.gloss:
+            raise InputError(what, "set_mesh() with gloss first")
+        return g
+
+    @_gl
+    def set_source_visibility(self, visibility):
+        """Each render vertex's visibility of each of :attr:`specular_sources`, (N, k) in
+        [0, 1], interpolated across triangles (ones until given; a new map's sources need
+        theirs)."""
+        g = self._glossy_mesh("visibility")
+        k = len(self.specular_sources)
+        vis = np.ones((g.n, MAX_SOURCES), np.float32)
+        vis[:, :k] = _float_array("visibility", visibility, (g.n, k))
+        g.write_static("in_vis0", vis)
+
+    @_gl
+    def set_specular_occlusion(self, occlusion):
+        """Each render vertex's share (N,) in [0, 1] of its reflection of the map's rest that
+        it sees past the object itself, for the view about to be drawn (interpolated across
+        triangles; ones until given)."""
+        g = self._glossy_mesh("occlusion")
+        g.write_static("in_so", _float_array("occlusion", occlusion, (g.n,)))
+
+    @_gl
+    def set_specular_env(self, env):
+        """Prefilter the map the glossy object reflects, (H, 2H, 3) float32, world frame
+        (``render.specular``); returns its milliseconds. Without a glossy mesh, nothing is
+        done (None)."""
+        if self._specular is None:
+            return None
+        self._specular.set_env(env)
+        return self._specular.last_ms
 
     @_gl
     def set_radiance(self, radiance):
@@ -371,19 +429,28 @@ class Renderer:
         if g is not None:
             g.release()
 
+    def _program(self, key, vs, fs):
+        if key not in self._progs:
+            self._progs[key] = self._ctx.program(vertex_shader=vs, fragment_shader=fs)
+        return self._progs[key]
+
     def _set_geometry(self, name, vertices, faces, attr, attr_name, cull, uv=None,
-                      texture=None):
+                      texture=None, gloss=None):
         old = self._geoms.pop(name, None)
         if old is not None:
             old.release()
         prog = self._progs[name]
-        if uv is not None:
-            if "mesh_tex" not in self._progs:
-                self._progs["mesh_tex"] = self._ctx.program(
-                    vertex_shader=shaders.MESH_TEX_VS, fragment_shader=shaders.MESH_TEX_FS)
-            prog = self._progs["mesh_tex"]
+        statics, textures = (), ()
+        if gloss is not None:
+            prog = self._program("mesh_gloss", shaders.MESH_GLOSS_VS, shaders.MESH_GLOSS_FS)
+            if self._specular is None:
+                self._specular = SpecularLight(self._ctx)
+            statics, textures = self._specular.program_parts(prog, gloss, len(vertices))
+        elif uv is not None:
+            prog = self._program("mesh_tex", shaders.MESH_TEX_VS, shaders.MESH_TEX_FS)
         self._geoms[name] = Geometry(self._ctx, prog, vertices, faces, attr, attr_name, cull,
-                                      uv, texture)
+                                      uv, texture, statics, textures)
+        self._geoms[name].gloss = gloss is not None  # see Geometry.gloss
 
     # -- rendering --------------------------------------------------------------------------
 
@@ -404,6 +471,9 @@ class Renderer:
         t0 = time.perf_counter()
         g.prog["u_mvp"].write(np.ascontiguousarray(mvp.T, np.float32).tobytes())
         g.bind()
+        if g.gloss:
+            g.prog["u_eye"].value = tuple(float(x) for x in camera_centre(T))
+            self._specular.bind(g.prog)
         ctx = self._ctx
         target.fbo.use()
         target.fbo.viewport = (0, 0, w, h)

@@ -93,3 +93,162 @@ void main() {
     o_color = texture(u_image, vec2(uv.x, 1.0 - uv.y));
 }
 """
+
+# Equirectangular directions and lookups, as core.equirect has them: u = atan2(y, x) / 2π
+# (mod 1), v = acos(z) / π, texture row 0 the zenith (t = v).
+EQUIRECT_GLSL = """
+const float PI = 3.14159265358979;
+vec3 equirect_dir(vec2 uv) {
+    float phi = 2.0 * PI * uv.x, th = PI * uv.y;
+    return vec3(sin(th) * cos(phi), sin(th) * sin(phi), cos(th));
+}
+vec2 equirect_uv(vec3 d) {
+    return vec2(fract(atan(d.y, d.x) / (2.0 * PI)), acos(clamp(d.z, -1.0, 1.0)) / PI);
+}
+"""
+# One level of the specular chain (render.specular): each texel the map prefiltered along its
+# direction (render.brdf's P) by GGX importance sampling, each sample read from the map's
+# mipmap level whose texel matches the sample's solid angle (Colbert & Křivánek 2007's
+# filtered importance sampling); alpha 0 is the map itself at this level's size.
+PREFILTER_FS = "#version 330\n" + EQUIRECT_GLSL + """
+uniform sampler2D u_env;
+uniform vec2 u_size;       // this level's width and height
+uniform vec2 u_env_size;   // the map's level 0
+uniform float u_alpha;
+uniform int u_samples;
+uniform vec2 u_xi[64];
+out vec3 o_color;
+void main() {
+    vec2 uv = gl_FragCoord.xy / u_size;
+    vec3 n = equirect_dir(uv);
+    if (u_alpha <= 0.0) {
+        o_color = textureLod(u_env, uv, max(0.0, log2(u_env_size.x / u_size.x))).rgb;
+        return;
+    }
+    vec3 up = abs(n.z) < 0.999 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
+    vec3 t = normalize(cross(up, n)), b = cross(n, t);
+    float a2 = u_alpha * u_alpha;
+    float texel = (2.0 * PI / u_env_size.x) * (PI / u_env_size.y);
+    vec3 sum = vec3(0.0);
+    float weight = 0.0;
+    for (int i = 0; i < u_samples; ++i) {
+        vec2 xi = u_xi[i];
+        float c = sqrt((1.0 - xi.x) / (1.0 + (a2 - 1.0) * xi.x));
+        float s = sqrt(max(0.0, 1.0 - c * c)), phi = 2.0 * PI * xi.y;
+        vec3 h = s * cos(phi) * t + s * sin(phi) * b + c * n;
+        vec3 l = 2.0 * dot(n, h) * h - n;
+        float nl = dot(n, l);
+        if (nl <= 0.0) continue;
+        float d = a2 / (PI * pow(c * c * (a2 - 1.0) + 1.0, 2.0));
+        float omega_s = 4.0 / (float(u_samples) * d);            // 1 / (N pdf), pdf = D / 4
+        float omega_p = texel * max(sqrt(max(0.0, 1.0 - l.z * l.z)), 1e-3);
+        float lod = max(0.0, 0.5 * log2(omega_s / omega_p) + 0.5);
+        sum += textureLod(u_env, equirect_uv(l), lod).rgb * nl;
+        weight += nl;
+    }
+    o_color = sum / max(weight, 1e-12);
+}
+"""
+# The base colour's lookup (see MESH_TEX_FS): two lookups along the longer axis of the pixel's
+# footprint in the texture.
+TEXEL_GLSL = """
+vec3 base_texel(sampler2D tex, vec2 uv) {
+    vec2 dx = dFdx(uv), dy = dFdy(uv);
+    bool along_x = dot(dx, dx) >= dot(dy, dy);
+    vec2 major = 0.25 * (along_x ? dx : dy);
+    vec2 gx = along_x ? 0.5 * dx : dx, gy = along_x ? dy : 0.5 * dy;
+    return 0.5 * (textureGrad(tex, uv - major, gx, gy).rgb
+                  + textureGrad(tex, uv + major, gx, gy).rgb);
+}
+"""
+# GLOSS_SOURCES: the most split-off sources the glossy program shades, their visibility
+# interpolated as GLOSS_SOURCES / 4 vec4 varyings (every varying costs each pixel).
+GLOSS_SOURCES = 8
+# A glossy object (render.brdf's convention; shade_reference is this shader in NumPy): the
+# per-vertex diffuse light (over π) times the base colour, times 1 - metallic and 1 - E, plus
+# the prefiltered rest along the mirror direction times E = F0 A + B and the specular
+# occlusion, plus each split-off source by the BRDF times the vertex's visibility of it
+# (render.specular).
+MESH_GLOSS_VS = """
+#version 330
+uniform mat4 u_mvp;
+in vec3 in_pos;
+in vec3 in_rad;
+in vec2 in_uv;
+in vec3 in_normal;
+in vec3 in_base;
+in float in_so;
+in vec4 in_vis0, in_vis1;
+out vec3 v_rad;
+out vec2 v_uv;
+out vec3 v_normal;
+out vec3 v_pos;
+out vec3 v_base;
+out float v_so;
+out vec4 v_vis[2];   // each source's visibility from the vertex (4 a vec4)
+void main() {
+    v_base = in_base;
+    v_so = in_so;
+    v_rad = in_rad;
+    v_uv = vec2(in_uv.x, 1.0 - in_uv.y);
+    v_normal = in_normal;
+    v_pos = in_pos;
+    v_vis[0] = in_vis0;
+    v_vis[1] = in_vis1;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+"""
+MESH_GLOSS_FS = "#version 330\n" + EQUIRECT_GLSL + TEXEL_GLSL + """
+uniform sampler2D u_albedo;
+uniform sampler2D u_mr;
+uniform sampler2D u_spec;
+uniform sampler2D u_table;
+uniform vec3 u_eye;
+uniform float u_metallic;
+uniform float u_roughness;
+uniform float u_levels;
+uniform int u_src_n;
+uniform vec4 u_src_dir[8];   // direction, and the GGX width² its pixel's extent adds
+uniform vec3 u_src_pow[8];   // radiance × sr
+in vec3 v_rad;
+in vec2 v_uv;
+in vec3 v_normal;
+in vec3 v_pos;
+in vec3 v_base;
+in float v_so;
+in vec4 v_vis[2];
+layout(location = 0) out vec4 o_color;
+void main() {
+    vec3 base = base_texel(u_albedo, v_uv) * v_base;
+    vec2 rm = texture(u_mr, v_uv).rg;
+    float rough = clamp(u_roughness * rm.x, 0.0, 1.0);
+    float metal = clamp(u_metallic * rm.y, 0.0, 1.0);
+    vec3 n = normalize(v_normal);
+    if (!gl_FrontFacing) n = -n;
+    vec3 v = normalize(u_eye - v_pos);
+    float nv = clamp(dot(n, v), 1e-4, 1.0);
+    vec3 r = 2.0 * nv * n - v;
+    vec2 ab = texture(u_table, vec2(nv, rough)).rg;
+    vec3 f0 = mix(vec3(0.04), base, metal);
+    vec3 e = f0 * ab.x + ab.y;
+    float so = clamp(v_so, 0.0, 1.0);
+    vec3 spec = textureLod(u_spec, equirect_uv(r), rough * (u_levels - 1.0)).rgb * e * so;
+    float a = rough * rough;
+    for (int i = 0; i < u_src_n; ++i) {   // the split-off sources, by the BRDF itself
+        vec3 l = u_src_dir[i].xyz;
+        float nl = dot(n, l);
+        float seen = v_vis[i >> 2][i & 3];
+        if (nl <= 0.0 || seen <= 0.0) continue;
+        vec3 h = normalize(l + v);
+        float nh = max(dot(n, h), 0.0), vh = max(dot(v, h), 0.0);
+        float a2 = a * a + u_src_dir[i].w;
+        float dd = nh * nh * (a2 - 1.0) + 1.0;
+        float d = a2 / (PI * dd * dd);
+        float vis = 0.5 / (nl * sqrt(nv * nv * (1.0 - a2) + a2)
+                           + nv * sqrt(nl * nl * (1.0 - a2) + a2));
+        vec3 f = f0 + (1.0 - f0) * pow(1.0 - vh, 5.0);
+        spec += d * vis * f * nl * seen * u_src_pow[i];
+    }
+    o_color = vec4(v_rad * base * (1.0 - metal) * (1.0 - e) + spec, 1.0);
+}
+"""

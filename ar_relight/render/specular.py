@@ -1,0 +1,220 @@
+"""The specular term's GL side: the captured map's brightest pixels split off as sources, shaded
+exactly per pixel, and the rest prefiltered into a chain by roughness — once per map (each
+lighting version that brings a new one) — and the split-sum table.
+
+Convention
+----------
+*Sources*: the map is brought to at most ``SOURCE_HEIGHT`` rows (power kept:
+``envmap.downsample_area``) and its ``SPECULAR_SOURCES`` pixels of most power give up their
+excess as small sources (``lighting.sources.split_checked``, the rule the relighters' split
+uses: map = rest + sources exactly); each is shaded by glTF's BRDF itself at the pixel, its
+GGX width widened for the pixel's extent (``source_widths``). The split sum's lobe is taken
+with n = v = r, which is far from a bright small light's true highlight off normal incidence
+(DECISIONS.md, "The specular term"); the rest, without peaks, is where that matters least.
+
+The chain is one equirectangular texture (:mod:`ar_relight.core.equirect`'s layout, row 0 the
+zenith) of ``CHAIN_LEVELS`` mipmap levels from ``CHAIN_WIDTH`` x ``CHAIN_WIDTH / 2``: level k
+holds the map prefiltered at roughness ``k / (CHAIN_LEVELS - 1)`` (:mod:`render.brdf`'s P;
+level 0 the map itself), so a lookup at lod ``roughness (CHAIN_LEVELS - 1)`` blends the two
+nearest roughnesses. Each level is half its predecessor's size, about as fine as its lobe
+needs: the lobe's half-maximum width grows faster than the texels down the chain (level 1,
+roughness 0.2: 3° wide on 2.8° texels).
+
+The object's material and geometry for the term: :class:`GlossInputs`.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ar_relight.core.equirect import check_envmap, direction_to_uv
+from ar_relight.core.validate import check_array
+from ar_relight.envmap.resample import downsample_area
+from ar_relight.lighting.sources import split_checked
+from ar_relight.render import shaders
+from ar_relight.render.brdf import brdf_table, hammersley
+
+CHAIN_WIDTH = 256
+CHAIN_LEVELS = 6
+PREFILTER_SAMPLES = 32  # GGX samples per texel of a prefiltered level (at most 64: u_xi)
+SOURCE_HEIGHT = CHAIN_WIDTH // 2  # the rows the sources are split off at (level 0's)
+SPECULAR_SOURCES = 8  # at most MAX_SOURCES
+MAX_SOURCES = shaders.GLOSS_SOURCES
+
+
+def source_widths(directions, height):
+    """The GGX width² each source adds, (k,) float32: a pixel of an (height, 2 height) map
+    is s_θ = π / height by s_φ = s_θ sin θ; a light spread uniformly over it moves the half
+    vector by half as much, variance s² / 48 per axis, which for a narrow lobe adds to the
+    slopes' α² / 2: α'² = α² + (s_θ² + s_φ²) / 48."""
+    _, v = direction_to_uv(np.asarray(directions, np.float64).reshape(-1, 3))
+    s_theta = np.pi / height
+    s_phi = s_theta * np.sin(np.pi * v)
+    return ((s_theta ** 2 + s_phi ** 2) / 48.0).astype(np.float32)
+
+
+def split_specular(env):
+    """(rest (h, 2h, 3) float32, directions (k, 3), power (k, 3) radiance × sr, width² (k,))
+    of a checked map: at most ``SOURCE_HEIGHT`` rows, its ``SPECULAR_SOURCES`` brightest
+    pixels' excess as sources (the module's convention)."""
+    h = env.shape[0]
+    if h > SOURCE_HEIGHT:
+        env, h = downsample_area(env, SOURCE_HEIGHT, checked=True), SOURCE_HEIGHT
+    rest, dirs, power = split_checked(env, SPECULAR_SOURCES)
+    return rest, dirs, power, source_widths(dirs, h)
+
+
+# Texture units of the gloss program (unit 0 is the base colour's, as for MESH_TEX).
+UNITS = {"u_albedo": 0, "u_mr": 1, "u_spec": 2, "u_table": 3}
+
+
+@dataclass
+class GlossInputs:
+    """What the renderer needs of a glossy object, per render vertex.
+
+    normals : (N, 3) float32, unit, world frame. base : (N, 3) float32, the linear base
+    colour the texel is multiplied by (the vertex albedo, or 1 where a texture holds it).
+    metallic, roughness : the material's factors. texture : (H, W, 2) float32 roughness and
+    metalness multipliers, or None (ones); it uses the mesh's UVs. What of the reflected
+    rest each vertex sees past the object itself is set per view
+    (``Renderer.set_specular_occlusion``; 1 until then).
+    """
+
+    normals: np.ndarray
+    base: np.ndarray
+    metallic: float
+    roughness: float
+    texture: np.ndarray | None = None
+
+    def checked(self, n):
+        """These inputs with their arrays checked for ``n`` render vertices, as float32."""
+        def f(name, a, shape):
+            return np.ascontiguousarray(check_array(name, a, shape, finite=True), np.float32)
+
+        tex = None if self.texture is None else f("gloss texture", self.texture, (None, None, 2))
+        return GlossInputs(f("normals", self.normals, (n, 3)), f("base", self.base, (n, 3)),
+                           float(self.metallic), float(self.roughness), tex)
+
+
+class SpecularLight:
+    """The prefiltered chain and the split-sum table, in one GL context (call with it current).
+
+    :meth:`set_env` prefilters a map (``last_ms`` its time); :meth:`bind` binds both to the
+    gloss program's units (``UNITS``).
+    """
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.levels = CHAIN_LEVELS
+        self._objects = []
+        self._prog = ctx.program(vertex_shader=shaders.IMAGE_VS,
+                                 fragment_shader=shaders.PREFILTER_FS)
+        self._vao = ctx.vertex_array(self._prog, [])
+        self._objects += [self._vao, self._prog]
+        xi = np.zeros((64, 2), np.float32)
+        xi[:PREFILTER_SAMPLES] = hammersley(PREFILTER_SAMPLES)
+        self._prog["u_xi"].write(xi.tobytes())
+        self._prog["u_samples"].value = PREFILTER_SAMPLES
+        self._prog["u_env"].value = 0
+        table = brdf_table()
+        self.table = ctx.texture(table.shape[1::-1], 2, table.tobytes(), dtype="f4")
+        self.table.repeat_x = self.table.repeat_y = False
+        w, h = CHAIN_WIDTH, CHAIN_WIDTH // 2
+        self.chain = ctx.texture((w, h), 3, dtype="f4")
+        self.chain.build_mipmaps(0, self.levels - 1)
+        for k in range(self.levels):  # black until a map is given
+            self.chain.write(np.zeros((max(1, h >> k), max(1, w >> k), 3), np.float32),
+                             level=k)
+        self.chain.filter = (ctx.LINEAR_MIPMAP_LINEAR, ctx.LINEAR)
+        self.chain.repeat_x, self.chain.repeat_y = True, False
+        self._level_fbos = []
+        for k in range(self.levels):
+            tex = ctx.texture((max(1, w >> k), max(1, h >> k)), 3, dtype="f4")
+            fbo = ctx.framebuffer([tex])
+            self._level_fbos.append((tex, fbo))
+            self._objects += [fbo, tex]
+        self._objects += [self.table, self.chain]
+        self._env = None
+        self.last_ms = None
+        self.rest = None
+        self.sources = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
+                        np.zeros(0, np.float32))
+
+    def set_env(self, env):
+        """Split ``env`` (H, 2H, 3) float32, world frame, into sources and a rest, and
+        prefilter the rest into the chain (every level)."""
+        env = check_envmap(env)
+        t0 = time.perf_counter()
+        env, *self.sources = split_specular(env)
+        self.rest = env
+        ctx, h = self.ctx, env.shape[0]
+        if self._env is None or self._env.size != (2 * h, h):
+            if self._env is not None:
+                self._env.release()
+            self._env = ctx.texture((2 * h, h), 3, dtype="f4")
+            self._env.filter = (ctx.LINEAR_MIPMAP_LINEAR, ctx.LINEAR)
+            self._env.repeat_x, self._env.repeat_y = True, False
+        self._env.write(np.ascontiguousarray(env).tobytes())
+        self._env.build_mipmaps()
+        self._env.use(0)
+        p = self._prog
+        p["u_env_size"].value = (2.0 * h, float(h))
+        saved = ctx.fbo
+        for k, (tex, fbo) in enumerate(self._level_fbos):
+            if k == 0 and tex.size == (2 * h, h):  # the rest itself, at the chain's size
+                self.chain.write(np.ascontiguousarray(env).tobytes(), level=0)
+                continue
+            rough = k / (self.levels - 1)
+            p["u_alpha"].value = rough * rough
+            p["u_size"].value = tex.size
+            fbo.use()
+            fbo.viewport = (0, 0, *tex.size)
+            ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE | ctx.BLEND)
+            self._vao.render(vertices=3)
+            self.chain.write(fbo.read(components=3, dtype="f4"), level=k)
+        if saved is not None:
+            saved.use()
+        self.last_ms = (time.perf_counter() - t0) * 1e3
+
+    def read_level(self, k):
+        """Level k of the chain as (h, 2h, 3) float32, row 0 the zenith (for tests)."""
+        w, h = self._level_fbos[k][0].size
+        return np.frombuffer(self.chain.read(level=k), np.float32).reshape(h, w, 3).copy()
+
+    def program_parts(self, prog, gloss, n):
+        """Set the gloss program ``prog``'s material and unit uniforms for ``gloss`` (checked
+        :class:`GlossInputs` of ``n`` render vertices); return the geometry's static
+        attributes and textures (``gl_objects.Geometry``'s ``statics``, ``textures``): the
+        normals, the base colour, the occlusion and the sources' visibility (ones until set),
+        the metallic-roughness texture (ones without one)."""
+        statics = [(gloss.normals, "in_normal"), (gloss.base, "in_base"),
+                   (np.ones((n, 1), np.float32), "in_so"),
+                   (np.ones((n, MAX_SOURCES), np.float32),
+                    tuple(f"in_vis{k}" for k in range(MAX_SOURCES // 4)))]
+        mr = gloss.texture if gloss.texture is not None else np.ones((1, 1, 2), np.float32)
+        prog["u_metallic"].value, prog["u_roughness"].value = gloss.metallic, gloss.roughness
+        prog["u_levels"].value = float(self.levels)
+        prog["u_spec"].value, prog["u_table"].value = UNITS["u_spec"], UNITS["u_table"]
+        return statics, [(mr, "u_mr", UNITS["u_mr"])]
+
+    def bind(self, prog):
+        """Bind the chain and the table to their units, and the sources to ``prog``'s
+        ``u_src_*`` (none before a map is given)."""
+        self.chain.use(UNITS["u_spec"])
+        self.table.use(UNITS["u_table"])
+        dirs, power, width2 = self.sources
+        k = len(dirs)
+        prog["u_src_n"].value = k
+        if k:
+            pad = np.zeros((MAX_SOURCES, 4), np.float32)
+            pad[:k, :3], pad[:k, 3] = dirs, width2
+            prog["u_src_dir"].write(pad.tobytes())
+            pad = np.zeros((MAX_SOURCES, 3), np.float32)
+            pad[:k] = power
+            prog["u_src_pow"].write(pad.tobytes())
+
+    def release(self):
+        for o in (*self._objects, *([self._env] if self._env is not None else [])):
+            o.release()
+        self._objects, self._env = [], None
