@@ -191,11 +191,17 @@ def test_a_placed_textured_object_draws_its_split_surface(shared_data):
     assert own.mean() > 0.5  # most drawn vertices are their welded vertex's first UV
     np.testing.assert_allclose((attr * np.maximum(s.texture.sample(s.uv), ALBEDO_FLOOR))[own],
                                radiance[s.vertex][own], rtol=1e-5, atol=1e-7)
-    # Drawn per vertex (--texture vertex): the welded mesh and its radiance as they are.
+    # Drawn per vertex (--texture vertex) and diffuse: the welded mesh and its radiance as
+    # they are; glossy (the Duck's material: roughness 1), its light over π, times its albedo.
     flat = VirtualObject(shared_data / "meshes" / "Duck.glb", board, bounces=0, shadow=False,
-                         importing=MeshImport(fit_m=0.12), texture="vertex")
+                         importing=MeshImport(fit_m=0.12), texture="vertex", specular="off")
     assert flat.surface is None and flat.render_vertices == len(flat.vertices)
     assert flat.render_radiance(radiance) is radiance
+    glossy = VirtualObject(shared_data / "meshes" / "Duck.glb", board, bounces=0,
+                           shadow=False, importing=MeshImport(fit_m=0.12), texture="vertex")
+    assert glossy.gloss is not None and glossy.surface is None
+    np.testing.assert_allclose(glossy.render_radiance(radiance) * glossy.mesh.albedo,
+                               radiance, rtol=1e-5, atol=1e-7)
 
 
 def test_a_relit_textured_glb_keeps_its_texture_and_folds_back(tmp_path):
@@ -273,7 +279,9 @@ def test_the_world_draws_a_textured_file_as_the_pipeline_does(tmp_path):
     path = _quad_glb(tmp_path, tex8)
     config = replace(WorldConfig(), object_mesh=str(path), object_up="z", render_scale=1,
                      max_depth=2)
-    mesh = world_object(config)
+    # drawn diffuse on both sides (its material, as trimesh writes it, is a rough metal by
+    # glTF's defaults: the specular term has tests of its own)
+    mesh = replace(world_object(config), gloss=None)
     assert mesh.texture is not None
     cam = replace(AR_CAMERA, width=320, height=240, fx=600.0, fy=600.0, cx=159.5, cy=119.5,
                   dist=(0.0, 0.0, 0.0, 0.0, 0.0))

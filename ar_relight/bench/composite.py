@@ -110,6 +110,7 @@ class _Offline:
                             "true": Compositor(CameraRadiometry(table))}
         self.calibrations = {"ours": replay.calibration, "true": true_calibration(truth)}
         self.renderers = {}
+        self._reflected = {}  # camera → the map its renderer's reflections were made of
         self._light = {}
 
     def light(self, key, env, albedo, bounces):
@@ -119,13 +120,17 @@ class _Offline:
         return self._light[k]
 
     def render(self, frame_rgb, exposure, T, camera, response, radiance, ratio, shadow=True,
-               gain=None):
+               gain=None, env=None):
         r = self.renderers.get(camera)
         if r is None:
             r = self.renderers[camera] = self.obj.renderer(self.replay.size,
                                                           self.calibrations[camera],
                                                           self.replay.options.samples)
         r.set_radiance(self.obj.render_radiance(radiance))
+        if env is not None and self._reflected.get(camera) is not env:
+            self.obj.set_reflections(r, env)  # the map the object was lit by (if glossy)
+            self._reflected[camera] = env
+        self.obj.set_view(r, T)
         if ratio is not None and self.obj.plane is not None:
             r.update_shadow_ratio(ratio)
         out = r.render(T)
@@ -250,7 +255,7 @@ def budget(replay, result, truth=None, tframes=None):
                 if env == "true" and gain is not None:  # the map in true radiance
                     gain = gain * units
                 comps[tf.frame] = off.render(frames[tf.frame], exposure[tf.frame], T, pose, resp,
-                                             radiance, ratio, shadow, gain)
+                                             radiance, ratio, shadow, gain, envs[env][state])
             rows = composite_rows(tframes, comps, frames, rec, table, kind)
             s = pooled(rows)
             out.append({"swap": label, **s, "seconds": time.perf_counter() - t0})

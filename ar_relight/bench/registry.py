@@ -79,11 +79,17 @@ def _texture(out_dir, args):
                        shared_data=args.shared_data)
 
 
+def _gloss(out_dir, args):
+    from ar_relight.bench import gloss
+
+    return gloss.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
               "live": _live, "follow": _follow, "probes": _probes,
               "probe-live": _probe_live, "probe-pose": _probe_pose,
-              "composite": _composite, "texture": _texture}
+              "composite": _composite, "texture": _texture, "gloss": _gloss}
 
 
 def run_benchmark(name, out_dir, args):

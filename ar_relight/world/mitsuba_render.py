@@ -79,12 +79,15 @@ class TabletopRenderer:
         self._board_ply = tmp / "board.ply"
         _write_ply(self._board_ply, verts, [[0, 2, 1], [0, 3, 2]], uv)
         self._env_bitmap = self.mi.Bitmap(np.ascontiguousarray(env, np.float32))
-        self._object_ply = self._object_bitmap = None
+        self._object_ply = self._object_bitmap = self._object_gloss = self._object_lobe = None
 
-    def set_object(self, mesh, translation):
+    def set_object(self, mesh, translation, lobe=None):
         """Place a mesh (its own frame) at ``translation`` (3,) metres, world frame: a demo
         mesh of one albedo, or one with ``uv`` and a ``texture`` (``core.base_colour``: v up
-        the image; Mitsuba's bitmap reads v down it, so v is turned over here)."""
+        the image; Mitsuba's bitmap reads v down it, so v is turned over here), and a
+        ``gloss`` (``core.gloss``) where it has one. ``lobe`` ('diffuse' or 'specular') draws
+        a glossy material's one lobe alone (its specular 0, or its base colour black), for
+        checks of each."""
         self._object_ply = Path(self._tmp.name) / f"{mesh.name}.ply"
         texture = getattr(mesh, "texture", None)
         uv = None if texture is None else np.c_[mesh.uv[:, 0], 1.0 - mesh.uv[:, 1]]
@@ -93,6 +96,8 @@ class TabletopRenderer:
         self._object_albedo = mesh.albedo
         self._object_bitmap = None if texture is None else self.mi.Bitmap(
             np.ascontiguousarray(texture.image, np.float32))
+        self._object_gloss = getattr(mesh, "gloss", None)
+        self._object_lobe = lobe
 
     def _scene(self, with_object, occluder, table=True, emitter=True, max_depth=None):
         mi, c = self.mi, self.config
@@ -127,8 +132,31 @@ class TabletopRenderer:
                            {"type": "bitmap", "bitmap": self._object_bitmap, "raw": True,
                             "filter_type": "bilinear", "wrap_mode": "repeat"})
             d["object"] = {"type": "ply", "filename": str(self._object_ply),
-                           "bsdf": {"type": "diffuse", "reflectance": reflectance}}
+                           "bsdf": self._object_bsdf(reflectance)}
         return mi.load_dict(d)
+
+    def _object_bsdf(self, reflectance):
+        """Diffuse, or for a metallic-roughness material Mitsuba's principled BSDF (its
+        specular 0.5: F0 0.04, glTF's dielectric) with the material's factors times its
+        texture (the texture's UVs turned over as the base colour's)."""
+        g = self._object_gloss
+        if g is None:
+            return {"type": "diffuse", "reflectance": reflectance}
+
+        def channel(k, factor):
+            if g.texture is None:
+                return float(factor)
+            return {"type": "bitmap", "raw": True, "filter_type": "bilinear",
+                    "wrap_mode": "repeat", "bitmap": self.mi.Bitmap(np.ascontiguousarray(
+                        g.texture[..., k:k + 1] * factor, np.float32))}
+
+        d = {"type": "principled", "base_color": reflectance,
+             "roughness": channel(0, g.roughness), "metallic": channel(1, g.metallic)}
+        if self._object_lobe == "diffuse":
+            d["specular"] = 0.0
+        elif self._object_lobe == "specular":
+            d["base_color"] = {"type": "rgb", "value": [0.0, 0.0, 0.0]}
+        return d
 
     def render(self, T_cam_world, camera, seed, with_object=False, occluder=None,
                coverage_only=False, crop=None, spp=None, max_depth=None, table=True):

@@ -9,6 +9,7 @@ import numpy as np
 from ar_relight.core.base_colour import BaseColour
 from ar_relight.core.equirect import to_file
 from ar_relight.core.errors import InputError
+from ar_relight.core.gloss import Gloss
 from ar_relight.core.imageio import write_exr
 from ar_relight.core.mesh_frame import apply, format_of
 from ar_relight.objects import DemoMesh, demo_object
@@ -37,8 +38,10 @@ def world_object(config):
         if config.object_albedo is None and getattr(visual, "kind", None) == "texture" and \
                 uv is not None:
             texture = BaseColour.from_material(getattr(visual, "material", None))
+        gloss = Gloss.from_material(getattr(visual, "material", None))
         mesh = WorldMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7),
-                         None if texture is None else np.asarray(uv, np.float64), texture)
+                         None if texture is None else np.asarray(uv, np.float64), texture,
+                         gloss)
     if config.object_albedo is not None:
         mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
     return mesh
@@ -48,10 +51,12 @@ def world_object(config):
 class WorldMesh(DemoMesh):
     """A mesh file as the world places it: a :class:`DemoMesh` with, for a textured file, its
     UVs (V, 2) (``core.base_colour``'s convention) and :class:`BaseColour` (None: the
-    constant ``albedo``)."""
+    constant ``albedo``), and its metallic-roughness material (:class:`Gloss`, None:
+    diffuse)."""
 
     uv: np.ndarray | None = None
     texture: BaseColour | None = None
+    gloss: Gloss | None = None
 
 
 def write_probe_views(config, w, truth_dir):
