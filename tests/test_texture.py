@@ -336,3 +336,5 @@ def test_relight_writes_a_textured_asset_with_its_texture(tmp_path):
     prim = tree["meshes"][0]["primitives"][0]
     assert "TEXCOORD_0" in prim["attributes"] and tree["images"]
     assert tree["meshes"][0]["extras"]["import"]["up"] == "y"
+    # The file's own material is kept beside the baked light (tests/test_asset_export.py).
+    assert [s["name"] for s in tree["scenes"]] == ["relit", "asset"]

@@ -80,7 +80,7 @@ def run(args):
             "timings_ms": {"lighting": (t1 - t0) * 1e3, "shade": (t2 - t1) * 1e3,
                            "precompute_s": relighter.precompute_s}}
     write_result(args.out, mesh.vertices, mesh.normals, radiance, mesh.albedo, meta,
-                 faces=mesh.faces, surface=mesh.surface)
+                 faces=mesh.faces, surface=mesh.surface, material=mesh.material)
     lum = radiance.astype(np.float64) @ REC709_LUMINANCE  # float32 sums overflow near 3e38
     print(f"{m.name}: lighting {meta['timings_ms']['lighting']:.0f} ms, shading "
           f"{meta['timings_ms']['shade']:.0f} ms (one cold call: compiled kernels load and "

@@ -33,6 +33,10 @@ HONOURED = {"KHR_materials_pbrSpecularGlossiness": None, "EXT_texture_webp": Non
 _MODES = {0: "points", 1: "lines", 2: "line loop", 3: "line strip", 4: "triangles",
           5: "triangle strip", 6: "triangle fan"}
 _READ_MODES = {4, 5}
+# A relight result (``relight.result`` writes it): its mesh's ``extras["format"]``, and the
+# scene that holds the asset as it came.
+RESULT_FORMAT = "ar-relight.relight"
+ASSET_SCENE = "asset"
 
 
 def _honoured(name):
@@ -164,6 +168,26 @@ def _left_out_materials(doc):
     parts = [f"{what} of {', '.join(repr(n) for n in dict.fromkeys(names))}"
              for what, names in found.items()]
     return ["left out: " + "; ".join(parts)]
+
+
+def asset_scene(path, data):
+    """The GLB bytes ``data`` of a relight result with its asset scene made the default, so that
+    it loads as the asset it was (materials, textures, gloss); None for any other GLB."""
+    doc, binary = _glb_chunks(path, data)
+    names = [s.get("name") for s in _list(doc, "scenes")]
+    ours = any(isinstance(m.get("extras"), dict) and m["extras"].get("format") == RESULT_FORMAT
+               for m in _list(doc, "meshes"))
+    if not ours or ASSET_SCENE not in names or len(names) != len(doc["scenes"]):
+        return None
+    used = [e for e in doc.get("extensionsUsed", []) if e != "KHR_materials_unlit"]
+    text = json.dumps({**doc, "scene": names.index(ASSET_SCENE), "extensionsUsed": used}
+                      ).encode()  # the baked light's unlit material is not the asset's
+    text += b" " * (-len(text) % 4)
+    chunks = struct.pack("<I4s", len(text), b"JSON") + text
+    if binary is not None:
+        binary += b"\0" * (-len(binary) % 4)
+        chunks += struct.pack("<I4s", len(binary), b"BIN\x00") + binary
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
 
 
 def inspect_gltf(path, data):

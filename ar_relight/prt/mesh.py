@@ -90,6 +90,9 @@ class PreparedMesh:
         the texel at each vertex.
     gloss : :class:`~ar_relight.core.gloss.Gloss` or None: a glTF metallic-roughness
         material's (None: diffuse); its texture only where ``surface`` carries the UVs.
+    material : the file's own material as trimesh read it (every texture and factor), kept
+        for the asset a ``.glb`` result writes beside the baked light; None for a demo
+        object, a file without one, or a relight result.
     """
 
     name: str
@@ -100,6 +103,7 @@ class PreparedMesh:
     report: dict = field(default_factory=dict)
     surface: object = None
     gloss: object = None
+    material: object = None
 
     @property
     def diagonal(self):
@@ -501,7 +505,7 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     isolated = v0 - len(mesh.vertices)
     diag = _place(mesh, name, what, info, report, importing)
     check_memory(len(mesh.vertices), res, what)
-    gloss = _gloss(mesh)
+    gloss, material = _gloss(mesh), _material(mesh)
     report["albedo_source"], textured = _carry_albedo(mesh, albedo, notes)
     before = (np.asarray(mesh.vertices, np.float64).copy(), np.asarray(mesh.faces).copy())
     report.update(_repair(mesh, what, diag))
@@ -524,7 +528,7 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
         "texture": gloss.texture is not None}
     log.info("%s: %s", name, _report_text(report))
     return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report, surface,
-                        gloss)
+                        gloss, material)
 
 
 def _gloss(mesh):
@@ -533,6 +537,14 @@ def _gloss(mesh):
     if _result_albedo(mesh) is not None:
         return None
     return Gloss.from_material(getattr(getattr(mesh, "visual", None), "material", None))
+
+
+def _material(mesh):
+    """The file's trimesh material (PBR or simple), or None: none, or a relight result (its
+    asset, if it wrote one, is read back by ``relight.result``)."""
+    if _result_albedo(mesh) is not None:
+        return None
+    return getattr(getattr(mesh, "visual", None), "material", None)
 
 
 def load_mesh(source, albedo=None, res=64, importing=None):

@@ -10,13 +10,17 @@ file as given. A text file whose last record has no line end was cut inside it
 (``f 519 511 51`` is a valid face of the wrong vertex), so it is refused.
 """
 
+import io
+import logging
 import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
-from ar_relight.prt.gltf import inspect_gltf
+from ar_relight.core.errors import InputError, one_line
+from ar_relight.prt.gltf import asset_scene, inspect_gltf
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -27,7 +31,8 @@ class FileInfo:
     stored : NumPy type its coordinates are stored in (float64 for text formats).
     vertices, faces : the records it holds or declares, None where the format does not say.
     mesh : a ``trimesh.Trimesh`` built here from what trimesh does not read (PLY triangle
-        strips, binary PLY polygons of mixed sizes), else None.
+        strips, binary PLY polygons of mixed sizes) or from the asset scene of our own relit
+        GLB (:func:`~ar_relight.prt.gltf.asset_scene`), else None.
     left_out : lines saying what the file holds that is not read (a glTF's gloss, normal
         map, extensions, other primitives: :mod:`ar_relight.prt.gltf`).
     """
@@ -500,7 +505,19 @@ def _check_glb(path, data):
     if len(data) != length:
         raise InputError(path, f"the GLB header declares {length} bytes, the file has "
                                f"{len(data)}: it was cut short or is damaged")
-    return FileInfo("GLB", np.float32, left_out=tuple(inspect_gltf(path, data)))
+    asset = asset_scene(path, data)
+    info = FileInfo("GLB", np.float32, left_out=tuple(inspect_gltf(path, asset or data)))
+    if asset is not None:  # our own relit file: the asset it was made from, as it came
+        import trimesh
+
+        log.info("%s: a relight result; its asset scene is read", path)
+        try:
+            info.mesh = trimesh.load(io.BytesIO(asset), file_type="glb", force="mesh",
+                                     process=False)
+        except Exception as e:  # trimesh raises many kinds for a bad file
+            raise InputError(path, f"cannot read its asset scene ({type(e).__name__}: "
+                                   f"{one_line(e)})") from None
+    return info
 
 
 def _check_gltf(path, data):

@@ -37,8 +37,17 @@ Textured meshes (``.glb``): the mesh is written as drawn, split at its UV seams,
 factor); ``COLOR_0`` is then the display colour of the light each vertex receives (radiance /
 albedo), so a viewer's base colour × vertex colour shows the relit asset, and ``_VERTEX``
 (SCALAR float) names each written vertex's welded vertex: the reader folds them back, so every
-format still holds the same N vertices. Gloss, normal maps and other material features are
-not written (the baked light is diffuse; the loader names them).
+format still holds the same N vertices.
+
+The asset (``.glb`` of a mesh file with a material): the file's own material — base colour,
+metallic-roughness, normal, occlusion and emissive textures and factors, as trimesh read them —
+is kept on a second mesh ``asset`` (the same vertices, normals and ``TEXCOORD_0``, no
+``COLOR_0``: glTF multiplies a material's base colour by it) in a second scene, also named
+``asset``. The default scene (0, ``relit``) is the baked light, which every viewer shows; a
+tool that lists scenes (Blender) gets the asset as it came, and ``ar-relight`` reading such a
+file as a mesh takes the asset back (``asset_scene_bytes``), its gloss included. Without UVs
+(a material with no base-colour texture drawn per pixel) the asset keeps the factors only,
+which ``meta["asset"]`` says.
 
 Display colour rule (``.ply`` and ``.glb``): negative radiance is clipped to 0; the radiance is
 scaled so that the 99th percentile of the vertices' luminance (0.2126 R + 0.7152 G + 0.0722 B,
@@ -58,8 +67,9 @@ from ar_relight.core.base_colour import linear_to_srgb
 from ar_relight.core.errors import InputError, ParameterError, ShapeError
 from ar_relight.core.mesh_frame import Y_UP_TO_Z_UP
 from ar_relight.core.validate import check_array
+from ar_relight.prt.gltf import ASSET_SCENE as ASSET
+from ar_relight.prt.gltf import RESULT_FORMAT as FORMAT
 
-FORMAT = "ar-relight.relight"
 VERSION = 1
 RESULT_SUFFIXES = (".npz", ".ply", ".glb")
 MESH_SUFFIXES = (".ply", ".glb")
@@ -75,6 +85,7 @@ Z_UP_TO_Y_UP[:3, :3] = Y_UP_TO_Z_UP.T
 PLY_META_PREFIX = "comment ar-relight "
 CHANNELS = "rgb"
 ARRAY_NAMES = ("vertices", "normals", "radiance", "albedo")
+RELIT = "relit"  # a .glb's mesh, node and scene of the baked light (ASSET: the asset's)
 
 
 def check_result_path(path, what="out"):
@@ -130,7 +141,8 @@ def _check_arrays(vertices, normals, radiance, albedo, faces):
     return arrays
 
 
-def write_result(path, vertices, normals, radiance, albedo, meta, faces=None, surface=None):
+def write_result(path, vertices, normals, radiance, albedo, meta, faces=None, surface=None,
+                 material=None):
     """Write the result atomically in the format of ``path``'s suffix (see the module).
 
     Parameters
@@ -141,6 +153,8 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None, su
     faces : (M, 3) integer array of vertex indices, or None (only for ``.npz``).
     surface : a textured mesh's :class:`~ar_relight.prt.texture.TexturedSurface`, or None:
         a ``.glb`` then keeps the texture (see the module's "Textured meshes").
+    material : the mesh file's own trimesh material, or None: a ``.glb`` then keeps it on
+        a second scene (see the module's "The asset").
 
     Raises
     ------
@@ -168,7 +182,7 @@ def write_result(path, vertices, normals, radiance, albedo, meta, faces=None, su
         if suffix == ".glb" and surface is not None:
             arrays, linear = _textured_arrays(arrays, surface, meta)
         data = (_ply_bytes(arrays, rgba8, meta) if suffix == ".ply"
-                else _glb_bytes(arrays, linear, meta, surface))
+                else _glb_bytes(arrays, linear, meta, surface, material))
     write_bytes(path, data)
 
 
@@ -219,33 +233,87 @@ def _texture_image(surface):
     return Image.fromarray(np.round(srgb * 255).astype(np.uint8)), [1.0, 1.0, 1.0]
 
 
-def _glb_bytes(arrays, linear, meta, surface=None):
+def _glb_bytes(arrays, linear, meta, surface=None, material=None):
     import trimesh
     from trimesh.exchange.gltf import export_glb
 
     attributes = {"_RADIANCE": arrays["radiance"], "_ALBEDO": arrays["albedo"],
                   "_DISPLAY": linear}
-    visual = None
+    visual = asset = None
+    if material is not None:
+        kept, left_out = _asset_material(material, surface is not None)
+        meta = {**meta, "asset": {"scene": ASSET, "left_out": left_out}}
+        asset = trimesh.Trimesh(arrays["vertices"], arrays["faces"],
+                                vertex_normals=arrays["normals"], process=False,
+                                validate=False, visual=trimesh.visual.TextureVisuals(
+                                    uv=None if surface is None else surface.uv,
+                                    material=kept))
     if surface is not None:
         attributes["_VERTEX"] = arrays["_VERTEX"]
         image, factor = _texture_image(surface)
-        visual = trimesh.visual.TextureVisuals(uv=surface.uv, image=image)
+        # The asset's own material where it is kept: its base colour image written once.
+        visual = (asset.visual if asset is not None else
+                  trimesh.visual.TextureVisuals(uv=surface.uv, image=image))
         meta = {**meta, "base_colour_factor": factor}
     mesh = trimesh.Trimesh(arrays["vertices"], arrays["faces"], vertex_normals=arrays["normals"],
                            vertex_attributes=attributes, metadata=json.loads(json.dumps(meta)),
                            visual=visual, process=False, validate=False)
     scene = trimesh.Scene()
-    scene.add_geometry(mesh, geom_name="relit", node_name="relit", transform=Z_UP_TO_Y_UP)
+    scene.add_geometry(mesh, geom_name=RELIT, node_name=RELIT, transform=Z_UP_TO_Y_UP)
+    if asset is not None:
+        scene.add_geometry(asset, geom_name=ASSET, node_name=ASSET, transform=Z_UP_TO_Y_UP)
     return export_glb(scene, include_normals=True, unitize_normals=False,
-                      tree_postprocessor=_gltf_colour_and_material)
+                      tree_postprocessor=_gltf_postprocess)
 
 
-def _gltf_colour_and_material(tree):
-    """Make ``_DISPLAY`` the primitive's ``COLOR_0`` and give it an unlit white material.
+def _asset_material(material, textured):
+    """(the material to keep, what of it is left out): all of it with UVs to draw it by; its
+    factors only without (``textured`` False)."""
+    import copy
+
+    kept = copy.copy(material)
+    if textured:
+        return kept, []
+    left_out = []
+    for name in ("baseColorTexture", "metallicRoughnessTexture", "normalTexture",
+                 "occlusionTexture", "emissiveTexture", "image"):
+        if getattr(kept, name, None) is not None:
+            setattr(kept, name, None)
+            left_out.append(name)
+    return kept, left_out
+
+
+def _gltf_postprocess(tree):
+    """The baked light's colour and material on the ``relit`` mesh; the ``asset`` mesh, where
+    there is one, in a scene of its own."""
+    relit = _named(tree, "meshes", RELIT)
+    _gltf_colour_and_material(tree, tree["meshes"][relit])
+    if any(m.get("name") == ASSET for m in tree["meshes"]):
+        extras = tree["scenes"][0].get("extras")
+        tree["scenes"] = [{"name": name, "nodes": [_named(tree, "nodes", name)]}
+                          for name in (RELIT, ASSET)]
+        if extras is not None:
+            tree["scenes"][0]["extras"] = extras
+        tree["scene"] = 0
+
+
+def _shared(tree, material, relit):
+    """Whether a mesh other than ``relit`` draws with material index ``material``."""
+    return any(p.get("material") == material for m in tree["meshes"] if m is not relit
+               for p in m["primitives"])
+
+
+def _named(tree, kind, name):
+    """Index of the ``kind`` entry (``meshes``, ``nodes``) named ``name``."""
+    return next(i for i, m in enumerate(tree[kind]) if m.get("name") == name)
+
+
+def _gltf_colour_and_material(tree, relit):
+    """Make ``_DISPLAY`` the ``relit`` mesh's ``COLOR_0`` and give it an unlit white material.
 
     trimesh writes vertex colours as 8-bit only, and 8-bit linear values band visibly in the
     darks; a float attribute renamed here keeps them exact."""
-    primitive = tree["meshes"][0]["primitives"][0]
+    primitive = relit["primitives"][0]
     primitive["attributes"]["COLOR_0"] = primitive["attributes"].pop("_DISPLAY")
     materials = tree.setdefault("materials", [])
     pbr = {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0,
@@ -255,11 +323,11 @@ def _gltf_colour_and_material(tree):
             "baseColorTexture")
         if texture is not None:
             pbr["baseColorTexture"] = texture
-            factor = tree["meshes"][0].get("extras", {}).pop("base_colour_factor", None)
+            factor = relit.get("extras", {}).pop("base_colour_factor", None)
             pbr["baseColorFactor"] = [*(factor or (1.0, 1.0, 1.0)), 1.0]
     baked = {"name": "baked light", "pbrMetallicRoughness": pbr,
              "extensions": {"KHR_materials_unlit": {}}}
-    if "material" in primitive:
+    if "material" in primitive and not _shared(tree, primitive["material"], relit):
         materials[primitive["material"]] = baked
     else:
         materials.append(baked)
@@ -399,7 +467,8 @@ def _accessor(tree, binary, index):
 
 def _read_glb(data):
     tree, binary = _glb_chunks(data)
-    mesh = tree["meshes"][0]
+    names = [m.get("name") for m in tree["meshes"]]
+    mesh = tree["meshes"][names.index(RELIT) if RELIT in names else 0]
     primitive = mesh["primitives"][0]
     names = {"vertices": "POSITION", "normals": "NORMAL", "radiance": "_RADIANCE",
              "albedo": "_ALBEDO"}
