@@ -22,6 +22,7 @@ from ar_relight.cli import (
     precompute,
     relight,
     replay,
+    view,
 )
 from ar_relight.cli.args import Parser, as_flag
 from ar_relight.core.errors import ArRelightError, InputError, one_line
@@ -30,7 +31,7 @@ from ar_relight.core.errors import ArRelightError, InputError, one_line
 # (``add_parser(subparsers)`` → the subcommand's parser) and runs it (``run(args)`` → exit
 # status).
 COMMANDS = (calibrate, calibrate_response, board, make_recordings, precompute, capture,
-            relight, replay, bench, live)
+            relight, replay, bench, live, view)
 
 
 def build_parser():

@@ -27,6 +27,44 @@ def camera_centre(T_cam_world):
     return -T[:3, :3].T @ T[:3, 3]
 
 
+def look_at(eye, target, roll_rad=0.0, up=(0.0, 0.0, 1.0)):
+    """T_cam_world (4, 4) float64 of a camera at ``eye`` (3,) looking at ``target`` (3,),
+    metres, world frame, its image's up towards ``up`` (turned by ``roll_rad``).
+
+    >>> T = look_at([0.0, -2.0, 0.0], [0.0, 0.0, 0.0])
+    >>> np.round(camera_centre(T), 9).tolist(), np.round(T[2, :3], 9).tolist()
+    ([0.0, -2.0, 0.0], [0.0, 1.0, 0.0])
+    """
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(roll_rad), np.sin(roll_rad)
+    x, y = c * x + s * y, -s * x + c * y
+    t = np.eye(4)
+    t[:3, :3] = np.stack([x, y, z])
+    t[:3, 3] = -t[:3, :3] @ eye
+    return t
+
+
+def orbit_pose(target, distance, yaw_deg, pitch_deg):
+    """T_cam_world (4, 4) float64 of a camera ``distance`` metres from ``target`` (3,), world
+    frame (Z up), looking at it from azimuth ``yaw_deg`` (about +Z, from +X towards +Y) and
+    elevation ``pitch_deg`` (above the horizontal; |pitch| < 90), image up towards +Z.
+
+    >>> T = orbit_pose([0.0, 0.0, 0.1], 2.0, 90.0, 0.0)
+    >>> np.round(camera_centre(T), 9).tolist()
+    [0.0, 2.0, 0.1]
+    """
+    target = np.asarray(target, np.float64)
+    yaw, pitch = np.radians(float(yaw_deg)), np.radians(float(pitch_deg))
+    offset = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw),
+                       np.sin(pitch)])
+    return look_at(target + float(distance) * offset, target)
+
+
 def rig_rotation(yaw_deg, pitch_deg):
     """R_world_cam (3, 3) float64 of the probe on its bracket: optical axis at azimuth ``yaw``
     (about world +Z, from +X towards +Y) and elevation ``pitch`` above the horizon, image

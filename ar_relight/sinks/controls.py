@@ -17,6 +17,10 @@ Kinds
     One of ``choices`` (pairs of a value and its label); the page sends the value.
 ``page``
     A switch the page keeps to itself (remembered in the browser), never sent to the server.
+``orbit``
+    The picture itself, turned by a drag, the wheel and the keys (``view``'s page); the page
+    sends ``{"yaw": deg, "pitch": deg, "zoom": factor}``, the turn since its last post
+    (:func:`check_orbit`). The live page shows no widget for it.
 """
 
 from collections.abc import Callable
@@ -25,7 +29,11 @@ from typing import Any
 
 from ar_relight.core.errors import ParameterError
 
-KINDS = ("button", "switch", "select", "page")
+KINDS = ("button", "switch", "select", "page", "orbit")
+# The largest turn one orbit post may ask for: a page posts at most every animation frame,
+# so anything larger is not a drag (degrees; a zoom factor's bounds).
+ORBIT_MAX_DEG = 360.0
+ORBIT_ZOOM = (0.1, 10.0)
 
 
 def check_bool(value, what):
@@ -33,6 +41,27 @@ def check_bool(value, what):
     if not isinstance(value, bool):
         raise ParameterError(what, f"must be true or false, got {value!r}")
     return value
+
+
+def check_orbit(value, what):
+    """An orbit post ``{"yaw": deg, "pitch": deg, "zoom": factor}`` (each optional: 0, 0, 1)
+    as (yaw, pitch, zoom) floats; anything else is a ParameterError naming ``what``.
+
+    >>> check_orbit({"yaw": 5, "zoom": 0.5}, "view")
+    (5.0, 0.0, 0.5)
+    """
+    if not isinstance(value, dict) or set(value) - {"yaw", "pitch", "zoom"}:
+        raise ParameterError(what, f"expected {{\"yaw\": deg, \"pitch\": deg, \"zoom\": "
+                                   f"factor}}, got {value!r}")
+    out = []
+    for key, default, lo, hi in (("yaw", 0.0, -ORBIT_MAX_DEG, ORBIT_MAX_DEG),
+                                 ("pitch", 0.0, -ORBIT_MAX_DEG, ORBIT_MAX_DEG),
+                                 ("zoom", 1.0, *ORBIT_ZOOM)):
+        v = value.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+            raise ParameterError(what, f"{key} must be a number in [{lo:g}, {hi:g}], got {v!r}")
+        out.append(float(v))
+    return tuple(out)
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 # This machine only unless asked: the page's controls change the session.
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
+PAGES = ("index.html", "view.html")  # what a viewer may serve at "/" (sinks/static)
 # 80: what bench live's glass-to-glass figures (BENCHMARKS.md) were measured at.
 JPEG_QUALITY = Param("jpeg_quality", 80, "stream JPEG quality", lo=1, hi=100, metavar="Q")
 
@@ -74,6 +75,9 @@ class WebViewer:
         Shown in the page's title bar.
     controls : sequence of :class:`~ar_relight.sinks.controls.Control`
         The page's controls, in order (see :meth:`set_controls`); none by default.
+    page : str
+        The page served at ``/``, a file of ``sinks/static``: ``index.html`` (the live
+        composite, the default) or ``view.html`` (``ar-relight view``'s object in its map).
 
     Notes
     -----
@@ -85,7 +89,7 @@ class WebViewer:
     """
 
     def __init__(self, host=DEFAULT_HOST, port=DEFAULT_PORT, on_control=None,
-                 title="ar-relight live", controls=()):
+                 title="ar-relight live", controls=(), page="index.html"):
         port = check_int(port, "port", 0, 65535)
         addresses = check_host(host)
         if on_control is not None and not callable(on_control):
@@ -96,6 +100,9 @@ class WebViewer:
                         "on the network, without any authentication", self.host or "*")
         self.on_control = on_control
         self.title = str(title)
+        if page not in PAGES:
+            raise ValueError(f"page must be one of {', '.join(PAGES)}, got {page!r}")
+        self.page = page
         self._controls = check_controls(controls)
         self._state = ViewerState()  # shared with the producer threads, under its lock
         self._server = self._thread = None  # the loop's ServerThread and its thread
@@ -119,7 +126,7 @@ class WebViewer:
         """
         if self._server is not None:
             raise RuntimeError("WebViewer.start() may be called once")
-        handlers = Handlers(self._state, self, self.title)
+        handlers = Handlers(self._state, self, self.title, self.page)
         self._server = ServerThread(handlers, self._state, self.host, self.port)
         try:
             self._server.start()

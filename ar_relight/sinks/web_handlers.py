@@ -36,9 +36,9 @@ class Handlers:
     can change while it runs). Keeps what a shutdown must end: the open stream and WebSocket
     handlers and every request's transport."""
 
-    def __init__(self, state, viewer, title):
+    def __init__(self, state, viewer, title, page_name="index.html"):
         self.state, self.viewer = state, viewer
-        self.page_html = page(title)
+        self.page_html = page(title, page_name)
         self.running = {}  # task of a stream / WebSocket handler -> future done when it ends
         self.transports = weakref.WeakSet()  # of every request, to abort on shutdown
         self.websockets = set()
@@ -275,9 +275,10 @@ def _image(state, slot, content_type, version_header, missing):
                         headers={"Cache-Control": "no-store", version_header: str(version)})
 
 
-def page(title):
-    """index.html with the title and a cache-busting version of the assets filled in."""
-    text = (STATIC_DIR / "index.html").read_text(encoding="utf-8")
+def page(title, name="index.html"):
+    """The page ``name`` of :data:`STATIC_DIR` (the live viewer's ``index.html``, ``view``'s
+    ``view.html``) with the title and a cache-busting version of the assets filled in."""
+    text = (STATIC_DIR / name).read_text(encoding="utf-8")
     digest = hashlib.sha1(usedforsecurity=False)
     for path in sorted(STATIC_DIR.iterdir()):
         if path.is_file():
