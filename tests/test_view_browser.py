@@ -20,12 +20,12 @@ import urllib.request
 import cv2
 import numpy as np
 import pytest
+from test_live_browser import CHROMIUM, CHROMIUM_ARGS, FRAME_JS, SAME_LEVELS, WAIT_S
+from test_view import _lamp_map, _sphere_glb
 
 from ar_relight.envmap import write_envmap
 
 from conftest import ROOT
-from test_live_browser import CHROMIUM, CHROMIUM_ARGS, FRAME_JS, SAME_LEVELS, WAIT_S
-from test_view import _lamp_map, _sphere_glb
 
 START_TIMEOUT_S = 180  # the sphere's transfer and lighting grid, on a loaded machine
 # A stop brighter raises the sky's sRGB level from 116 to 160 (the map's 0.2 under its

@@ -85,11 +85,18 @@ def _gloss(out_dir, args):
     return gloss.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _view(out_dir, args):
+    from ar_relight.bench import view
+
+    return view.run(out_dir, repeats=args.repeat, quick=args.quick,
+                    shared_data=args.shared_data)
+
+
 BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accuracy,
               "relight": _relight, "replay": _replay,
               "live": _live, "follow": _follow, "probes": _probes,
               "probe-live": _probe_live, "probe-pose": _probe_pose,
-              "composite": _composite, "texture": _texture, "gloss": _gloss}
+              "composite": _composite, "texture": _texture, "gloss": _gloss, "view": _view}
 
 
 def run_benchmark(name, out_dir, args):
