@@ -80,15 +80,15 @@ def test_a_required_extension_nothing_decodes_is_refused(tmp_path):
     one_line_error(r, str(path), "KHR_texture_basisu")
 
 
-def test_normal_maps_and_transparency_are_named_and_gloss_is_read(tmp_path, caplog):
+def test_a_normal_scale_and_transparency_are_named_and_gloss_is_read(tmp_path, caplog):
     def edit(doc, _):
         doc["materials"] = [{"name": "visor", "alphaMode": "BLEND",
                              "pbrMetallicRoughness": {"metallicFactor": 1.0,
                                                       "roughnessFactor": 0.2},
-                             "normalTexture": {"index": 0}}]
+                             "normalTexture": {"index": 0, "scale": 0.5}}]
         doc["meshes"][0]["primitives"][0]["material"] = 0
     m, said = _loaded_notes(_glb(tmp_path, edit), caplog)
-    for word in ("normal map", "transparency (BLEND)", "'visor'"):
+    for word in ("normal texture's scale 0.5 (read as 1)", "transparency (BLEND)", "'visor'"):
         assert word in said, (word, said)
     assert "gloss" not in said and "metallic" not in said  # drawn: core.gloss
     assert (m.gloss.metallic, m.gloss.roughness) == (1.0, pytest.approx(0.2))

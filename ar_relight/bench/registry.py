@@ -85,6 +85,12 @@ def _gloss(out_dir, args):
     return gloss.run(out_dir, repeats=args.repeat, quick=args.quick)
 
 
+def _normal_map(out_dir, args):
+    from ar_relight.bench import normal_map
+
+    return normal_map.run(out_dir, repeats=args.repeat, quick=args.quick)
+
+
 def _view(out_dir, args):
     from ar_relight.bench import view
 
@@ -96,7 +102,8 @@ BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accur
               "relight": _relight, "replay": _replay,
               "live": _live, "follow": _follow, "probes": _probes,
               "probe-live": _probe_live, "probe-pose": _probe_pose,
-              "composite": _composite, "texture": _texture, "gloss": _gloss, "view": _view}
+              "composite": _composite, "texture": _texture, "gloss": _gloss,
+              "normal-map": _normal_map, "view": _view}
 
 
 def run_benchmark(name, out_dir, args):

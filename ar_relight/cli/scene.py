@@ -12,6 +12,7 @@ from ar_relight.cli.args import (
     parse_xyz,
 )
 from ar_relight.core.gloss import SPECULAR
+from ar_relight.core.normal_map import NORMAL_MAP
 from ar_relight.envmap.parallax import ROOM_RADIUS
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, MODES, parse_mode
 from ar_relight.prt.texture import TEXTURE
@@ -34,6 +35,7 @@ def add_scene_args(p):
     add_import_args(p)
     add_param(p, TEXTURE, given_only=False)
     add_param(p, SPECULAR, given_only=False)
+    add_param(p, NORMAL_MAP, given_only=False)
     add_method_args(p, live=True)
     add_param(p, SAMPLES, given_only=False)
     add_param(p, HOLD_S, flag="--hold", given_only=False)
@@ -71,7 +73,7 @@ def scene_options(args, cls, **more):
                room_radius=args.room_radius,
                camera_scale=parse_mode(args.camera_scale, "--camera-scale"),
                mesh_import=mesh_import(args), texture=args.texture,
-               specular=args.specular, **more)
+               specular=args.specular, normal_map=args.normal_map, **more)
 
 
 def print_written(paths):

@@ -5,6 +5,7 @@ with the mouse and the keyboard (:mod:`ar_relight.pipeline.view`)."""
 from ar_relight.cli.args import add_import_args, add_method_args, add_param, mesh_import
 from ar_relight.core.errors import InputError
 from ar_relight.core.gloss import SPECULAR
+from ar_relight.core.normal_map import NORMAL_MAP
 from ar_relight.envmap.io import REPAIR_HELP
 from ar_relight.objects import DEMO_OBJECTS
 from ar_relight.prt.texture import TEXTURE
@@ -34,6 +35,7 @@ def add_parser(sub):
     add_import_args(vw)
     add_param(vw, TEXTURE, given_only=False)
     add_param(vw, SPECULAR, given_only=False)
+    add_param(vw, NORMAL_MAP, given_only=False)
     add_method_args(vw, live=True)
     add_param(vw, SAMPLES, given_only=False)
     add_param(vw, JPEG_QUALITY, given_only=False)
@@ -66,6 +68,7 @@ def run(args):
                                                                       args.light_coeffs),
                        samples=args.samples, mesh_import=mesh_import(args),
                        texture=args.texture, specular=args.specular,
+                       normal_map=args.normal_map,
                        size=parse_view_size(args.size), jpeg_quality=args.jpeg_quality)
     viewer = WebViewer(args.host, args.port, title=f"ar-relight view: {args.mesh}",
                        page="view.html")

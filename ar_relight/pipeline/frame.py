@@ -97,7 +97,7 @@ class FrameCompositor:
         if light is not None and light.version != self._version:
             self.renderer.set_radiance(self.obj.render_radiance(light.radiance))
             if light.env is not None and light.env is not self._specular_env and \
-                    getattr(self.obj, "gloss", None) is not None:
+                    getattr(self.obj, "draws_the_map", False):
                 # part of the upload; each also kept in prefilter_ms
                 self.prefilter_ms.append(self.obj.set_reflections(self.renderer, light.env))
                 self._specular_env = light.env

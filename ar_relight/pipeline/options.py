@@ -18,6 +18,7 @@ from ar_relight.core.errors import ParameterError
 from ar_relight.core.gloss import SPECULAR
 from ar_relight.core.hemisphere import RES
 from ar_relight.core.mesh_frame import MeshImport
+from ar_relight.core.normal_map import NORMAL_MAP
 from ar_relight.core.validate import check_int, check_number
 from ar_relight.envmap.parallax import ROOM_RADIUS, check_position
 from ar_relight.pipeline.camera_scale import DEFAULT_MODE, parse_mode
@@ -84,6 +85,7 @@ class SceneOptions:
     mesh_import: MeshImport = field(default_factory=MeshImport)  # how a mesh file is read
     texture: str = TEXTURE.default  # how a textured mesh's base colour is drawn
     specular: str = SPECULAR.default  # a glossy material's specular term drawn or not
+    normal_map: str = NORMAL_MAP.default  # a material's normal texture drawn or not
     # The table's albedo for the bounce: None, estimated from the AR frames; or (3,) in (0, 1]
     table_albedo: object = None
     # Where the probe stands, (x, y, z) metres, world frame: its map is moved from there to
@@ -110,6 +112,7 @@ class SceneOptions:
             self.placement = (x, y)
         self.texture = TEXTURE.check(self.texture)
         self.specular = SPECULAR.check(self.specular)
+        self.normal_map = NORMAL_MAP.check(self.normal_map)
         if not isinstance(self.mesh_import, MeshImport):
             raise ParameterError("mesh_import", f"must be a MeshImport, got "
                                                 f"{self.mesh_import!r}")

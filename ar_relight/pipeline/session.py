@@ -152,7 +152,8 @@ class Session:
             mesh, self.board, o.method, o.method_settings, o.shadow, o.placement,
             bounces=o.bounces, table_albedo=o.table_albedo,
             probe_at=self.probe_position, room_radius=o.room_radius,
-            importing=o.mesh_import, texture=o.texture, specular=o.specular)
+            importing=o.mesh_import, texture=o.texture, specular=o.specular,
+            normal_map=o.normal_map)
         self.method = self.object.method
 
     # -- the AR camera ----------------------------------------------------------------------

@@ -27,6 +27,7 @@ from ar_relight.core.board import DEFAULT_BOARD
 from ar_relight.core.camera import camera_centre, orbit_pose
 from ar_relight.core.gloss import SPECULAR
 from ar_relight.core.mesh_frame import MeshImport
+from ar_relight.core.normal_map import NORMAL_MAP
 from ar_relight.envmap.parallax import ROOM_RADIUS
 from ar_relight.pipeline.virtual_object import VirtualObject
 from ar_relight.prt.texture import TEXTURE
@@ -51,8 +52,8 @@ POLL_S = 0.25  # how often a map file is checked when nothing else wakes the loo
 @dataclass
 class ViewOptions:
     """``view``'s settings, each its owner's declaration (checked by it): the relighting
-    method and its settings, the renderer's MSAA, the import, the texture and specular
-    modes, the frame's size (w, h) and the stream's JPEG quality."""
+    method and its settings, the renderer's MSAA, the import, the texture, specular and
+    normal-map modes, the frame's size (w, h) and the stream's JPEG quality."""
 
     method: str = DEFAULT_METHOD
     method_settings: dict = field(default_factory=dict)
@@ -60,6 +61,7 @@ class ViewOptions:
     mesh_import: MeshImport = field(default_factory=MeshImport)
     texture: str = TEXTURE.default
     specular: str = SPECULAR.default
+    normal_map: str = NORMAL_MAP.default
     size: tuple = (640, 480)
     jpeg_quality: int = JPEG_QUALITY.default
     room_radius: float = ROOM_RADIUS.default
@@ -68,6 +70,7 @@ class ViewOptions:
         self.samples = SAMPLES.check(self.samples)
         self.texture = TEXTURE.check(self.texture)
         self.specular = SPECULAR.check(self.specular)
+        self.normal_map = NORMAL_MAP.check(self.normal_map)
         self.jpeg_quality = JPEG_QUALITY.check(self.jpeg_quality)
 
 
@@ -122,6 +125,7 @@ class ViewSession:
         self.object = VirtualObject(mesh, DEFAULT_BOARD, o.method, o.method_settings,
                                     shadow=False, bounces=0, importing=o.mesh_import,
                                     texture=o.texture, specular=o.specular,
+                                    normal_map=o.normal_map,
                                     probe_at=getattr(source, "probe_position_m", None),
                                     room_radius=o.room_radius)
         log.info("view: no table drawn: the shadow and the bounce are skipped")
@@ -247,7 +251,8 @@ class ViewSession:
         return {"frames": self.frames, "size": list(self.size), "lighting": self.lighting,
                 "view": getattr(self, "view", {}), "ev": self.ev,
                 "object": f"{o.mesh.name}: {len(o.vertices):,} vertices, "
-                          f"{o.method.name}, specular {'on' if o.gloss is not None else 'off'}",
+                          f"{o.method.name}, specular {'on' if o.gloss is not None else 'off'}"
+                          f"{', normal map' if o.normal_map is not None else ''}",
                 "controls": control_values(self._table) if self.viewer is not None else {}}
 
     def step(self):

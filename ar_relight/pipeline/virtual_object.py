@@ -22,6 +22,8 @@ from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS
 from ar_relight.core.gloss import SPECULAR
 from ar_relight.core.hemisphere import RES
+from ar_relight.core.normal_map import NORMAL_MAP, SH_HEIGHT, sh_irradiance, vertex_tangents
+from ar_relight.envmap import downsample_area
 from ar_relight.envmap.parallax import ROOM_RADIUS, parallax_for
 from ar_relight.pipeline.options import check_placement
 from ar_relight.prt.bounce import BOUNCE_RAYS, bounce_maps
@@ -101,7 +103,7 @@ class VirtualObject:
                  placement=None, bounces=BOUNCES.default, table_albedo=None,
                  bounce_rays=BOUNCE_RAYS.default, probe_at=None,
                  room_radius=ROOM_RADIUS.default, importing=None, texture=TEXTURE.default,
-                 specular=SPECULAR.default):
+                 specular=SPECULAR.default, normal_map=NORMAL_MAP.default):
         bounces = BOUNCES.check(bounces)
         self.table_albedo = check_table_albedo(table_albedo)
         self.mesh = load_mesh(mesh, importing=importing)
@@ -110,6 +112,12 @@ class VirtualObject:
         self.surface = self.mesh.surface if self.texture == "pixel" else None
         if self.mesh.surface is not None and self.surface is None:
             log.info("%s: texture drawn per vertex (--texture vertex)", self.mesh.name)
+        # The normal texture: read through the split surface's UVs, so only where it is drawn.
+        self.normal_map = self.mesh.normal_map if self.surface is not None and \
+            NORMAL_MAP.check(normal_map) == "on" else None
+        if self.mesh.normal_map is not None and self.normal_map is None:
+            log.info("%s: normal map skipped: %s", self.mesh.name,
+                     "turned off" if normal_map == "off" else "the texture is drawn per vertex")
         self.vertices = place_mesh(self.mesh, board, placement)
         self.centre_m = (self.vertices.min(axis=0) + self.vertices.max(axis=0)) / 2.0
         self.parallax = parallax_for(probe_at, self.centre_m, room_radius,
@@ -221,15 +229,39 @@ class VirtualObject:
         return (time.perf_counter() - t0) * 1e3
 
     def set_reflections(self, renderer, env):
-        """Give a glossy object's renderer the map it reflects, ``env`` (H, 2H, 3) float32,
-        world frame (prefiltered there, its sources split off), and each render vertex's
-        visibility of those sources; returns the milliseconds, None when drawn diffuse."""
-        if self.gloss is None:
+        """Give the renderer what it draws of the map ``env`` (H, 2H, 3) float32, world frame,
+        beyond the per-vertex light: for a glossy object the map it reflects (prefiltered
+        there, its sources split off) and each render vertex's visibility of those sources;
+        for a normal-mapped one the map's 9-term irradiance. Returns the milliseconds, None
+        when there is neither."""
+        if self.gloss is None and self.normal_map is None:
             return None
         t0 = time.perf_counter()
-        renderer.set_specular_env(env)
-        renderer.set_source_visibility(self.source_visibility(renderer.specular_sources))
+        if self.gloss is not None:
+            renderer.set_specular_env(env)
+            renderer.set_source_visibility(self.source_visibility(renderer.specular_sources))
+        if self.normal_map is not None:
+            small = env if env.shape[0] <= SH_HEIGHT else downsample_area(env, SH_HEIGHT)
+            renderer.set_irradiance(sh_irradiance(small))
         return (time.perf_counter() - t0) * 1e3
+
+    @property
+    def draws_the_map(self):
+        """Whether the renderer needs the map itself (:meth:`set_reflections`): a glossy or a
+        normal-mapped object."""
+        return self.gloss is not None or self.normal_map is not None
+
+    def normal_inputs(self):
+        """The renderer's :class:`~ar_relight.render.normal_mapping.NormalInputs` of this
+        object per render vertex, or None without a normal map drawn."""
+        from ar_relight.render.normal_mapping import NormalInputs
+
+        nm, s = self.normal_map, self.surface
+        if nm is None:
+            return None
+        normals = self.mesh.normals[s.vertex]
+        tangents = vertex_tangents(self.vertices[s.vertex], s.faces, normals, s.uv)
+        return NormalInputs(normals, tangents, nm.texture, nm.scale)
 
     def gloss_inputs(self):
         """The renderer's :class:`~ar_relight.render.specular.GlossInputs` of this object
@@ -294,7 +326,7 @@ class VirtualObject:
             r.set_mesh(self.vertices, self.mesh.faces, closed=closed, gloss=gloss)
         else:  # albedo per pixel: the mesh split at its UV seams (prt.texture)
             r.set_mesh(self.vertices[s.vertex], s.faces, closed, s.uv, s.texture.image,
-                       gloss=gloss)
+                       gloss=gloss, normal_map=self.normal_inputs())
         if self.plane is not None:
             r.set_shadow_plane(self.plane.vertices, self.plane.faces,
                                np.ones(len(self.plane.vertices), np.float32))

@@ -133,12 +133,15 @@ def _left_out_primitives(doc):
     if sets:
         notes.append(f"UV sets {', '.join(sets)} left out: textures are read through "
                      "TEXCOORD_0")
+    if any("TANGENT" in p.get("attributes", {}) for p in _primitives(doc)):
+        notes.append("its TANGENT attribute is left out: tangents are made from the UVs "
+                     "(core.normal_map)")
     return notes
 
 
 def _left_out_materials(doc):
     """What the materials ask for that is not drawn (the metallic-roughness gloss is:
-    ``core.gloss``, through TEXCOORD_0)."""
+    ``core.gloss``, and the normal texture: ``core.normal_map``, both through TEXCOORD_0)."""
     found = {}
     materials = _list(doc, "materials")
     used = {p["material"] for p in _primitives(doc) if isinstance(p.get("material"), int)}
@@ -149,8 +152,14 @@ def _left_out_materials(doc):
         if isinstance(mr, dict) and mr.get("texCoord", 0) != 0:
             found.setdefault("a metallic-roughness texture through another UV set (sampled "
                              "through TEXCOORD_0)", []).append(mat.get("name", "?"))
-        for key, what in (("normalTexture", "normal map"), ("occlusionTexture",
-                                                            "occlusion texture"),
+        nt = mat.get("normalTexture", {})
+        if isinstance(nt, dict) and nt.get("scale", 1.0) != 1.0:
+            found.setdefault(f"the normal texture's scale {nt['scale']!r} (read as 1)",
+                             []).append(mat.get("name", "?"))
+        if isinstance(nt, dict) and nt.get("texCoord", 0) != 0:
+            found.setdefault("a normal texture through another UV set (sampled through "
+                             "TEXCOORD_0)", []).append(mat.get("name", "?"))
+        for key, what in (("occlusionTexture", "occlusion texture"),
                           ("emissiveTexture", "emission")):
             if key in mat:
                 found.setdefault(what, []).append(mat.get("name", "?"))

@@ -37,6 +37,7 @@ from ar_relight.core.errors import InputError, ParameterError, one_line
 from ar_relight.core.gloss import Gloss
 from ar_relight.core.memory import gib
 from ar_relight.core.mesh_frame import MeshImport, apply, describe_text, is_identity
+from ar_relight.core.normal_map import NormalMap
 from ar_relight.core.validate import check_int
 from ar_relight.prt.meshfile import FileInfo, inspect_file
 from ar_relight.prt.seams import textured_surface
@@ -93,6 +94,8 @@ class PreparedMesh:
     material : the file's own material as trimesh read it (every texture and factor), kept
         for the asset a ``.glb`` result writes beside the baked light; None for a demo
         object, a file without one, or a relight result.
+    normal_map : :class:`~ar_relight.core.normal_map.NormalMap` or None: the material's
+        normal texture, where ``surface`` carries the UVs it is read through.
     """
 
     name: str
@@ -104,6 +107,7 @@ class PreparedMesh:
     surface: object = None
     gloss: object = None
     material: object = None
+    normal_map: object = None
 
     @property
     def diagonal(self):
@@ -446,7 +450,9 @@ def _gloss_text(report):
     if g is None:
         return ""
     tex = " times its texture" if g["texture"] else ""
-    return f"; gloss: metallic {g['metallic']:.3g}, roughness {g['roughness']:.3g}{tex}"
+    nm = report.get("normal_map")
+    nm = "" if nm is None else f"; normal map {nm[1]}x{nm[0]}"
+    return f"; gloss: metallic {g['metallic']:.3g}, roughness {g['roughness']:.3g}{tex}{nm}"
 
 
 def _place(mesh, name, what, info, report, importing):
@@ -519,6 +525,12 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
     if textured is not None:
         surface = textured_surface(textured, before, mesh, MERGE_REL * diag, notes)
         report["render_vertices"] = None if surface is None else len(surface.vertex)
+    normal_map = NormalMap.from_material(material) if material is not None else None
+    if normal_map is not None and surface is None:
+        notes.append("its normal texture is left out (no base-colour texture drawn per pixel "
+                     "to share its UVs)")
+        normal_map = None
+    report["normal_map"] = None if normal_map is None else list(normal_map.texture.shape[:2])
     if gloss is not None and gloss.texture is not None and surface is None:
         notes.append("its metallic-roughness texture is left out (no base-colour texture "
                      "drawn per pixel to share its UVs): its factors are used")
@@ -528,7 +540,7 @@ def _prepare(mesh, name, what, info, albedo, res, notes, importing):
         "texture": gloss.texture is not None}
     log.info("%s: %s", name, _report_text(report))
     return PreparedMesh(name, vertices, faces, normals, np.clip(alb, 0, 1), report, surface,
-                        gloss, material)
+                        gloss, material, normal_map)
 
 
 def _gloss(mesh):

@@ -22,6 +22,7 @@ class Geometry:
         self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
         self.empty = False  # nothing to draw: the bound of renderer._dark_box is empty
         self.gloss = False  # drawn by the glossy program (render.specular)
+        self.normal_mapped = False  # drawn with a normal map (render.normal_mapping)
         self.cull = cull
         self.vbo_pos = ctx.buffer(vertices.tobytes())
         self.vbo_attr = ctx.buffer(attr.tobytes())

@@ -42,6 +42,8 @@ from ar_relight.render import shaders
 from ar_relight.render.context import ImageDrawer, close_window, open_context
 from ar_relight.render.distortion import OverlayDistorter
 from ar_relight.render.gl_objects import Geometry, Target
+from ar_relight.render.normal_mapping import program_parts as normal_program_parts
+from ar_relight.render.normal_mapping import set_irradiance
 from ar_relight.render.projection import _projection64, _view64
 from ar_relight.render.specular import MAX_SOURCES, SpecularLight
 
@@ -291,7 +293,8 @@ class Renderer:
     # -- scene ------------------------------------------------------------------------------
 
     @_gl
-    def set_mesh(self, vertices, faces, closed, uv=None, texture=None, gloss=None):
+    def set_mesh(self, vertices, faces, closed, uv=None, texture=None, gloss=None,
+                 normal_map=None):
         """Set the object's mesh (its radiance is reset to zero until :meth:`set_radiance`).
 
         Parameters
@@ -311,6 +314,10 @@ class Renderer:
             drawn with the specular term (``shaders.MESH_GLOSS_FS``): its per-vertex value is
             then the light it receives over π, times the base colour per pixel; the
             reflections are of the map last given to :meth:`set_specular_env` (black before).
+        normal_map : :class:`~ar_relight.render.normal_mapping.NormalInputs` or None: a
+            normal-mapped textured object (``uv`` needed): the pixel's normal for the specular
+            term, and its diffuse light turned by the irradiance of the map last given to
+            :meth:`set_irradiance` (``core.normal_map``; black before).
         """
         vertices, faces = _mesh_arrays(vertices, faces)
         if (uv is None) != (texture is None):
@@ -319,13 +326,26 @@ class Renderer:
             uv = _float_array("uv", uv, (len(vertices), 2))
             texture = np.ascontiguousarray(check_array("texture", texture, (None, None, 3),
                                                        finite=True), np.float32)
+        if normal_map is not None:
+            if uv is None:
+                raise ParameterError("normal_map", "a normal map needs the mesh's uv and "
+                                                   "texture")
+            normal_map = normal_map.checked(len(vertices))
         if gloss is not None:
             gloss = gloss.checked(len(vertices))
             if uv is None:  # no texture: the base colour is per vertex, times a white texel
                 uv = np.zeros((len(vertices), 2), np.float32)
                 texture = np.ones((1, 1, 3), np.float32)
         self._set_geometry("mesh", vertices, faces, np.zeros((len(vertices), 3), np.float32),
-                           "in_rad", bool(closed), uv, texture, gloss)
+                           "in_rad", bool(closed), uv, texture, gloss, normal_map)
+
+    @_gl
+    def set_irradiance(self, sh):
+        """The map's 9-term irradiance (9, 3) a normal-mapped object's diffuse light is
+        turned by (``core.normal_map.sh_irradiance``); nothing without a normal map."""
+        g = self._geoms.get("mesh")
+        if g is not None and g.normal_mapped:
+            set_irradiance(g.prog, sh)
 
     @property
     def specular_sources(self):
@@ -435,22 +455,33 @@ class Renderer:
         return self._progs[key]
 
     def _set_geometry(self, name, vertices, faces, attr, attr_name, cull, uv=None,
-                      texture=None, gloss=None):
+                      texture=None, gloss=None, normal_map=None):
         old = self._geoms.pop(name, None)
         if old is not None:
             old.release()
         prog = self._progs[name]
-        statics, textures = (), ()
+        statics, textures = [], []
+        nm = normal_map is not None
+        key, vs, fs = (("mesh_gloss", shaders.MESH_GLOSS_VS, shaders.MESH_GLOSS_FS)
+                       if gloss is not None else
+                       ("mesh_tex", shaders.MESH_TEX_VS, shaders.MESH_TEX_FS)
+                       if uv is not None else (None, None, None))
+        if key is not None:
+            prog = self._program(key + "_nm" * nm, *((shaders.with_normal_map(vs),
+                                                      shaders.with_normal_map(fs))
+                                                     if nm else (vs, fs)))
         if gloss is not None:
-            prog = self._program("mesh_gloss", shaders.MESH_GLOSS_VS, shaders.MESH_GLOSS_FS)
             if self._specular is None:
                 self._specular = SpecularLight(self._ctx)
-            statics, textures = self._specular.program_parts(prog, gloss, len(vertices))
-        elif uv is not None:
-            prog = self._program("mesh_tex", shaders.MESH_TEX_VS, shaders.MESH_TEX_FS)
+            statics, textures = map(list, self._specular.program_parts(prog, gloss,
+                                                                       len(vertices)))
+        if nm:
+            more, tex = normal_program_parts(prog, normal_map, gloss is not None)
+            statics, textures = statics + more, textures + tex
         self._geoms[name] = Geometry(self._ctx, prog, vertices, faces, attr, attr_name, cull,
                                       uv, texture, statics, textures)
         self._geoms[name].gloss = gloss is not None  # see Geometry.gloss
+        self._geoms[name].normal_mapped = nm
 
     # -- rendering --------------------------------------------------------------------------
 

@@ -22,6 +22,43 @@ in vec3 v_rad;
 layout(location = 0) out vec4 o_color;
 void main() { o_color = vec4(v_rad, 1.0); }
 """
+# Normal mapping (core.normal_map's convention; its NumPy references NormalMap.normals and
+# diffuse_ratio): compiled into MESH_TEX and MESH_GLOSS by with_normal_map, which defines
+# NORMAL_MAP. The texture holds the decoded tangent-space vectors (2 texel - 1); u_sh the
+# map's 9-term irradiance (core.normal_map.sh_irradiance), u_sh_floor the least geometric
+# irradiance the diffuse ratio divides by.
+NORMAL_GLSL = """
+#ifdef NORMAL_MAP
+uniform sampler2D u_normal_map;
+uniform float u_nm_scale;
+uniform vec3 u_sh[9];
+uniform float u_sh_floor;
+float sh_e(vec3 n) {
+    vec3 e = 0.2820948 * u_sh[0] + 0.4886025 * (n.y * u_sh[1] + n.z * u_sh[2] + n.x * u_sh[3])
+           + 1.0925484 * (n.x * n.y * u_sh[4] + n.y * n.z * u_sh[5] + n.x * n.z * u_sh[7])
+           + 0.3153916 * (3.0 * n.z * n.z - 1.0) * u_sh[6]
+           + 0.5462742 * (n.x * n.x - n.y * n.y) * u_sh[8];
+    return (e.r + e.g + e.b) / 3.0;
+}
+vec3 mapped_normal(vec2 uv, vec3 n, vec4 t) {
+    vec3 tt = t.xyz - n * dot(t.xyz, n);
+    tt = tt / max(length(tt), 1e-12);
+    vec3 b = cross(n, tt) * t.w;
+    vec3 m = texture(u_normal_map, uv).xyz;
+    m.xy *= u_nm_scale;
+    return normalize(tt * m.x + b * m.y + n * m.z);
+}
+float diffuse_ratio(vec3 p, vec3 n) { return max(sh_e(p), 0.0) / max(sh_e(n), u_sh_floor); }
+#endif
+"""
+
+
+def with_normal_map(source):
+    """A program's source with ``NORMAL_MAP`` defined (after its ``#version`` line)."""
+    first, rest = source.lstrip("\n").split("\n", 1)
+    return f"{first}\n#define NORMAL_MAP 1\n{rest}"
+
+
 # A textured object: the per-vertex light (radiance over albedo) times the pixel's texel
 # (linear reflectance; u right, v up the image, row 0 the texture's first row: t = 1 - v).
 MESH_TEX_VS = """
@@ -32,19 +69,38 @@ in vec3 in_rad;
 in vec2 in_uv;
 out vec3 v_rad;
 out vec2 v_uv;
+#ifdef NORMAL_MAP
+in vec3 in_normal;
+in vec4 in_tangent;
+out vec3 v_normal;
+out vec4 v_tangent;
+#endif
 void main() {
     v_rad = in_rad;
     v_uv = vec2(in_uv.x, 1.0 - in_uv.y);
+#ifdef NORMAL_MAP
+    v_normal = in_normal;
+    v_tangent = in_tangent;
+#endif
     gl_Position = u_mvp * vec4(in_pos, 1.0);
 }
 """
-MESH_TEX_FS = """
-#version 330
+MESH_TEX_FS = "#version 330\n" + NORMAL_GLSL + """
 uniform sampler2D u_albedo;
 in vec3 v_rad;
 in vec2 v_uv;
+#ifdef NORMAL_MAP
+in vec3 v_normal;
+in vec4 v_tangent;
+#endif
 layout(location = 0) out vec4 o_color;
 void main() {
+    float ratio = 1.0;
+#ifdef NORMAL_MAP
+    vec3 ng = normalize(v_normal);
+    if (!gl_FrontFacing) ng = -ng;
+    ratio = diffuse_ratio(mapped_normal(v_uv, ng, v_tangent), ng);
+#endif
     // Two lookups along the longer axis of the pixel's footprint in the texture, each
     // filtered over half of it: an oblique view is not blurred over its longer axis as one
     // trilinear lookup blurs it (llvmpipe's anisotropic filtering is not exact).
@@ -54,7 +110,7 @@ void main() {
     vec2 gx = along_x ? 0.5 * dx : dx, gy = along_x ? dy : 0.5 * dy;
     vec3 t = textureGrad(u_albedo, v_uv - major, gx, gy).rgb
            + textureGrad(u_albedo, v_uv + major, gx, gy).rgb;
-    o_color = vec4(0.5 * t * v_rad, 1.0);
+    o_color = vec4(0.5 * t * v_rad * ratio, 1.0);
 }
 """
 PLANE_VS = """
@@ -179,6 +235,10 @@ in vec3 in_normal;
 in vec3 in_base;
 in float in_so;
 in vec4 in_vis0, in_vis1;
+#ifdef NORMAL_MAP
+in vec4 in_tangent;
+out vec4 v_tangent;
+#endif
 out vec3 v_rad;
 out vec2 v_uv;
 out vec3 v_normal;
@@ -195,10 +255,13 @@ void main() {
     v_pos = in_pos;
     v_vis[0] = in_vis0;
     v_vis[1] = in_vis1;
+#ifdef NORMAL_MAP
+    v_tangent = in_tangent;
+#endif
     gl_Position = u_mvp * vec4(in_pos, 1.0);
 }
 """
-MESH_GLOSS_FS = "#version 330\n" + EQUIRECT_GLSL + TEXEL_GLSL + """
+MESH_GLOSS_FS = "#version 330\n" + EQUIRECT_GLSL + TEXEL_GLSL + NORMAL_GLSL + """
 uniform sampler2D u_albedo;
 uniform sampler2D u_mr;
 uniform sampler2D u_spec;
@@ -217,6 +280,9 @@ in vec3 v_pos;
 in vec3 v_base;
 in float v_so;
 in vec4 v_vis[2];
+#ifdef NORMAL_MAP
+in vec4 v_tangent;
+#endif
 layout(location = 0) out vec4 o_color;
 void main() {
     vec3 base = base_texel(u_albedo, v_uv) * v_base;
@@ -225,6 +291,12 @@ void main() {
     float metal = clamp(u_metallic * rm.y, 0.0, 1.0);
     vec3 n = normalize(v_normal);
     if (!gl_FrontFacing) n = -n;
+    float ratio = 1.0;
+#ifdef NORMAL_MAP
+    vec3 ng = n;
+    n = mapped_normal(v_uv, ng, v_tangent);
+    ratio = diffuse_ratio(n, ng);
+#endif
     vec3 v = normalize(u_eye - v_pos);
     float nv = clamp(dot(n, v), 1e-4, 1.0);
     vec3 r = 2.0 * nv * n - v;
@@ -249,6 +321,6 @@ void main() {
         vec3 f = f0 + (1.0 - f0) * pow(1.0 - vh, 5.0);
         spec += d * vis * f * nl * seen * u_src_pow[i];
     }
-    o_color = vec4(v_rad * base * (1.0 - metal) * (1.0 - e) + spec, 1.0);
+    o_color = vec4(v_rad * ratio * base * (1.0 - metal) * (1.0 - e) + spec, 1.0);
 }
 """

@@ -80,6 +80,7 @@ class TabletopRenderer:
         _write_ply(self._board_ply, verts, [[0, 2, 1], [0, 3, 2]], uv)
         self._env_bitmap = self.mi.Bitmap(np.ascontiguousarray(env, np.float32))
         self._object_ply = self._object_bitmap = self._object_gloss = self._object_lobe = None
+        self._object_normals = None
 
     def set_object(self, mesh, translation, lobe=None):
         """Place a mesh (its own frame) at ``translation`` (3,) metres, world frame: a demo
@@ -97,6 +98,11 @@ class TabletopRenderer:
         self._object_bitmap = None if texture is None else self.mi.Bitmap(
             np.ascontiguousarray(texture.image, np.float32))
         self._object_gloss = getattr(mesh, "gloss", None)
+        nm = getattr(mesh, "normal_map", None) if texture is not None else None
+        # Mitsuba's normalmap reads (n + 1) / 2 in its shading frame (s along ∂P/∂u, t =
+        # n × s): core.normal_map's frame for UVs laid out u right, v up, seen from outside.
+        self._object_normals = None if nm is None else self.mi.Bitmap(np.ascontiguousarray(
+            (nm.texture * [nm.scale, nm.scale, 1.0] + 1.0) / 2.0, np.float32))
         self._object_lobe = lobe
 
     def _scene(self, with_object, occluder, table=True, emitter=True, max_depth=None):
@@ -138,7 +144,16 @@ class TabletopRenderer:
     def _object_bsdf(self, reflectance):
         """Diffuse, or for a metallic-roughness material Mitsuba's principled BSDF (its
         specular 0.5: F0 0.04, glTF's dielectric) with the material's factors times its
-        texture (the texture's UVs turned over as the base colour's)."""
+        texture (the texture's UVs turned over as the base colour's); inside Mitsuba's
+        ``normalmap`` where the mesh has a normal texture."""
+        d = self._material_bsdf(reflectance)
+        if self._object_normals is None:
+            return d
+        return {"type": "normalmap", "bsdf": d, "normalmap": {
+            "type": "bitmap", "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat",
+            "bitmap": self._object_normals}}
+
+    def _material_bsdf(self, reflectance):
         g = self._object_gloss
         if g is None:
             return {"type": "diffuse", "reflectance": reflectance}

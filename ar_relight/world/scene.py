@@ -12,6 +12,7 @@ from ar_relight.core.errors import InputError
 from ar_relight.core.gloss import Gloss
 from ar_relight.core.imageio import write_exr
 from ar_relight.core.mesh_frame import apply, format_of
+from ar_relight.core.normal_map import NormalMap
 from ar_relight.objects import DemoMesh, demo_object
 
 
@@ -39,9 +40,11 @@ def world_object(config):
                 uv is not None:
             texture = BaseColour.from_material(getattr(visual, "material", None))
         gloss = Gloss.from_material(getattr(visual, "material", None))
+        normal_map = None if texture is None else NormalMap.from_material(
+            getattr(visual, "material", None))
         mesh = WorldMesh(Path(config.object_mesh).stem, v, tm.faces, (0.7, 0.7, 0.7),
                          None if texture is None else np.asarray(uv, np.float64), texture,
-                         gloss)
+                         gloss, normal_map)
     if config.object_albedo is not None:
         mesh = DemoMesh(mesh.name, mesh.vertices, mesh.faces, tuple(config.object_albedo))
     return mesh
@@ -51,12 +54,13 @@ def world_object(config):
 class WorldMesh(DemoMesh):
     """A mesh file as the world places it: a :class:`DemoMesh` with, for a textured file, its
     UVs (V, 2) (``core.base_colour``'s convention) and :class:`BaseColour` (None: the
-    constant ``albedo``), and its metallic-roughness material (:class:`Gloss`, None:
-    diffuse)."""
+    constant ``albedo``), its metallic-roughness material (:class:`Gloss`, None: diffuse)
+    and its normal texture (:class:`NormalMap`, None: none; read through the same UVs)."""
 
     uv: np.ndarray | None = None
     texture: BaseColour | None = None
     gloss: Gloss | None = None
+    normal_map: NormalMap | None = None
 
 
 def write_probe_views(config, w, truth_dir):
