@@ -135,7 +135,6 @@ def test_the_session_is_lit_again_when_its_map_file_changes(tmp_path, sphere):
     path = tmp_path / "room.exr"
     write_envmap(path, _lamp_map(64, 0))
     s = ViewSession(sphere, view_source(path), None, ViewOptions(size=(96, 72), samples=0))
-    s._table = s.controls()
     assert s.step() and s.version == 1 and s.lighting["reason"] == "start"
     first = s.last_frame.copy()
     assert not s.step()  # nothing changed: nothing drawn
@@ -152,7 +151,7 @@ def test_the_session_is_lit_again_when_its_map_file_changes(tmp_path, sphere):
     assert "the last map is kept" in s.source.error and str(path) in s.source.error
     # Turning the view draws a new frame under the same light.
     before = s.last_frame.copy()
-    run = {c.name: c for c in s._table}
+    run = {c.name: c for c in s.table}
     run["orbit"].run({"yaw": 90, "pitch": 10})
     assert s.step() and s.version == 2
     assert (s.last_frame != before).any()
@@ -175,10 +174,9 @@ def test_a_recording_offers_its_probe_sequences(tmp_path, sphere):
     ids = [i for i, _ in source.choices]
     assert len(ids) >= 2
     s = ViewSession(sphere, source, None, ViewOptions(size=(64, 48), samples=0))
-    s._table = s.controls()
     assert s.step() and s.lighting["map"] == ids[0]
     first = s.map.env
-    {c.name: c for c in s._table}["light"].run(ids[1])
+    {c.name: c for c in s.table}["light"].run(ids[1])
     assert s.step() and s.version == 2 and s.lighting["map"] == ids[1]
     assert np.abs(s.map.env - first).max() > 0  # another light
     s.renderer.release()

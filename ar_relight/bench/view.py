@@ -43,12 +43,17 @@ class _Maps:
         from ar_relight.pipeline.view_maps import ViewMap
 
         self.maps, self.k, self.ViewMap = maps, -1, ViewMap
-        self.choices, self.current, self.error = (), None, None
+        self.choices = tuple((name, name) for name, _ in maps)
+        self.current, self.error = None, None
 
     def next(self):
         self.k = (self.k + 1) % len(self.maps)
         name, env = self.maps[self.k]
+        self.current = name
         return self.ViewMap(env, env, name, "bench", 0.0)
+
+    def choose(self, name):
+        raise NotImplementedError("the benchmark switches its maps itself")
 
     def poll(self):
         return None

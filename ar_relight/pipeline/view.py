@@ -149,6 +149,7 @@ class ViewSession:
         self._wake = threading.Event()
         self._dirty = True
         self._stop = threading.Event()
+        self.table = self.controls()
         self.setup_s = time.perf_counter() - t0
 
     # -- controls -------------------------------------------------------------------------
@@ -253,7 +254,7 @@ class ViewSession:
                 "object": f"{o.mesh.name}: {len(o.vertices):,} vertices, "
                           f"{o.method.name}, specular {'on' if o.gloss is not None else 'off'}"
                           f"{', normal map' if o.normal_map is not None else ''}",
-                "controls": control_values(self._table) if self.viewer is not None else {}}
+                "controls": control_values(self.table)}
 
     def step(self):
         """One turn of the loop: a new map lit, a frame drawn if anything changed; whether a
@@ -271,9 +272,8 @@ class ViewSession:
 
     def run(self, duration_s=None, on_started=None):
         """Serve until :meth:`stop`, Ctrl-C or ``duration_s`` seconds; the summary."""
-        self._table = self.controls()
         if self.viewer is not None:
-            self.viewer.set_controls(self._table)
+            self.viewer.set_controls(self.table)
         self.step()  # the first light and frame before the page is served
         if self.viewer is not None:
             self.viewer.start()

@@ -18,6 +18,7 @@ import numpy as np
 from ar_relight.capture.probe import MAP_HEIGHT
 from ar_relight.core.errors import ArRelightError, InputError, ParameterError
 from ar_relight.core.recording import MANIFEST
+from ar_relight.envmap import downsample_area
 from ar_relight.pipeline.sources import read_env_probe
 
 log = logging.getLogger(__name__)
@@ -68,8 +69,7 @@ class MapFile:
         t0 = time.perf_counter()
         stamp = self._stat()
         sky = read_env_probe(self.path, SKY_HEIGHT, self.repair)
-        env = read_env_probe(self.path, self.height, self.repair) if sky.shape[0] > \
-            self.height else sky
+        env = downsample_area(sky, self.height) if sky.shape[0] > self.height else sky
         self._stamp = stamp
         self._pending = ViewMap(env, sky, self.path.name, reason,
                                 (time.perf_counter() - t0) * 1e3)
