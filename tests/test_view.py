@@ -159,7 +159,7 @@ def test_the_session_is_lit_again_when_its_map_file_changes(tmp_path, sphere):
         run["orbit"].run({"yaw": 1e6})
     with pytest.raises(ParameterError, match="exposure"):
         run["exposure"].run(7)
-    with pytest.raises(ParameterError, match="one map"):
+    with pytest.raises(ParameterError, match="one light"):
         run["light"].run("other.exr")
     s.renderer.release()
 

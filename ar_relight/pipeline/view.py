@@ -25,6 +25,7 @@ import numpy as np
 
 from ar_relight.core.board import DEFAULT_BOARD
 from ar_relight.core.camera import camera_centre, orbit_pose
+from ar_relight.core.errors import ParameterError
 from ar_relight.core.gloss import SPECULAR
 from ar_relight.core.mesh_frame import MeshImport
 from ar_relight.core.normal_map import NORMAL_MAP
@@ -144,8 +145,7 @@ class ViewSession:
         self.version = 0
         self.frames = 0
         self.last_frame = None
-        self.lighting = {}
-        self.timings = {}
+        self.lighting, self.timings, self.view = {}, {}, {}
         self._wake = threading.Event()
         self._dirty = True
         self._stop = threading.Event()
@@ -181,14 +181,12 @@ class ViewSession:
         table.append(Control("light", "select", "light", apply=light,
                              current=lambda: self.source.current, choices=choices,
                              enabled=len(choices) > 1,
-                             note="" if len(choices) > 1 else "one map: re-read when its "
-                                                               "file changes"))
+                             note="" if len(choices) > 1 else
+                             f"one light: {self.source.describe()}"))
         return table
 
     @staticmethod
     def _check_ev(value):
-        from ar_relight.core.errors import ParameterError
-
         if isinstance(value, bool) or value not in EXPOSURES_EV:
             raise ParameterError("exposure", f"one of {', '.join(map(str, EXPOSURES_EV))} "
                                              f"EV, got {value!r}")
@@ -250,7 +248,7 @@ class ViewSession:
 
         o = self.object
         return {"frames": self.frames, "size": list(self.size), "lighting": self.lighting,
-                "view": getattr(self, "view", {}), "ev": self.ev,
+                "view": self.view, "ev": self.ev,
                 "object": f"{o.mesh.name}: {len(o.vertices):,} vertices, "
                           f"{o.method.name}, specular {'on' if o.gloss is not None else 'off'}"
                           f"{', normal map' if o.normal_map is not None else ''}",
