@@ -205,3 +205,16 @@ def test_the_command_refuses_bad_flags_in_one_line(tmp_path, args, words):
                         "--port", "0", *args], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     one_line_error(r, *words)
+
+
+def test_a_broken_map_or_a_missing_mesh_is_refused_in_one_line(tmp_path):
+    env = tmp_path / "room.exr"
+    env.write_bytes(b"not an exr")
+    r = subprocess.run([sys.executable, "-m", "ar_relight", "view", "sphere_cluster", str(env),
+                        "--port", "0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    one_line_error(r, str(env))
+    write_envmap(env, _lamp_map(16, 0))
+    r = subprocess.run([sys.executable, "-m", "ar_relight", "view", str(tmp_path / "no.glb"),
+                        str(env), "--port", "0"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    one_line_error(r, "no.glb", "not found")
