@@ -24,6 +24,7 @@ KERNEL_SOURCES = {
     "lighting/kernels.py": "import ar_relight.lighting.kernels",
     "relight/kernels.py": "import ar_relight.relight.kernels",
     "render/kernels.py": "import ar_relight.render.kernels",
+    "render/skybox.py": "import ar_relight.render.skybox",
     "capture/merge.py": "from ar_relight.capture.merge import _kernel; _kernel()",
     "evaluate/vertex_truth.py": "from ar_relight.evaluate.vertex_truth import _kernels; _kernels()",
 }
