@@ -172,12 +172,7 @@ uniform vec2 u_size;       // this level's width and height
 uniform vec2 u_env_size;   // the map's level 0
 uniform float u_alpha;
 uniform int u_samples;
-// Per GGX sample of this level's roughness (render.specular.level_samples: the same for every
-// texel): its half vector in the texel's frame (t, b, n) and 0.5 log2 of its solid angle
-// 1 / (N pdf); its light direction's n.l; their sum.
-uniform vec4 u_h[64];
-uniform float u_nl[64];
-uniform float u_nl_sum;
+uniform vec2 u_xi[64];
 out vec3 o_color;
 void main() {
     vec2 uv = gl_FragCoord.xy / u_size;
@@ -188,19 +183,26 @@ void main() {
     }
     vec3 up = abs(n.z) < 0.999 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
     vec3 t = normalize(cross(up, n)), b = cross(n, t);
-    float half_log_texel = 0.5 * log2((2.0 * PI / u_env_size.x) * (PI / u_env_size.y));
+    float a2 = u_alpha * u_alpha;
+    float texel = (2.0 * PI / u_env_size.x) * (PI / u_env_size.y);
     vec3 sum = vec3(0.0);
+    float weight = 0.0;
     for (int i = 0; i < u_samples; ++i) {
-        vec4 hs = u_h[i];
-        vec3 h = hs.x * t + hs.y * b + hs.z * n;
-        vec3 l = 2.0 * hs.z * h - n;
-        // the map's pixel solid angle at l: texel × sin θ
-        float half_log_p = half_log_texel + 0.5 * log2(max(sqrt(max(0.0, 1.0 - l.z * l.z)),
-                                                            1e-3));
-        float lod = max(0.0, hs.w - half_log_p + 0.5);
-        sum += textureLod(u_env, equirect_uv(l), lod).rgb * u_nl[i];
+        vec2 xi = u_xi[i];
+        float c = sqrt((1.0 - xi.x) / (1.0 + (a2 - 1.0) * xi.x));
+        float s = sqrt(max(0.0, 1.0 - c * c)), phi = 2.0 * PI * xi.y;
+        vec3 h = s * cos(phi) * t + s * sin(phi) * b + c * n;
+        vec3 l = 2.0 * dot(n, h) * h - n;
+        float nl = dot(n, l);
+        if (nl <= 0.0) continue;
+        float d = a2 / (PI * pow(c * c * (a2 - 1.0) + 1.0, 2.0));
+        float omega_s = 4.0 / (float(u_samples) * d);            // 1 / (N pdf), pdf = D / 4
+        float omega_p = texel * max(sqrt(max(0.0, 1.0 - l.z * l.z)), 1e-3);
+        float lod = max(0.0, 0.5 * log2(omega_s / omega_p) + 0.5);
+        sum += textureLod(u_env, equirect_uv(l), lod).rgb * nl;
+        weight += nl;
     }
-    o_color = sum / max(u_nl_sum, 1e-12);
+    o_color = sum / max(weight, 1e-12);
 }
 """
 # The base colour's lookup (see MESH_TEX_FS): two lookups along the longer axis of the pixel's

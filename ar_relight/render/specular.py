@@ -37,7 +37,7 @@ from ar_relight.render.brdf import brdf_table, hammersley
 
 CHAIN_WIDTH = 256
 CHAIN_LEVELS = 6
-PREFILTER_SAMPLES = 32  # GGX samples per texel of a prefiltered level (at most 64: u_h)
+PREFILTER_SAMPLES = 32  # GGX samples per texel of a prefiltered level (at most 64: u_xi)
 SOURCE_HEIGHT = CHAIN_WIDTH // 2  # the rows the sources are split off at (level 0's)
 SPECULAR_SOURCES = 8  # at most MAX_SOURCES
 MAX_SOURCES = shaders.GLOSS_SOURCES
@@ -52,24 +52,6 @@ def source_widths(directions, height):
     s_theta = np.pi / height
     s_phi = s_theta * np.sin(np.pi * v)
     return ((s_theta ** 2 + s_phi ** 2) / 48.0).astype(np.float32)
-
-
-def level_samples(alpha, n=PREFILTER_SAMPLES):
-    """The GGX samples of a prefiltered level of width ``alpha`` (roughness²), the same for
-    every texel (the shader turns them into its frame): ((k, 4) float64 the half vector in
-    the texel's frame (t, b, n) and 0.5 log2 of its solid angle 1 / (n pdf), pdf = D / 4;
-    (k,) float64 each light direction's n·l), those with n·l > 0 of ``n`` Hammersley
-    samples."""
-    xi = hammersley(n).astype(np.float64)
-    a2 = alpha * alpha
-    c = np.sqrt((1.0 - xi[:, 0]) / (1.0 + (a2 - 1.0) * xi[:, 0]))
-    s, phi = np.sqrt(np.maximum(0.0, 1.0 - c * c)), 2.0 * np.pi * xi[:, 1]
-    d = a2 / (np.pi * (c * c * (a2 - 1.0) + 1.0) ** 2)
-    nl = 2.0 * c * c - 1.0  # l = 2 (n·h) h - n
-    h = np.column_stack([s * np.cos(phi), s * np.sin(phi), c,
-                         0.5 * np.log2(4.0 / (n * d))])
-    keep = nl > 0
-    return h[keep], nl[keep]
 
 
 def split_specular(env):
@@ -130,6 +112,10 @@ class SpecularLight:
                                  fragment_shader=shaders.PREFILTER_FS)
         self._vao = ctx.vertex_array(self._prog, [])
         self._objects += [self._vao, self._prog]
+        xi = np.zeros((64, 2), np.float32)
+        xi[:PREFILTER_SAMPLES] = hammersley(PREFILTER_SAMPLES)
+        self._prog["u_xi"].write(xi.tobytes())
+        self._prog["u_samples"].value = PREFILTER_SAMPLES
         self._prog["u_env"].value = 0
         table = brdf_table()
         self.table = ctx.texture(table.shape[1::-1], 2, table.tobytes(), dtype="f4")
@@ -181,12 +167,6 @@ class SpecularLight:
                 continue
             rough = k / (self.levels - 1)
             p["u_alpha"].value = rough * rough
-            if k:  # level 0 drawn (a map of another size) is the map at its own lod
-                h, nl = level_samples(rough * rough)
-                p["u_samples"].value = len(nl)
-                p["u_h"].write(np.resize(h, (64, 4)).astype(np.float32).tobytes())
-                p["u_nl"].write(np.resize(nl, 64).astype(np.float32).tobytes())
-                p["u_nl_sum"].value = float(nl.sum())
             p["u_size"].value = tex.size
             fbo.use()
             fbo.viewport = (0, 0, *tex.size)
