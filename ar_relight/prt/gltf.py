@@ -1,7 +1,7 @@
 """What a glTF file holds beyond what this reader uses, read from its JSON before trimesh parses
 it: the extensions it uses or requires, primitives that are not triangles, UV sets after the
-first, material features the diffuse transfer does not shade, and the size of every image it
-holds (checked against memory before any is decoded).
+first, material features that are not drawn, and the size of every image it holds (checked
+against memory before any is decoded).
 
 Convention
 ----------
@@ -9,8 +9,9 @@ Convention
 loaded, so a user knows a glass visor is drawn as chalk), or raises
 :class:`~ar_relight.core.errors.InputError` naming the file: an extension the file requires
 that nothing here decodes, JSON that is no glTF, an image too large to decode. Only the
-geometry (``POSITION``, ``indices``, triangles and strips) and the base colour (factor, texture
-through ``TEXCOORD_0``, vertex colours) are read; everything else is named.
+geometry (``POSITION``, ``indices``, triangles and strips), the base colour (factor, texture
+through ``TEXCOORD_0``, vertex colours), the metallic-roughness gloss (``core.gloss``) and the
+normal texture (``core.normal_map``) are read; everything else is named.
 """
 
 import base64
