@@ -92,12 +92,18 @@ def _truth(world_config, env, board, obj, cam, T, spp, box, lobe=None):
     """Two Mitsuba renders (seeds 1, 2) of the object alone under ``env``, direct light, over
     ``box`` (x0, y0, x1, y1) pixels (the rest zero); ``lobe``: one lobe alone
     (``TabletopRenderer.set_object``)."""
-    from ar_relight.world.mitsuba_render import TabletopRenderer
     from ar_relight.world.scene import WorldMesh
 
-    g = obj.mesh.gloss
     mesh = WorldMesh(obj.mesh.name, obj.vertices, obj.mesh.faces,
-                     tuple(float(c) for c in obj.mesh.albedo[0]), gloss=g)
+                     tuple(float(c) for c in obj.mesh.albedo[0]), gloss=obj.mesh.gloss)
+    return render_truth(world_config, env, board, mesh, cam, T, spp, box, lobe)
+
+
+def render_truth(world_config, env, board, mesh, cam, T, spp, box, lobe=None):
+    """Two Mitsuba renders (seeds 1, 2) of the world mesh ``mesh`` alone at the origin (see
+    :func:`_truth`)."""
+    from ar_relight.world.mitsuba_render import TabletopRenderer
+
     r = TabletopRenderer(env, board, world_config)
     try:
         r.set_object(mesh, np.zeros(3), lobe=lobe)

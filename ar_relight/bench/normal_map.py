@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.bench.gloss import MAPS, RECORDING, SIZE, _camera, _scores
+from ar_relight.bench.gloss import MAPS, RECORDING, SIZE, _camera, _scores, render_truth
 from ar_relight.bench.timing import machine, summary, write_report
 from ar_relight.core.recording import load_recording
 
@@ -101,26 +101,13 @@ def _ours(obj, env, cam, T, repeats):
 
 
 def _truth(world, env, board, obj, cam, T, spp, box, normal_map):
-    from ar_relight.world.mitsuba_render import TabletopRenderer
     from ar_relight.world.scene import WorldMesh
 
     s = obj.surface
     mesh = WorldMesh(obj.mesh.name, obj.vertices[s.vertex], s.faces, (0.8, 0.8, 0.8),
                      np.asarray(s.uv, np.float64), s.texture, obj.mesh.gloss,
                      obj.mesh.normal_map if normal_map else None)
-    r = TabletopRenderer(env, board, world)
-    try:
-        r.set_object(mesh, np.zeros(3))
-        x0, y0, x1, y1 = box
-        out = []
-        for seed in (1, 2):
-            img = np.zeros((cam.height, cam.width, 3), np.float32)
-            img[y0:y1, x0:x1] = r.render(T, cam, seed, with_object=True, table=False,
-                                         spp=spp, max_depth=2, crop=(x0, y0, x1 - x0, y1 - y0))
-            out.append(img)
-        return out
-    finally:
-        r.close()
+    return render_truth(world, env, board, mesh, cam, T, spp, box)
 
 
 def run(out_dir, repeats=5, quick=False):
