@@ -194,6 +194,67 @@ def test_the_prefiltered_chain_is_its_exact_integral(specular):
         assert rel <= (1e-5 if k == 0 else 0.08), (k, rel)
 
 
+@pytest.mark.parametrize("lo, hi", [(0.0, 0.0), (0.2, 0.2), (0.3, 0.3), (0.999, 1.0),
+                                     (0.15, 0.61), (0.0, 1.0), (0.4, 0.4 + 1e-6)])
+def test_the_levels_prefiltered_are_every_level_a_lookup_weighs(lo, hi):
+    """For every roughness in [lo, hi] the program's trilinear lookup at lod r (levels - 1)
+    weighs levels floor and floor + 1 by 1 - frac and frac: each level weighed by more than
+    the floor is among ``chain_levels``, and no level outside [lo, hi]'s two ends is."""
+    from ar_relight.render.specular import CHAIN_LEVELS, LEVEL_WEIGHT_FLOOR, chain_levels
+
+    got = chain_levels(lo, hi)
+    top = CHAIN_LEVELS - 1
+    for r in np.linspace(lo, hi, 1001):
+        x = r * top
+        k = min(int(np.floor(x)), top)
+        frac = x - k
+        if 1 - frac > LEVEL_WEIGHT_FLOOR:
+            assert k in got, (r, k, got)
+        if frac > LEVEL_WEIGHT_FLOOR:
+            assert k + 1 in got, (r, k + 1, got)
+    assert got.start >= np.floor(lo * top) and got.stop - 1 <= np.ceil(hi * top)
+
+
+def test_a_material_s_levels_draw_what_every_level_draws():
+    """A glossy sphere whose roughness texture spans 0.3 to 0.5 (levels 1 to 3 read) in the
+    lamps' map: drawn with only its levels prefiltered, and with every level (the chain
+    before the rule), the same image to float precision; a roughness change after the map
+    was given prefilters the levels it adds at once."""
+    import trimesh
+
+    from ar_relight.render.renderer import Renderer
+    from ar_relight.render.specular import GlossInputs, roughness_range
+
+    w, h, f = 96, 72, 90.0
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    s = trimesh.creation.icosphere(4, radius=0.05)
+    v = np.asarray(s.vertices, np.float32)
+    n = v / np.linalg.norm(v, axis=1, keepdims=True)
+    tex = np.ones((16, 16, 2), np.float32)
+    tex[..., 0] = np.linspace(0.3, 0.5, 16, dtype=np.float32)  # roughness along u
+    uv = 0.5 + 0.5 * n[:, :2]
+    gloss = GlossInputs(n, np.tile([0.8, 0.6, 0.2], (len(v), 1)), 0.5, 1.0, tex)
+    assert roughness_range(gloss) == pytest.approx((0.3, 0.5))
+    T = np.eye(4)
+    T[2, 3] = 0.3
+    env = _lamps_map(32)
+    out = {}
+    with Renderer(w, h, K, None, samples=0) as r:
+        r.set_mesh(v, np.asarray(s.faces, np.int32), True, uv=uv,
+                   texture=np.ones((1, 1, 3), np.float32), gloss=gloss)
+        assert list(r._specular.needed) == [1, 2, 3]
+        r.set_radiance(np.full((len(v), 3), 0.2, np.float32))
+        r.set_specular_env(env)
+        out["needed"] = r.render(T).radiance
+        r._specular.set_levels(range(6))
+        out["every"] = r.render(T).radiance
+        r.set_specular_env(env)  # prefiltered at every level from the start
+        out["fresh"] = r.render(T).radiance
+    assert out["needed"].max() > 0
+    np.testing.assert_allclose(out["needed"], out["every"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out["every"], out["fresh"], rtol=1e-5, atol=1e-6)
+
+
 # -- the shading ----------------------------------------------------------------------------
 
 def _occlusion(p):

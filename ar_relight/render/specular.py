@@ -18,11 +18,16 @@ holds the map prefiltered at roughness ``k / (CHAIN_LEVELS - 1)`` (:mod:`render.
 level 0 the map itself), so a lookup at lod ``roughness (CHAIN_LEVELS - 1)`` blends the two
 nearest roughnesses. Each level is half its predecessor's size, about as fine as its lobe
 needs: the lobe's half-maximum width grows faster than the texels down the chain (level 1,
-roughness 0.2: 3° wide on 2.8° texels).
+roughness 0.2: 3° wide on 2.8° texels). Only the levels the material's roughness reads are
+prefiltered (``chain_levels``: its factor times its texture's range; the others are not
+drawn — whatever they hold is not read — and are logged as skipped), so a uniform roughness
+costs one or two levels, not five.
 
 The object's material and geometry for the term: :class:`GlossInputs`.
 """
 
+import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -41,6 +46,40 @@ PREFILTER_SAMPLES = 32  # GGX samples per texel of a prefiltered level (at most 
 SOURCE_HEIGHT = CHAIN_WIDTH // 2  # the rows the sources are split off at (level 0's)
 SPECULAR_SOURCES = 8  # at most MAX_SOURCES
 MAX_SOURCES = shaders.GLOSS_SOURCES
+# A level a lookup weighs by less than this (its roughness that close to a neighbour's) is
+# not needed: an unfilled (black) level then moves the result by at most this share.
+LEVEL_WEIGHT_FLOOR = 1e-4
+
+log = logging.getLogger(__name__)
+
+
+def chain_levels(lo, hi, levels=CHAIN_LEVELS):
+    """The chain's levels, range(first, last + 1), that the gloss program's lookup at lod
+    ``roughness (levels - 1)`` reads for every roughness in [lo, hi] (trilinear: the two
+    levels around it, a neighbour left out where its weight is below
+    ``LEVEL_WEIGHT_FLOOR``).
+
+    >>> list(chain_levels(0.2, 0.2)), list(chain_levels(0.3, 0.3)), list(chain_levels(0, 1))
+    ([1], [1, 2], [0, 1, 2, 3, 4, 5])
+    """
+    top = levels - 1
+    lo, hi = min(max(float(lo), 0.0), 1.0) * top, min(max(float(hi), 0.0), 1.0) * top
+    first = math.floor(lo + LEVEL_WEIGHT_FLOOR)
+    last = max(math.ceil(hi - LEVEL_WEIGHT_FLOOR), first)
+    return range(min(first, top), min(last, top) + 1)
+
+
+def roughness_range(gloss):
+    """(lo, hi) of the roughness a glossy object's pixels take: its factor times its
+    texture's range (``GlossInputs.texture``'s first channel; its filtered lookups stay
+    inside it), clamped to [0, 1] as the program clamps it."""
+    r = float(gloss.roughness)
+    if gloss.texture is None:
+        lo = hi = r
+    else:
+        t = gloss.texture[..., 0]
+        lo, hi = r * float(t.min()), r * float(t.max())
+    return min(max(lo, 0.0), 1.0), min(max(hi, 0.0), 1.0)
 
 
 def source_widths(directions, height):
@@ -100,8 +139,9 @@ class GlossInputs:
 class SpecularLight:
     """The prefiltered chain and the split-sum table, in one GL context (call with it current).
 
-    :meth:`set_env` prefilters a map (``last_ms`` its time); :meth:`bind` binds both to the
-    gloss program's units (``UNITS``).
+    :meth:`set_env` prefilters a map (``last_ms`` its time) at the levels the material
+    needs (:meth:`program_parts` sets them from its roughness; every level until then);
+    :meth:`bind` binds both to the gloss program's units (``UNITS``).
     """
 
     def __init__(self, ctx):
@@ -136,6 +176,8 @@ class SpecularLight:
             self._objects += [fbo, tex]
         self._objects += [self.table, self.chain]
         self._env = None
+        self.needed = range(self.levels)  # the levels a map is prefiltered at
+        self._drawn = set()  # the levels holding the last map's prefiltered rest
         self.last_ms = None
         self.rest = None
         self.sources = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
@@ -143,7 +185,7 @@ class SpecularLight:
 
     def set_env(self, env):
         """Split ``env`` (H, 2H, 3) float32, world frame, into sources and a rest, and
-        prefilter the rest into the chain (every level)."""
+        prefilter the rest into the chain's :attr:`needed` levels."""
         env = check_envmap(env)
         t0 = time.perf_counter()
         env, *self.sources = split_specular(env)
@@ -157,11 +199,24 @@ class SpecularLight:
             self._env.repeat_x, self._env.repeat_y = True, False
         self._env.write(np.ascontiguousarray(env).tobytes())
         self._env.build_mipmaps()
+        self._drawn = set()
+        self._draw(self.needed)
+        self.last_ms = (time.perf_counter() - t0) * 1e3
+
+    def _draw(self, levels):
+        """Prefilter the map held (``_env``, its rest) into the chain's ``levels`` not yet
+        holding it."""
+        ctx, env = self.ctx, self.rest
+        h = env.shape[0]
         self._env.use(0)
         p = self._prog
         p["u_env_size"].value = (2.0 * h, float(h))
         saved = ctx.fbo
-        for k, (tex, fbo) in enumerate(self._level_fbos):
+        for k in levels:
+            if k in self._drawn:
+                continue
+            self._drawn.add(k)
+            tex, fbo = self._level_fbos[k]
             if k == 0 and tex.size == (2 * h, h):  # the rest itself, at the chain's size
                 self.chain.write(np.ascontiguousarray(env).tobytes(), level=0)
                 continue
@@ -175,7 +230,13 @@ class SpecularLight:
             self.chain.write(fbo.read(components=3, dtype="f4"), level=k)
         if saved is not None:
             saved.use()
-        self.last_ms = (time.perf_counter() - t0) * 1e3
+
+    def set_levels(self, levels):
+        """Prefilter maps at the chain's ``levels`` (a range) only; the map held, if any, is
+        prefiltered at those it lacks now."""
+        self.needed = range(levels.start, levels.stop)
+        if self._env is not None:
+            self._draw(self.needed)
 
     def read_level(self, k):
         """Level k of the chain as (h, 2h, 3) float32, row 0 the zenith (for tests)."""
@@ -193,6 +254,13 @@ class SpecularLight:
                    (np.ones((n, MAX_SOURCES), np.float32),
                     tuple(f"in_vis{k}" for k in range(MAX_SOURCES // 4)))]
         mr = gloss.texture if gloss.texture is not None else np.ones((1, 1, 2), np.float32)
+        lo, hi = roughness_range(gloss)
+        levels = chain_levels(lo, hi, self.levels)
+        if len(levels) < self.levels:
+            log.info("prefilter: levels %s of %d skipped (roughness %.3g to %.3g reads %s)",
+                     ", ".join(str(k) for k in range(self.levels) if k not in levels),
+                     self.levels, lo, hi, ", ".join(str(k) for k in levels))
+        self.set_levels(levels)
         prog["u_metallic"].value, prog["u_roughness"].value = gloss.metallic, gloss.roughness
         prog["u_levels"].value = float(self.levels)
         prog["u_spec"].value, prog["u_table"].value = UNITS["u_spec"], UNITS["u_table"]
