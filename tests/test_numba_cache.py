@@ -25,6 +25,7 @@ KERNEL_SOURCES = {
     "relight/kernels.py": "import ar_relight.relight.kernels",
     "render/kernels.py": "import ar_relight.render.kernels",
     "render/skybox.py": "import ar_relight.render.skybox",
+    "world/sphere_truth.py": "import ar_relight.world.sphere_truth",
     "capture/merge.py": "from ar_relight.capture.merge import _kernel; _kernel()",
     "evaluate/vertex_truth.py": "from ar_relight.evaluate.vertex_truth import _kernels; _kernels()",
 }

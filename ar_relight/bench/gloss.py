@@ -9,8 +9,11 @@ the bundled recording's two truth maps (``env_lamp_left``, ``env_lamp_right``: l
 window; no constant of the specular term was chosen on them). The truth: the stand-in
 world's Mitsuba renderer (``world.mitsuba_render``) with the principled BSDF of the same
 factors, direct light only (``max_depth`` 2, as ours: no interreflection on the object), two
-seeds whose difference gives its noise. The view: 320×240 pinhole, 0.3 m from the object,
-30° up. Scored: every pixel the object covers whole (its edge pixels, a blend with the
+seeds whose difference gives its noise. For the spheres a second truth, by the file's own
+definition: glTF's BRDF summed exactly over the map (``world.sphere_truth``; the principled
+BSDF adds its lobes where glTF mixes them by the Fresnel term, so the two truths differ by a
+model, and that difference is a row of its own). The view: 320×240 pinhole, 0.3 m from the
+object, 30° up. Scored: every pixel the object covers whole (its edge pixels, a blend with the
 background, left out), rel RMS and mean against the truth; the highlight, the brightest
 pixel of a 3×3 box-filtered luminance, its distance from the truth's.
 
@@ -39,6 +42,7 @@ CASES = (("dielectric sphere", "sphere", 0.0, 0.3, (0.70, 0.22, 0.12)),
          ("metal knot", "knot", 1.0, 0.2, (0.91, 0.92, 0.92)))
 SIZE = (320, 240)
 F_PX = 400.0
+GLTF_SUB = 2  # rays a pixel along each axis of the exact glTF truth (world.sphere_truth)
 
 
 def _glb(folder, name, shape, metallic, roughness, base):
@@ -166,14 +170,29 @@ def _lobes(obj, env, cam, T):
 
 
 def _scores(img, truth, a, b, inside):
+    """Rel RMS, mean and per-channel mean of ``img`` against ``truth`` over ``inside``; the
+    truth's noise from its two seeds ``a``, ``b`` (0 for an exact truth: ``a`` None)."""
     t = truth[inside]
     rel = np.sqrt(np.mean((img[inside] - t) ** 2) / np.mean(t ** 2))
-    noise = np.sqrt(np.mean((a - b)[inside] ** 2) / 2 / np.mean(t ** 2)) / np.sqrt(2)
+    noise = 0.0 if a is None else \
+        np.sqrt(np.mean((a - b)[inside] ** 2) / 2 / np.mean(t ** 2)) / np.sqrt(2)
     chan = img[inside].mean(axis=0) / t.mean(axis=0) - 1.0
     return {"rel_rms_pct": 100 * float(rel), "mean_pct": 100 * float(img[inside].mean()
                                                                     / t.mean() - 1.0),
             "rgb_pct": "/".join(f"{100 * c:+.1f}" for c in chan),
             "noise_pct": 100 * float(noise)}
+
+
+def _gltf_truth(obj, env, cam, T, material, box, sub):
+    """The sphere's exact direct light by glTF's own BRDF (``world.sphere_truth``), over
+    ``box``: the sphere's centre and radius from the loaded vertices."""
+    from ar_relight.world.sphere_truth import sphere_image
+
+    metallic, rough, base = material
+    c = obj.centre_m
+    radius = float(np.max(np.linalg.norm(obj.vertices - c, axis=1)))
+    img, _ = sphere_image(env, c, radius, cam.K, T, SIZE, base, metallic, rough, box, sub=sub)
+    return img
 
 
 def run(out_dir, repeats=5, quick=False):
@@ -207,7 +226,7 @@ def run(out_dir, repeats=5, quick=False):
                 for k in ("diffuse", "glossy"):
                     img = out[k].radiance
                     st = summary(secs[k])
-                    rows.append({"case": name, "map": m, "drawn": k,
+                    rows.append({"case": name, "map": m, "drawn": k, "truth": "principled",
                                  **_scores(img, truth, a, b, inside),
                                  "highlight_px": float(np.linalg.norm(
                                      _highlight(img, inside) - peak)),
@@ -215,21 +234,38 @@ def run(out_dir, repeats=5, quick=False):
                                  "p95_ms": 1e3 * st["p95_s"],
                                  "prefilter_ms": float(np.median(pre)) if k == "glossy"
                                  else None, "pixels": int(inside.sum())})
+                if shape == "sphere":  # the file's own BRDF, summed exactly
+                    g = _gltf_truth(obj, env, cam, T, (metallic, rough, base), box,
+                                    1 if quick else GLTF_SUB)
+                    gpeak = _highlight(g, inside)
+                    for k, img in (("diffuse", out["diffuse"].radiance),
+                                   ("glossy", out["glossy"].radiance),
+                                   ("principled truth", truth)):
+                        rows.append({"case": name, "map": m, "drawn": k, "truth": "glTF",
+                                     **_scores(img, g, None, None, inside),
+                                     "highlight_px": float(np.linalg.norm(
+                                         _highlight(img, inside) - gpeak)),
+                                     "pixels": int(inside.sum())})
                 if metallic == 0 and not quick:  # where a dielectric's gap lies
                     for k, img in _lobes(obj, env, cam, T).items():
                         la, lb = _truth(world, env, rec.board, obj, cam, T, spp, box,
                                         k.split()[0])
                         rows.append({"case": name, "map": m, "drawn": k,
+                                     "truth": "principled",
                                      **_scores(img, (la + lb) / 2, la, lb, inside),
                                      "pixels": int(inside.sum())})
     columns = [("case", "case", "{}"), ("map", "map", "{}"), ("drawn", "drawn", "{}"),
+               ("truth", "truth", "{}"),
                ("rel RMS %", "rel_rms_pct", "{:.2f}"), ("mean %", "mean_pct", "{:+.2f}"),
                ("R/G/B mean %", "rgb_pct", "{}"), ("truth noise %", "noise_pct", "{:.2f}"),
                ("highlight off by px", "highlight_px", "{:.1f}"),
                ("render median ms", "render_ms", "{:.2f}"), ("p95 ms", "p95_ms", "{:.2f}"),
                ("prefilter ms", "prefilter_ms", "{:.1f}"), ("pixels", "pixels", "{}")]
-    notes = [f"Truth: Mitsuba's principled BSDF, direct light, {spp} spp × 2 seeds; scored "
-             "over every pixel the object covers whole. Targets: glossy dielectric "
+    notes = [f"Truth 'principled': Mitsuba's principled BSDF, direct light, {spp} spp × 2 "
+             "seeds. Truth 'glTF' (spheres): glTF's own BRDF (specification, appendix B) "
+             "summed over every pixel of the map at each of 2×2 rays a pixel "
+             "(world.sphere_truth; exact, no noise). Scored over every pixel the object "
+             "covers whole. Targets: glossy dielectric "
              "(roughness 0.3) rel RMS ≤ 8 %, metal (roughness 0.2) ≤ 10 %, highlights "
              "within 1 px; a lighting change at most +10 ms for the prefilter."]
     meta = {"machine": machine(), "repeats": repeats, "spp": spp, "size": list(SIZE)}
