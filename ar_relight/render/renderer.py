@@ -27,7 +27,6 @@ the ratio over samples with 1.0 where the plane is absent, but "no plane" then s
 1.0 through the bilinear warp (a weighted sum of zeros is zero; one of ones need not be one).
 """
 
-import functools
 import itertools
 import time
 from dataclasses import dataclass
@@ -39,13 +38,13 @@ from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array
 from ar_relight.render import shaders
+from ar_relight.render.calls import float_array as _float_array
+from ar_relight.render.calls import gl_method as _gl
 from ar_relight.render.context import ImageDrawer, close_window, open_context
 from ar_relight.render.distortion import OverlayDistorter
 from ar_relight.render.gl_objects import Geometry, Target
-from ar_relight.render.normal_mapping import program_parts as normal_program_parts
-from ar_relight.render.normal_mapping import set_irradiance
+from ar_relight.render.materials import MaterialMethods
 from ar_relight.render.projection import _projection64, _view64
-from ar_relight.render.specular import MAX_SOURCES, SpecularLight
 
 
 def _msaa_count(n, what):
@@ -95,32 +94,6 @@ class RenderOutput:
     bbox: tuple | None
     timings_ms: dict
     object_bbox: tuple | None = None
-
-
-def _gl(method):
-    """Run a method with the renderer's context current, and release it after.
-
-    Several renderers may coexist and GL calls go to whichever context is current; and an
-    EGL context can be current on one thread at a time, so a renderer built on one thread and
-    used on another (the pipeline's video thread) needs it released between calls. Entering
-    and leaving ``with ctx:`` does both. Not reentrant: glcontext keeps one saved context, so
-    decorated methods never call each other.
-    """
-
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
-        if self._ctx is None:
-            raise InputError("renderer", "used after release()")
-        with self._ctx:
-            return method(self, *args, **kwargs)
-
-    return wrapper
-
-
-def _float_array(name, a, shape):
-    """A C-contiguous float32 copy for GL, checked finite (cast once, at the boundary)."""
-    a = check_array(name, a, shape, finite=True)
-    return np.ascontiguousarray(a, np.float32)
 
 
 def _mesh_arrays(vertices, faces):
@@ -186,7 +159,7 @@ def _dark_box(vertices, faces, ratio):
     return v.min(axis=0), v.max(axis=0)
 
 
-class Renderer:
+class Renderer(MaterialMethods):
     """Offscreen (EGL) moderngl renderer of an object and a shadow plane into a real lens.
 
     Parameters
@@ -260,8 +233,9 @@ class Renderer:
     def context(self):
         """The ``moderngl.Context`` (for error checks and tests), None after :meth:`release`.
         It is current only inside the renderer's calls: use it directly within
-        ``with r.context:``, and call no renderer method inside that block (see :func:`_gl`).
-        One thread at a time may use a renderer; any thread may."""
+        ``with r.context:``, and call no renderer method inside that block (see
+        :func:`~ar_relight.render.calls.gl_method`). One thread at a time may use a renderer;
+        any thread may."""
         return self._ctx
 
     def release(self):
@@ -340,57 +314,6 @@ class Renderer:
                            "in_rad", bool(closed), uv, texture, gloss, normal_map)
 
     @_gl
-    def set_irradiance(self, sh):
-        """The map's 9-term irradiance (9, 3) a normal-mapped object's diffuse light is
-        turned by (``core.normal_map.sh_irradiance``); nothing without a normal map."""
-        g = self._geoms.get("mesh")
-        if g is not None and g.normal_mapped:
-            set_irradiance(g.prog, sh)
-
-    @property
-    def specular_sources(self):
-        """The directions (k, 3) float32 of the sources split off the last map given to
-        :meth:`set_specular_env` (none before, or without a glossy mesh)."""
-        if self._specular is None:
-            return np.zeros((0, 3), np.float32)
-        return self._specular.sources[0]
-
-    def _glossy_mesh(self, what):
-        g = self._geoms.get("mesh")
-        if g is None or not g.gloss:
-            raise InputError(what, "set_mesh() with gloss first")
-        return g
-
-    @_gl
-    def set_source_visibility(self, visibility):
-        """Each render vertex's visibility of each of :attr:`specular_sources`, (N, k) in
-        [0, 1], interpolated across triangles (ones until given; a new map's sources need
-        theirs)."""
-        g = self._glossy_mesh("visibility")
-        k = len(self.specular_sources)
-        vis = np.ones((g.n, MAX_SOURCES), np.float32)
-        vis[:, :k] = _float_array("visibility", visibility, (g.n, k))
-        g.write_static("in_vis0", vis)
-
-    @_gl
-    def set_specular_occlusion(self, occlusion):
-        """Each render vertex's share (N,) in [0, 1] of its reflection of the map's rest that
-        it sees past the object itself, for the view about to be drawn (interpolated across
-        triangles; ones until given)."""
-        g = self._glossy_mesh("occlusion")
-        g.write_static("in_so", _float_array("occlusion", occlusion, (g.n,)))
-
-    @_gl
-    def set_specular_env(self, env):
-        """Prefilter the map the glossy object reflects, (H, 2H, 3) float32, world frame
-        (``render.specular``); returns its milliseconds. Without a glossy mesh, nothing is
-        done (None)."""
-        if self._specular is None:
-            return None
-        self._specular.set_env(env)
-        return self._specular.last_ms
-
-    @_gl
     def set_radiance(self, radiance):
         """Per-vertex radiance, (N, 3) scene-linear RGB, interpolated perspective-correctly
         across triangles and written unclamped."""
@@ -449,39 +372,17 @@ class Renderer:
         if g is not None:
             g.release()
 
-    def _program(self, key, vs, fs):
-        if key not in self._progs:
-            self._progs[key] = self._ctx.program(vertex_shader=vs, fragment_shader=fs)
-        return self._progs[key]
-
     def _set_geometry(self, name, vertices, faces, attr, attr_name, cull, uv=None,
                       texture=None, gloss=None, normal_map=None):
         old = self._geoms.pop(name, None)
         if old is not None:
             old.release()
-        prog = self._progs[name]
-        statics, textures = [], []
-        nm = normal_map is not None
-        key, vs, fs = (("mesh_gloss", shaders.MESH_GLOSS_VS, shaders.MESH_GLOSS_FS)
-                       if gloss is not None else
-                       ("mesh_tex", shaders.MESH_TEX_VS, shaders.MESH_TEX_FS)
-                       if uv is not None else (None, None, None))
-        if key is not None:
-            prog = self._program(key + "_nm" * nm, *((shaders.with_normal_map(vs),
-                                                      shaders.with_normal_map(fs))
-                                                     if nm else (vs, fs)))
-        if gloss is not None:
-            if self._specular is None:
-                self._specular = SpecularLight(self._ctx)
-            statics, textures = map(list, self._specular.program_parts(prog, gloss,
-                                                                       len(vertices)))
-        if nm:
-            more, tex = normal_program_parts(prog, normal_map, gloss is not None)
-            statics, textures = statics + more, textures + tex
+        prog, statics, textures = self._material_program(name, len(vertices), uv, gloss,
+                                                         normal_map)
         self._geoms[name] = Geometry(self._ctx, prog, vertices, faces, attr, attr_name, cull,
                                       uv, texture, statics, textures)
         self._geoms[name].gloss = gloss is not None  # see Geometry.gloss
-        self._geoms[name].normal_mapped = nm
+        self._geoms[name].normal_mapped = normal_map is not None
 
     # -- rendering --------------------------------------------------------------------------
 
