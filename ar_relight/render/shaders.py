@@ -162,41 +162,68 @@ vec2 equirect_uv(vec3 d) {
     return vec2(fract(atan(d.y, d.x) / (2.0 * PI)), acos(clamp(d.z, -1.0, 1.0)) / PI);
 }
 """
-# One level of the specular chain (render.specular): each texel the map prefiltered along its
-# direction (render.brdf's P) by GGX importance sampling, each sample read from the map's
+# The levels of the specular chain (render.specular), drawn in one pass into an atlas of
+# PREFILTER_ATLAS_WIDTH columns: level k's texels in order (row by row of the level) from its
+# first row u_first_row[k] on (-1: not drawn), so that every level spreads over the atlas's
+# tiles and threads. Each texel is the map prefiltered along its direction (render.brdf's P)
+# by GGX importance sampling — Hammersley's points, their count u_samples0 at level 1,
+# doubling each level down (render.specular.level_samples) — each sample read from the map's
 # mipmap level whose texel matches the sample's solid angle (Colbert & Křivánek 2007's
-# filtered importance sampling); alpha 0 is the map itself at this level's size.
+# filtered importance sampling), lod bias +0.5; level 0 is the map itself at that level's size.
+PREFILTER_ATLAS_WIDTH = 128
 PREFILTER_FS = "#version 330\n" + EQUIRECT_GLSL + """
 uniform sampler2D u_env;
-uniform vec2 u_size;       // this level's width and height
-uniform vec2 u_env_size;   // the map's level 0
-uniform float u_alpha;
-uniform int u_samples;
-uniform vec2 u_xi[64];
+uniform vec2 u_env_size;      // the map's level 0
+uniform int u_first_row[6];   // each level's first atlas row, -1 where it is not drawn
+uniform int u_levels;         // the chain's levels (at most 6)
+uniform int u_width0;         // level 0's width
+uniform int u_samples0;       // samples a texel at level 1
+uniform int u_max_samples;
 out vec3 o_color;
+float radical_inverse(uint b) {
+    b = (b << 16u) | (b >> 16u);
+    b = ((b & 0x55555555u) << 1u) | ((b & 0xAAAAAAAAu) >> 1u);
+    b = ((b & 0x33333333u) << 2u) | ((b & 0xCCCCCCCCu) >> 2u);
+    b = ((b & 0x0F0F0F0Fu) << 4u) | ((b & 0xF0F0F0F0u) >> 4u);
+    b = ((b & 0x00FF00FFu) << 8u) | ((b & 0xFF00FF00u) >> 8u);
+    return float(b) * 2.3283064365386963e-10;
+}
 void main() {
-    vec2 uv = gl_FragCoord.xy / u_size;
+    int x = int(gl_FragCoord.x), y = int(gl_FragCoord.y);
+    int k = -1;
+    for (int j = 0; j < u_levels; ++j)
+        if (u_first_row[j] >= 0 && y >= u_first_row[j]) k = j;
+    o_color = vec3(0.0);
+    if (k < 0) return;
+    int w = max(u_width0 >> k, 1), h = max(w / 2, 1);
+    int t = (y - u_first_row[k]) * """ + str(PREFILTER_ATLAS_WIDTH) + """ + x;
+    if (t >= w * h) return;
+    vec2 size = vec2(w, h);
+    vec2 uv = (vec2(t % w, t / w) + 0.5) / size;
     vec3 n = equirect_dir(uv);
-    if (u_alpha <= 0.0) {
-        o_color = textureLod(u_env, uv, max(0.0, log2(u_env_size.x / u_size.x))).rgb;
+    if (k == 0) {
+        o_color = textureLod(u_env, uv, max(0.0, log2(u_env_size.x / size.x))).rgb;
         return;
     }
+    float rough = float(k) / float(u_levels - 1);
+    float alpha = rough * rough;
+    int samples = min(u_samples0 << (k - 1), u_max_samples);
     vec3 up = abs(n.z) < 0.999 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
-    vec3 t = normalize(cross(up, n)), b = cross(n, t);
-    float a2 = u_alpha * u_alpha;
+    vec3 tt = normalize(cross(up, n)), b = cross(n, tt);
+    float a2 = alpha * alpha;
     float texel = (2.0 * PI / u_env_size.x) * (PI / u_env_size.y);
     vec3 sum = vec3(0.0);
     float weight = 0.0;
-    for (int i = 0; i < u_samples; ++i) {
-        vec2 xi = u_xi[i];
+    for (int i = 0; i < samples; ++i) {
+        vec2 xi = vec2(float(i) / float(samples), radical_inverse(uint(i)));
         float c = sqrt((1.0 - xi.x) / (1.0 + (a2 - 1.0) * xi.x));
         float s = sqrt(max(0.0, 1.0 - c * c)), phi = 2.0 * PI * xi.y;
-        vec3 h = s * cos(phi) * t + s * sin(phi) * b + c * n;
-        vec3 l = 2.0 * dot(n, h) * h - n;
+        vec3 hh = s * cos(phi) * tt + s * sin(phi) * b + c * n;
+        vec3 l = 2.0 * dot(n, hh) * hh - n;
         float nl = dot(n, l);
         if (nl <= 0.0) continue;
         float d = a2 / (PI * pow(c * c * (a2 - 1.0) + 1.0, 2.0));
-        float omega_s = 4.0 / (float(u_samples) * d);            // 1 / (N pdf), pdf = D / 4
+        float omega_s = 4.0 / (float(samples) * d);              // 1 / (N pdf), pdf = D / 4
         float omega_p = texel * max(sqrt(max(0.0, 1.0 - l.z * l.z)), 1e-3);
         float lod = max(0.0, 0.5 * log2(omega_s / omega_p) + 0.5);
         sum += textureLod(u_env, equirect_uv(l), lod).rgb * nl;

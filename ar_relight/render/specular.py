@@ -38,11 +38,29 @@ from ar_relight.core.validate import check_array
 from ar_relight.envmap.resample import downsample_area
 from ar_relight.lighting.sources import split_checked
 from ar_relight.render import shaders
-from ar_relight.render.brdf import brdf_table, hammersley
+from ar_relight.render.brdf import brdf_table
 
 CHAIN_WIDTH = 256
 CHAIN_LEVELS = 6
-PREFILTER_SAMPLES = 32  # GGX samples per texel of a prefiltered level (at most 64: u_xi)
+PREFILTER_SAMPLES = 32  # GGX samples per texel of level 1, twice as many each level down
+MAX_PREFILTER_SAMPLES = 512
+ATLAS_WIDTH = shaders.PREFILTER_ATLAS_WIDTH
+
+
+def _atlas_rows(texels):
+    """The atlas rows a level of ``texels`` texels takes."""
+    return -(-texels // ATLAS_WIDTH)
+
+
+def level_samples(k):
+    """GGX samples per texel of level k >= 1: ``PREFILTER_SAMPLES`` at level 1, doubling
+    down the chain (each level has a quarter of its predecessor's texels, and a wider lobe
+    to cover), at most ``MAX_PREFILTER_SAMPLES``.
+
+    >>> [level_samples(k) for k in range(1, 6)]
+    [32, 64, 128, 256, 512]
+    """
+    return min(PREFILTER_SAMPLES << (k - 1), MAX_PREFILTER_SAMPLES)
 SOURCE_HEIGHT = CHAIN_WIDTH // 2  # the rows the sources are split off at (level 0's)
 SPECULAR_SOURCES = 8  # at most MAX_SOURCES
 MAX_SOURCES = shaders.GLOSS_SOURCES
@@ -152,11 +170,10 @@ class SpecularLight:
                                  fragment_shader=shaders.PREFILTER_FS)
         self._vao = ctx.vertex_array(self._prog, [])
         self._objects += [self._vao, self._prog]
-        xi = np.zeros((64, 2), np.float32)
-        xi[:PREFILTER_SAMPLES] = hammersley(PREFILTER_SAMPLES)
-        self._prog["u_xi"].write(xi.tobytes())
-        self._prog["u_samples"].value = PREFILTER_SAMPLES
-        self._prog["u_env"].value = 0
+        p = self._prog
+        p["u_env"].value = 0
+        p["u_levels"].value, p["u_width0"].value = CHAIN_LEVELS, CHAIN_WIDTH
+        p["u_samples0"].value, p["u_max_samples"].value = PREFILTER_SAMPLES, MAX_PREFILTER_SAMPLES
         table = brdf_table()
         self.table = ctx.texture(table.shape[1::-1], 2, table.tobytes(), dtype="f4")
         self.table.repeat_x = self.table.repeat_y = False
@@ -168,12 +185,11 @@ class SpecularLight:
                              level=k)
         self.chain.filter = (ctx.LINEAR_MIPMAP_LINEAR, ctx.LINEAR)
         self.chain.repeat_x, self.chain.repeat_y = True, False
-        self._level_fbos = []
-        for k in range(self.levels):
-            tex = ctx.texture((max(1, w >> k), max(1, h >> k)), 3, dtype="f4")
-            fbo = ctx.framebuffer([tex])
-            self._level_fbos.append((tex, fbo))
-            self._objects += [fbo, tex]
+        self._sizes = [(max(1, w >> k), max(1, h >> k)) for k in range(self.levels)]
+        rows = sum(_atlas_rows(a * b) for a, b in self._sizes)
+        self._atlas = ctx.texture((ATLAS_WIDTH, rows), 3, dtype="f4")
+        self._atlas_fbo = ctx.framebuffer([self._atlas])
+        self._objects += [self._atlas_fbo, self._atlas]
         self._objects += [self.table, self.chain]
         self._env = None
         self.needed = range(self.levels)  # the levels a map is prefiltered at
@@ -205,29 +221,38 @@ class SpecularLight:
 
     def _draw(self, levels):
         """Prefilter the map held (``_env``, its rest) into the chain's ``levels`` not yet
-        holding it."""
+        holding it: one pass over an atlas of every such level (``shaders.PREFILTER_FS``),
+        read once, each level written to the chain."""
         ctx, env = self.ctx, self.rest
         h = env.shape[0]
-        self._env.use(0)
+        todo = [k for k in levels if k not in self._drawn]
+        self._drawn.update(todo)
+        if 0 in todo and self._sizes[0] == (2 * h, h):  # the rest itself, at the chain's size
+            self.chain.write(np.ascontiguousarray(env).tobytes(), level=0)
+            todo.remove(0)
+        if not todo:
+            return
+        first, row = [-1] * self.levels, 0
+        for k in sorted(todo):
+            first[k] = row
+            row += _atlas_rows(self._sizes[k][0] * self._sizes[k][1])
         p = self._prog
         p["u_env_size"].value = (2.0 * h, float(h))
+        p["u_first_row"].value = first
+        self._env.use(0)
         saved = ctx.fbo
-        for k in levels:
-            if k in self._drawn:
-                continue
-            self._drawn.add(k)
-            tex, fbo = self._level_fbos[k]
-            if k == 0 and tex.size == (2 * h, h):  # the rest itself, at the chain's size
-                self.chain.write(np.ascontiguousarray(env).tobytes(), level=0)
-                continue
-            rough = k / (self.levels - 1)
-            p["u_alpha"].value = rough * rough
-            p["u_size"].value = tex.size
-            fbo.use()
-            fbo.viewport = (0, 0, *tex.size)
-            ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE | ctx.BLEND)
-            self._vao.render(vertices=3)
-            self.chain.write(fbo.read(components=3, dtype="f4"), level=k)
+        view = (0, 0, ATLAS_WIDTH, row)
+        self._atlas_fbo.use()
+        self._atlas_fbo.viewport = view
+        ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE | ctx.BLEND)
+        self._vao.render(vertices=3)
+        atlas = np.frombuffer(self._atlas_fbo.read(viewport=view, components=3, dtype="f4"),
+                              np.float32).reshape(row, ATLAS_WIDTH, 3)
+        for k in todo:
+            w, hk = self._sizes[k]
+            n = _atlas_rows(w * hk)
+            level = atlas[first[k]:first[k] + n].reshape(-1, 3)[:w * hk]
+            self.chain.write(np.ascontiguousarray(level).tobytes(), level=k)
         if saved is not None:
             saved.use()
 
@@ -240,7 +265,7 @@ class SpecularLight:
 
     def read_level(self, k):
         """Level k of the chain as (h, 2h, 3) float32, row 0 the zenith (for tests)."""
-        w, h = self._level_fbos[k][0].size
+        w, h = self._sizes[k]
         return np.frombuffer(self.chain.read(level=k), np.float32).reshape(h, w, 3).copy()
 
     def program_parts(self, prog, gloss, n):
