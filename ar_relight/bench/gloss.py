@@ -20,9 +20,10 @@ pixel of a 3×3 box-filtered luminance, its distance from the truth's.
 Time: ours, one ``Renderer.render`` per view (draw, resolve, read; no lens warp), median and
 p95 after a warm-up, diffuse and glossy interleaved; a new map's cost
 (``VirtualObject.set_reflections``: the sources split off, the rest prefiltered, the
-sources' visibility from each vertex), median over the repeats. For the dielectric, each
-lobe alone too (ours: its map black for the reflections, or no diffuse light; the truth's:
-its specular 0, or its base colour black), to show where its gap lies.
+sources' visibility from each vertex), median over the repeats after ``WARM_UP`` untimed.
+For the dielectric, each lobe alone too (ours: its map black for the reflections, or no
+diffuse light; the truth's: its specular 0, or its base colour black), to show where its gap
+lies.
 """
 
 import tempfile
@@ -42,6 +43,7 @@ CASES = (("dielectric sphere", "sphere", 0.0, 0.3, (0.70, 0.22, 0.12)),
          ("metal knot", "knot", 1.0, 0.2, (0.91, 0.92, 0.92)))
 SIZE = (320, 240)
 F_PX = 400.0
+WARM_UP = 3  # new maps given before the timed ones (the first ones were up to 3x slower)
 GLTF_SUB = 2  # rays a pixel along each axis of the exact glTF truth (world.sphere_truth)
 
 
@@ -137,8 +139,10 @@ def _ours(obj, env, cam, T, repeats):
             r.set_mesh(obj.vertices, obj.mesh.faces, True, gloss=gloss)
             r.set_radiance(obj.render_radiance(radiance) if gloss is not None else radiance)
             if gloss is not None:
-                for _ in range(max(repeats, 3)):
-                    pre.append(obj.set_reflections(r, env))
+                for i in range(WARM_UP + max(repeats, 3)):
+                    ms = obj.set_reflections(r, env)
+                    if i >= WARM_UP:
+                        pre.append(ms)
                 obj.set_view(r, T)
             out[k] = r.render(T)
         for _ in range(repeats):
