@@ -166,8 +166,8 @@ vec2 equirect_uv(vec3 d) {
 # PREFILTER_ATLAS_WIDTH columns: level k's texels in order (row by row of the level) from its
 # first row u_first_row[k] on (-1: not drawn), so that every level spreads over the atlas's
 # tiles and threads. Each texel is the map prefiltered along its direction (render.brdf's P)
-# by GGX importance sampling — Hammersley's points, their count u_samples0 at level 1,
-# doubling each level down (render.specular.level_samples) — each sample read from the map's
+# by GGX importance sampling — Hammersley's points, u_samples[k] of them
+# (render.specular.level_samples) — each sample read from the map's
 # mipmap level whose texel matches the sample's solid angle (Colbert & Křivánek 2007's
 # filtered importance sampling), lod bias +0.5; level 0 is the map itself at that level's size.
 PREFILTER_ATLAS_WIDTH = 128
@@ -177,8 +177,7 @@ uniform vec2 u_env_size;      // the map's level 0
 uniform int u_first_row[6];   // each level's first atlas row, -1 where it is not drawn
 uniform int u_levels;         // the chain's levels (at most 6)
 uniform int u_width0;         // level 0's width
-uniform int u_samples0;       // samples a texel at level 1
-uniform int u_max_samples;
+uniform int u_samples[6];     // samples a texel at each level
 out vec3 o_color;
 float radical_inverse(uint b) {
     b = (b << 16u) | (b >> 16u);
@@ -207,7 +206,7 @@ void main() {
     }
     float rough = float(k) / float(u_levels - 1);
     float alpha = rough * rough;
-    int samples = min(u_samples0 << (k - 1), u_max_samples);
+    int samples = u_samples[k];
     vec3 up = abs(n.z) < 0.999 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
     vec3 tt = normalize(cross(up, n)), b = cross(n, tt);
     float a2 = alpha * alpha;

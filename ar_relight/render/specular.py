@@ -21,7 +21,10 @@ needs: the lobe's half-maximum width grows faster than the texels down the chain
 roughness 0.2: 3° wide on 2.8° texels). Only the levels the material's roughness reads are
 prefiltered (``chain_levels``: its factor times its texture's range; the others are not
 drawn — whatever they hold is not read — and are logged as skipped), so a uniform roughness
-costs one or two levels, not five.
+costs one or two levels, not five. Level k's texels take ``level_samples(k)`` GGX samples
+each, twice as many each level down, and every level a map needs is drawn in one pass over
+an atlas ``ATLAS_WIDTH`` texels wide (each level's texels in order from its first row), so
+that the small levels spread over the renderer's threads too.
 
 The object's material and geometry for the term: :class:`GlossInputs`.
 """
@@ -45,22 +48,6 @@ CHAIN_LEVELS = 6
 PREFILTER_SAMPLES = 32  # GGX samples per texel of level 1, twice as many each level down
 MAX_PREFILTER_SAMPLES = 512
 ATLAS_WIDTH = shaders.PREFILTER_ATLAS_WIDTH
-
-
-def _atlas_rows(texels):
-    """The atlas rows a level of ``texels`` texels takes."""
-    return -(-texels // ATLAS_WIDTH)
-
-
-def level_samples(k):
-    """GGX samples per texel of level k >= 1: ``PREFILTER_SAMPLES`` at level 1, doubling
-    down the chain (each level has a quarter of its predecessor's texels, and a wider lobe
-    to cover), at most ``MAX_PREFILTER_SAMPLES``.
-
-    >>> [level_samples(k) for k in range(1, 6)]
-    [32, 64, 128, 256, 512]
-    """
-    return min(PREFILTER_SAMPLES << (k - 1), MAX_PREFILTER_SAMPLES)
 SOURCE_HEIGHT = CHAIN_WIDTH // 2  # the rows the sources are split off at (level 0's)
 SPECULAR_SOURCES = 8  # at most MAX_SOURCES
 MAX_SOURCES = shaders.GLOSS_SOURCES
@@ -69,6 +56,22 @@ MAX_SOURCES = shaders.GLOSS_SOURCES
 LEVEL_WEIGHT_FLOOR = 1e-4
 
 log = logging.getLogger(__name__)
+
+
+def level_samples(k):
+    """GGX samples per texel of level k >= 1 (0 for level 0, the map itself):
+    ``PREFILTER_SAMPLES`` at level 1, doubling down the chain (each level has a quarter of
+    its predecessor's texels, and a wider lobe to cover), at most ``MAX_PREFILTER_SAMPLES``.
+
+    >>> [level_samples(k) for k in range(6)]
+    [0, 32, 64, 128, 256, 512]
+    """
+    return 0 if k <= 0 else min(PREFILTER_SAMPLES << (k - 1), MAX_PREFILTER_SAMPLES)
+
+
+def _atlas_rows(texels):
+    """The atlas rows a level of ``texels`` texels takes."""
+    return -(-texels // ATLAS_WIDTH)
 
 
 def chain_levels(lo, hi, levels=CHAIN_LEVELS):
@@ -173,7 +176,7 @@ class SpecularLight:
         p = self._prog
         p["u_env"].value = 0
         p["u_levels"].value, p["u_width0"].value = CHAIN_LEVELS, CHAIN_WIDTH
-        p["u_samples0"].value, p["u_max_samples"].value = PREFILTER_SAMPLES, MAX_PREFILTER_SAMPLES
+        p["u_samples"].value = [level_samples(k) for k in range(CHAIN_LEVELS)]
         table = brdf_table()
         self.table = ctx.texture(table.shape[1::-1], 2, table.tobytes(), dtype="f4")
         self.table.repeat_x = self.table.repeat_y = False
