@@ -38,12 +38,14 @@ def test_the_kernel_is_its_numpy_reference(metallic, rough):
 
 
 def test_energy_in_a_white_map_is_the_brdf_s_own_bounds():
-    """A white map (radiance 1) seen along the normal. A metal of white base (F = 1) reflects
-    the GGX lobe's directional albedo: under 1, and single scattering loses under 1 % at
-    α = 0.04 (Kulla & Conty 2017); glTF's dielectric mix reflects at most 1 (the diffuse
-    lobe's 1 − F plus the specular's F, each at most its share), and at least its diffuse
-    lobe's 1 − F ≥ 1 − F(grazing) over most of the hemisphere. The bounds are widened by 1 %
-    for the sum over 128 rows of pixels (a lobe 6° wide on 1.4° pixels)."""
+    """A white map (radiance 1) seen along the normal, at two normals. A metal of white base
+    (F = 1) reflects the GGX lobe's directional albedo: at most 1, and single scattering
+    loses under 1 % at α = 0.04 (Kulla & Conty 2017). glTF's dielectric (white base, roughness
+    1) reflects at most 1 (1 − F of the diffuse lobe's 1 plus F of the specular's at most 1)
+    and at least its diffuse lobe's share: seen along the normal v·h ≥ cos 45° for every
+    light above the horizon, so F ≤ 0.04 + 0.96 (1 − cos 45°)⁵ < 0.043 and the diffuse
+    lobe reflects over 0.957. The bounds are widened by 1 % for the sum over 128 rows of
+    pixels (a lobe 6° wide on 1.4° pixels)."""
     from ar_relight.world.sphere_truth import shade_kernel
 
     dirs, power = _map_terms(np.ones((128, 256, 3), np.float32))
@@ -52,7 +54,7 @@ def test_energy_in_a_white_map_is_the_brdf_s_own_bounds():
     shade_kernel(n, v, dirs, power, np.ones(3), 1.0, 0.2 ** 2, out)
     assert np.all((out >= 0.98) & (out <= 1.01)), out
     shade_kernel(n, v, dirs, power, np.ones(3), 0.0, 1.0, out)
-    assert np.all((out >= 0.85) & (out <= 1.01)), out
+    assert np.all((out >= 0.947) & (out <= 1.01)), out
 
 
 def test_the_sphere_covers_its_projected_disc():
