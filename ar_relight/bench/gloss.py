@@ -211,6 +211,7 @@ def run(out_dir, repeats=5, quick=False):
     cases = CASES[:1] if quick else CASES
     maps = MAPS[:1] if quick else MAPS
     world = replace(WorldConfig(), render_scale=1, max_depth=2)
+    sub = 1 if quick else GLTF_SUB
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, shape, metallic, rough, base in cases:
@@ -239,8 +240,7 @@ def run(out_dir, repeats=5, quick=False):
                                  "prefilter_ms": float(np.median(pre)) if k == "glossy"
                                  else None, "pixels": int(inside.sum())})
                 if shape == "sphere":  # the file's own BRDF, summed exactly
-                    g = _gltf_truth(obj, env, cam, T, (metallic, rough, base), box,
-                                    1 if quick else GLTF_SUB)
+                    g = _gltf_truth(obj, env, cam, T, (metallic, rough, base), box, sub)
                     gpeak = _highlight(g, inside)
                     for k, img in (("diffuse", out["diffuse"].radiance),
                                    ("glossy", out["glossy"].radiance),
@@ -267,7 +267,7 @@ def run(out_dir, repeats=5, quick=False):
                ("prefilter ms", "prefilter_ms", "{:.1f}"), ("pixels", "pixels", "{}")]
     notes = [f"Truth 'principled': Mitsuba's principled BSDF, direct light, {spp} spp × 2 "
              "seeds. Truth 'glTF' (spheres): glTF's own BRDF (specification, appendix B) "
-             "summed over every pixel of the map at each of 2×2 rays a pixel "
+             f"summed over every pixel of the map at {sub}×{sub} rays a pixel "
              "(world.sphere_truth; exact, no noise). Scored over every pixel the object "
              "covers whole. Targets: glossy dielectric "
              "(roughness 0.3) rel RMS ≤ 8 %, metal (roughness 0.2) ≤ 10 %, highlights "
