@@ -141,7 +141,7 @@ class ViewSession:
         lo, hi = v.min(axis=0), v.max(axis=0)
         self.orbit = Orbit((lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-6))
         self.ev = 0
-        self.map, self._scale0 = None, 1.0
+        self.map, self._scale = None, (None, 1.0)  # ((map version, EV), display scale)
         self.version = 0
         self.frames = 0
         self.last_frame = None
@@ -210,7 +210,6 @@ class ViewSession:
         self.renderer.set_radiance(self.object.render_radiance(radiance))
         reflect_ms = self.object.set_reflections(self.renderer, m.env)
         self.map, self.version = m, self.version + 1
-        self._scale0 = exposure_scale(m.env)  # the map's display scale at 0 EV, once a map
         self.lighting = {"version": self.version, "map": m.name, "reason": m.reason,
                          "read_ms": m.read_ms, "ms": (time.perf_counter() - t0) * 1e3,
                          "reflections_ms": reflect_ms}
@@ -227,7 +226,10 @@ class ViewSession:
         self.object.set_view(self.renderer, T)
         out = self.renderer.render(T)
         t1 = time.perf_counter()
-        scale = self._scale0 * 2.0 ** self.ev  # exposure_scale(env, ev), as that says
+        key = (self.version, self.ev)
+        if self._scale[0] != key:  # once a map and exposure, not every frame
+            self._scale = key, exposure_scale(self.map.env, self.ev)
+        scale = self._scale[1]
         frame = self.sky.frame(self.map.sky, T, out.radiance, out.alpha, scale,
                                out=self.last_frame)
         t2 = time.perf_counter()
