@@ -59,7 +59,7 @@ class OverlayDistorter:
                                      f"got {dist.tolist()}")
         self.K, self.dist, self.width, self.height = K, dist, width, height
         self.identity = not np.any(dist)
-        self._map1 = self._map2 = self._maps = None
+        self._maps = self._forward = None
         if self.identity:
             self.canvas_K = K.copy()
             self.canvas_size = (width, height)
@@ -85,9 +85,21 @@ class OverlayDistorter:
         self.canvas_K[1, 2] -= y_lo
         self.canvas_size = (x_hi - x_lo + 1, y_hi - y_lo + 1)
         self._maps = ((cu - x_lo).astype(np.float32), (cv - y_lo).astype(np.float32))
-        # Fixed point (1/32 px, OpenCV's bilinear table resolution anyway) skips the per-call
-        # conversion that float maps cost inside cv2.remap.
-        self._map1, self._map2 = cv2.convertMaps(*self._maps, cv2.CV_16SC2)
+        self._forward = self._forward_grid()
+
+    def _forward_grid(self):
+        """(fx, fy), each (canvas_h + 2, canvas_w + 2) float32: where the lens puts canvas
+        pixel (x, y) at [y + 1, x + 1], for x from −1 to canvas_w and y from −1 to canvas_h
+        (the canvas and the one-pixel ring around it that :meth:`frame_roi` reads)."""
+        cw, ch = self.canvas_size
+        gx, gy = np.meshgrid(np.arange(-1, cw + 1, dtype=np.float64),
+                             np.arange(-1, ch + 1, dtype=np.float64))
+        rays = np.stack([gx.ravel(), gy.ravel(), np.ones(gx.size)], -1) @ \
+            np.linalg.inv(self.canvas_K).T
+        px, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K,
+                                  self.dist)
+        px = px.reshape(ch + 2, cw + 2, 2)
+        return px[..., 0].astype(np.float32), px[..., 1].astype(np.float32)
 
     @property
     def maps(self):
@@ -133,7 +145,7 @@ class OverlayDistorter:
         image = self._check_canvas("canvas_image", canvas_image, self.canvas_size)
         if self.identity:
             return image
-        return self._remap(image, self._map1, self._map2, fill)
+        return self._remap(image, *self._maps, fill)
 
     def frame_roi(self, canvas_roi):
         """The frame pixels whose bilinear read touches a canvas rectangle.
@@ -154,22 +166,24 @@ class OverlayDistorter:
             return box if box[0] < box[2] and box[1] < box[3] else None
         # A frame pixel touches the ROI when its canvas position is within 1 px of a ROI
         # pixel: the canvas region [x0 - 1, x1] × [y0 - 1, y1]. The lens model is one-to-one
-        # there, so that region's image is bounded by the image of its outline (sampled every
-        # half pixel; 1 px of slack covers the outline's curvature between samples).
-        ex = np.linspace(x0 - 1, x1, 2 * (x1 - x0 + 1) + 1)
-        ey = np.linspace(y0 - 1, y1, 2 * (y1 - y0 + 1) + 1)
-        outline = np.concatenate([
-            np.stack([ex, np.full_like(ex, y0 - 1)], -1), np.stack([ex, np.full_like(ex, y1)], -1),
-            np.stack([np.full_like(ey, x0 - 1), ey], -1), np.stack([np.full_like(ey, x1), ey], -1)])
-        Ki = np.linalg.inv(self.canvas_K)
-        rays = np.concatenate([outline, np.ones((len(outline), 1))], -1) @ Ki.T
-        px, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K,
-                                  self.dist)
-        px = px.reshape(-1, 2)
-        box = (max(int(np.floor(px[:, 0].min())) - 1, 0),
-               max(int(np.floor(px[:, 1].min())) - 1, 0),
-               min(int(np.ceil(px[:, 0].max())) + 2, self.width),
-               min(int(np.ceil(px[:, 1].max())) + 2, self.height))
+        # there, so that region's image is bounded by the image of its outline, read from
+        # the forward grid at every whole canvas pixel: between two such samples the image
+        # of a straight canvas line departs from their chord by under |x''| / 8 px, and the
+        # 1 px of slack below covers any lens that bends a line's image by less than 8 px
+        # per px² (a real lens bends it by thousandths of that).
+        cw, ch = self.canvas_size
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, cw), min(y1, ch)
+        if x0 >= x1 or y0 >= y1:
+            return None
+        fx, fy = self._forward  # index [y + 1, x + 1] is canvas pixel (x, y)
+        ring = [np.s_[y0, x0:x1 + 2], np.s_[y1 + 1, x0:x1 + 2], np.s_[y0:y1 + 2, x0],
+                np.s_[y0:y1 + 2, x1 + 1]]
+        xs = np.concatenate([fx[r] for r in ring])
+        ys = np.concatenate([fy[r] for r in ring])
+        box = (max(int(np.floor(xs.min())) - 1, 0),
+               max(int(np.floor(ys.min())) - 1, 0),
+               min(int(np.ceil(xs.max())) + 2, self.width),
+               min(int(np.ceil(ys.max())) + 2, self.height))
         return box if box[0] < box[2] and box[1] < box[3] else None
 
     def apply_roi(self, canvas_part, canvas_roi, fill=0.0):
@@ -204,7 +218,10 @@ class OverlayDistorter:
         if box is None:
             return None, None
         fx0, fy0, fx1, fy1 = box
-        # Fixed-point maps: channel pair 0 holds whole canvas pixels, so moving the origin to
-        # the ROI's corner is an exact integer shift.
-        map1 = self._map1[fy0:fy1, fx0:fx1] - np.array([x0, y0], np.int16)
-        return self._remap(part, map1, self._map2[fy0:fy1, fx0:fx1], fill), box
+        # Moving the origin to the ROI's corner subtracts whole pixels from float32 canvas
+        # positions: exact wherever a position reads the part (within a pixel of it, where
+        # position and shift are within a factor of 2 or both under 2), so the part is read
+        # with the whole warp's weights.
+        mx, my = self._maps
+        return self._remap(part, mx[fy0:fy1, fx0:fx1] - np.float32(x0),
+                           my[fy0:fy1, fx0:fx1] - np.float32(y0), fill), box
