@@ -100,3 +100,55 @@ def test_composite_gain_scales_the_object_only(ar_table):
     assert np.array_equal(a[:, :10], ones[:, :10])  # no object there: the shadow alone
     with pytest.raises(Exception, match="gain"):
         c.composite(frame, t, rad, alpha, shadow, gain=[1.0, np.nan, 1.0])
+
+
+def _tables(ar_table):
+    """Response tables of several shapes: the recovered one, linear, a 2.2 gamma, and a
+    random increasing one; each scaled so level 255 is 1."""
+    z = np.arange(256, dtype=np.float64)[:, None]
+    rng = np.random.default_rng(7)
+    steps = np.cumsum(rng.uniform(0.2, 3.0, (256, 3)), axis=0)
+    return {"recovered": ar_table, "linear": np.repeat(z / 255 + 1e-4, 3, 1),
+            "gamma 2.2": np.repeat((z / 255) ** 2.2 + 1e-6, 3, 1),
+            "random": steps / steps[-1]}
+
+
+def test_unchanged_darkening_is_exact_and_tight(ar_table):
+    """Every level darkened by the camera's unchanged darkening encodes back to itself,
+    computed as the compositor computes it (float32, through one exposure); a darkening a
+    hair larger moves some level (so the bound is the camera's, not a loose guess)."""
+    z = np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, 1)[None]
+    for name, table in _tables(ar_table).items():
+        r = CameraRadiometry(np.asarray(table, np.float32))
+        d = r.unchanged_darkening
+        assert 0.0 < d < 0.5, name
+        for t in (1e-3, 1 / 30, 2.0):
+            bg = r.to_radiance(z, t)
+            kept = r.to_levels(np.float32(1.0 - d) * bg, t)
+            assert np.array_equal(kept, z), (name, t)
+            moved = r.to_levels(np.float32(1.0 - (d * 1.001 + 1e-6)) * bg, t)
+            assert not np.array_equal(moved, z), (name, t)
+
+
+def test_composite_kernel_equals_its_numpy_reference(ar_table):
+    """The compiled compositor against the convention in NumPy, byte for byte: covered
+    pixels, shadowed ones (some within the unchanged darkening, which it leaves alone), and
+    both, for each table shape."""
+    rng = np.random.default_rng(3)
+    h, w, t = 48, 64, 1 / 30
+    for name, table in _tables(ar_table).items():
+        c = Compositor(np.asarray(table, np.float32))
+        r, d = c.radiometry, c.radiometry.unchanged_darkening
+        frame = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        alpha = np.where(rng.random((h, w)) < 0.5, 0.0, rng.uniform(0, 1, (h, w)))
+        alpha = alpha.astype(np.float32)
+        rad = (rng.uniform(0, 40, (h, w, 3)) * alpha[..., None]).astype(np.float32)
+        ratio = rng.choice([1.0, 1.0 - d, 1.0 - d / 3, 0.97, 0.5, 0.02], (h, w))
+        ratio = ratio.astype(np.float32)
+        g = np.array([1.3, 1.0, 0.8], np.float32)
+        out, n = c.composite(frame, t, rad, alpha, ratio, gain=g)
+        bg = r.table[frame, np.arange(3)] / np.float32(t)
+        v = (g * rad + (np.float32(1) - alpha)[..., None] * ratio[..., None] * bg)
+        expect = r.to_levels(v, t)
+        assert np.array_equal(out, expect), name
+        assert n == int(np.sum((alpha > 0) | (ratio < np.float32(1.0 - d)))), name

@@ -7,8 +7,9 @@ Per pixel of the frame, in scene-linear radiance (``render.radiometry``):
 radiance (in the probe's units), ``g`` (3,) the scale from those to this camera's
 (``pipeline.camera_scale``; 1 by default), ``alpha`` its coverage and ``ratio`` the shadow
 ratio on the table (1 without a shadow), then encoded back to levels through the same
-camera's response at the frame's exposure. Pixels with ``alpha == 0`` and ``ratio == 1``
-are the frame's own bytes, untouched.
+camera's response at the frame's exposure. Pixels with ``alpha == 0`` and a ratio no
+darker than the camera's ``unchanged_darkening`` are the frame's own bytes, untouched (the
+encoding would give those bytes back).
 """
 
 import numpy as np
@@ -46,6 +47,7 @@ class Compositor:
         self.radiometry = radiometry
         self._ones = None
         self._lut = _lut(radiometry._mid)
+        self._keep = np.float32(1.0 - radiometry.unchanged_darkening)
         self._kernel = _kernel()  # numba imported at set-up, not in the first frame
 
     def composite(self, frame, exposure_s, radiance, alpha, shadow=None, bbox=None, out=None,
@@ -67,7 +69,9 @@ class Compositor:
 
         Returns
         -------
-        out : (H, W, 3) uint8; changed : int, the number of pixels composited.
+        out : (H, W, 3) uint8; changed : int, the number of pixels composited (covered,
+            or darkened by more than the camera's :attr:`CameraRadiometry.unchanged_darkening`:
+            every other pixel is the frame's own bytes).
         """
         h, w = frame.shape[:2]
         check_array("frame", frame, (None, None, 3), np.uint8)
@@ -87,5 +91,6 @@ class Compositor:
         box = np.array([max(y0, 0), min(y1, h), max(x0, 0), min(x1, w)], np.int64)
         rm = self.radiometry
         changed = self._kernel(frame, box, rm.table, rm._mid, self._lut, _LUT_SCALE,
-                               np.float32(exposure_s), radiance, alpha, shadow, g, out)
+                               np.float32(exposure_s), radiance, alpha, shadow, g,
+                               self._keep, out)
         return out, int(changed)

@@ -26,14 +26,29 @@ def encode(x, mid_c, lut_c, lut_scale):
 
 
 @nb.njit(nogil=True, cache=True)
-def composite(frame, box, table, mid, lut, lut_scale, t, obj, alpha, ratio, gain, out):
-    """Composite inside ``box`` (y0, y1, x0, x1) int64; returns the pixels changed.
+def encode_near(x, mid_c, z):
+    """:func:`encode` by a walk from level ``z``: the same level, in a step or two when
+    ``x`` lies near level ``z`` (a frame pixel only darkened by a shadow)."""
+    n = mid_c.shape[0]
+    while z > 0 and mid_c[z - 1] > x:
+        z -= 1
+    while z < n and mid_c[z] <= x:
+        z += 1
+    return z
+
+
+@nb.njit(nogil=True, cache=True)
+def composite(frame, box, table, mid, lut, lut_scale, t, obj, alpha, ratio, gain, keep,
+              out):
+    """Composite inside ``box`` (y0, y1, x0, x1) int64; returns the pixels composited.
 
     frame, out (H, W, 3) uint8; table (256, 3) the inverse response; mid (3, 255) and lut
     (3, bins) the encoder's tables (:func:`encode`); t float32 exposure (s); obj (H, W, 3)
     float32 premultiplied radiance; alpha, ratio (H, W) float32; gain (3,) float32 the
-    object's radiance scale per channel. A pixel with no coverage and no shadow keeps the
-    frame's bytes.
+    object's radiance scale per channel; keep float32, the ratio at and above which a
+    pixel with no coverage keeps its bytes (1 − the camera's unchanged darkening: the
+    encoding would give them back). A pixel with a shadow only is encoded by a walk from its
+    own level.
     """
     y0, y1, x0, x1 = box
     changed = 0
@@ -41,11 +56,13 @@ def composite(frame, box, table, mid, lut, lut_scale, t, obj, alpha, ratio, gain
         for x in range(x0, x1):
             a = alpha[y, x]
             r = ratio[y, x]
-            if a <= 0.0 and r >= 1.0:
+            if a <= 0.0 and r >= keep:
                 continue
             changed += 1
             for c in range(3):
-                bg = table[frame[y, x, c], c] / t
-                out[y, x, c] = encode((gain[c] * obj[y, x, c] + (1.0 - a) * r * bg) * t,
-                                      mid[c], lut[c], lut_scale)
+                z = frame[y, x, c]
+                bg = table[z, c] / t
+                v = (gain[c] * obj[y, x, c] + (1.0 - a) * r * bg) * t
+                out[y, x, c] = encode_near(v, mid[c], z) if a <= 0.0 else \
+                    encode(v, mid[c], lut[c], lut_scale)
     return changed

@@ -39,6 +39,16 @@ class CameraRadiometry:
         # Decision points between levels: z = number of midpoints below X (per channel).
         self._mid = np.ascontiguousarray(((self.table[1:] + self.table[:-1]) / 2).T)
 
+    @property
+    def unchanged_darkening(self):
+        """The largest relative darkening (float) that leaves every level of this camera as
+        it is: a frame pixel of level z ≥ 1 multiplied by r ≥ 1 − this still encodes to z,
+        since r · f⁻¹(z) stays above the midpoint below z (level 0 stays 0). 4 × 10⁻⁷ (a
+        few float32 roundings of the compositor's product) is kept in hand."""
+        t = self.table[1:].astype(np.float64)
+        below = self._mid.T.astype(np.float64)  # the midpoint under each level 1..255
+        return max(float(np.min(1.0 - below / t)) - 4e-7, 0.0)
+
     def to_radiance(self, levels, exposure_s):
         """(..., 3) uint8 levels → (..., 3) float32 radiance (relative units)."""
         levels = np.asarray(levels)
