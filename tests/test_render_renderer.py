@@ -250,6 +250,37 @@ def test_msaa_gives_fractional_edges_and_no_msaa_binary(pinhole, aliased):
     one.release()
 
 
+def test_grid_samples_edges_against_a_fine_reference():
+    """9 samples (a 3x3 grid at three times the resolution, box-filtered on the GPU) against
+    64 (one sample at 8x the resolution, box-filtered), on the board's straight edges seen
+    from several sides: a pixel's coverage error falls at least as 1/√N does for N
+    independent samples (a stratified grid does better), so to at most a third of one
+    sample's; and it stays below 4x GL multisampling's."""
+    w, h, f = 200, 150, 8
+    k = K_OFF.copy()
+    k[:2] /= 3.2
+
+    def alpha(scale, samples, pose):
+        ks = k.copy()
+        ks[:2] *= scale
+        ks[:2, 2] += (scale - 1) / 2
+        r = make(w * scale, h * scale, ks, None, samples=samples)
+        r.set_mesh(BOARD, QUAD, closed=False)
+        r.set_radiance(np.ones((4, 3)))
+        a = r.render(pose).alpha
+        r.release()
+        return a.reshape(h, scale, w, scale).mean(axis=(1, 3))
+
+    for az in (0.0, 0.3, 0.8):  # the edges square to the image's axes, then turned
+        pose = look_at([0.14 + 0.45 * np.sin(az), -0.10 - 0.45 * np.cos(az), 0.30],
+                       [0.14, -0.10, 0.0])
+        ref = alpha(f, 0, pose)
+        edge = (ref > 0) & (ref < 1)
+        assert edge.sum() > 200
+        err = {n: np.abs(alpha(1, n, pose) - ref)[edge].mean() for n in (0, 4, 9)}
+        assert err[9] <= err[0] / 3 and err[9] < err[4], (az, err)
+
+
 def test_nearer_triangle_hides_farther_one_in_either_order(lens):
     # Two overlapping triangles, one 2 cm above the table, one on it: the camera looks down,
     # so the upper one is nearer; its colour must win wherever they overlap.
@@ -310,8 +341,13 @@ def test_back_face_culling_keeps_closed_meshes_and_spares_open_ones(lens):
         outs[closed] = lens.render(POSE)
     # Culling the back faces of an outward-CCW closed mesh changes nothing (the near faces
     # win the depth test anyway); culling the wrong side would show the far faces' colours.
-    np.testing.assert_array_equal(outs[True].radiance, outs[False].radiance)
-    np.testing.assert_array_equal(outs[True].alpha, outs[False].alpha)
+    # Save for a sample lying exactly on a silhouette, which the rasteriser's tie rule may
+    # give to the back face and not to its front neighbour (this pose has one): at most one
+    # sample of a pixel's 4, spread by the lens warp's bilinear read over at most 4 pixels.
+    a, b = outs[True], outs[False]
+    tie = np.abs(a.alpha - b.alpha) > 0
+    assert tie.sum() <= 4 and np.abs(a.alpha - b.alpha).max() <= 0.25 + 1e-6
+    np.testing.assert_array_equal(a.radiance[~tie], b.radiance[~tie])
     lens.set_mesh(verts, faces[:, ::-1], closed=True)  # inside out
     lens.set_radiance(rad)
     wrong = lens.render(POSE)
@@ -406,6 +442,47 @@ def test_shadow_pass_is_bounded_by_its_dark_triangles(lens):
     assert np.all(c.shadow == 1.0) and c.bbox == c.object_bbox  # the object's alone
     lens.clear_shadow_plane()
     full.release()
+
+
+def test_camera_bounded_shadow_pass_changes_no_byte(lens):
+    """With the camera's unchanged darkening as the bound, the composite is the whole
+    plane's byte for byte (the pixels the object only partly covers may move a level: the
+    frame under them is blended), while the pass covers less than with SHADOW_EPS."""
+    from ar_relight.prt.plane import plane_grid
+    from ar_relight.render.composite import Compositor
+    from ar_relight.render.renderer import SHADOW_EPS
+
+    z = np.arange(256, dtype=np.float64)[:, None]
+    comp = Compositor(np.repeat((z / 255) ** 2.2 + 1e-6, 3, 1).astype(np.float32))
+    eps = comp.radiometry.unchanged_darkening
+    assert eps > 2 * SHADOW_EPS
+    full = make(W, H, K, DIST, samples=4, roi=False)
+    cam = make(W, H, K, DIST, samples=4, shadow_eps=eps)
+    verts, faces = plane_grid(np.array([[0.05, -0.2, 0.0], [0.25, 0.0, 0.04]]), 41)
+    d = np.linalg.norm(verts[:, :2] - (0.15, -0.1), axis=1)
+    # An area light's soft shadow: darkening falling off as d⁻³ far from the object.
+    ratio = (1.0 - np.minimum(0.6, 2e-5 / np.maximum(d, 1e-3) ** 3)).astype(np.float32)
+    cube_v, cube_f, rad = cube([0.13, -0.12, 0.0], [0.17, -0.08, 0.04])
+    frame = np.random.default_rng(4).integers(0, 256, (H, W, 3)).astype(np.uint8)
+    outs = []
+    for r in (full, lens, cam):
+        r.set_mesh(cube_v, cube_f, closed=True)
+        r.set_radiance(rad)
+        r.set_shadow_plane(verts, faces, ratio)
+        o = r.render(POSE)
+        out, _ = comp.composite(frame, 1 / 30, o.radiance, o.alpha, o.shadow, o.bbox)
+        outs.append((o, out))
+    (of, ref), (ol, _), (oc, got) = outs
+    rim = (of.alpha > 0) & (of.alpha < 1)
+    diff = np.abs(got.astype(int) - ref).max(axis=-1)
+    assert np.all(diff[~rim] == 0) and diff.max() <= 1
+    area = [(b[2] - b[0]) * (b[3] - b[1]) for b in (ol.bbox, oc.bbox)]
+    assert area[1] < area[0]
+    with pytest.raises(Exception, match="shadow_eps"):
+        make(W, H, K, DIST, shadow_eps=-0.1)
+    lens.clear_shadow_plane()
+    for r in (full, cam):
+        r.release()
 
 
 def test_object_behind_the_camera_renders_nothing(lens):

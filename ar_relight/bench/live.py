@@ -12,8 +12,9 @@ repeats); per window and over all of them:
 
 Frames sent while a lighting is being rebuilt are also reported apart, since on two cores the
 rebuild and the video share the CPU. Sessions run one after the other: the default (4× MSAA,
-interreflection on), without the bounce (``--bounces 0``) and without antialiasing
-(``--samples 0``), so the cost of each is measured side by side.
+interreflection on), with 4x GL multisampling instead of the grid (``--samples 4``),
+without the bounce (``--bounces 0``) and without antialiasing (``--samples 0``), so the cost
+of each is measured side by side.
 """
 
 import http.client
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, write_report
+from ar_relight.render.renderer import SAMPLES
 
 
 def _stats(values):
@@ -138,9 +140,10 @@ def _options_json(opts):
         return str(v)
     return {k: plain(v) for k, v in vars(opts).items()}
 
-# (MSAA samples, bounces) per session: the default; without the bounce (its cost); without
+# (samples, bounces) per session: the default (a 3x3 grid, the bounce on); 4x GL
+# multisampling, the default before the grid; without the bounce (its cost); without
 # antialiasing (its cost). None: the default.
-SESSIONS = ((4, None), (4, 0), (0, None))
+SESSIONS = ((SAMPLES.default, None), (4, None), (SAMPLES.default, 0), (0, None))
 
 
 def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default",
@@ -173,12 +176,12 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
                  f"{r['lighting_changes']} changes (target p95 ≤ 100 ms), at full accuracy "
                  f"p95 {_ms(r['full_p95_ms'])} (target ≤ 200 ms)"
                  if r["lighting_changes"] else "no lighting change in the session")
-        notes.append(f"MSAA {d['samples']}, bounces {d['bounces']}: {g2g}; {light}; "
+        notes.append(f"samples {d['samples']}, bounces {d['bounces']}: {g2g}; {light}; "
                      f"{d['frames']} frames composited, {d['dropped']} dropped as stale.")
     d = sessions[0]
     notes.append(f"{d['vertices']:,} vertices at {d['size'][0]}x{d['size'][1]}, "
                  f"setup {d['setup_s']:.1f} s per session.")
-    columns = [("MSAA", "samples", "{}"), ("bounces", "bounces", "{}"),
+    columns = [("samples", "samples", "{}"), ("bounces", "bounces", "{}"),
                ("window", "window", "{}"),
                ("frames sent", "frames_sent", "{}"), ("fps", "fps", "{:.1f}"),
                ("g2g median ms", "g2g_median_ms", "{:.1f}"),

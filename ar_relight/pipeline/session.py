@@ -330,8 +330,11 @@ class Session:
         """A :class:`~ar_relight.pipeline.frame.FrameCompositor` with a new renderer and
         tracker (call on the thread that renders)."""
         o = self.options
+        # The plane's triangles darkening by less than the camera can show are not drawn.
+        eps = self.compositor.radiometry.unchanged_darkening
         return FrameCompositor(self.object,
-                               self.object.renderer(self.size, self.calibration, o.samples),
+                               self.object.renderer(self.size, self.calibration, o.samples,
+                                                    eps),
                                self.tracker(hold_s=o.hold_s, filter=o.filter),
                                self.compositor, self.camera_scale())
 

@@ -312,13 +312,15 @@ class VirtualObject:
         finally:
             ir.bounces = saved
 
-    def renderer(self, size, calibration, samples):
+    def renderer(self, size, calibration, samples, shadow_eps=None):
         """A :class:`ar_relight.render.Renderer` for frames of ``size`` (w, h) with this
-        object and its shadow plane loaded (GL is imported here, not at import time)."""
-        from ar_relight.render.renderer import Renderer
+        object and its shadow plane loaded (GL is imported here, not at import time);
+        ``shadow_eps``: the camera's unchanged darkening (None: the renderer's default)."""
+        from ar_relight.render.renderer import SHADOW_EPS, Renderer
 
         w, h = size
-        r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples)
+        r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples,
+                     shadow_eps=SHADOW_EPS if shadow_eps is None else shadow_eps)
         closed = bool(self.mesh.report.get("watertight", False))
         s = self.surface
         gloss = self.gloss_inputs()

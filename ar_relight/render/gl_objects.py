@@ -4,6 +4,8 @@ with the resolve targets that the sub-window rendering of
 
 import numpy as np
 
+from ar_relight.render import shaders
+
 RESOLVE_STEP = 64  # resolve targets come in multiples of 64 px, so a handful get reused
 RESOLVE_CACHE = 6
 
@@ -80,19 +82,31 @@ class Geometry:
 
 
 class Target:
-    """A (multisampled) float colour target + depth at canvas size, and its resolve targets."""
+    """A (multisampled) float colour target + depth at canvas size times ``grid`` (the
+    supersampling grid's side: 1 draws at canvas size), and its resolve targets."""
 
-    def __init__(self, ctx, size, components, samples):
-        self.ctx, self.components, self.samples = ctx, components, samples
-        self.size = size
-        self.color = ctx.renderbuffer(size, components, samples=samples, dtype="f4")
-        self.depth = ctx.depth_renderbuffer(size, samples=samples)
+    def __init__(self, ctx, size, components, samples, grid=1):
+        self.ctx, self.components, self.samples, self.grid = ctx, components, samples, grid
+        self.size = size  # the canvas's: what is resolved and read
+        drawn = (size[0] * grid, size[1] * grid)
+        self._box = None
+        if grid > 1:  # drawn into a texture the box filter reads
+            self.color = ctx.texture(drawn, components, dtype="f4")
+            self.color.filter = (ctx.NEAREST, ctx.NEAREST)
+            prog = ctx.program(vertex_shader=shaders.IMAGE_VS,
+                               fragment_shader=shaders.GRID_RESOLVE_FS)
+            prog["u_grid"].value, prog["u_s"].value = 0, grid
+            self._box = (prog, ctx.vertex_array(prog, []))
+        else:
+            self.color = ctx.renderbuffer(drawn, components, samples=samples, dtype="f4")
+        self.depth = ctx.depth_renderbuffer(drawn, samples=samples)
         self.fbo = ctx.framebuffer([self.color], self.depth)
         self._resolved = {}  # (w, h) → (renderbuffer, framebuffer), least recently used first
 
     def resolved(self, w, h):
-        """The framebuffer holding the resolved (w, h) rectangle at the origin."""
-        if self.samples == 0:
+        """The framebuffer holding the resolved (w, h) canvas rectangle at the origin (drawn
+        into (w, h) times ``grid``)."""
+        if self.samples == 0 and self.grid == 1:
             return self.fbo
         key = (min(-(-w // RESOLVE_STEP) * RESOLVE_STEP, self.size[0]),
                min(-(-h // RESOLVE_STEP) * RESOLVE_STEP, self.size[1]))
@@ -105,6 +119,13 @@ class Target:
                 for o in reversed(old):
                     o.release()
         self._resolved[key] = entry
+        if self._box is not None:
+            entry[1].use()
+            entry[1].viewport = (0, 0, w, h)
+            self.ctx.disable(self.ctx.DEPTH_TEST | self.ctx.CULL_FACE)
+            self.color.use(0)
+            self._box[1].render(self.ctx.TRIANGLES, vertices=3)
+            return entry[1]
         # Blits the origin-anchored min(src, dst) rectangle: exactly the sub-window drawn.
         self.ctx.copy_framebuffer(entry[1], self.fbo)
         return entry[1]
@@ -114,5 +135,5 @@ class Target:
             fb.release()
             rb.release()
         self._resolved.clear()
-        for o in (self.fbo, self.color, self.depth):
+        for o in (self.fbo, self.color, self.depth, *(self._box or ())[::-1]):
             o.release()

@@ -36,7 +36,7 @@ import numpy as np
 from ar_relight.core.camera import camera_centre
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.params import Param
-from ar_relight.core.validate import check_array
+from ar_relight.core.validate import check_array, check_number
 from ar_relight.render import shaders
 from ar_relight.render.calls import float_array as _float_array
 from ar_relight.render.calls import gl_method as _gl
@@ -47,23 +47,33 @@ from ar_relight.render.materials import MaterialMethods
 from ar_relight.render.projection import _projection64, _view64
 
 
-def _msaa_count(n, what):
-    if n not in MSAA_COUNTS:
-        raise ParameterError(what, f"must be one of {', '.join(map(str, MSAA_COUNTS))}, "
+def _sample_count(n, what):
+    if n not in SAMPLE_COUNTS:
+        raise ParameterError(what, f"must be one of {', '.join(map(str, SAMPLE_COUNTS))}, "
                                    f"got {n!r}")
     return n
 
 
-# The sample counts every GL 4.x driver offers for float targets (0: no multisampling).
-MSAA_COUNTS = (0, 1, 2, 4, 8)
-# 4x by default: without it the replay's object error against truth rose from 15.5 % to
-# 17.0 % relative RMS; 0 cuts live glass-to-glass p95 from 59 to 36 ms (BENCHMARKS.md).
-SAMPLES = Param("samples", 4, "MSAA samples for the object (0: none, the low-latency "
-                "setting)", lo=0, rule=_msaa_count)
+# Sample counts drawn as a grid of whole pixels, this many per canvas pixel and axis, and
+# box-filtered (on the GPU), instead of GL multisampling. A rasteriser such as Mesa's
+# llvmpipe pays per triangle, little per pixel: 40k triangles at 640x480 took 6.6 ms at one
+# sample, 13.1 ms on a 3x3 grid and 19.0 ms with 4x MSAA (medians, interleaved), and the
+# 3x3 grid's edges are nearer a 64-sample reference than 4x MSAA's in every direction
+# tried (DECISIONS.md).
+SUPERSAMPLE_GRID = {9: 3}
+# The sample counts every GL 4.x driver offers for float targets (0: no multisampling),
+# and the grid's.
+SAMPLE_COUNTS = (0, 1, 2, 4, 8, *SUPERSAMPLE_GRID)
+# 9 (a 3x3 grid) by default: without antialiasing the replay's object error against truth
+# rose from 15.5 % to 17.0 % relative RMS (4x MSAA then); 0 is the low-latency setting.
+SAMPLES = Param("samples", 9, "samples per pixel for the object's edges (9: a 3x3 grid; "
+                "2, 4, 8: GL multisampling; 0: none, the low-latency setting)", lo=0,
+                rule=_sample_count)
 
-# Shadow ratios within this of 1 count as no shadow: a 0.1 % change of linear radiance is an
-# eighth of the smallest step between 8-bit levels of an sRGB-like camera above level 128
-# (0.8 %), and less relative to the larger steps below.
+# Shadow ratios within this of 1 count as no shadow where the camera is not known: a 0.1 %
+# change of linear radiance is an eighth of the smallest step between 8-bit levels of an
+# sRGB-like camera above level 128 (0.8 %), and less relative to the larger steps below. A
+# renderer for a known camera takes its CameraRadiometry.unchanged_darkening instead.
 SHADOW_EPS = 1e-3
 @dataclass
 class RenderOutput:
@@ -148,11 +158,11 @@ def _union_box(boxes):
     return (int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()), int(b[:, 3].max()))
 
 
-def _dark_box(vertices, faces, ratio):
+def _dark_box(vertices, faces, ratio, eps):
     """(lo, hi) world box of the triangles with a corner whose shadow ratio is under
-    1 − SHADOW_EPS, or None: the rest of the plane multiplies the frame by 1 within
-    SHADOW_EPS, so it is neither drawn, read nor warped."""
-    dark = (ratio < 1.0 - SHADOW_EPS)[faces].any(axis=1)
+    1 − ``eps``, or None: the rest of the plane multiplies the frame by 1 within ``eps``, so
+    it is neither drawn, read nor warped."""
+    dark = (ratio < 1.0 - eps)[faces].any(axis=1)
     if not dark.any():
         return None
     v = vertices[faces[dark].ravel()]
@@ -172,7 +182,9 @@ class Renderer(MaterialMethods):
         OpenCV distortion coefficients; the overlay is rendered on a pinhole canvas and
         warped into this lens (see :class:`~ar_relight.render.distortion.OverlayDistorter`).
     samples : int
-        MSAA samples per pixel; 0 or 1 render without multisampling (binary coverage).
+        Samples per pixel of the object's pass (:data:`SAMPLE_COUNTS`): 9 a 3x3 grid drawn
+        at three times the resolution and box-filtered (:data:`SUPERSAMPLE_GRID`); 2, 4, 8
+        GL multisampling; 0 or 1 one sample (binary coverage).
     near, far : float
         Clip distances along the optical axis, metres.
     window : bool
@@ -182,6 +194,11 @@ class Renderer(MaterialMethods):
     roi : bool, keyword-only
         Draw, resolve and read only the canvas rectangle each mesh's projected bounding box
         can cover (default); False always processes the whole canvas (for tests).
+    shadow_eps : float, keyword-only
+        Shadow ratios within this of 1 count as no shadow (the plane's triangles that darken
+        by no more are not drawn): the camera's
+        :attr:`~ar_relight.render.radiometry.CameraRadiometry.unchanged_darkening`, under
+        which no 8-bit level changes; :data:`SHADOW_EPS` by default.
     debug : bool, keyword-only
         Check ``ctx.error`` after every :meth:`render` and raise ``RuntimeError`` on an error.
 
@@ -192,12 +209,13 @@ class Renderer(MaterialMethods):
     """
 
     def __init__(self, width, height, K, dist, samples=SAMPLES.default, near=0.01, far=20.0,
-                 window=False, *, roi=True, debug=False):
+                 window=False, *, roi=True, debug=False, shadow_eps=SHADOW_EPS):
         self.distorter = OverlayDistorter(K, dist, width, height)
         self.width, self.height = self.distorter.width, self.distorter.height
         _projection64(self.distorter.canvas_K, 1, 1, near, far)  # validates near and far
         self.near, self.far = float(near), float(far)
         self.roi, self.debug = bool(roi), bool(debug)
+        self.shadow_eps = check_number(shadow_eps, "shadow_eps", 0.0, 1.0, hi_open=True)
         samples = SAMPLES.check(samples)
         self._ctx = None
         self._window = None
@@ -210,10 +228,12 @@ class Renderer(MaterialMethods):
         self._images = ImageDrawer(self._ctx, moderngl)
         try:
             ctx = self._ctx
-            if samples > ctx.max_samples:
+            if samples > ctx.max_samples and samples not in SUPERSAMPLE_GRID:
                 raise InputError("samples", f"{samples} exceeds this OpenGL's maximum of "
                                             f"{ctx.max_samples}")
             self.samples = samples if samples > 1 else 0
+            self.grid = SUPERSAMPLE_GRID.get(self.samples, 1)
+            msaa = self.samples if self.grid == 1 else 0
             with ctx:  # released on leaving, for use from any thread (see _gl)
                 self._progs = {
                     "mesh": ctx.program(vertex_shader=shaders.MESH_VS,
@@ -221,8 +241,8 @@ class Renderer(MaterialMethods):
                     "plane": ctx.program(vertex_shader=shaders.PLANE_VS,
                                          fragment_shader=shaders.PLANE_FS),
                 }
-                self._targets = {"mesh": Target(ctx, self.distorter.canvas_size, 4,
-                                                 self.samples)}
+                self._targets = {"mesh": Target(ctx, self.distorter.canvas_size, 4, msaa,
+                                                 self.grid)}
         except BaseException:
             self.release()
             raise
@@ -360,7 +380,7 @@ class Renderer(MaterialMethods):
         :func:`_dark_box`); with ``roi=False`` the whole plane is drawn (the reference the
         bound is tested against)."""
         g = self._geoms["plane"]
-        box = _dark_box(*self._plane, ratio)
+        box = _dark_box(*self._plane, ratio, self.shadow_eps)
         g.empty = box is None
         if box is not None:
             g.lo, g.hi = box
@@ -395,10 +415,15 @@ class Renderer(MaterialMethods):
         if roi is None:
             return None
         x0, y0, x1, y1 = roi
-        w, h = x1 - x0, y1 - y0
+        s = target.grid
+        w, h = (x1 - x0) * s, (y1 - y0) * s
         K = self.distorter.canvas_K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
+        # s × s grid pixels per canvas pixel: canvas pixel centre c is grid position
+        # s (c + ½) − ½.
+        K[:2] *= s
+        K[:2, 2] += (s - 1) / 2
         mvp = _projection64(K, w, h, self.near, self.far) @ V
         t0 = time.perf_counter()
         g.prog["u_mvp"].write(np.ascontiguousarray(mvp.T, np.float32).tobytes())
@@ -413,6 +438,7 @@ class Renderer(MaterialMethods):
         ctx.enable_only(mgl.DEPTH_TEST | (mgl.CULL_FACE if g.cull else mgl.NOTHING))
         ctx.front_face, ctx.cull_face = "ccw", "back"  # see projection's Convention: Winding
         g.vao.render(mgl.TRIANGLES)
+        w, h = x1 - x0, y1 - y0  # each canvas pixel the mean of its s × s grid pixels
         src = target.resolved(w, h)
         ctx.finish()  # so that 'render' is the GL work, not just its submission
         t1 = time.perf_counter()

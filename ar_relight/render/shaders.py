@@ -150,6 +150,23 @@ void main() {
 }
 """
 
+# The supersampling grid's box filter (render.gl_objects.Target): each output pixel the
+# mean of its u_s × u_s grid texels, drawn with IMAGE_VS over the resolved rectangle.
+GRID_RESOLVE_FS = """
+#version 330
+uniform sampler2D u_grid;
+uniform int u_s;
+out vec4 o_color;
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy) * u_s;
+    vec4 sum = vec4(0.0);
+    for (int j = 0; j < u_s; ++j)
+        for (int i = 0; i < u_s; ++i)
+            sum += texelFetch(u_grid, p + ivec2(i, j), 0);
+    o_color = sum / float(u_s * u_s);
+}
+"""
+
 # Equirectangular directions and lookups, as core.equirect has them: u = atan2(y, x) / 2π
 # (mod 1), v = acos(z) / π, texture row 0 the zenith (t = v).
 EQUIRECT_GLSL = """
