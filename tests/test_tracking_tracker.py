@@ -133,3 +133,38 @@ def test_timestamps_must_increase(recording, frames, calib):
     tracker.update(blank, 0.6)  # also checked while nothing is detected
     with pytest.raises(InputError, match=r"0\.55 is not after"):
         tracker.update(blank, 0.55)
+
+
+def test_region_detection_gives_the_whole_frames_states(recording, frames, calib, run):
+    """Looking for the board where the last pose puts it changes no state, pose or point
+    count on the recording (whose board fills most of the view, so the frame is searched
+    nearly always: the rule that a region over REGION_MAX_SHARE is not cropped)."""
+    whole = Tracker(recording.board, calib, region=False)
+    for st, img, fr in zip(run, frames, recording.ar_frames, strict=True):
+        ref = whole.update(img, fr.timestamp_s)
+        assert (st.status, st.n_points) == (ref.status, ref.n_points), fr.index
+        if ref.raw_T_cam_world is not None:
+            np.testing.assert_array_equal(st.raw_T_cam_world, ref.raw_T_cam_world)
+    assert whole.region_frames == 0
+
+
+def test_region_detection_follows_a_small_board_and_falls_back_on_loss():
+    """A ChArUco board far away (a sixth of the frame) moving across it: after the first
+    frame every detection is on the predicted region, with the whole frame's points and
+    pose; once the board leaves the region (a jump of half the frame) the frame is searched
+    again and the board found there."""
+    from test_tracking_pose import SYNTH, facing_pose, render
+
+    from ar_relight.core.board import BoardSpec
+
+    board = BoardSpec("charuco", "DICT_4X4_50", 5, 4, 0.03, 0.022)
+    rng = np.random.default_rng(11)
+    a, b = Tracker(board, SYNTH, filter=False), Tracker(board, SYNTH, filter=False,
+                                                       region=False)
+    centres = [(0.075 - 0.004 * k, -0.06, 0.0) for k in range(8)] + [(0.30, -0.06, 0.0)]
+    for k, c in enumerate(centres):
+        img = render(board, facing_pose(20.0, 30.0, 0.9, c), rng)
+        x, y = a.update(img, k / 30), b.update(img, k / 30)
+        assert x.status == y.status == "tracked" and x.n_points == y.n_points, k
+        np.testing.assert_allclose(x.raw_T_cam_world, y.raw_T_cam_world, atol=1e-9)
+    assert a.region_frames == 7 and a.full_frames == 2

@@ -125,6 +125,7 @@ class BoardDetector:
         self._dist = np.asarray(calibration.dist_coeffs, dtype=np.float64).reshape(1, -1)
         self._tol = COLLINEAR_TOL_SQUARES * board.square_length_m
         refine = cv2.aruco.RefineParameters()
+        self._markers = None  # the markers' own detector, for a region (:meth:`find`)
         if board.kind == "charuco":
             params = cv2.aruco.CharucoParameters()
             params.cameraMatrix = self._K
@@ -134,6 +135,9 @@ class BoardDetector:
             params.tryRefineMarkers = True
             self._detector = cv2.aruco.CharucoDetector(
                 self._cv_board, params, cv2.aruco.DetectorParameters(), refine)
+            # What detectBoard runs inside, run here on a region of the frame.
+            self._markers = cv2.aruco.ArucoDetector(self._cv_board.getDictionary(),
+                                                    cv2.aruco.DetectorParameters(), refine)
         else:
             dparams = cv2.aruco.DetectorParameters()
             # Grid boards use the marker corners themselves as points: refine them.
@@ -164,23 +168,40 @@ class BoardDetector:
         """
         return self.find(image)[0]
 
-    def find(self, image):
+    def find(self, image, region=None):
         """:meth:`detect` and, from the same pass, how many of the board's markers ``image``
         shows more than once: (Detection or None, repeated). More than 0 means two copies of
         the board are in view, which the detection cannot tell apart (with a ChArUco board
-        it then finds no corners at all). Raises as :meth:`detect`."""
+        it then finds no corners at all). Raises as :meth:`detect`.
+
+        ``region`` (x0, y0, x1, y1) pixels, ends exclusive, or None (the whole frame): the
+        markers are looked for there alone (OpenCV's smallest marker is scaled so that it
+        stays the frame's), then refined and the corners found on the whole frame, as
+        :meth:`detect` does."""
         grey = _grey(image)
         cal = self.calibration
         if cal.width is not None and cal.height is not None and (
                 grey.shape[1] != cal.width or grey.shape[0] != cal.height):
             raise InputError("image", f"is {grey.shape[1]}x{grey.shape[0]}, the calibration "
                                       f"is for {cal.width}x{cal.height}")
+        if region is not None:
+            markers, marker_ids, rejected = self._markers_in(grey, region)
         if self.board.kind == "charuco":
-            corners, ids, _, marker_ids = self._detector.detectBoard(grey)
+            if region is None:
+                corners, ids, _, marker_ids = self._detector.detectBoard(grey)
+            elif marker_ids is None or len(marker_ids) == 0:
+                corners = ids = marker_ids = None
+            else:  # detectBoard's own refinement, then its corners from these markers
+                markers, marker_ids, _, _ = self._markers.refineDetectedMarkers(
+                    grey, self._cv_board, markers, marker_ids, rejected)
+                corners, ids, _, marker_ids = self._detector.detectBoard(
+                    grey, markerCorners=markers, markerIds=marker_ids)
             found = ids is not None and len(ids) >= MIN_POINTS
         else:
-            corners, marker_ids, rejected = self._detector.detectMarkers(grey)
+            if region is None:
+                markers, marker_ids, rejected = self._detector.detectMarkers(grey)
             found = marker_ids is not None and len(marker_ids) > 0
+            corners = markers
             if found:
                 corners, marker_ids, _, _ = self._detector.refineDetectedMarkers(
                     grey, self._cv_board, corners, marker_ids, rejected, self._K, self._dist)
@@ -190,6 +211,28 @@ class BoardDetector:
         _, counts = np.unique(marker_ids, return_counts=True)
         repeated = int(np.sum(counts > 1))
         return (self._detection(corners, ids, marker_ids) if found else None), repeated
+
+    def _markers_in(self, grey, region):
+        """The markers (corners, ids, rejected candidates) found inside ``region`` of
+        ``grey``, in the whole frame's pixels."""
+        h, w = grey.shape
+        x0, y0, x1, y1 = (int(v) for v in region)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return (), None, ()
+        det = self._markers if self.board.kind == "charuco" else self._detector
+        params = det.getDetectorParameters()
+        base = params.minMarkerPerimeterRate
+        # OpenCV's rate is of the image's larger side: the region's, scaled to the frame's.
+        params.minMarkerPerimeterRate = base * max(w, h) / max(x1 - x0, y1 - y0)
+        det.setDetectorParameters(params)
+        try:
+            corners, ids, rejected = det.detectMarkers(grey[y0:y1, x0:x1])
+        finally:
+            params.minMarkerPerimeterRate = base
+            det.setDetectorParameters(params)
+        shift = np.array([x0, y0], np.float32)
+        return (tuple(c + shift for c in corners), ids, tuple(c + shift for c in rejected))
 
     def _detection(self, corners, ids, marker_ids):
         """The Detection of OpenCV's corners (or marker corners) and their ids, or None when

@@ -15,6 +15,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ar_relight.core.errors import InputError
@@ -31,6 +32,15 @@ from ar_relight.tracking.pose import estimate_pose
 MAX_RMS_PX = 3.0
 
 STATUSES = ("tracked", "held", "lost")
+
+# Detection on the region the last pose predicts: the board's projected outline widened by
+# this share of its larger side (the board moving up to a quarter of its size in a frame)
+# and by REGION_PAD_PX (OpenCV's widest adaptive-threshold window, 23 px, and one more, so
+# every marker pixel sees the neighbourhood it has in the whole frame). A region over
+# REGION_MAX_SHARE of the frame is not worth cropping.
+REGION_MARGIN = 0.25
+REGION_PAD_PX = 24
+REGION_MAX_SHARE = 0.6
 
 
 @dataclass
@@ -91,13 +101,19 @@ class Tracker:
         The filter's cutoff at rest, Hz.
     beta : float
         The filter's cutoff increase with speed, s/m.
+    region : bool
+        Look for the board on the region the last pose predicts (the whole frame without
+        one, or when the region shows fewer points); False: always on the whole frame.
     """
 
     def __init__(self, board, calibration, hold_s=HOLD_S.default, filter=True,
-                 min_cutoff=MIN_CUTOFF_HZ, beta=BETA_S_PER_M):
+                 min_cutoff=MIN_CUTOFF_HZ, beta=BETA_S_PER_M, region=True):
         self.hold_s = HOLD_S.check(hold_s)
         self.calibration = calibration
         self.detector = BoardDetector(board, calibration)
+        self.board, self.use_region = board, bool(region)
+        self._outline = _outline(board)
+        self.region_frames = self.full_frames = 0  # detections on a region, on the frame
         self._filter = OneEuroPose(min_cutoff=min_cutoff, beta=beta) if filter else None
         self.reset()
 
@@ -107,6 +123,7 @@ class Tracker:
         self._last_T = None       # last pose returned (filtered), None when lost
         self._last_raw_T = None   # last accepted raw pose: the IPPE tie-breaker
         self._last_seen_s = None  # timestamp of the last accepted detection
+        self._last_points = 0     # points of the last accepted detection
         if self._filter is not None:
             self._filter.reset()
 
@@ -138,7 +155,7 @@ class Tracker:
                                             f"{self._prev_ts!r}")
 
         t0 = time.perf_counter()
-        det = self.detector.detect(image)
+        det = self._detect(image)
         t1 = time.perf_counter()
         est = (estimate_pose(det, self.calibration, previous_T=self._last_raw_T)
                if det is not None else None)
@@ -157,6 +174,7 @@ class Tracker:
                     self._filter.reset()  # re-acquired: the pose before the loss is stale
                 T = self._filter.filter(ts, est.T_cam_world)
             self._last_T, self._last_raw_T, self._last_seen_s = T, est.T_cam_world, ts
+            self._last_points = det.n_points
             return TrackState("tracked", T.copy(), est.T_cam_world.copy(), **common)
 
         if self._last_T is not None and ts - self._last_seen_s <= self.hold_s:
@@ -166,3 +184,50 @@ class Tracker:
         if self._filter is not None:
             self._filter.reset()
         return TrackState("lost", None, None, **common)
+
+    def _detect(self, image):
+        """The board in ``image``: on the region the last accepted pose predicts when there
+        is one, and on the whole frame when there is none, or when the region shows fewer
+        points than that pose's detection had (the board moved out of it, or is partly
+        hidden: the frame's detection is kept if it has more)."""
+        region = self._region(image.shape[1], image.shape[0])
+        if region is not None:
+            det, _ = self.detector.find(image, region)
+            if det is not None and det.n_points >= self._last_points:
+                self.region_frames += 1
+                return det
+        self.full_frames += 1
+        full = self.detector.detect(image)
+        if region is not None and det is not None and (full is None or
+                                                       full.n_points < det.n_points):
+            return det
+        return full
+
+    def _region(self, w, h):
+        """(x0, y0, x1, y1) pixels where the last accepted pose puts the board, widened
+        (REGION_MARGIN, REGION_PAD_PX); None without a pose, with the board's outline
+        behind the camera, or when the region is most of the frame."""
+        if self._last_raw_T is None or not self.use_region:
+            return None
+        T = self._last_raw_T
+        z = self._outline @ T[2, :3] + T[2, 3]
+        if np.any(z <= 0.0):
+            return None
+        cal = self.calibration
+        rvec, _ = cv2.Rodrigues(T[:3, :3])
+        px, _ = cv2.projectPoints(self._outline, rvec, T[:3, 3], cal.camera_matrix,
+                                  cal.dist_coeffs)
+        px = px.reshape(-1, 2)
+        lo, hi = px.min(axis=0), px.max(axis=0)
+        pad = REGION_MARGIN * float((hi - lo).max()) + REGION_PAD_PX
+        x0, y0 = (int(max(np.floor(v - pad), 0)) for v in lo)
+        x1, y1 = int(min(np.ceil(hi[0] + pad), w)), int(min(np.ceil(hi[1] + pad), h))
+        if x0 >= x1 or y0 >= y1 or (x1 - x0) * (y1 - y0) > REGION_MAX_SHARE * w * h:
+            return None
+        return x0, y0, x1, y1
+
+
+def _outline(board):
+    """(4, 3) float64: the printed board's outer corners, world frame (metres, z = 0)."""
+    bw, bh = board.size_m
+    return np.array([[0.0, 0.0, 0.0], [bw, 0.0, 0.0], [bw, -bh, 0.0], [0.0, -bh, 0.0]])
