@@ -158,3 +158,33 @@ def test_channel_layouts_and_bad_input(barrel):
         OverlayDistorter(K, [0.1, 0.2, 0.3], W, H)
     with pytest.raises(InputError, match="skew"):
         OverlayDistorter(np.array([[600, 2, 320], [0, 600, 240], [0, 0, 1.0]]), BARREL, W, H)
+
+
+@pytest.mark.parametrize("dist", [None, BARREL])
+@pytest.mark.parametrize("roi", [(150, 100, 210, 155), (0, 0, 45, 30), (300, 230, 354, 266)])
+def test_coarse_roi_warp_reads_the_coarse_canvas_where_the_lens_sees_it(dist, roi):
+    """A part drawn at half the canvas's resolution: every frame pixel reads the coarse
+    canvas bilinearly at (c + ½) / 2 − ½ of its canvas position c; inside the box as the
+    whole coarse canvas's warp does, outside it nothing but fill."""
+    d = OverlayDistorter(K, dist, W, H)
+    cw, ch = d.canvas_size
+    cw, ch = -(-cw // 2), -(-ch // 2)
+    x0, y0, x1, y1 = roi
+    x1, y1 = min(x1, cw), min(y1, ch)
+    rng = np.random.default_rng(8)
+    for fill, channels in ((0.0, 1), (1.0, 3)):
+        coarse = np.full((ch, cw, channels), fill, np.float32)
+        coarse[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0, channels), np.float32)
+        mx, my = d.maps
+        whole = cv2.remap(coarse, (mx + 0.5) / 2 - 0.5, (my + 0.5) / 2 - 0.5, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=(fill,) * 4)
+        whole = whole.reshape(H, W, channels)
+        part, box = d.apply_roi(coarse[y0:y1, x0:x1], (x0, y0, x1, y1), fill, step=2)
+        fx0, fy0, fx1, fy1 = box
+        np.testing.assert_allclose(part.reshape(fy1 - fy0, fx1 - fx0, channels),
+                                   whole[fy0:fy1, fx0:fx1], atol=1e-6)
+        outside = np.ones((H, W), bool)
+        outside[fy0:fy1, fx0:fx1] = False
+        assert np.all(whole[outside] == fill)
+    with pytest.raises(InputError, match="canvas_roi"):
+        d.apply_roi(np.zeros((4, 4), np.float32), (cw - 2, 0, cw + 2, 4), step=2)

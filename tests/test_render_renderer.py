@@ -11,6 +11,7 @@ import pytest
 from matplotlib.path import Path
 
 from ar_relight.core.errors import InputError, ShapeError
+from ar_relight.render.renderer import PLANE_STEP
 
 W, H = 640, 480
 K = np.array([[604.2, 0.0, 322.6], [0.0, 602.8, 236.9], [0.0, 0.0, 1.0]])
@@ -376,19 +377,25 @@ def test_shadow_plane_ratio_is_interpolated_and_one_elsewhere(pinhole):
     assert out.shadow.shape == (H, W) and out.shadow.dtype == np.float32
     gx, gy = pixel_grid()
     on = inside(project(plane, POSE, K_OFF, None))
-    core = cv2.erode(on.astype(np.uint8), np.ones((3, 3))).astype(bool).ravel()
+    # The pass is drawn at 1/PLANE_STEP of the resolution and read bilinearly: a target
+    # pixel covers PLANE_STEP pixels, and the read reaches one target pixel further.
+    n = 2 * PLANE_STEP + 1
+    core = cv2.erode(on.astype(np.uint8), np.ones((n, n))).astype(bool).ravel()
     hits = plane_hits(POSE, K_OFF, gx[core], gy[core])
     # The object does not occlude the plane's pass; interior values are the affine ratio
-    # (perspective-correct, float32 as for radiance), outside the plane exactly 1.
-    np.testing.assert_allclose(out.shadow.ravel()[core], ratio(hits), rtol=0, atol=2e-6)
-    grow = cv2.dilate(on.astype(np.uint8), np.ones((3, 3))).astype(bool)
+    # (perspective-correct, float32 as for radiance: 2e-6; read bilinearly from pixels
+    # PLANE_STEP wide, it departs from it by h² f''/8 more: the ratio changes by 0.5 over
+    # ~500 px and perspective bends it by under a third across them, so f'' < 1e-5 per px²
+    # and the read adds under 5e-6), outside the plane exactly 1.
+    np.testing.assert_allclose(out.shadow.ravel()[core], ratio(hits), rtol=0, atol=1e-5)
+    grow = cv2.dilate(on.astype(np.uint8), np.ones((n, n))).astype(bool)
     assert np.all(out.shadow[~grow] == 1.0)
     # The box spans the plane's pixels, which contain the board's.
     ys, xs = np.nonzero(out.shadow != 1)
     assert out.bbox == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
     pinhole.update_shadow_ratio(np.full(4, 0.5, np.float32))
     s = pinhole.render(POSE).shadow
-    np.testing.assert_allclose(s.ravel()[core], 0.5, atol=1e-6)
+    np.testing.assert_allclose(s.ravel()[core], 0.5, atol=1e-6)  # constant: exact
     pinhole.clear_shadow_plane()
     assert pinhole.render(POSE).shadow is None
 

@@ -186,7 +186,7 @@ class OverlayDistorter:
                min(int(np.ceil(ys.max())) + 2, self.height))
         return box if box[0] < box[2] and box[1] < box[3] else None
 
-    def apply_roi(self, canvas_part, canvas_roi, fill=0.0):
+    def apply_roi(self, canvas_part, canvas_roi, fill=0.0, step=1):
         """Warp only a canvas rectangle; the canvas outside it is taken to hold ``fill``.
 
         Parameters
@@ -198,6 +198,11 @@ class OverlayDistorter:
         fill : float
             The canvas value outside the rectangle (0 for radiance and alpha, 1 for a shadow
             ratio).
+        step : int
+            ``canvas_part`` and ``canvas_roi`` are of the canvas at 1/``step`` of its
+            resolution (ceil(canvas_w / step) × ceil(canvas_h / step) pixels, pixel (i, j)
+            centred on canvas position (step (j + ½) − ½, step (i + ½) − ½)), read
+            bilinearly there: a smooth image drawn with fewer pixels.
 
         Returns
         -------
@@ -207,21 +212,31 @@ class OverlayDistorter:
             See :meth:`frame_roi`; None (and ``frame_part`` None) when nothing is in view.
         """
         x0, y0, x1, y1 = (int(c) for c in canvas_roi)
+        step = int(step)
         cw, ch = self.canvas_size
+        cw, ch = -(-cw // step), -(-ch // step)
         if not (0 <= x0 < x1 <= cw and 0 <= y0 < y1 <= ch):
             raise InputError("canvas_roi", f"{canvas_roi} is not a non-empty box inside the "
                                            f"{cw}×{ch} canvas")
         part = self._check_canvas("canvas_part", canvas_part, (x1 - x0, y1 - y0))
-        if self.identity:  # canvas == frame: the part is already the frame's
+        if self.identity and step == 1:  # canvas == frame: the part is already the frame's
             return part, (x0, y0, x1, y1)
-        box = self.frame_roi(canvas_roi)
+        # A frame pixel reading coarse position q touches the part for q within a coarse
+        # pixel of it: canvas positions step (q + ½) − ½ within step of the ROI's.
+        pad = (step - 1) / 2
+        box = self.frame_roi(canvas_roi if step == 1 else (
+            int(np.floor(step * (x0 - 1) + pad)) + 1, int(np.floor(step * (y0 - 1) + pad)) + 1,
+            int(np.ceil(step * x1 + pad)), int(np.ceil(step * y1 + pad))))
         if box is None:
             return None, None
         fx0, fy0, fx1, fy1 = box
+        mx, my = self.maps if self._maps is None else self._maps
+        mx, my = mx[fy0:fy1, fx0:fx1], my[fy0:fy1, fx0:fx1]
+        if step > 1:
+            return self._remap(part, (mx + 0.5) / step - (0.5 + x0),
+                               (my + 0.5) / step - (0.5 + y0), fill), box
         # Moving the origin to the ROI's corner subtracts whole pixels from float32 canvas
         # positions: exact wherever a position reads the part (within a pixel of it, where
         # position and shift are within a factor of 2 or both under 2), so the part is read
         # with the whole warp's weights.
-        mx, my = self._maps
-        return self._remap(part, mx[fy0:fy1, fx0:fx1] - np.float32(x0),
-                           my[fy0:fy1, fx0:fx1] - np.float32(y0), fill), box
+        return self._remap(part, mx - np.float32(x0), my - np.float32(y0), fill), box

@@ -82,58 +82,94 @@ class Geometry:
 
 
 class Target:
-    """A (multisampled) float colour target + depth at canvas size times ``grid`` (the
-    supersampling grid's side: 1 draws at canvas size), and its resolve targets."""
+    """A float colour target + depth for one pass, and its resolve targets. At canvas size,
+    multisampled or not; with ``grid`` > 1 (the supersampling grid's side) drawn at ``grid``
+    times the resolution into a texture sized to the rectangle drawn (in steps of
+    RESOLVE_STEP, a few kept), which the box filter resolves."""
+
+    step = 1  # canvas pixels per target pixel and axis (the renderer's PLANE_STEP)
 
     def __init__(self, ctx, size, components, samples, grid=1):
         self.ctx, self.components, self.samples, self.grid = ctx, components, samples, grid
         self.size = size  # the canvas's: what is resolved and read
-        drawn = (size[0] * grid, size[1] * grid)
-        self._box = None
-        if grid > 1:  # drawn into a texture the box filter reads
-            self.color = ctx.texture(drawn, components, dtype="f4")
-            self.color.filter = (ctx.NEAREST, ctx.NEAREST)
+        self._box = self._drawn = None
+        self._grids = {}  # (w, h) → (texture, depth, framebuffer), least recently used first
+        if grid > 1:  # the box filter reads the grid's texture
             prog = ctx.program(vertex_shader=shaders.IMAGE_VS,
                                fragment_shader=shaders.GRID_RESOLVE_FS)
             prog["u_grid"].value, prog["u_s"].value = 0, grid
             self._box = (prog, ctx.vertex_array(prog, []))
+            self.fbo = None
         else:
-            self.color = ctx.renderbuffer(drawn, components, samples=samples, dtype="f4")
-        self.depth = ctx.depth_renderbuffer(drawn, samples=samples)
-        self.fbo = ctx.framebuffer([self.color], self.depth)
+            self.color = ctx.renderbuffer(size, components, samples=samples, dtype="f4")
+            self.depth = ctx.depth_renderbuffer(size, samples=samples)
+            self.fbo = ctx.framebuffer([self.color], self.depth)
         self._resolved = {}  # (w, h) → (renderbuffer, framebuffer), least recently used first
 
-    def resolved(self, w, h):
-        """The framebuffer holding the resolved (w, h) canvas rectangle at the origin (drawn
-        into (w, h) times ``grid``)."""
-        if self.samples == 0 and self.grid == 1:
+    def _key(self, w, h):
+        return (min(-(-w // RESOLVE_STEP) * RESOLVE_STEP, self.size[0]),
+                min(-(-h // RESOLVE_STEP) * RESOLVE_STEP, self.size[1]))
+
+    def drawing(self, w, h):
+        """The framebuffer to draw the (w, h) canvas rectangle into, at the origin (with a
+        grid, (w, h) times ``grid`` of its pixels)."""
+        if self._box is None:
             return self.fbo
-        key = (min(-(-w // RESOLVE_STEP) * RESOLVE_STEP, self.size[0]),
-               min(-(-h // RESOLVE_STEP) * RESOLVE_STEP, self.size[1]))
-        entry = self._resolved.pop(key, None)
-        if entry is None:
-            rb = self.ctx.renderbuffer(key, self.components, dtype="f4")
-            entry = (rb, self.ctx.framebuffer([rb]))
-            if len(self._resolved) >= RESOLVE_CACHE:
-                old = self._resolved.pop(next(iter(self._resolved)))
-                for o in reversed(old):
-                    o.release()
-        self._resolved[key] = entry
+        key = self._key(w, h)
+        entry = _cached(self._grids, key, lambda: self._grid_target(key))
+        self._drawn = entry[0]
+        return entry[2]
+
+    def _grid_target(self, key):
+        size = (key[0] * self.grid, key[1] * self.grid)
+        tex = self.ctx.texture(size, self.components, dtype="f4")
+        tex.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
+        depth = self.ctx.depth_renderbuffer(size)
+        return tex, depth, self.ctx.framebuffer([tex], depth)
+
+    def resolved(self, w, h):
+        """The framebuffer holding the resolved (w, h) canvas rectangle at the origin (the
+        one :meth:`drawing` gave, drawn)."""
+        if self.samples == 0 and self._box is None:
+            return self.fbo
+        key = self._key(w, h)
+        entry = _cached(self._resolved, key, lambda: self._resolve_target(key))
         if self._box is not None:
             entry[1].use()
             entry[1].viewport = (0, 0, w, h)
             self.ctx.disable(self.ctx.DEPTH_TEST | self.ctx.CULL_FACE)
-            self.color.use(0)
+            self._drawn.use(0)
             self._box[1].render(self.ctx.TRIANGLES, vertices=3)
             return entry[1]
         # Blits the origin-anchored min(src, dst) rectangle: exactly the sub-window drawn.
         self.ctx.copy_framebuffer(entry[1], self.fbo)
         return entry[1]
 
+    def _resolve_target(self, key):
+        rb = self.ctx.renderbuffer(key, self.components, dtype="f4")
+        return rb, self.ctx.framebuffer([rb])
+
     def release(self):
-        for rb, fb in self._resolved.values():
-            fb.release()
-            rb.release()
-        self._resolved.clear()
-        for o in (self.fbo, self.color, self.depth, *(self._box or ())[::-1]):
+        for cache in (self._resolved, self._grids):
+            for objects in cache.values():
+                for o in reversed(objects):
+                    o.release()
+            cache.clear()
+        if self.fbo is not None:
+            for o in (self.fbo, self.color, self.depth):
+                o.release()
+        for o in (self._box or ())[::-1]:
             o.release()
+
+
+def _cached(cache, key, make):
+    """``cache[key]``, made by ``make()`` when missing; the least recently used entry of
+    more than RESOLVE_CACHE released (each entry a tuple of GL objects)."""
+    entry = cache.pop(key, None)
+    if entry is None:
+        entry = make()
+        if len(cache) >= RESOLVE_CACHE:
+            for o in reversed(cache.pop(next(iter(cache)))):
+                o.release()
+    cache[key] = entry
+    return entry

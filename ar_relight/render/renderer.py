@@ -56,18 +56,19 @@ def _sample_count(n, what):
 
 # Sample counts drawn as a grid of whole pixels, this many per canvas pixel and axis, and
 # box-filtered (on the GPU), instead of GL multisampling. A rasteriser such as Mesa's
-# llvmpipe pays per triangle, little per pixel: 40k triangles at 640x480 took 6.6 ms at one
-# sample, 13.1 ms on a 3x3 grid and 19.0 ms with 4x MSAA (medians, interleaved), and the
-# 3x3 grid's edges are nearer a 64-sample reference than 4x MSAA's in every direction
-# tried (DECISIONS.md).
+# llvmpipe pays much per triangle with multisampling: the knot's 40k triangles at 640x480
+# took 13.1 ms on a 3x3 grid against 19.0 ms with 4x MSAA, its edges nearer a 64-sample
+# reference from every side tried; but the grid shades 9 fragments a pixel, so with the
+# object large in view (1280x720) 4x MSAA is the cheaper (DECISIONS.md).
 SUPERSAMPLE_GRID = {9: 3}
 # The sample counts every GL 4.x driver offers for float targets (0: no multisampling),
 # and the grid's.
 SAMPLE_COUNTS = (0, 1, 2, 4, 8, *SUPERSAMPLE_GRID)
-# 9 (a 3x3 grid) by default: without antialiasing the replay's object error against truth
-# rose from 15.5 % to 17.0 % relative RMS (4x MSAA then); 0 is the low-latency setting.
-SAMPLES = Param("samples", 9, "samples per pixel for the object's edges (9: a 3x3 grid; "
-                "2, 4, 8: GL multisampling; 0: none, the low-latency setting)", lo=0,
+# 4x MSAA by default: without it the replay's object error against truth rose from 15.5 % to
+# 17.0 % relative RMS; 0 cuts live glass-to-glass p95 from 59 to 36 ms (BENCHMARKS.md).
+SAMPLES = Param("samples", 4, "samples per pixel for the object's edges (2, 4, 8: GL "
+                "multisampling; 9: a 3x3 grid, faster on a software rasteriser while the "
+                "object is small in view; 0: none, the low-latency setting)", lo=0,
                 rule=_sample_count)
 
 # Shadow ratios within this of 1 count as no shadow where the camera is not known: a 0.1 %
@@ -75,6 +76,11 @@ SAMPLES = Param("samples", 9, "samples per pixel for the object's edges (9: a 3x
 # sRGB-like camera above level 128 (0.8 %), and less relative to the larger steps below. A
 # renderer for a known camera takes its CameraRadiometry.unchanged_darkening instead.
 SHADOW_EPS = 1e-3
+# The shadow plane is drawn at 1/PLANE_STEP of the canvas's resolution and read bilinearly
+# through the lens warp: its ratio is linear across each triangle (bilinear reading gives a
+# linear function back exactly), so only the bends at its triangles' edges are smoothed, by
+# under a pixel's share of the change of slope there (DECISIONS.md).
+PLANE_STEP = 2
 @dataclass
 class RenderOutput:
     """One rendered frame, distorted to the camera, OpenCV orientation (row 0 at the top).
@@ -360,7 +366,10 @@ class Renderer(MaterialMethods):
         if "plane" not in self._targets:
             # No multisampling: the ratio is smooth inside and 1 at the plane's rim, so there
             # is no edge to antialias (the object's own edges come from its pass).
-            self._targets["plane"] = Target(self._ctx, self.distorter.canvas_size, 1, 0)
+            cw, ch = self.distorter.canvas_size
+            self._targets["plane"] = Target(self._ctx, (-(-cw // PLANE_STEP),
+                                                        -(-ch // PLANE_STEP)), 1, 0)
+            self._targets["plane"].step = PLANE_STEP
         self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
         self._plane = (vertices, faces)
         self._shadow_bounds(ratio)
@@ -415,9 +424,14 @@ class Renderer(MaterialMethods):
         if roi is None:
             return None
         x0, y0, x1, y1 = roi
-        s = target.grid
+        step, s = target.step, target.grid
+        if step > 1:  # the target's pixels cover step × step canvas pixels
+            x0, y0, x1, y1 = x0 // step, y0 // step, -(-x1 // step), -(-y1 // step)
         w, h = (x1 - x0) * s, (y1 - y0) * s
         K = self.distorter.canvas_K.copy()
+        # Canvas position c is the target's (c + ½) / step − ½.
+        K[:2] /= step
+        K[:2, 2] += (1.0 / step - 1.0) / 2
         K[0, 2] -= x0
         K[1, 2] -= y0
         # s × s grid pixels per canvas pixel: canvas pixel centre c is grid position
@@ -432,9 +446,10 @@ class Renderer(MaterialMethods):
             g.prog["u_eye"].value = tuple(float(x) for x in camera_centre(T))
             self._specular.bind(g.prog)
         ctx = self._ctx
-        target.fbo.use()
-        target.fbo.viewport = (0, 0, w, h)
-        target.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, w, h))
+        fbo = target.drawing(x1 - x0, y1 - y0)
+        fbo.use()
+        fbo.viewport = (0, 0, w, h)
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, w, h))
         ctx.enable_only(mgl.DEPTH_TEST | (mgl.CULL_FACE if g.cull else mgl.NOTHING))
         ctx.front_face, ctx.cull_face = "ccw", "back"  # see projection's Convention: Winding
         g.vao.render(mgl.TRIANGLES)
@@ -447,7 +462,7 @@ class Renderer(MaterialMethods):
         src.read_into(buf, viewport=(0, 0, w, h), components=c, dtype="f4")
         part = np.ascontiguousarray(buf[::-1])  # GL rows run bottom-up
         t2 = time.perf_counter()
-        out = self.distorter.apply_roi(part, roi, 0.0)
+        out = self.distorter.apply_roi(part, (x0, y0, x1, y1), 0.0, step)
         t3 = time.perf_counter()
         timings["render"] += 1e3 * (t1 - t0)
         timings["read"] += 1e3 * (t2 - t1)
