@@ -12,18 +12,21 @@ repeats); per window and over all of them:
 
 Frames sent while a lighting is being rebuilt are also reported apart, since on two cores the
 rebuild and the video share the CPU. Sessions run one after the other: the default (4× MSAA,
-interreflection on), with 4x GL multisampling instead of the grid (``--samples 4``),
-without the bounce (``--bounces 0``) and without antialiasing (``--samples 0``), so the cost
-of each is measured side by side.
+interreflection on), with a 3×3 grid of samples instead (``--samples 9``), without the
+bounce (``--bounces 0``) and without antialiasing (``--samples 0``), so the cost of each is
+measured side by side; and the default and the grid at 1280×720, on the recording's frames
+upscaled with their intrinsics (:mod:`ar_relight.bench.upscaled`).
 """
 
 import http.client
+import tempfile
 import threading
 from pathlib import Path
 
 import numpy as np
 
 from ar_relight.bench.timing import machine, write_report
+from ar_relight.bench.upscaled import upscaled_recording
 from ar_relight.render.renderer import SAMPLES
 
 
@@ -96,7 +99,8 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s, bounces=None
         calm = _stats([(s["t_sent"] - s["t_capture"]) * 1e3 for s in w
                        if not rebuilding(s["t_capture"])])
         lat, lat_full = _stats(ev), _stats(ev_full)
-        return {"samples": samples, "bounces": live.object.bounces, "window": label,
+        return {"size": "x".join(map(str, live.size)), "samples": samples,
+                "bounces": live.object.bounces, "window": label,
                 "frames_sent": len(w),
                 "fps": len({s["index"] for s in w}) / (hi - lo),
                 "g2g_median_ms": g["median"], "g2g_p95_ms": g["p95"],
@@ -140,10 +144,18 @@ def _options_json(opts):
         return str(v)
     return {k: plain(v) for k, v in vars(opts).items()}
 
-# (samples, bounces) per session: the default (a 3x3 grid, the bounce on); 4x GL
-# multisampling, the default before the grid; without the bounce (its cost); without
-# antialiasing (its cost). None: the default.
-SESSIONS = ((SAMPLES.default, None), (4, None), (SAMPLES.default, 0), (0, None))
+# (samples, bounces, AR frame size) per session: the default (4x MSAA, the bounce on); a
+# 3x3 grid of samples instead; without the bounce (its cost); without antialiasing (its
+# cost); the default and the grid on the recording's AR frames upscaled to a webcam's
+# 1280x720 with its intrinsics (bench.upscaled). None: the default, the recording's size.
+SESSIONS = ((SAMPLES.default, None, None), (9, None, None), (SAMPLES.default, 0, None),
+            (0, None, None), (SAMPLES.default, None, (1280, 720)), (9, None, (1280, 720)))
+
+
+# The targets of a live session by frame size (a quiet 2-core machine, the default
+# settings): two frame periods to the first version, three to full accuracy at 640x480.
+TARGETS = {"640x480": {"g2g_p95_ms": 33, "fps": 29.5, "first_p95_ms": 66, "full_p95_ms": 100},
+           "1280x720": {"g2g_p95_ms": 50, "fps": 29}}
 
 
 def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default",
@@ -156,32 +168,38 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
         repeats, window_s, warmup_s, sessions = 1, 6.0, 1.0, sessions[:1]
     repeats = max(int(repeats), 1)
     rows, details = [], []
-    for n, b in sessions:
-        r, d = _session(recording, mesh, n, repeats, window_s, warmup_s, b)
-        rows += r
-        details.append(d)
+    with tempfile.TemporaryDirectory(prefix="ar-relight-bench-") as tmp:
+        for n, b, size in sessions:
+            rec = recording if size is None else upscaled_recording(
+                recording, *size, Path(tmp) / f"{size[0]}x{size[1]}")
+            r, d = _session(rec, mesh, n, repeats, window_s, warmup_s, b)
+            rows += r
+            details.append(d)
     sessions = details
     meta = {"machine": machine(), "recording": str(Path(recording)), "mesh": mesh,
             "warmup_s": warmup_s, "window_s": window_s, "windows": repeats,
-            "sessions": sessions, "targets": {"g2g_p95_ms": 60, "lighting_first_p95_ms": 100,
-                                              "lighting_full_p95_ms": 200}}
+            "sessions": sessions, "targets": TARGETS}
     notes = []
     for d, r in zip(sessions, [x for x in rows if x["window"] == "all"], strict=True):
+        t = TARGETS.get(r["size"], {})
         g2g = (f"glass to glass (capture → JPEG sent) median {r['g2g_median_ms']:.1f} ms, "
                f"p95 {r['g2g_p95_ms']:.1f} ms over {r['frames_sent']} frames (target p95 ≤ "
-               f"60 ms; outside lighting rebuilds {r['g2g_calm_p95_ms']:.1f})"
+               f"{_ms(t.get('g2g_p95_ms'))}, {t.get('fps', '–')} fps; outside lighting "
+               f"rebuilds {r['g2g_calm_p95_ms']:.1f})"
                if r["frames_sent"] else "no frame sent")
         light = (f"lighting change (sequence complete → first sent frame using it) median "
                  f"{r['lighting_median_ms']:.0f} ms, p95 {r['lighting_p95_ms']:.0f} ms over "
-                 f"{r['lighting_changes']} changes (target p95 ≤ 100 ms), at full accuracy "
-                 f"p95 {_ms(r['full_p95_ms'])} (target ≤ 200 ms)"
+                 f"{r['lighting_changes']} changes (target p95 ≤ "
+                 f"{_ms(t.get('first_p95_ms'))}), at full accuracy p95 "
+                 f"{_ms(r['full_p95_ms'])} (target ≤ {_ms(t.get('full_p95_ms'))})"
                  if r["lighting_changes"] else "no lighting change in the session")
-        notes.append(f"samples {d['samples']}, bounces {d['bounces']}: {g2g}; {light}; "
-                     f"{d['frames']} frames composited, {d['dropped']} dropped as stale.")
+        notes.append(f"{d['size'][0]}x{d['size'][1]}, samples {d['samples']}, bounces "
+                     f"{d['bounces']}: {g2g}; {light}; {d['frames']} frames composited, "
+                     f"{d['dropped']} dropped as stale.")
     d = sessions[0]
     notes.append(f"{d['vertices']:,} vertices at {d['size'][0]}x{d['size'][1]}, "
                  f"setup {d['setup_s']:.1f} s per session.")
-    columns = [("samples", "samples", "{}"), ("bounces", "bounces", "{}"),
+    columns = [("size", "size", "{}"), ("samples", "samples", "{}"), ("bounces", "bounces", "{}"),
                ("window", "window", "{}"),
                ("frames sent", "frames_sent", "{}"), ("fps", "fps", "{:.1f}"),
                ("g2g median ms", "g2g_median_ms", "{:.1f}"),

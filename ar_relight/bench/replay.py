@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ar_relight.bench.timing import machine, write_report
+from ar_relight.bench.upscaled import upscaled_recording
 from ar_relight.core.atomic import finite_json
 
 
@@ -19,9 +20,12 @@ def _stats(values):
         else {"median": None, "p95": None}
 
 
-# Configurations measured side by side, their runs interleaved: the default (interreflection
-# on) and today's direct-only transfer (its cost).
-CONFIGS = (("default", {}), ("--bounces 0", {"bounces": 0}))
+# Configurations measured side by side, their runs interleaved: (label, replay options, AR
+# frame size or None for the recording's own): the default (interreflection on), the
+# direct-only transfer (its cost), and the default on the recording's AR frames upscaled to
+# a webcam's 1280x720 with its intrinsics (bench.upscaled).
+CONFIGS = (("default", {}, None), ("--bounces 0", {"bounces": 0}, None),
+           ("1280x720 (upscaled)", {}, (1280, 720)))
 
 
 def _summarise_runs(runs, stages):
@@ -61,10 +65,16 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
 
     out_dir = Path(out_dir)
     rec = load_recording(recording)
-    replays = {label: Replay(rec, mesh, ReplayOptions(max_frames=30 if quick else None, **kw))
-               for label, kw in configs}
-    runs = {label: [] for label in replays}
+    if quick:  # the recording's own size only
+        configs = tuple(c for c in configs if c[2] is None)
     with tempfile.TemporaryDirectory(prefix="ar-relight-bench-") as tmp:
+        recs = {size: upscaled_recording(rec, *size, Path(tmp) / f"{size[0]}x{size[1]}")
+                for size in {c[2] for c in configs} - {None}}
+        recs[None] = rec
+        replays = {label: Replay(recs[size], mesh,
+                                 ReplayOptions(max_frames=30 if quick else None, **kw))
+                   for label, kw, size in configs}
+        runs = {label: [] for label in replays}
         for k in range(1 + (1 if quick else max(repeats, 1))):
             for label, replay in replays.items():
                 with VideoSink(Path(tmp) / "composite.mp4", replay.fps, replay.size) as sink:
@@ -88,6 +98,7 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
     first = next(iter(replays.values()))
     meta = {"machine": machine(), "recording": str(rec.root), "mesh": mesh,
             "vertices": len(first.vertices), "size": list(first.size),
+            "sizes": {label: list(r.size) for label, r in replays.items()},
             "frames": runs[next(iter(runs))][-1][0].summary["frames"],
             "runs": len(runs[next(iter(runs))]), "configs": per,
             "options": {label: {k: v for k, v in vars(r.options).items() if k != "keep_frames"}
