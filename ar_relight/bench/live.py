@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.bench.timing import machine, write_report
+from ar_relight.bench.timing import machine, options_json, write_report
 from ar_relight.bench.upscaled import upscaled_recording
 from ar_relight.render.renderer import SAMPLES
 
@@ -118,7 +118,7 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s, bounces=None
     for r in live.frame_rows:
         for st, v in r["timings_ms"].items():
             stage_ms.setdefault(st, []).append(v)
-    details = {"samples": samples, "bounces": live.object.bounces, "options": _options_json(opts),
+    details = {"samples": samples, "bounces": live.object.bounces, "options": options_json(opts),
                "stages_ms": {st: _stats(v) for st, v in stage_ms.items()},
                "dropped": summary["dropped"], "frames": summary["frames"],
                "lighting": [{k: v for k, v in e.items() if k != "available_wall"}
@@ -127,22 +127,6 @@ def _session(recording, mesh, samples, repeats, window_s, warmup_s, bounces=None
                "setup_s": live.setup_s, "stop_s": live.stop_s}
     return rows, details
 
-
-
-def _options_json(opts):
-    """A session's options as JSON values: numbers, text, lists and None as they are, any
-    other value (a parsed ``--camera-scale``, a board) as the text that gives it back."""
-    def plain(v):
-        if v is None or isinstance(v, bool | int | float | str):
-            return v
-        if isinstance(v, list | tuple):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {str(k): plain(x) for k, x in v.items()}
-        if hasattr(v, "tolist"):
-            return v.tolist()
-        return str(v)
-    return {k: plain(v) for k, v in vars(opts).items()}
 
 # (samples, bounces, AR frame size) per session: the default (4x MSAA, the bounce on); a
 # 3x3 grid of samples instead; without the bounce (its cost); without antialiasing (its

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ar_relight.bench.timing import machine, write_report
+from ar_relight.bench.timing import machine, options_json, write_report
 from ar_relight.bench.upscaled import upscaled_recording
 from ar_relight.core.atomic import finite_json
 
@@ -101,8 +101,8 @@ def run(out_dir, repeats=3, quick=False, recording="recordings/tabletop_default"
             "sizes": {label: list(r.size) for label, r in replays.items()},
             "frames": runs[next(iter(runs))][-1][0].summary["frames"],
             "runs": len(runs[next(iter(runs))]), "configs": per,
-            "options": {label: {k: v for k, v in vars(r.options).items() if k != "keep_frames"}
-                        for label, r in replays.items()}}
+            "options": {label: {k: v for k, v in options_json(r.options).items()
+                                if k != "keep_frames"} for label, r in replays.items()}}
     notes.append(f"{first.size[0]}x{first.size[1]}, {len(first.vertices):,} vertices; the "
                  f"configurations' runs interleaved.")
     columns = [("config", "config", "{}"), ("stage", "stage", "{}"),

@@ -28,6 +28,23 @@ def summary(seconds):
             "min_s": float(s.min()), "runs": len(s)}
 
 
+def options_json(opts):
+    """A run's options (a dataclass) as JSON values: numbers, text, lists and None as they
+    are, any other value (a parsed ``--camera-scale``, a board, a mesh import) as the text
+    that gives it back."""
+    def plain(v):
+        if v is None or isinstance(v, bool | int | float | str):
+            return v
+        if isinstance(v, list | tuple | set | frozenset):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {str(k): plain(x) for k, x in v.items()}
+        if hasattr(v, "tolist"):
+            return v.tolist()
+        return str(v)
+    return {k: plain(v) for k, v in vars(opts).items()}
+
+
 def machine():
     import os
 
