@@ -82,15 +82,14 @@ class Geometry:
 
 
 class Target:
-    """A float colour target + depth for one pass, and its resolve targets. At canvas size,
-    multisampled or not; with ``grid`` > 1 (the supersampling grid's side) drawn at ``grid``
-    times the resolution into a texture sized to the rectangle drawn (in steps of
-    RESOLVE_STEP, a few kept), which the box filter resolves."""
+    """A float colour target + depth for one pass, and its resolve targets. At canvas size
+    (or at 1/``step`` of it), multisampled or not; with ``grid`` > 1 (the supersampling
+    grid's side) drawn at ``grid`` times the resolution into a texture sized to the rectangle
+    drawn (in steps of RESOLVE_STEP, a few kept), which the box filter resolves."""
 
-    step = 1  # canvas pixels per target pixel and axis (the renderer's PLANE_STEP)
-
-    def __init__(self, ctx, size, components, samples, grid=1):
+    def __init__(self, ctx, size, components, samples, grid=1, step=1):
         self.ctx, self.components, self.samples, self.grid = ctx, components, samples, grid
+        self.step = step  # canvas pixels per target pixel and axis (``size`` already /step)
         self.size = size  # the canvas's: what is resolved and read
         self._box = self._drawn = None
         self._grids = {}  # (w, h) → (texture, depth, framebuffer), least recently used first

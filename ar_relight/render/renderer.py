@@ -81,6 +81,8 @@ SHADOW_EPS = 1e-3
 # linear function back exactly), so only the bends at its triangles' edges are smoothed, by
 # under a pixel's share of the change of slope there (DECISIONS.md).
 PLANE_STEP = 2
+
+
 @dataclass
 class RenderOutput:
     """One rendered frame, distorted to the camera, OpenCV orientation (row 0 at the top).
@@ -368,8 +370,8 @@ class Renderer(MaterialMethods):
             # is no edge to antialias (the object's own edges come from its pass).
             cw, ch = self.distorter.canvas_size
             self._targets["plane"] = Target(self._ctx, (-(-cw // PLANE_STEP),
-                                                        -(-ch // PLANE_STEP)), 1, 0)
-            self._targets["plane"].step = PLANE_STEP
+                                                        -(-ch // PLANE_STEP)), 1, 0,
+                                            step=PLANE_STEP)
         self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
         self._plane = (vertices, faces)
         self._shadow_bounds(ratio)
