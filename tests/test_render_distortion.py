@@ -25,6 +25,17 @@ def canvas_to_frame(d, canvas_px):
     return px.reshape(-1, 2)
 
 
+def roi_canvas(size, roi, fill, channels, rng):
+    """A (h, w, channels) float32 canvas of ``size`` (w, h) holding ``fill`` but for random
+    values inside ``roi`` (clipped to it); and the clipped ROI."""
+    w, h = size
+    x0, y0, x1, y1 = roi
+    x1, y1 = min(x1, w), min(y1, h)
+    canvas = np.full((h, w, channels), fill, np.float32)
+    canvas[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0, channels), np.float32)
+    return canvas, (x0, y0, x1, y1)
+
+
 @pytest.mark.parametrize("dist", [None, np.zeros(5), np.zeros(8)])
 def test_zero_distortion_is_the_identity_without_copies(dist):
     d = OverlayDistorter(K, dist, W, H)
@@ -107,13 +118,9 @@ def test_world_points_land_where_projectpoints_puts_them(barrel):
 @pytest.mark.parametrize("roi", [(300, 200, 420, 310), (0, 0, 90, 60), (600, 450, 708, 532),
                                  (0, 100, 708, 180)])
 def test_roi_warp_equals_the_whole_warp(barrel, roi):
-    cw, ch = barrel.canvas_size
-    x0, y0, x1, y1 = roi
-    x1, y1 = min(x1, cw), min(y1, ch)
     rng = np.random.default_rng(5)
     for fill, channels in ((0.0, 4), (1.0, 1)):
-        canvas = np.full((ch, cw, channels), fill, np.float32)
-        canvas[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0, channels), np.float32)
+        canvas, (x0, y0, x1, y1) = roi_canvas(barrel.canvas_size, roi, fill, channels, rng)
         whole = barrel.apply(canvas, fill)
         part, box = barrel.apply_roi(canvas[y0:y1, x0:x1], (x0, y0, x1, y1), fill)
         fx0, fy0, fx1, fy1 = box
@@ -169,12 +176,9 @@ def test_coarse_roi_warp_reads_the_coarse_canvas_where_the_lens_sees_it(dist, ro
     d = OverlayDistorter(K, dist, W, H)
     cw, ch = d.canvas_size
     cw, ch = -(-cw // 2), -(-ch // 2)
-    x0, y0, x1, y1 = roi
-    x1, y1 = min(x1, cw), min(y1, ch)
     rng = np.random.default_rng(8)
     for fill, channels in ((0.0, 1), (1.0, 3)):
-        coarse = np.full((ch, cw, channels), fill, np.float32)
-        coarse[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0, channels), np.float32)
+        coarse, (x0, y0, x1, y1) = roi_canvas((cw, ch), roi, fill, channels, rng)
         mx, my = d.maps
         whole = cv2.remap(coarse, (mx + 0.5) / 2 - 0.5, (my + 0.5) / 2 - 0.5, cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=(fill,) * 4)

@@ -11,7 +11,7 @@ import pytest
 from matplotlib.path import Path
 
 from ar_relight.core.errors import InputError, ShapeError
-from ar_relight.render.renderer import PLANE_STEP
+from ar_relight.render.shadow_plane import PLANE_STEP
 
 W, H = 640, 480
 K = np.array([[604.2, 0.0, 322.6], [0.0, 602.8, 236.9], [0.0, 0.0, 1.0]])
@@ -428,7 +428,7 @@ def test_shadow_pass_is_bounded_by_its_dark_triangles(lens):
     """Only triangles with a corner darker than 1 − SHADOW_EPS are drawn: the shadow then
     equals the whole plane's within SHADOW_EPS, over a much smaller box."""
     from ar_relight.prt.plane import plane_grid
-    from ar_relight.render.renderer import SHADOW_EPS
+    from ar_relight.render.shadow_plane import SHADOW_EPS
 
     full = make(W, H, K, DIST, samples=4, roi=False)
     verts, faces = plane_grid(np.array([[0.10, -0.15, 0.0], [0.20, -0.05, 0.04]]), 33)
@@ -457,7 +457,7 @@ def test_camera_bounded_shadow_pass_changes_no_byte(lens):
     frame under them is blended), while the pass covers less than with SHADOW_EPS."""
     from ar_relight.prt.plane import plane_grid
     from ar_relight.render.composite import Compositor
-    from ar_relight.render.renderer import SHADOW_EPS
+    from ar_relight.render.shadow_plane import SHADOW_EPS
 
     z = np.arange(256, dtype=np.float64)[:, None]
     comp = Compositor(np.repeat((z / 255) ** 2.2 + 1e-6, 3, 1).astype(np.float32))

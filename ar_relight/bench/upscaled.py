@@ -17,6 +17,7 @@ import numpy as np
 
 from ar_relight.capture.response import response_path
 from ar_relight.core.calibration import CameraCalibration, read_calibration, write_calibration
+from ar_relight.core.camera import resampled_intrinsics
 from ar_relight.core.errors import InputError
 from ar_relight.core.recording import load_recording, write_manifest
 
@@ -29,11 +30,8 @@ def scaled_calibration(calibration, width, height):
     if calibration.width is None or calibration.height is None:
         raise InputError(calibration.source or "calibration",
                          "image_width/image_height unknown: cannot scale it")
-    sx, sy = width / calibration.width, height / calibration.height
-    K = np.asarray(calibration.camera_matrix, np.float64).copy()
-    K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
-    K[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
-    K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+    K = resampled_intrinsics(calibration.camera_matrix, width / calibration.width,
+                             height / calibration.height)
     extra = {k: v for k, v in calibration.extra.items() if k != "rms_reprojection_error_px"}
     return CameraCalibration(K, np.asarray(calibration.dist_coeffs, np.float64), int(width),
                              int(height), extra)

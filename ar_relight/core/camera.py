@@ -27,6 +27,23 @@ def camera_centre(T_cam_world):
     return -T[:3, :3].T @ T[:3, 3]
 
 
+def resampled_intrinsics(K, sx, sy=None):
+    """(3, 3) float64: the intrinsics ``K`` of an image resampled to ``sx`` (and ``sy``,
+    default ``sx``) times its pixels per side, pixel centres kept: position u becomes
+    sx (u + ½) − ½ (v likewise); the distortion, on normalised coordinates, stays.
+
+    >>> resampled_intrinsics(np.diag([100.0, 100.0, 1.0]), 2.0)[0].tolist()
+    [200.0, 0.0, 0.5]
+    """
+    sy = sx if sy is None else sy
+    K = np.array(K, np.float64)
+    K[0] *= sx
+    K[1] *= sy
+    K[0, 2] += (sx - 1) / 2
+    K[1, 2] += (sy - 1) / 2
+    return K
+
+
 def look_at(eye, target, roll_rad=0.0, up=(0.0, 0.0, 1.0)):
     """T_cam_world (4, 4) float64 of a camera at ``eye`` (3,) looking at ``target`` (3,),
     metres, world frame, its image's up towards ``up`` (turned by ``roll_rad``).

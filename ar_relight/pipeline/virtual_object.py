@@ -316,7 +316,8 @@ class VirtualObject:
         """A :class:`ar_relight.render.Renderer` for frames of ``size`` (w, h) with this
         object and its shadow plane loaded (GL is imported here, not at import time);
         ``shadow_eps``: the camera's unchanged darkening (None: the renderer's default)."""
-        from ar_relight.render.renderer import SHADOW_EPS, Renderer
+        from ar_relight.render.renderer import Renderer
+        from ar_relight.render.shadow_plane import SHADOW_EPS
 
         w, h = size
         r = Renderer(w, h, calibration.camera_matrix, calibration.dist_coeffs, samples=samples,

@@ -33,3 +33,18 @@ def float_array(name, a, shape):
     """A C-contiguous float32 copy for GL, checked finite (cast once, at the boundary)."""
     a = check_array(name, a, shape, finite=True)
     return np.ascontiguousarray(a, np.float32)
+
+
+def mesh_arrays(vertices, faces):
+    """(vertices (V, 3) float32, faces (F, 3) int32 contiguous) of a mesh given to GL,
+    checked: integer indices inside the vertices, neither empty."""
+    vertices = float_array("vertices", vertices, (None, 3))
+    faces = check_array("faces", faces, (None, 3))
+    if faces.dtype.kind not in "iu":
+        raise InputError("faces", f"expected integer vertex indices, got dtype {faces.dtype}")
+    if len(vertices) == 0 or len(faces) == 0:
+        raise InputError("mesh", f"empty mesh: {len(vertices)} vertices, {len(faces)} faces")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError("faces", f"indices must lie in [0, {len(vertices)}), got "
+                                  f"[{faces.min()}, {faces.max()}]")
+    return vertices, np.ascontiguousarray(faces, np.int32)

@@ -105,10 +105,9 @@ class OverlayDistorter:
     def maps(self):
         """(map_x, map_y): canvas coordinates of each frame pixel, each (height, width) float32
         (pixels, OpenCV convention); for the identity, the frame's own pixel grid."""
-        if self._maps is None:
-            gx, gy = np.meshgrid(np.arange(self.width, dtype=np.float32),
-                                 np.arange(self.height, dtype=np.float32))
-            return gx, gy
+        if self._maps is None:  # made once, on first use
+            self._maps = tuple(np.meshgrid(np.arange(self.width, dtype=np.float32),
+                                           np.arange(self.height, dtype=np.float32)))
         return self._maps
 
     def _check_canvas(self, name, image, size):
@@ -230,7 +229,7 @@ class OverlayDistorter:
         if box is None:
             return None, None
         fx0, fy0, fx1, fy1 = box
-        mx, my = self.maps if self._maps is None else self._maps
+        mx, my = self.maps
         mx, my = mx[fy0:fy1, fx0:fx1], my[fy0:fy1, fx0:fx1]
         if step > 1:
             return self._remap(part, (mx + 0.5) / step - (0.5 + x0),

@@ -33,18 +33,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ar_relight.core.camera import camera_centre
+from ar_relight.core.camera import camera_centre, resampled_intrinsics
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.params import Param
 from ar_relight.core.validate import check_array, check_number
 from ar_relight.render import shaders
 from ar_relight.render.calls import float_array as _float_array
 from ar_relight.render.calls import gl_method as _gl
+from ar_relight.render.calls import mesh_arrays
 from ar_relight.render.context import ImageDrawer, close_window, open_context
 from ar_relight.render.distortion import OverlayDistorter
 from ar_relight.render.gl_objects import Geometry, Target
 from ar_relight.render.materials import MaterialMethods
 from ar_relight.render.projection import _projection64, _view64
+from ar_relight.render.shadow_plane import SHADOW_EPS, ShadowPlaneMethods
 
 
 def _sample_count(n, what):
@@ -71,16 +73,6 @@ SAMPLES = Param("samples", 4, "samples per pixel for the object's edges (2, 4, 8
                 "object is small in view; 0: none, the low-latency setting)", lo=0,
                 rule=_sample_count)
 
-# Shadow ratios within this of 1 count as no shadow where the camera is not known: a 0.1 %
-# change of linear radiance is an eighth of the smallest step between 8-bit levels of an
-# sRGB-like camera above level 128 (0.8 %), and less relative to the larger steps below. A
-# renderer for a known camera takes its CameraRadiometry.unchanged_darkening instead.
-SHADOW_EPS = 1e-3
-# The shadow plane is drawn at 1/PLANE_STEP of the canvas's resolution and read bilinearly
-# through the lens warp: its ratio is linear across each triangle (bilinear reading gives a
-# linear function back exactly), so only the bends at its triangles' edges are smoothed, by
-# under a pixel's share of the change of slope there (DECISIONS.md).
-PLANE_STEP = 2
 
 
 @dataclass
@@ -112,19 +104,6 @@ class RenderOutput:
     bbox: tuple | None
     timings_ms: dict
     object_bbox: tuple | None = None
-
-
-def _mesh_arrays(vertices, faces):
-    vertices = _float_array("vertices", vertices, (None, 3))
-    faces = check_array("faces", faces, (None, 3))
-    if faces.dtype.kind not in "iu":
-        raise InputError("faces", f"expected integer vertex indices, got dtype {faces.dtype}")
-    if len(vertices) == 0 or len(faces) == 0:
-        raise InputError("mesh", f"empty mesh: {len(vertices)} vertices, {len(faces)} faces")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise InputError("faces", f"indices must lie in [0, {len(vertices)}), got "
-                                  f"[{faces.min()}, {faces.max()}]")
-    return vertices, np.ascontiguousarray(faces, np.int32)
 
 
 def _nonzero_box(mask, x0, y0):
@@ -166,18 +145,7 @@ def _union_box(boxes):
     return (int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()), int(b[:, 3].max()))
 
 
-def _dark_box(vertices, faces, ratio, eps):
-    """(lo, hi) world box of the triangles with a corner whose shadow ratio is under
-    1 − ``eps``, or None: the rest of the plane multiplies the frame by 1 within ``eps``, so
-    it is neither drawn, read nor warped."""
-    dark = (ratio < 1.0 - eps)[faces].any(axis=1)
-    if not dark.any():
-        return None
-    v = vertices[faces[dark].ravel()]
-    return v.min(axis=0), v.max(axis=0)
-
-
-class Renderer(MaterialMethods):
+class Renderer(MaterialMethods, ShadowPlaneMethods):
     """Offscreen (EGL) moderngl renderer of an object and a shadow plane into a real lens.
 
     Parameters
@@ -321,7 +289,7 @@ class Renderer(MaterialMethods):
             term, and its diffuse light turned by the irradiance of the map last given to
             :meth:`set_irradiance` (``core.normal_map``; black before).
         """
-        vertices, faces = _mesh_arrays(vertices, faces)
+        vertices, faces = mesh_arrays(vertices, faces)
         if (uv is None) != (texture is None):
             raise ParameterError("texture", "uv and texture go together, got one of them")
         if uv is not None:
@@ -350,59 +318,6 @@ class Renderer(MaterialMethods):
             raise InputError("radiance", "set_mesh() first")
         g.write_attr(_float_array("radiance", radiance, (g.n, 3)))
 
-    @_gl
-    def set_shadow_plane(self, vertices, faces, ratio):
-        """Set the shadow plane: a mesh on the table (world z = 0) and its per-vertex ratio.
-
-        Parameters
-        ----------
-        vertices : (M, 3) array_like
-            World frame, metres.
-        faces : (F, 3) int array_like
-        ratio : (M,) array_like
-            Shadow ratio (shadowed / unshadowed irradiance of the table), interpolated across
-            triangles; the frame is multiplied by it where the plane is seen.
-        """
-        vertices, faces = _mesh_arrays(vertices, faces)
-        ratio = _float_array("ratio", ratio, (len(vertices),))
-        if "plane" not in self._targets:
-            # No multisampling: the ratio is smooth inside and 1 at the plane's rim, so there
-            # is no edge to antialias (the object's own edges come from its pass).
-            cw, ch = self.distorter.canvas_size
-            self._targets["plane"] = Target(self._ctx, (-(-cw // PLANE_STEP),
-                                                        -(-ch // PLANE_STEP)), 1, 0,
-                                            step=PLANE_STEP)
-        self._set_geometry("plane", vertices, faces, ratio[:, None], "in_ratio", False)
-        self._plane = (vertices, faces)
-        self._shadow_bounds(ratio)
-
-    @_gl
-    def update_shadow_ratio(self, ratio):
-        """Replace the shadow plane's per-vertex ratio, (M,)."""
-        g = self._geoms.get("plane")
-        if g is None:
-            raise InputError("ratio", "set_shadow_plane() first")
-        ratio = _float_array("ratio", ratio, (g.n,))
-        g.write_attr(ratio)
-        self._shadow_bounds(ratio)
-
-    def _shadow_bounds(self, ratio):
-        """Bound the plane pass by the triangles that darken anything (see
-        :func:`_dark_box`); with ``roi=False`` the whole plane is drawn (the reference the
-        bound is tested against)."""
-        g = self._geoms["plane"]
-        box = _dark_box(*self._plane, ratio, self.shadow_eps)
-        g.empty = box is None
-        if box is not None:
-            g.lo, g.hi = box
-
-    @_gl
-    def clear_shadow_plane(self):
-        """Remove the shadow plane (:meth:`render` then returns ``shadow=None``)."""
-        g = self._geoms.pop("plane", None)
-        if g is not None:
-            g.release()
-
     def _set_geometry(self, name, vertices, faces, attr, attr_name, cull, uv=None,
                       texture=None, gloss=None, normal_map=None):
         old = self._geoms.pop(name, None)
@@ -430,16 +345,11 @@ class Renderer(MaterialMethods):
         if step > 1:  # the target's pixels cover step × step canvas pixels
             x0, y0, x1, y1 = x0 // step, y0 // step, -(-x1 // step), -(-y1 // step)
         w, h = (x1 - x0) * s, (y1 - y0) * s
-        K = self.distorter.canvas_K.copy()
-        # Canvas position c is the target's (c + ½) / step − ½.
-        K[:2] /= step
-        K[:2, 2] += (1.0 / step - 1.0) / 2
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        # s × s grid pixels per canvas pixel: canvas pixel centre c is grid position
-        # s (c + ½) − ½.
-        K[:2] *= s
-        K[:2, 2] += (s - 1) / 2
+        # The target's pixels (1/step of the canvas's per side) from its ROI's corner, each
+        # drawn as s × s grid pixels.
+        K = resampled_intrinsics(self.distorter.canvas_K, 1.0 / step)
+        K[:2, 2] -= (x0, y0)
+        K = resampled_intrinsics(K, s)
         mvp = _projection64(K, w, h, self.near, self.far) @ V
         t0 = time.perf_counter()
         g.prog["u_mvp"].write(np.ascontiguousarray(mvp.T, np.float32).tobytes())

@@ -15,9 +15,9 @@ import math
 import time
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from ar_relight.core.camera import project_rays
 from ar_relight.core.errors import InputError
 from ar_relight.core.params import Param
 from ar_relight.tracking.detect import BoardDetector
@@ -210,14 +210,10 @@ class Tracker:
         if self._last_raw_T is None or not self.use_region:
             return None
         T = self._last_raw_T
-        z = self._outline @ T[2, :3] + T[2, 3]
-        if np.any(z <= 0.0):
+        cam = self._outline @ T[:3, :3].T + T[:3, 3]
+        if np.any(cam[:, 2] <= 0.0):
             return None
-        cal = self.calibration
-        rvec, _ = cv2.Rodrigues(T[:3, :3])
-        px, _ = cv2.projectPoints(self._outline, rvec, T[:3, 3], cal.camera_matrix,
-                                  cal.dist_coeffs)
-        px = px.reshape(-1, 2)
+        px = project_rays(cam, self.calibration.camera_matrix, self.calibration.dist_coeffs)
         lo, hi = px.min(axis=0), px.max(axis=0)
         pad = REGION_MARGIN * float((hi - lo).max()) + REGION_PAD_PX
         x0, y0 = (int(max(np.floor(v - pad), 0)) for v in lo)

@@ -10,6 +10,7 @@ import numpy as np
 
 from ar_relight.core.board import BoardSpec
 from ar_relight.core.calibration import CameraCalibration
+from ar_relight.core.camera import resampled_intrinsics
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.mesh_frame import MeshImport, format_of
 from ar_relight.world.room import check_eye, check_lamp, default_states
@@ -41,9 +42,10 @@ class CameraSpec:
 
     def scaled(self, s):
         """The same lens on a sensor with ``s`` times the pixels per side."""
+        K = resampled_intrinsics(self.K, s)
         return replace(self, width=round(self.width * s), height=round(self.height * s),
-                       fx=self.fx * s, fy=self.fy * s, cx=(self.cx + 0.5) * s - 0.5,
-                       cy=(self.cy + 0.5) * s - 0.5)
+                       fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]),
+                       cy=float(K[1, 2]))
 
     def calibration(self):
         """The camera's true intrinsics as a :class:`~ar_relight.core.calibration.
