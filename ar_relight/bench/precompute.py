@@ -1,13 +1,13 @@
 """``bench precompute``: the paper's Table 1 on this machine, with the bare Embree loop."""
 
 import logging
-import multiprocessing
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ar_relight.bench.timing import machine, repeat, summary, write_report
+from ar_relight.core.cpus import usable_cpus
 from ar_relight.core.pool import map_with_state
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute, vertex_chunks
@@ -45,7 +45,7 @@ def bare_embree_seconds(mesh, res, workers):
 
 
 def run(out_dir, repeats=3, res=64, shared_data=None, quick=False):
-    workers = multiprocessing.cpu_count()
+    workers = usable_cpus()
     sources = ["sphere_cluster", "cup", "torus_knot"]
     if shared_data is not None and not quick:
         sources += [str(Path(shared_data) / "meshes" / m) for m in SHARED_MESHES

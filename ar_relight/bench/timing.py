@@ -48,8 +48,11 @@ def options_json(opts):
 def machine():
     import os
 
+    from ar_relight.core.cpus import usable_cpus
+
     return {"python": platform.python_version(), "machine": platform.machine(),
-            "cpus": os.cpu_count(), "processor": platform.processor() or "unknown"}
+            "cpus": os.cpu_count(), "usable_cpus": usable_cpus(),
+            "processor": platform.processor() or "unknown"}
 
 
 def write_report(out_dir, name, rows, columns, meta, notes=()):

@@ -27,12 +27,12 @@ map's pixel (i, j) covers u in [j/W, (j+1)/W], v in [i/H, (i+1)/H], centre at
 """
 
 import logging
-import os
 import time
 from functools import cache
 
 import numpy as np
 
+from ar_relight.core.cpus import usable_cpus
 from ar_relight.core.errors import InputError, ShapeError
 from ar_relight.core.pool import map_with_state
 from ar_relight.core.validate import check_array, check_int
@@ -424,7 +424,7 @@ def ground_truth(vertices, faces, normals, albedo, env, rows=None, batch_rays=2_
     env = _check_env(env)
     rows = _check_rows(rows, n)
     batch = check_int(batch_rays, "batch_rays", lo=1)
-    workers = min(2, os.cpu_count() or 1) if workers is None else check_int(
+    workers = min(2, usable_cpus()) if workers is None else check_int(
         workers, "workers", lo=1)
 
     lights = _Lights(env)

@@ -35,6 +35,7 @@ from ar_relight.capture.response import (
 )
 from ar_relight.core.board import DEFAULT_BOARD, BoardSpec
 from ar_relight.core.calibration import read_calibration
+from ar_relight.core.cpus import one_core_note
 from ar_relight.core.devices import device_index
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.recording import Recording
@@ -145,6 +146,7 @@ class Session:
     def __init__(self, options, camera, probe, mesh, note=None):
         self.options = o = options
         self._note = note
+        self._say_cores()
         self._setup_camera(camera)
         check_placement(o.placement, self.board)  # the board is known: before the probe
         self._setup_probe(probe)  # before the object: bad input is said in a moment
@@ -155,6 +157,15 @@ class Session:
             importing=o.mesh_import, texture=o.texture, specular=o.specular,
             normal_map=o.normal_map)
         self.method = self.object.method
+
+    def _say_cores(self):
+        """A machine with one usable core still runs, slower: said once, in the log and to a
+        viewer."""
+        text = one_core_note()
+        if text is not None:
+            log.warning("%s", text)
+            if self._note is not None:
+                self._note("warning", text)
 
     # -- the AR camera ----------------------------------------------------------------------
 

@@ -8,7 +8,6 @@ its workers and leaves no temporary in the cache, whose stale ones it sweeps.
 
 import contextlib
 import logging
-import multiprocessing
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +16,7 @@ import numpy as np
 import trimesh
 
 from ar_relight.core.atomic import check_target, sweep_stale
+from ar_relight.core.cpus import usable_cpus
 from ar_relight.core.errors import ParameterError
 from ar_relight.core.frame import CHARTS, check_charts
 from ar_relight.core.hemisphere import check_resolution
@@ -182,7 +182,7 @@ def precompute(mesh, res=64, topk=None, out=None, use_cache=True, workers=None,
             parts = _run_dask(mesh, key, chunks, res, offset, topk, charts, scheduler)
             stats["backend"] = "dask"
         else:
-            workers = workers or multiprocessing.cpu_count()
+            workers = workers or usable_cpus()
             parts = _run_local(mesh, key, chunks, res, offset, topk, charts,
                                min(workers, len(chunks)))
             stats["backend"] = f"local x{workers}"

@@ -34,11 +34,11 @@ texels are (6 * res * res, ...) in that order.
 
 import functools
 import logging
-import multiprocessing
 
 import numpy as np
 import scipy.sparse
 
+from ar_relight.core.cpus import usable_cpus
 from ar_relight.core.equirect import pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError, ParameterError
 from ar_relight.core.pool import map_with_state
@@ -228,7 +228,7 @@ def cube_visibility(mesh, cube_res=CUBE_RES, workers=None):
     offset = origin_offset(vertices)
     tasks = [(vertices[i:i + CHUNK_VERTICES], normals[i:i + CHUNK_VERTICES])
              for i in range(0, n, CHUNK_VERTICES)]
-    workers = min(workers or multiprocessing.cpu_count(), len(tasks))
+    workers = min(workers or usable_cpus(), len(tasks))
     results = map_with_state(_chunk_visibility, tasks, _cube_job,
                              (vertices, np.asarray(mesh.faces), res, offset), workers)
     parts = list(progress(results, desc="cube visibility", total=len(tasks), unit="chunk"))
