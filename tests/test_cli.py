@@ -67,6 +67,20 @@ def test_bench_precompute_smoke(tmp_path):
     _one_line_error(run("bench", "nope"), "unknown benchmark 'nope'", "valid names: precompute")
 
 
+def test_bench_recording_refused_where_it_cannot_be_read(tmp_path):
+    """``--recording`` names a folder scored by ``bench composite``: a missing one, one that
+    is not a recording, one without truth, or a benchmark that reads none are refused in one
+    line, before anything runs or is written."""
+    out = tmp_path / "out"
+    _one_line_error(run("bench", "composite", "--recording", str(tmp_path / "none"), "--out",
+                        str(out)), "--recording", "no recording folder at")
+    _one_line_error(run("bench", "composite", "--recording", str(tmp_path), "--out", str(out)),
+                    "not a recording", str(tmp_path))
+    _one_line_error(run("bench", "relight", "--recording", str(tmp_path), "--out", str(out)),
+                    "--recording", "not by bench relight")
+    assert not out.exists()
+
+
 def test_import_has_no_side_effects():
     code = ("import sys, ar_relight, ar_relight.core, ar_relight.world, ar_relight.objects; "
             "print(sorted(m for m in ('moderngl', 'mitsuba', 'embreex', 'glcontext') "

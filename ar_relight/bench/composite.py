@@ -43,6 +43,7 @@ import numpy as np
 
 from ar_relight.bench.timing import machine, write_report
 from ar_relight.core.atomic import finite_json
+from ar_relight.core.errors import InputError
 from ar_relight.evaluate import (
     composite_rows,
     decode_frames,
@@ -334,11 +335,27 @@ def _replay(rec, mesh, placement, bounces=None, camera_scale=None):
     return replay, result
 
 
-def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS):
-    """``ar-relight bench composite`` on every recording given that has truth."""
+def _check_given(recordings):
+    """Refuse a named recording that is not a folder or has no truth (one line naming it)."""
+    from ar_relight.core.recording import load_recording
+
+    for path in recordings:
+        if not Path(path).is_dir():
+            raise InputError("--recording", f"no recording folder at {str(path)!r}")
+        if read_truth(load_recording(path)) is None:
+            raise InputError("--recording", f"{str(path)!r} has no truth/truth.json to score "
+                                            f"against")
+
+
+def run(out_dir, repeats=1, quick=False, recordings=RECORDINGS, given=False):
+    """``ar-relight bench composite`` on every recording given that has truth (``given``:
+    the recordings were named by the user, so one that is missing or has no truth is refused
+    before anything runs; the bundled ones are skipped, said in the log)."""
     from ar_relight.core.recording import load_recording
 
     out_dir = Path(out_dir)
+    if given:
+        _check_given(recordings)
     table_rows, meta, notes = [], {"machine": machine(), "recordings": {}}, []
     for path in recordings[:1] if quick else recordings:
         if not Path(path).is_dir():

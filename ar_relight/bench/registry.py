@@ -69,7 +69,9 @@ def _probe_pose(out_dir, args):
 def _composite(out_dir, args):
     from ar_relight.bench import composite
 
-    return composite.run(out_dir, repeats=args.repeat, quick=args.quick)
+    recordings = tuple(args.recording) if args.recording else composite.RECORDINGS
+    return composite.run(out_dir, repeats=args.repeat, quick=args.quick, recordings=recordings,
+                         given=bool(args.recording))
 
 
 def _texture(out_dir, args):
@@ -106,8 +108,15 @@ BENCHMARKS = {"precompute": _precompute, "capture": _capture, "accuracy": _accur
               "normal-map": _normal_map, "view": _view}
 
 
+# The benchmarks that read ``--recording`` (another recording than the bundled ones).
+READS_RECORDING = ("composite",)
+
+
 def run_benchmark(name, out_dir, args):
     if name not in BENCHMARKS:
         raise InputError("bench", f"unknown benchmark {name!r}; valid names: "
                                   f"{', '.join(BENCHMARKS)}")
+    if getattr(args, "recording", None) and name not in READS_RECORDING:
+        raise InputError("--recording", f"read by bench {', '.join(READS_RECORDING)} only, "
+                                        f"not by bench {name}")
     return BENCHMARKS[name](out_dir, args)

@@ -21,6 +21,9 @@ def add_parser(sub):
     add_param(b, RES, "precompute", given_only=False)
     b.add_argument("--shared-data", help="folder of the shared real data (default: "
                                          "../shared/data when present)")
+    b.add_argument("--recording", action="append", metavar="DIR",
+                   help="composite: a recording with truth to score instead of the bundled "
+                        "ones (repeatable; e.g. one made by make-recordings --config)")
     b.add_argument("--quick", action="store_true", help="one small case, one run (smoke test)")
     return b
 
