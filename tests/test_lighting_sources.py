@@ -6,7 +6,7 @@ import trimesh
 
 from ar_relight.core.equirect import REC709_LUMINANCE, pixel_directions, pixel_solid_angles
 from ar_relight.core.errors import InputError
-from ar_relight.lighting.sources import split_sources
+from ar_relight.lighting.sources import MIN_SHARE, split_sources
 from ar_relight.prt.mesh import load_mesh
 from ar_relight.prt.precompute import precompute
 from ar_relight.relight.paper import GridRelighter, visibility_bits
@@ -33,6 +33,40 @@ def test_split_is_exact_and_most_powerful_first():
     assert split_sources(env, 0)[0] is env
     with pytest.raises(InputError, match="sources"):
         split_sources(env, -1)
+
+
+def test_only_pixels_above_the_share_are_split_and_the_rest_keeps_no_peak():
+    """Two lamps of 12 and 20 pixels on a dim sky, K = 64: all 32 lamp pixels and nothing of
+    the sky are split off (each sky pixel is far below MIN_SHARE of the map's power); the rest's
+    brightest pixel is the sky's, and rest + sources is the map again."""
+    h = 64
+    om = pixel_solid_angles(h)
+    rng = np.random.default_rng(1)
+    env = (1.0 + 0.1 * rng.random((h, 2 * h, 3))).astype(np.float32)
+    total = float((env @ REC709_LUMINANCE * om).sum())
+    lamps = [(10, slice(20, 24), slice(5, 8)), (30, slice(40, 44), slice(60, 65))]
+    lamp = np.zeros((h, 2 * h), bool)
+    for _, rows, cols in lamps:
+        env[rows, cols] = 3e3
+        lamp[rows, cols] = True
+    n_lamp = 12 + 20
+    rest, dirs, power = split_sources(env, 64)
+    assert len(dirs) == n_lamp
+    lum = (env.reshape(-1, 3) @ REC709_LUMINANCE) * om.reshape(-1)
+    sky = ~lamp.reshape(-1)
+    assert np.all(lum[~sky] > MIN_SHARE * lum.sum())  # every lamp pixel is above it
+    assert np.all(lum[sky] < MIN_SHARE * lum.sum())
+    rest_lum = (rest.reshape(-1, 3) @ REC709_LUMINANCE) * om.reshape(-1)
+    assert rest_lum.max() <= lum[sky].max() * (1 + 1e-5)
+    np.testing.assert_allclose(rest.reshape(-1, 3)[sky], env.reshape(-1, 3)[sky])
+    back = float(rest_lum.sum() + (power @ REC709_LUMINANCE).sum())
+    np.testing.assert_allclose(back, float(lum.sum()), rtol=1e-5)
+    # K below the lamps' pixels: at most K (fewer where the (K+1)-th ties with some of them).
+    assert 0 < len(split_sources(env, 20)[1]) <= 20
+    # The dim sky alone: nothing carries the share, nothing is split.
+    sky_only = (1.0 + 0.1 * rng.random((h, 2 * h, 3))).astype(np.float32)
+    assert len(split_sources(sky_only, 64)[1]) == 0
+    assert total > 0
 
 
 def test_visibility_bits_are_the_images(tmp_path):

@@ -26,7 +26,7 @@ import numpy as np
 from ar_relight.core.equirect import check_envmap
 from ar_relight.lighting.grid import ENV_HEIGHT, resample_env
 from ar_relight.lighting.power import scaled_map
-from ar_relight.lighting.sources import SOURCES, split_checked
+from ar_relight.lighting.sources import MIN_SHARE, SOURCES, split_checked
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,7 @@ def prepare_scaled(env, scale, env_height, sources, timings=None, t0=None):
     t1 = time.perf_counter()
     t["check"] = (t1 - t0) * 1e3
     with blas_on_caller():
-        rest, dirs, power = split_checked(env, sources)
+        rest, dirs, power = split_checked(env, sources, MIN_SHARE)
         t2 = time.perf_counter()
         t["sources"] = (t2 - t1) * 1e3
         small = resample_env(rest, env_height, checked=True)
