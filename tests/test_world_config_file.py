@@ -43,7 +43,8 @@ def test_bundled_worlds_load_and_json_says_the_same(name, tmp_path):
 
 def test_an_empty_file_is_the_defaults_and_keys_land_where_they_say(tmp_path):
     assert config_from_dict({}) == WorldConfig()
-    cfg = config_from_dict({"session": {"frames": 60, "light_change_frame": 20},
+    cfg = config_from_dict({"session": {"frames": 60, "light_change_frame": 20,
+                                        "truth_frames": 0},
                             "cameras": {"ar": {"gain": 3.0, "white_balance": [1.2, 1, 0.8]}},
                             "ar_exposure": {"steps": [{"frame": 30, "factor": 2.0}]},
                             "object": {"demo": "cup", "albedo": [0.5, 0.4, 0.3]}})
@@ -81,6 +82,20 @@ def test_an_empty_file_is_the_defaults_and_keys_land_where_they_say(tmp_path):
 def test_a_bad_key_or_value_is_refused_naming_the_key(data, key):
     with pytest.raises(InputError, match=rf"key '{__import__('re').escape(key)}'"):
         config_from_dict(data, "w.toml")
+
+
+def test_a_session_too_short_to_score_its_second_light_is_refused():
+    """The second light is shown only once its probe sequence is complete (and rebuilt):
+    a session that ends before then would have truth frames of the old light, or none."""
+    ok = config_from_dict({"session": {"frames": 200, "light_change_frame": 60}})
+    settle = ok.settle_frame()
+    start, length = ok.probe_starts()[0][1], ok.probe_starts()[1]
+    assert settle == int(np.ceil((start + length + 1.0) * ok.fps)) and settle < 200
+    with pytest.raises(InputError, match=rf"key 'session.frames'.*frame {settle}.*got {settle}"):
+        config_from_dict({"session": {"frames": settle, "light_change_frame": 60}}, "w.toml")
+    # No truth frames, or one (before the change): nothing to score after it.
+    config_from_dict({"session": {"frames": settle, "light_change_frame": 60,
+                                  "truth_frames": 1}})
 
 
 def test_files_that_are_not_world_files_are_refused_naming_the_file(tmp_path):

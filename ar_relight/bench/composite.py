@@ -56,6 +56,7 @@ from ar_relight.evaluate import (
     true_response_table,
     truth_frames,
     truth_noise,
+    within_latency,
 )
 
 log = logging.getLogger(__name__)
@@ -217,8 +218,11 @@ def budget(replay, result, truth=None, tframes=None):
     frames = decode_frames(rec.ar_video, {tf.frame for tf in tframes})
     poses = {"ours": tracked_poses(result.rows),
              "true": {i: np.asarray(T) for i, T in enumerate(truth["ar_poses_T_cam_world"])}}
-    # Every row scores the same frames: those the replay rendered at a tracked pose.
-    tframes = [tf for tf in tframes if tf.frame in poses["ours"]]
+    # Every row scores the same frames as the replay: those it rendered at a tracked pose,
+    # less those within the measured latency of a change (still lit by the old light, and
+    # their camera scale read against the old map, which would light the new one wrongly).
+    late = within_latency(result, rec, truth, tframes)
+    tframes = [tf for tf in tframes if tf.frame in poses["ours"] and tf.frame not in late]
     exposure = {f.index: f.exposure_s for f in rec.ar_frames}
     seq_state = {p["id"]: p["state"] for p in truth["probe_sequences"]}
     names = [s["name"] for s in truth["lighting_states"]]

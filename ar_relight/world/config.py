@@ -22,6 +22,13 @@ def _intrinsics(fx, fy, cx, cy):
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+# The second probe sequence starts this long after the change of light.
+PROBE_AFTER_CHANGE_S = 0.1
+# Truth frames of a new light start this long after its probe sequence is complete: the
+# pipeline's capture and relighting (about 1 s on 2 cores) before it can show that light.
+TRUTH_SETTLE_S = 1.0
+
+
 @dataclass(frozen=True)
 class CameraSpec:
     """A simulated camera: true intrinsics (OpenCV model), distortion, sensor, image size."""
@@ -88,7 +95,7 @@ class WorldConfig:
     probe_camera: CameraSpec = PROBE_CAMERA
     board: BoardSpec = AR_BOARD
     calibration_board: BoardSpec = CALIBRATION_BOARD
-    n_frames: int = 180
+    n_frames: int = 240  # the second light scored from frame 183 (check_scored)
     fps: float = 30.0
     change_frame: int = 90
     n_composites: int = 8
@@ -185,6 +192,38 @@ class WorldConfig:
             raise ParameterError("object_mesh", f"no such file: {self.object_mesh}")
         _ = self.mesh_import  # the import settings checked now
         path_settings(self.trajectory)
+
+    def check_scored(self):
+        """Refuse a session that ends before a truth frame of its second light can be scored
+        (``settle_frame``): its truth would show the old light, or none. World files are
+        checked so (``config_file``); a world made in code for the generator's own tests
+        (:meth:`small`) is not."""
+        settle = self.settle_frame()
+        starts, length = self.probe_starts()
+        if self.n_composites > 1 and settle >= self.n_frames:
+            raise ParameterError("n_frames", f"the session ends before the second light can "
+                                             f"be scored: its probe sequence is complete at "
+                                             f"{starts[1] + length:.2f} s, and truth frames "
+                                             f"start {TRUTH_SETTLE_S:g} s later, at frame "
+                                             f"{settle}; needs more than {settle} frames, "
+                                             f"got {self.n_frames}")
+
+    def probe_starts(self):
+        """Start times (s) of the two probe sequences: the first complete just before the
+        first AR frame, the second ``PROBE_AFTER_CHANGE_S`` after the change; and the
+        sequence's duration (s)."""
+        from ar_relight.world.probe import rig_angles
+
+        n = len(rig_angles(self.probe_yaw_steps, self.probe_pitch_deg)) * len(
+            self.probe_exposures_s)
+        dt = self.probe_frame_interval_s
+        return [-(n + 6) * dt, self.change_frame / self.fps + PROBE_AFTER_CHANGE_S], n * dt
+
+    def settle_frame(self):
+        """The first frame a truth frame of the second light may be: ``TRUTH_SETTLE_S`` after
+        its probe sequence is complete."""
+        starts, length = self.probe_starts()
+        return int(np.ceil((starts[1] + length + TRUTH_SETTLE_S) * self.fps))
 
     def ar_exposures(self, base):
         """(actual, reported) exposure times (n_frames,) float64 of the AR camera: ``base``

@@ -213,7 +213,9 @@ def config_from_dict(data, where="world file"):
             raise InputError(where, "key 'camera_path': must be a table")
         kw["trajectory"] = dict(data["camera_path"])
     try:
-        return replace(WorldConfig(), **kw) if kw else WorldConfig()
+        config = replace(WorldConfig(), **kw) if kw else WorldConfig()
+        config.check_scored()
+        return config
     except ParameterError as e:
         field = str(e).split(":", 1)[0]
         base = field.split(".", 1)[0].split("[", 1)[0]

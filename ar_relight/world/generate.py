@@ -44,11 +44,6 @@ log = logging.getLogger(__name__)
 
 # Random stream ids, one per use, so adding a stream never shifts another.
 _PROBE_NOISE, _AR_NOISE, _TRAJ, _CALIB_POSES, _CALIB_NOISE, _RESPONSE_NOISE, _TRUTH = range(7)
-# Truth frames of a new light start this long after its probe sequence is complete: the
-# pipeline's capture and relighting (about 1 s on 2 cores) before it can show that light.
-TRUTH_SETTLE_S = 1.0
-# The second probe sequence starts this long after the change of light.
-PROBE_AFTER_CHANGE_S = 0.1
 
 
 def _rng(config, stream, index=0):
@@ -68,16 +63,6 @@ def _auto_exposure(config, env):
     table = np.asarray(config.table_albedo) / np.pi * upper_irradiance(env)
     per_s = config.ar_camera.sensor.signal_per_radiance(1.0)
     return float(config.ar_target_exposure / np.mean(table * per_s))
-
-
-def probe_starts(config):
-    """Start times (s) of the two probe sequences: the first complete just before the first
-    AR frame, the second ``PROBE_AFTER_CHANGE_S`` after the change; and the sequence's
-    duration."""
-    views = rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)
-    n = len(views) * len(config.probe_exposures_s)
-    dt = config.probe_frame_interval_s
-    return [-(n + 6) * dt, config.change_frame / config.fps + PROBE_AFTER_CHANGE_S], n * dt
 
 
 def _calibration_poses(rng, n, board, camera, distance, min_visible=0.85):
@@ -117,15 +102,18 @@ def _write_video(path, frames, fps, quality):
 
 def _composite_frames(config, boxes):
     """Truth frames: the board in view and unoccluded, half in each lighting state, spread
-    evenly over each state's frames, none before ``TRUTH_SETTLE_S`` after the new light's
-    probe sequence is complete (where the composite still shows the old light: latency,
-    which ``bench replay`` measures) unless that leaves the state without one."""
+    evenly over each state's frames, none before ``WorldConfig.settle_frame`` (where the
+    composite still shows the old light: latency, which ``bench replay`` measures); a world
+    file whose session ends before it is refused (``WorldConfig.check_scored``)."""
     a0, a1 = config.away_frames
     ok = [i for i in range(config.n_frames) if boxes[i] is None and not a0 <= i < a1]
-    starts, length = probe_starts(config)
-    settle = int(np.ceil((starts[1] + length + TRUTH_SETTLE_S) * config.fps))
+    settle = config.settle_frame()
     before = [i for i in ok if i < config.change_frame]
-    after = [i for i in ok if i >= settle] or [i for i in ok if i >= config.change_frame]
+    after = [i for i in ok if i >= settle]
+    if not after:  # a world made in code (WorldConfig.small): world files are refused
+        log.warning("truth frames of %s's second light fall before it can be shown (from "
+                    "frame %d of %d)", config.name, settle, config.n_frames)
+        after = [i for i in ok if i >= config.change_frame]
     n_after = config.n_composites // 2 if before else config.n_composites
     picked = []
     for frames, n in ((before, config.n_composites - n_after), (after, n_after)):
@@ -232,7 +220,7 @@ def _write_probe_sequences(config, w, staging):
     (the manifest's ProbeSequence entries, the lighting state's name of each)."""
     cam_p = config.probe_camera
     views = rig_angles(config.probe_yaw_steps, config.probe_pitch_deg)
-    starts, _ = probe_starts(config)
+    starts, _ = config.probe_starts()
     probe_sequences, probe_states = [], []
     rays = pixel_rays(cam_p.K, cam_p.dist, cam_p.width, cam_p.height, config.probe_supersample)
     for s, (state, env) in enumerate(zip(w["states"], w["probe_envs"], strict=True)):
