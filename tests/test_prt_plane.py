@@ -19,7 +19,7 @@ def _disc(radius, height, segments=128):
 
 def test_plane_grid_covers_the_shadow_reach():
     obj = np.array([[0.0, 0.0, 0.0], [0.1, 0.1, 0.05]], np.float32)
-    v, f = plane_grid(obj, n=8)
+    v, f = plane_grid(obj, n=8, rings=0, min_elevation_deg=20.0)
     assert v.shape == (64, 3) and f.shape == (2 * 49, 3)
     assert np.all(v[:, 2] == 0)
     # Reach: half the footprint plus the height over tan(20 deg).
@@ -30,6 +30,36 @@ def test_plane_grid_covers_the_shadow_reach():
     assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)
     with pytest.raises(InputError, match=r"plane vertices.*1"):
         plane_grid(obj, n=1)
+    with pytest.raises(InputError, match=r"plane rings.*-1"):
+        plane_grid(obj, rings=-1)
+
+
+@pytest.mark.parametrize("elevation", [5.0, 8.0, 15.0])
+def test_the_outer_rings_hold_a_low_lamps_whole_shadow(elevation):
+    """Even spacing over the fine square (the 20-degree reach), then rings growing by one
+    ratio to the square that holds the shadow of a light at 5 degrees: the shadow of the
+    object's top from any azimuth at that elevation falls on the plane."""
+    obj = np.array([[0.0, 0.0, 0.0], [0.1, 0.06, 0.07]], np.float32)
+    v, f = plane_grid(obj, n=16, rings=6)
+    m = 16 + 2 * 6
+    assert v.shape == (m * m, 3) and f.shape == (2 * (m - 1) ** 2, 3)
+    ax = v[:m, 0].astype(np.float64) - 0.05
+    np.testing.assert_allclose(v[::m, 1] - 0.03, ax, atol=1e-6)  # one axis for x and y
+    fine = 0.05 + 0.07 / np.tan(np.radians(20))
+    step = np.diff(ax)
+    np.testing.assert_allclose(step[6:6 + 15], 2 * fine / 15, rtol=1e-4)
+    outer = ax[6 + 16:]
+    np.testing.assert_allclose(outer[1:] / outer[:-1], (outer[-1] / fine) ** (1 / 6),
+                               rtol=1e-4)
+    assert outer[-1] == pytest.approx(0.05 + 0.07 / np.tan(np.radians(5)), rel=1e-5)
+    tri = v[f]
+    assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)
+    az = np.radians(np.arange(0, 360, 7.5))
+    top = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.06], [0.1, 0.06]])
+    reach = 0.07 / np.tan(np.radians(elevation))
+    tips = (top[:, None] + reach * np.stack([np.cos(az), np.sin(az)], 1)[None]).reshape(-1, 2)
+    assert tips[:, 0].min() >= v[:, 0].min() - 1e-6 and tips[:, 0].max() <= v[:, 0].max() + 1e-6
+    assert tips[:, 1].min() >= v[:, 1].min() - 1e-6 and tips[:, 1].max() <= v[:, 1].max() + 1e-6
 
 
 def test_rests_on_table():
@@ -66,3 +96,26 @@ def test_shadow_follows_a_point_light():
     r = np.linalg.norm(plane.vertices[:, :2], axis=1)
     assert np.all(ratio[r < 0.03] < 0.05)
     assert np.all(ratio[r > 0.07] > 0.95)
+
+
+def test_the_bounce_reads_an_uneven_grid_bilinearly():
+    """``PlaneGrid`` on the graded plane: its weights give a bilinear function back exactly
+    at any point inside, and a point outside the outer rings is outside."""
+    from ar_relight.prt.bounce import PlaneGrid
+
+    obj = np.array([[0.0, 0.0, 0.0], [0.08, 0.08, 0.06]], np.float32)
+    v, _ = plane_grid(obj, n=10, rings=5)
+    grid = PlaneGrid.of(v)
+    f = 0.3 + 2.0 * v[:, 0] - 1.5 * v[:, 1] + 4.0 * v[:, 0] * v[:, 1]
+    rng = np.random.default_rng(3)
+    lo, hi = v[:, :2].min(0), v[:, :2].max(0)
+    q = rng.uniform(lo - 0.05, hi + 0.05, (2000, 2))
+    inside, idx, w = grid.bilinear(q)
+    expect = np.all((q >= lo) & (q <= hi), axis=1)
+    np.testing.assert_array_equal(inside, expect)
+    qi = q[inside]
+    np.testing.assert_allclose((f[idx] * w).sum(1), 0.3 + 2.0 * qi[:, 0] - 1.5 * qi[:, 1]
+                               + 4.0 * qi[:, 0] * qi[:, 1], atol=1e-5)
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-12)
+    with pytest.raises(InputError, match="ascending"):
+        PlaneGrid.of(v[::-1])

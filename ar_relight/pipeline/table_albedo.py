@@ -67,15 +67,25 @@ class TableAlbedoEstimate:
         """(M, 3) float64 radiance at the plane vertices, NaN where not read."""
         cal = self.calibration
         h, w = rgb.shape[:2]
-        z = self.points @ T[2, :3] + T[2, 3]
+        cam = self.points @ T[:3, :3].T + T[:3, 3]
+        z = cam[:, 2]
+        # Only points whose ray lies within the frame's pinhole extent (and a quarter more):
+        # far beyond it a lens polynomial folds back and would put them inside the image.
+        K = cal.camera_matrix
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn, yn = cam[:, 0] / z, cam[:, 1] / z
+        lo_x, hi_x = -K[0, 2] / K[0, 0], (w - K[0, 2]) / K[0, 0]
+        lo_y, hi_y = -K[1, 2] / K[1, 1], (h - K[1, 2]) / K[1, 1]
+        mx, my = (hi_x - lo_x) / 8, (hi_y - lo_y) / 8
+        near = (xn > lo_x - mx) & (xn < hi_x + mx) & (yn > lo_y - my) & (yn < hi_y + my)
         px, _ = cv2.projectPoints(self.points, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3],
                                   cal.camera_matrix, cal.dist_coeffs)
         px = px.reshape(-1, 2)
-        # A point far outside the view (or behind it) may project to NaN or Inf through the
-        # lens's polynomial: it is not read, and never cast.
-        finite = np.isfinite(px).all(axis=1)
+        # A point far outside the view (or behind it) may project to NaN, Inf or a number
+        # past any integer through the lens's polynomial: it is not read, and never cast.
+        finite = np.isfinite(px).all(axis=1) & (np.abs(px) < 4 * max(w, h)).all(axis=1)
         px = np.rint(np.where(finite[:, None], px, -1.0)).astype(np.int64)
-        ok = finite & (z > 0) & (px[:, 0] >= 1) & (px[:, 0] < w - 1) & (px[:, 1] >= 1) & \
+        ok = finite & near & (z > 0) & (px[:, 0] >= 1) & (px[:, 0] < w - 1) & (px[:, 1] >= 1) & \
             (px[:, 1] < h - 1)
         out = np.full((len(self.points), 3), np.nan)
         if not ok.any():

@@ -158,14 +158,13 @@ def env_pixels(d, h=ENV_HEIGHT):
 
 @dataclass(frozen=True)
 class PlaneGrid:
-    """The regular grid of a support plane's vertices (``prt.plane.plane_grid``'s order:
-    index iy * n + ix, x fastest), z = 0, world frame, metres."""
+    """The grid of a support plane's vertices (``prt.plane.plane_grid``'s order: index
+    iy * n + ix, x fastest), z = 0, world frame, metres: ``xs`` and ``ys`` (n,) float64 its
+    ascending axes (evenly spaced or not)."""
 
     n: int
-    x0: float
-    y0: float
-    dx: float
-    dy: float
+    xs: np.ndarray
+    ys: np.ndarray
 
     @classmethod
     def of(cls, vertices):
@@ -173,18 +172,22 @@ class PlaneGrid:
         n = math.isqrt(len(v))
         if n * n != len(v) or n < 2:
             raise InputError("plane vertices", f"{len(v)} vertices are not an n x n grid")
-        return cls(n, float(v[0, 0]), float(v[0, 1]), float(v[n - 1, 0] - v[0, 0]) / (n - 1),
-                   float(v[-1, 1] - v[0, 1]) / (n - 1))
+        xs, ys = v[:n, 0].copy(), v[::n, 1].copy()
+        if np.any(np.diff(xs) <= 0) or np.any(np.diff(ys) <= 0):
+            raise InputError("plane vertices", "not a grid with ascending x and y axes")
+        return cls(n, xs, ys)
 
     def bilinear(self, q):
         """For hit points (K, 2): inside (K,) bool, and for those inside the four vertex
         indices (K_in, 4) and weights (K_in, 4)."""
-        fx, fy = (q[:, 0] - self.x0) / self.dx, (q[:, 1] - self.y0) / self.dy
-        inside = (fx >= 0) & (fx <= self.n - 1) & (fy >= 0) & (fy <= self.n - 1)
-        fx, fy = fx[inside], fy[inside]
-        ix = np.minimum(fx.astype(np.int64), self.n - 2)
-        iy = np.minimum(fy.astype(np.int64), self.n - 2)
-        ax, ay = fx - ix, fy - iy
+        x, y = q[:, 0], q[:, 1]
+        inside = (x >= self.xs[0]) & (x <= self.xs[-1]) & (y >= self.ys[0]) & \
+            (y <= self.ys[-1])
+        x, y = x[inside], y[inside]
+        ix = np.clip(np.searchsorted(self.xs, x, side="right") - 1, 0, self.n - 2)
+        iy = np.clip(np.searchsorted(self.ys, y, side="right") - 1, 0, self.n - 2)
+        ax = (x - self.xs[ix]) / (self.xs[ix + 1] - self.xs[ix])
+        ay = (y - self.ys[iy]) / (self.ys[iy + 1] - self.ys[iy])
         a = iy * self.n + ix
         idx = np.stack([a, a + 1, a + self.n, a + self.n + 1], axis=1)
         w = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], axis=1)

@@ -3,11 +3,15 @@
 Convention
 ----------
 The plane is the world's z = 0 (the board lies on the table; ``core.board``), normal +Z. Its
-vertices form a regular ``n`` x ``n`` grid over a square centred under the object, sized so the
-object's shadow from any light above ``min_elevation_deg`` falls inside it; each vertex's
-visibility is that of the object alone (the plane cannot shadow itself), in the same hemisphere
-map and ``frame(n, charts)`` as the object's transfer, so the lighting stage's integration
-applies to it unchanged.
+vertices form a grid over a square centred under the object, the same axis in x and y: ``n``
+evenly spaced vertices across the square that holds the object's shadow from any light above
+``fine_elevation_deg`` (the contact shadow and the soft one, at the plane's finest spacing),
+then ``rings`` more on each side whose spacing grows geometrically out to the square that holds
+its shadow from any light above ``min_elevation_deg`` (a lamp low over the horizon casts a
+shadow 11x the object's height long at 5 degrees; that far out, its penumbra has widened with
+the distance). Each vertex's visibility is that of the object alone (the plane cannot shadow
+itself), in the same hemisphere map and ``frame(n, charts)`` as the object's transfer, so the
+lighting stage's integration applies to it unchanged.
 """
 
 import logging
@@ -25,10 +29,16 @@ from ar_relight.prt.visibility import EmbreeScene, origin_offset, visibility
 
 log = logging.getLogger(__name__)
 
-# Shadows of lights lower than this are longer than the plane; 20 degrees keeps the plane
-# within ~3x the object's height of its footprint, which is the table area that matters.
-MIN_ELEVATION_DEG = 20.0
-PLANE_VERTICES = 64  # per side: ~5 mm spacing for a 0.3 m plane, finer than a soft shadow
+# Shadows of lights lower than this are longer than the plane: lamps and windows near the
+# table's height are common indoors, and 5 degrees is the lowest such lamp the method is held
+# to. Within FINE_ELEVATION_DEG's reach (~3x the object's height from its footprint: the
+# contact shadow and most of a soft one) the spacing is even and finest.
+MIN_ELEVATION_DEG = 5.0
+FINE_ELEVATION_DEG = 20.0
+PLANE_VERTICES = 64  # across the fine square: ~5 mm spacing for a 0.3 m one
+# Vertices per side beyond the fine square: the spacing grows by (r_min / r_fine)^(1/rings) a
+# ring, from about the fine spacing at its edge to ~4 % of the distance at the outer edge.
+PLANE_RINGS = 32
 # An object whose lowest point is higher than this above the table does not rest on it.
 CONTACT_TOLERANCE_M = 0.01
 _CHUNK = 64
@@ -63,33 +73,52 @@ def rests_on_table(object_vertices, tolerance=CONTACT_TOLERANCE_M):
     return bool(abs(float(z.min())) <= tolerance)
 
 
-def plane_grid(object_vertices, n=PLANE_VERTICES, min_elevation_deg=MIN_ELEVATION_DEG):
-    """Vertices (n*n, 3) float32 and faces of the square plane under an object."""
+def plane_axis(half_width, height, n=PLANE_VERTICES, rings=PLANE_RINGS,
+               min_elevation_deg=MIN_ELEVATION_DEG, fine_elevation_deg=FINE_ELEVATION_DEG):
+    """(n + 2 rings,) float64 offsets from the object's footprint centre, ascending, metres:
+    ``n`` even across the fine reach ``half_width + height / tan(fine)``, then ``rings``
+    geometric out to ``half_width + height / tan(min)`` on each side (none where that reach is
+    not beyond the fine one)."""
+    fine = half_width + max(height, 0.0) / math.tan(math.radians(fine_elevation_deg))
+    reach = half_width + max(height, 0.0) / math.tan(math.radians(min_elevation_deg))
+    inner = np.linspace(-fine, fine, n)
+    if rings == 0 or reach <= fine or fine <= 0:
+        return inner
+    outer = fine * (reach / fine) ** (np.arange(1, rings + 1) / rings)
+    return np.concatenate([-outer[::-1], inner, outer])
+
+
+def plane_grid(object_vertices, n=PLANE_VERTICES, min_elevation_deg=MIN_ELEVATION_DEG,
+               rings=PLANE_RINGS, fine_elevation_deg=FINE_ELEVATION_DEG):
+    """Vertices (m*m, 3) float32 (index iy * m + ix, x fastest; m = n + 2 rings, or n where
+    the reach is not beyond the fine square) and faces of the plane under an object."""
     v = check_array("object_vertices", object_vertices, (None, 3)).astype(np.float64)
     if not isinstance(n, int) or n < 2:
         raise InputError("plane vertices", f"expected an integer >= 2, got {n!r}")
+    if not isinstance(rings, int) or rings < 0:
+        raise InputError("plane rings", f"expected an integer >= 0, got {rings!r}")
     lo, hi = v.min(axis=0), v.max(axis=0)
     centre = (lo[:2] + hi[:2]) / 2
-    reach = float(np.max(hi[:2] - lo[:2])) / 2 + max(float(hi[2]), 0.0) / math.tan(
-        math.radians(min_elevation_deg))
-    ax = np.linspace(-reach, reach, n)
+    ax = plane_axis(float(np.max(hi[:2] - lo[:2])) / 2, float(hi[2]), n, rings,
+                    min_elevation_deg, fine_elevation_deg)
+    m = len(ax)
     gx, gy = np.meshgrid(centre[0] + ax, centre[1] + ax)
-    verts = np.stack([gx.ravel(), gy.ravel(), np.zeros(n * n)], axis=1).astype(np.float32)
-    i = np.arange(n - 1)
-    a = (i[:, None] * n + i[None, :]).ravel()  # lower-left corner of each cell
-    faces = np.concatenate([np.stack([a, a + 1, a + n + 1], 1),
-                            np.stack([a, a + n + 1, a + n], 1)]).astype(np.int32)
+    verts = np.stack([gx.ravel(), gy.ravel(), np.zeros(m * m)], axis=1).astype(np.float32)
+    i = np.arange(m - 1)
+    a = (i[:, None] * m + i[None, :]).ravel()  # lower-left corner of each cell
+    faces = np.concatenate([np.stack([a, a + 1, a + m + 1], 1),
+                            np.stack([a, a + m + 1, a + m], 1)]).astype(np.int32)
     return verts, faces
 
 
 def support_plane(object_vertices, object_faces, res=64, n=PLANE_VERTICES, charts=CHARTS,
-                  min_elevation_deg=MIN_ELEVATION_DEG):
+                  min_elevation_deg=MIN_ELEVATION_DEG, rings=PLANE_RINGS):
     """Build the plane under an object (world frame) and its visibility transfer.
 
     Rays are cast in this process: a few million, a few seconds, and no worker pool to start.
     """
     t0 = time.perf_counter()
-    verts, faces = plane_grid(object_vertices, n, min_elevation_deg)
+    verts, faces = plane_grid(object_vertices, n, min_elevation_deg, rings)
     scene = EmbreeScene(object_vertices, object_faces)
     normals = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (len(verts), 1))
     offset = origin_offset(np.concatenate([verts, np.asarray(object_vertices, np.float32)]))
