@@ -119,3 +119,39 @@ def test_the_bounce_reads_an_uneven_grid_bilinearly():
     np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-12)
     with pytest.raises(InputError, match="ascending"):
         PlaneGrid.of(v[::-1])
+
+
+def test_the_plane_is_cached_by_the_placed_object_and_a_damaged_file_recomputed(
+        tmp_path, monkeypatch, caplog):
+    """The second build reads the first's file (the same transfer, bit for bit); a moved
+    object is another file; a damaged file is said and computed again; a file where the cache
+    folder should be is refused naming the variable, as for the transfer and bounce files."""
+    import logging
+
+    monkeypatch.setenv("AR_RELIGHT_CACHE", str(tmp_path / "cache"))
+    v, f = _disc(0.04, 0.03, segments=24)
+    v[:, :2] += 0.1
+    kw = dict(res=16, n=12, rings=4, name="disc")
+    a = support_plane(v, f, **kw)
+    files = sorted((tmp_path / "cache").glob("disc-plane-*.npz"))
+    assert len(files) == 1
+    with caplog.at_level(logging.INFO, "ar_relight.prt.plane"):
+        b = support_plane(v, f, **kw)
+    assert "from cache" in caplog.text
+    for name in ("offsets", "index", "value", "open"):
+        np.testing.assert_array_equal(getattr(a.transfer, name), getattr(b.transfer, name))
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    support_plane(v + [0.01, 0.0, 0.0], f, **kw)
+    assert len(list((tmp_path / "cache").glob("disc-plane-*.npz"))) == 2
+    raw = bytearray(files[0].read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    files[0].write_bytes(bytes(raw))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, "ar_relight.prt.plane"):
+        c = support_plane(v, f, **kw)
+    assert "recomputing" in caplog.text
+    np.testing.assert_array_equal(a.transfer.value, c.transfer.value)
+    (tmp_path / "ro").write_text("a file where the cache folder should be")
+    monkeypatch.setenv("AR_RELIGHT_CACHE", str(tmp_path / "ro" / "cache"))
+    with pytest.raises(InputError, match="AR_RELIGHT_CACHE"):
+        support_plane(v, f, **kw)

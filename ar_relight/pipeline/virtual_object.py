@@ -146,7 +146,8 @@ class VirtualObject:
             log.info("shadow pass skipped: the object does not rest on the table (lowest "
                      "point %.3f m above it): no support plane", float(self.vertices[:, 2].min()))
         else:
-            self.plane = support_plane(self.vertices, self.mesh.faces, res=res, charts=charts)
+            self.plane = support_plane(self.vertices, self.mesh.faces, res=res, charts=charts,
+                                       name=self.mesh.name)
         self.shadow = ShadowRatio(self.plane) if self.plane is not None else None
         self.interreflection = None
         if bounces:

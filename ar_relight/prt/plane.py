@@ -14,18 +14,31 @@ itself), in the same hemisphere map and ``frame(n, charts)`` as the object's tra
 lighting stage's integration applies to it unchanged.
 """
 
+import hashlib
+import json
 import logging
 import math
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
-from ar_relight.core.errors import InputError
+from ar_relight.core.atomic import sweep_stale
+from ar_relight.core.errors import ArRelightError, InputError
 from ar_relight.core.frame import CHARTS
 from ar_relight.core.validate import check_array
+from ar_relight.prt.cache import (
+    FORMAT,
+    FORMAT_VERSION,
+    TransferFileError,
+    check_cache_dir,
+    default_cache_dir,
+    load_transfer,
+    save_transfer,
+)
 from ar_relight.prt.sparse import SparseTransfer, assemble, sparsify
-from ar_relight.prt.visibility import EmbreeScene, origin_offset, visibility
+from ar_relight.prt.visibility import ORIGIN_OFFSET_REL, EmbreeScene, origin_offset, visibility
 
 log = logging.getLogger(__name__)
 
@@ -111,14 +124,40 @@ def plane_grid(object_vertices, n=PLANE_VERTICES, min_elevation_deg=MIN_ELEVATIO
     return verts, faces
 
 
+def plane_key(object_vertices, object_faces, verts, res, charts):
+    """SHA-256 of the format, the placed object, the plane's vertices and the parameters."""
+    h = hashlib.sha256(f"{FORMAT}/{FORMAT_VERSION}/plane".encode())
+    for a in (np.asarray(object_vertices, np.float32), np.asarray(object_faces, np.int32),
+              np.asarray(verts, np.float32)):
+        h.update(np.ascontiguousarray(a).tobytes())
+    params = {"res": res, "charts": charts, "origin_offset_rel": ORIGIN_OFFSET_REL,
+              "plane_vertices": len(verts)}
+    h.update(json.dumps(params, sort_keys=True).encode())
+    return h.hexdigest(), params
+
+
 def support_plane(object_vertices, object_faces, res=64, n=PLANE_VERTICES, charts=CHARTS,
-                  min_elevation_deg=MIN_ELEVATION_DEG, rings=PLANE_RINGS):
-    """Build the plane under an object (world frame) and its visibility transfer.
+                  min_elevation_deg=MIN_ELEVATION_DEG, rings=PLANE_RINGS, use_cache=True,
+                  name="object"):
+    """Build the plane under an object (world frame) and its visibility transfer, cached in
+    the transfer cache folder (``prt.cache``) by the placed object and the plane
+    (``NAME-plane-KEY.npz``); an unwritable cache costs the next run the rays, said in the
+    log.
 
     Rays are cast in this process: a few million, a few seconds, and no worker pool to start.
     """
     t0 = time.perf_counter()
     verts, faces = plane_grid(object_vertices, n, min_elevation_deg, rings)
+    key, params = plane_key(object_vertices, object_faces, verts, res, charts)
+    folder = default_cache_dir()
+    path = folder / f"{name}-plane-{key[:16]}.npz"
+    if use_cache and path.is_file():
+        try:
+            transfer, _, _ = load_transfer(path, key)
+            log.info("support plane from cache %s", path)
+            return SupportPlane(verts, faces, transfer, time.perf_counter() - t0)
+        except TransferFileError as e:
+            log.warning("%s; recomputing", e)
     scene = EmbreeScene(object_vertices, object_faces)
     normals = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (len(verts), 1))
     offset = origin_offset(np.concatenate([verts, np.asarray(object_vertices, np.float32)]))
@@ -129,4 +168,14 @@ def support_plane(object_vertices, object_faces, res=64, n=PLANE_VERTICES, chart
     seconds = time.perf_counter() - t0
     log.info("support plane: %d vertices (%d under the object's shadow reach), %d rays in "
              "%.1f s", len(verts), int((~transfer.open).sum()), len(verts) * res * res, seconds)
-    return SupportPlane(verts, faces, transfer, seconds)
+    plane = SupportPlane(verts, faces, transfer, seconds)
+    try:
+        sweep_stale(folder)
+        check_cache_dir(folder)
+        grid = SimpleNamespace(vertices=verts, faces=faces, normals=normals,
+                               albedo=np.ones((len(verts), 3), np.float32),
+                               name=f"{name} support plane", report={})
+        save_transfer(path, transfer, grid, params, key, {"seconds": seconds})
+    except (ArRelightError, OSError) as e:
+        log.warning("support plane not cached (%s)", e)
+    return plane
