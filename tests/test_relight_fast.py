@@ -76,6 +76,25 @@ def test_dot_kernels_match_the_numpy_reference(scene, coarse):
     assert np.all(np.abs(got - want) <= bound)
 
 
+def test_the_one_row_kernel_matches_the_numpy_reference(scene):
+    """The shadow plane's kernel (one lighting row for every vertex) against the reference of
+    the four-row one with weights (1, 0, 0, 0), within float32 summation's bound."""
+    from ar_relight.relight.kernels import one_row_kernel
+
+    m, tr = scene
+    r = GridRelighter(tr, m.normals, m.albedo, grid=8, env_height=16, sources=0)
+    lit = r.lighting(_env(), "full")
+    k = tr.n_vertices
+    rows = np.full((k, 4), 5, np.int32)
+    weights = np.zeros((k, 4), np.float32)
+    weights[:, 0] = 1.0
+    want = dot_reference(tr, rows, weights, lit.coefficients)
+    got = np.empty((k, 3), np.float32)
+    one_row_kernel()(tr.offsets, tr.index, tr.value, tr.open, lit.coefficients[5], tr.res, got)
+    assert np.all(np.abs(got - want) <= _rounding_bound(tr, rows, weights, lit.coefficients))
+    assert tr.open.any() and (~tr.open).any()
+
+
 def test_coarse_entries_come_first_with_their_count(scene):
     _, tr = scene
     order = np.random.default_rng(0).permutation(tr.n_vertices)

@@ -116,6 +116,40 @@ def shade(offsets, index, value, open_, rows, weights, lighting, res, order, out
         out[o, 2] = v_lane(acc, 2)
 
 
+@nb.njit(inline="always")
+def _dots_one(lo, hi, index, value, light):
+    """<V, L> over entries lo:hi against one lighting row (two accumulators, as _dots)."""
+    a, b = v_zero(), v_zero()
+    lo, hi = np.uint64(lo), np.uint64(hi)
+    mid = lo + (hi - lo) // np.uint64(2) * np.uint64(2)
+    for e in range(lo, mid, np.uint64(2)):
+        a = v_fma(a, value[e], v_load3(light, index[e]))
+        b = v_fma(b, value[e + np.uint64(1)], v_load3(light, index[e + np.uint64(1)]))
+    for e in range(mid, hi):
+        a = v_fma(a, value[e], v_load3(light, index[e]))
+    return v_fma(a, np.float32(1.0), b)
+
+
+@nb.njit(parallel=True, nogil=True, cache=True)
+def shade_one(offsets, index, value, open_, light, res, out):
+    for v in nb.prange(out.shape[0]):
+        if open_[v]:
+            acc = v_mul(v_load3(light, 0), np.float32(res))
+        else:
+            acc = _dots_one(offsets[v], offsets[v + 1], index, value, light)
+        out[v, 0] = v_lane(acc, 0)
+        out[v, 1] = v_lane(acc, 1)
+        out[v, 2] = v_lane(acc, 2)
+
+
+def one_row_kernel():
+    """``shade_one(offsets, index, value, open_, light, res, out)``: out[v] = <V_v, L> for
+    every entry v against one lighting row ``light`` (N*N, 3) float32 (the shadow plane's
+    vertices, which share the normal +Z): :func:`dot_kernel`'s ``shade`` with one row instead
+    of four blended, a quarter of its loads."""
+    return shade_one
+
+
 @nb.njit(parallel=True, nogil=True, cache=True)
 def shade_coarse(offsets, count, index, value, open_, rows, weights, lighting, res, shift,
                  cshift, order, out):

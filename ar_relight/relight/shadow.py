@@ -32,7 +32,7 @@ from ar_relight.lighting.grid import (
     integrate_footprints,
 )
 from ar_relight.lighting.prepare import as_prepared
-from ar_relight.relight.paper import Reordered, dot_products, visibility_bits
+from ar_relight.relight.paper import Reordered, visibility_bits
 
 _UP = np.array([[0.0, 0.0, 1.0]])
 _Y = np.asarray(REC709_LUMINANCE, np.float32)
@@ -70,13 +70,12 @@ class ShadowRatio:
         out = self._ratio.copy()
         if open_y <= 0 or not len(self.rows):
             return out  # no light from above, or nothing occluded: nothing to darken
-        k = len(self.rows)
-        rows = np.zeros((k, 4), np.int32)
-        weights = np.zeros((k, 4), np.float32)
-        weights[:, 0] = 1.0
-        dots = dot_products(self._transfer, rows, weights, self._coef)
+        from ar_relight.relight.kernels import one_row_kernel, source_kernel
+
+        t = self._transfer
+        dots = np.empty((len(self.rows), 3), np.float32)
+        one_row_kernel()(t.offsets, t.index, t.value, t.open, self._coef[0], self.res, dots)
         if len(prep.source_dirs):
-            from ar_relight.relight.kernels import source_kernel
 
             source_kernel()(self._frames, self._bits, prep.source_dirs, prep.source_power,
                             self.res, dots)
