@@ -84,6 +84,19 @@ def test_a_bad_key_or_value_is_refused_naming_the_key(data, key):
         config_from_dict(data, "w.toml")
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "scripts" / "worlds").glob("*.toml")),
+                         ids=lambda p: p.stem)
+def test_the_worlds_not_bundled_load(path):
+    """Every world file kept in the repository loads (its mesh where it names one in
+    ../shared/data, else skipped)."""
+    data = tomllib.loads(path.read_text())
+    mesh = data.get("object", {}).get("mesh")
+    if mesh is not None and not (path.parent / mesh).is_file():
+        pytest.skip(f"{mesh} not here")
+    cfg = read_world_config(path)
+    assert cfg.settle_frame() < cfg.n_frames
+
+
 def test_a_session_too_short_to_score_its_second_light_is_refused():
     """The second light is shown only once its probe sequence is complete (and rebuilt):
     a session that ends before then would have truth frames of the old light, or none."""
